@@ -1,0 +1,48 @@
+"""Writing files so that nothing is ever lost: a temporary file beside the target, then a rename."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+from ._errors import IkfitError
+
+
+@contextlib.contextmanager
+def atomic_write(path, *, mode: str = "w", protect: tuple = (), newline: str | None = "\n"):
+    """Open a temporary file beside ``path`` for writing; rename it onto ``path`` on success.
+
+    On any exception (Ctrl-C included) the temporary file is removed and ``path`` keeps whatever
+    it held before. ``protect`` lists input paths that must never be replaced by this output.
+    """
+    path = Path(path)
+    for p in protect:
+        if p is not None and _same_file(path, Path(p)):
+            raise IkfitError(f"output {path} is the input file; choose another output path")
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise IkfitError(f"output folder {folder} does not exist", path=path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    except OSError as e:
+        raise IkfitError(f"cannot write in {folder}: {e.strerror}", path=path) from None
+    try:
+        kwargs = {} if "b" in mode else {"encoding": "utf-8", "newline": newline}
+        with os.fdopen(fd, mode, **kwargs) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
+    except OSError:
+        return False

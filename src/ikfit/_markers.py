@@ -1,0 +1,99 @@
+"""Marker trajectories (what a capture file holds) and marker sets (where markers sit on a skeleton).
+
+``MarkerData.positions`` is ``(frames, markers, 3)`` float64 in ``unit``, in the lab axes of the
+file (``up`` says which axis is vertical, ``None`` when the file does not say); NaN marks a gap.
+Readers turn a file's own gap conventions (empty cells, ``(0, 0, 0)``) into NaN.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+
+from ._errors import IkfitError
+from ._units import normalize_unit, unit_scale, up_rotation
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MarkerData:
+    """Marker trajectories with the metadata that travels with them."""
+
+    names: tuple[str, ...]
+    positions: np.ndarray  # (frames, markers, 3), float64, NaN = gap, in `unit`, lab axes
+    rate: float  # frames per second
+    unit: str = "mm"
+    up: str | None = None  # "x", "y" or "z"; None when the file does not say
+    first_frame: int = 1
+    source: str = ""  # the file it came from, for messages
+    events: tuple[tuple[str, float], ...] = ()  # (label, time in s), e.g. ("Left Foot Strike", 1.2)
+    meta: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        pos = np.asarray(self.positions, dtype=float)
+        object.__setattr__(self, "positions", pos)
+        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "unit", normalize_unit(self.unit, path=self.source or None))
+        if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[1] != len(self.names):
+            raise IkfitError(
+                f"marker data must be (frames, {len(self.names)} markers, 3), got {pos.shape}",
+                path=self.source or None,
+            )
+        if not np.isfinite(self.rate) or self.rate <= 0:
+            raise IkfitError(f"frame rate must be positive, got {self.rate}", path=self.source or None)
+        if np.isinf(pos).any():
+            raise IkfitError("marker coordinates contain Inf", path=self.source or None)
+
+    @property
+    def n_frames(self) -> int:
+        return self.positions.shape[0]
+
+    @property
+    def n_markers(self) -> int:
+        return len(self.names)
+
+    @property
+    def times(self) -> np.ndarray:
+        """Time of each frame in seconds, frame 0 at 0."""
+        return np.arange(self.n_frames) / self.rate
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(frames, markers) True where the marker was seen."""
+        return np.isfinite(self.positions).all(axis=2)
+
+    def replace(self, **changes) -> MarkerData:
+        return dataclasses.replace(self, **changes)
+
+    def to_unit(self, unit: str) -> MarkerData:
+        unit = normalize_unit(unit)
+        return self.replace(positions=self.positions * unit_scale(self.unit, unit), unit=unit)
+
+    def to_y_up(self, up: str | None = None) -> MarkerData:
+        """Rotate into the BVH's Y-up axes (see ``ikfit._units`` for the exact rotation)."""
+        up = up or self.up
+        if up is None:
+            raise IkfitError("up axis unknown: set [input] up in the config", path=self.source or None)
+        rot = up_rotation(up)
+        return self.replace(positions=self.positions @ rot.T, up="y")
+
+    def select(self, names: Sequence[str]) -> MarkerData:
+        idx = [self.index(n) for n in names]
+        return self.replace(names=tuple(names), positions=self.positions[:, idx])
+
+    def index(self, name: str) -> int:
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise IkfitError(f"no marker {name!r}", path=self.source or None) from None
+
+
+@dataclasses.dataclass(frozen=True)
+class Marker:
+    """Where one marker sits: on ``joint``, at ``offset`` in that joint's frame (skeleton units)."""
+
+    name: str
+    joint: str
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    weight: float = 1.0

@@ -1,0 +1,96 @@
+"""Euler channel orders <-> rotation matrices, for BVH's convention.
+
+A BVH joint with rotation channels listed as ``A B C`` (e.g. ``Zrotation Xrotation Yrotation``,
+order ``"ZXY"``) has the local rotation ``R = R_A(a) @ R_B(b) @ R_C(c)``: intrinsic rotations,
+angles in degrees, right-handed, acting on column vectors. ``R_X``, ``R_Y``, ``R_Z`` are the
+matrices of the paper's equations 6-8.
+
+The JAX functions here are trace-safe (used inside the fit); the numpy functions are for readers,
+the analytic solver and post-processing.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+DEG = np.pi / 180.0
+
+
+def axis_rotation(axis: int, angle_rad):
+    """JAX: 3x3 rotation about X (0), Y (1) or Z (2) by ``angle_rad`` (right-hand rule)."""
+    c, s = jnp.cos(angle_rad), jnp.sin(angle_rad)
+    o, z = jnp.ones_like(c), jnp.zeros_like(c)
+    if axis == 0:
+        rows = ((o, z, z), (z, c, -s), (z, s, c))
+    elif axis == 1:
+        rows = ((c, z, s), (z, o, z), (-s, z, c))
+    else:
+        rows = ((c, -s, z), (s, c, z), (z, z, o))
+    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def axis_rotation_np(axis: int, angle_rad) -> np.ndarray:
+    """numpy twin of :func:`axis_rotation` (broadcasts over leading dimensions)."""
+    a = np.asarray(angle_rad, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(c), np.zeros_like(c)
+    if axis == 0:
+        rows = ((o, z, z), (z, c, -s), (z, s, c))
+    elif axis == 1:
+        rows = ((c, z, s), (z, o, z), (-s, z, c))
+    else:
+        rows = ((c, -s, z), (s, c, z), (z, z, o))
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def euler_to_matrix_np(angles_deg, order: str) -> np.ndarray:
+    """numpy: ``R_A @ R_B @ R_C`` for ``order = "ABC"``; angles (..., 3) in degrees, in that order."""
+    angles = np.asarray(angles_deg, dtype=float) * DEG
+    mats = [axis_rotation_np("XYZ".index(ax), angles[..., k]) for k, ax in enumerate(order)]
+    out = mats[0]
+    for m in mats[1:]:
+        out = out @ m
+    return out
+
+
+def matrix_to_euler_np(rot, order: str) -> tuple[np.ndarray, np.ndarray]:
+    """Both Euler triples (degrees, in ``order``) with ``euler_to_matrix_np(t, order) == rot``.
+
+    For a Tait-Bryan order ``i j k``: the middle angle is ``asin(s * R[i, k])`` with ``s = +1``
+    for a cyclic order (XYZ, YZX, ZXY) and ``-1`` otherwise; the second triple is
+    ``(a + 180, 180 - b, c + 180)``. At gimbal lock (|middle| = 90) the first angle takes all of
+    the combined rotation and the third is zero. Returns ``(first, second)``, each (..., 3).
+    """
+    r = np.asarray(rot, dtype=float)
+    i, j, k = ("XYZ".index(a) for a in order)
+    s = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
+    sb = np.clip(s * r[..., i, k], -1.0, 1.0)
+    b = np.arcsin(sb)
+    a = np.arctan2(-s * r[..., j, k], r[..., k, k])
+    c = np.arctan2(-s * r[..., i, j], r[..., i, i])
+    lock = np.abs(sb) > 1.0 - 1e-12
+    # Gimbal lock: only a +/- c is determined; put it all in a (read from the j-th column).
+    a_lock = np.arctan2(s * r[..., k, j], r[..., j, j])
+    a = np.where(lock, a_lock, a)
+    c = np.where(lock, 0.0, c)
+    first = np.stack([a, b, c], axis=-1) / DEG
+    second = np.stack([a + np.pi, np.pi - b, c + np.pi], axis=-1) / DEG
+    return wrap180(first), wrap180(second)
+
+
+def wrap180(angles_deg):
+    """Angles to (-180, 180]."""
+    a = np.asarray(angles_deg, dtype=float)
+    return 180.0 - np.mod(180.0 - a, 360.0)
+
+
+def nearest_equivalent(angles_deg, reference_deg):
+    """The angle equal to ``angles_deg`` modulo 360 that lies nearest ``reference_deg``."""
+    a = np.asarray(angles_deg, dtype=float)
+    return a + 360.0 * np.round((np.asarray(reference_deg, dtype=float) - a) / 360.0)
+
+
+def unwrap_degrees(angles_deg, axis: int = 0) -> np.ndarray:
+    """Remove 360-degree jumps along ``axis`` (frames), keeping the first frame's values."""
+    return np.rad2deg(np.unwrap(np.deg2rad(np.asarray(angles_deg, dtype=float)), axis=axis))
