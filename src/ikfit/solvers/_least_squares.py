@@ -1,0 +1,382 @@
+"""The design card's fitter: per frame, weighted least squares of model vs measured markers over the
+skeleton's free channels, with optimistix, each frame warm-started from the previous one, the whole
+trial in one jitted ``lax.scan`` (run chunk by chunk, carrying the warm start, so long captures
+stay in flat memory and a progress callback fires between chunks, never per frame).
+
+Units and axes: marker positions in the skeleton's unit, BVH axes (Y up); channel values are BVH
+values (degrees, skeleton units). Missing markers are weights of zero (their coordinates replaced
+by zeros), never NaNs inside the solver.
+
+Solvers (``SolverOptions.solver``):
+
+- ``"lm"`` (default): :class:`~ikfit.solvers._normal_lm.NormalLevenbergMarquardt`, composed from
+  optimistix's parts, with the exact geometric Jacobian of ``ikfit._kinematics``.
+- ``"optx-lm"``, ``"gn"``, ``"dogleg"``: optimistix's stock ``LevenbergMarquardt``,
+  ``GaussNewton`` and ``Dogleg``, fed the same residuals (the Jacobian reaches them through a
+  ``jax.custom_jvp``). Kept as references: slower, same optimum.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from .._errors import IkfitError
+from .._kinematics import MarkerModel, forward_kinematics, marker_jacobian, marker_positions
+from .._rotations import matrix_to_euler_np
+from .._skeleton import channel_axis, is_rotation
+from .._units import unit_scale
+from ._normal_lm import NormalLevenbergMarquardt
+
+SOLVERS = ("lm", "optx-lm", "gn", "dogleg")
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverOptions:
+    """How each frame is solved. Tolerances are in channel units (degrees, skeleton units)."""
+
+    solver: str = "lm"
+    max_steps: int = 30  # per frame after the first
+    first_max_steps: int = 300  # frame 0, from the analytic solution or a rigid alignment
+    rtol: float = 1e-5
+    atol: float = 1e-4
+    prior: float = 1e-6  # pull toward the warm start (holds channels no marker determines)
+    dtype: str = "float32"  # "float64" for exact-recovery checks
+    lock: tuple[str, ...] = ()  # "Joint" (all its channels) or "Joint:Channel": held at rest
+    free_positions: tuple[str, ...] = ()  # non-root joints whose position channels are fitted
+    chunk: int = 2048  # frames per compiled scan (padded; the last chunk too)
+
+    def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise IkfitError(f"[solver] solver: {self.solver!r} is not one of {', '.join(SOLVERS)}")
+        if self.dtype not in ("float32", "float64"):
+            raise IkfitError(f"[solver] dtype: {self.dtype!r} is not float32 or float64")
+        if self.max_steps < 1 or self.first_max_steps < 1 or self.chunk < 1:
+            raise IkfitError("[solver] max_steps, first_max_steps and chunk must be positive")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class FitResult:
+    """Per-frame output of a fit (numpy). Lengths in the skeleton's unit unless named ``_mm``."""
+
+    model: MarkerModel
+    channels: np.ndarray  # (frames, channels) BVH channel values
+    model_markers: np.ndarray  # (frames, markers, 3) skeleton units, BVH axes
+    residual_mm: np.ndarray  # (frames, markers) distance model-measured in mm; NaN where missing
+    converged: np.ndarray  # (frames,) bool: optimistix reported success within max_steps
+    steps: np.ndarray  # (frames,) solver steps taken
+    free: np.ndarray  # indices of the fitted channels
+    method: str = "lsq"
+    seconds: float = 0.0  # wall time of the fit, compilation included
+    compile_seconds: float = 0.0
+
+    @property
+    def marker_names(self) -> tuple[str, ...]:
+        return self.model.names
+
+    @property
+    def n_frames(self) -> int:
+        return self.channels.shape[0]
+
+    def rms_mm(self) -> float:
+        """Root mean square of every present marker residual over the trial, in mm."""
+        r = self.residual_mm[np.isfinite(self.residual_mm)]
+        return float(np.sqrt(np.mean(r**2))) if r.size else float("nan")
+
+    def max_mm(self) -> float:
+        r = self.residual_mm[np.isfinite(self.residual_mm)]
+        return float(r.max()) if r.size else float("nan")
+
+    def frame_rms_mm(self) -> np.ndarray:
+        """(frames,) RMS over the markers present in each frame (NaN where none)."""
+        r = self.residual_mm
+        n = np.isfinite(r).sum(axis=1)
+        s = np.nansum(r**2, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(n > 0, np.sqrt(s / np.maximum(n, 1)), np.nan)
+
+    def marker_rms_mm(self) -> dict[str, float]:
+        out = {}
+        for k, name in enumerate(self.marker_names):
+            r = self.residual_mm[:, k]
+            r = r[np.isfinite(r)]
+            out[name] = float(np.sqrt(np.mean(r**2))) if r.size else float("nan")
+        return out
+
+    def worst_markers(self, n: int = 3) -> list[tuple[str, float]]:
+        items = [(k, v) for k, v in self.marker_rms_mm().items() if np.isfinite(v)]
+        return sorted(items, key=lambda kv: -kv[1])[:n]
+
+
+def free_channels(model: MarkerModel, options: SolverOptions = SolverOptions()) -> np.ndarray:
+    """Indices of the channels the fit varies: those that move some marker, less locked ones and
+    the position channels of non-root joints (kept at their OFFSET unless ``free_positions``)."""
+    sk = model.skeleton
+    moves = model.channel_mask().any(axis=0)
+    keep = []
+    locks = {tuple(x.split(":", 1)) if ":" in x else (x, None) for x in options.lock}
+    for joint, _ in locks:
+        sk.index(joint)  # unknown joints are an error, named
+    for idx, (joint, chan) in enumerate(sk.channel_labels()):
+        if not moves[idx] or (joint, None) in locks or (joint, chan) in locks:
+            continue
+        node = sk.index(joint)
+        if not is_rotation(chan) and sk.parents[node] >= 0 and joint not in options.free_positions:
+            continue
+        keep.append(idx)
+    return np.array(keep, dtype=np.int64)
+
+
+def locked_channels(model: MarkerModel, options: SolverOptions) -> np.ndarray:
+    """Indices held at rest: locked channels and position channels of non-root joints."""
+    sk = model.skeleton
+    locks = {tuple(x.split(":", 1)) if ":" in x else (x, None) for x in options.lock}
+    out = []
+    for idx, (joint, chan) in enumerate(sk.channel_labels()):
+        node = sk.index(joint)
+        fixed_position = (not is_rotation(chan) and sk.parents[node] >= 0
+                          and joint not in options.free_positions)  # fmt: skip
+        if (joint, None) in locks or (joint, chan) in locks or fixed_position:
+            out.append(idx)
+    return np.array(out, dtype=np.int64)
+
+
+def channel_scale(model: MarkerModel, free: np.ndarray) -> np.ndarray:
+    """Typical marker motion per unit of each free channel (a tenth of the figure's height per
+    radian for rotations, 1 for positions): the damping and prior act evenly on all channels."""
+    lever = max(model.skeleton.height(), 1e-9) / 10.0
+    rot = np.array([is_rotation(c) for _, c in model.skeleton.channel_labels()])[free]
+    return np.where(rot, lever * np.pi / 180.0, 1.0)
+
+
+class _Static:
+    """Hashable wrapper so numpy arrays can sit in static fields."""
+
+    def __init__(self, a):
+        self.a = np.asarray(a)
+        self._h = hash((self.a.shape, self.a.tobytes()))
+
+    def __hash__(self):
+        return self._h
+
+    def __eq__(self, other):
+        return isinstance(other, _Static) and np.array_equal(self.a, other.a)
+
+
+class _Problem(eqx.Module):
+    """Everything one frame's solve needs that is not per frame (static structure + arrays)."""
+
+    model: MarkerModel
+    mask: _Static = eqx.field(static=True)  # (markers, channels) bool, see channel_mask
+    free: tuple[int, ...] = eqx.field(static=True)
+
+    def full(self, y, base):
+        """The whole frame vector: the free channels from ``y``, the others from ``base``."""
+        where = {c: k for k, c in enumerate(self.free)}
+        return jnp.stack([y[where[c]] if c in where else base[c] for c in range(base.shape[0])])
+
+
+def _residual_and_jacobian(y, args):
+    problem, base, measured, w_sqrt = args
+    q = problem.full(y, base)
+    pose = forward_kinematics(problem.model.skeleton, q)
+    p = marker_positions(problem.model, pose)
+    r = (p - measured) * w_sqrt[:, None]
+    jac = marker_jacobian(problem.model, pose, p, mask=problem.mask.a, channels=problem.free)
+    jac = jac * w_sqrt[:, None, None]
+    return r.reshape(-1), (jac.reshape(r.size, -1), None)
+
+
+@jax.custom_jvp
+def _residual(y, args):
+    return _residual_and_jacobian(y, args)[0]
+
+
+@_residual.defjvp
+def _residual_jvp(primals, tangents):
+    y, args = primals
+    y_dot = tangents[0]
+    r, (jac, _) = _residual_and_jacobian(y, args)
+    return r, jac @ y_dot
+
+
+def _stock_fn(y, args):
+    return _residual(y, args), None
+
+
+def _make_solver(options: SolverOptions, scale: np.ndarray, dtype):
+    tol = dict(rtol=options.rtol, atol=options.atol)
+    if options.solver == "lm":
+        return NormalLevenbergMarquardt(
+            **tol, scale=jnp.asarray(scale, dtype), prior=options.prior
+        ), _residual_and_jacobian
+    if options.solver == "optx-lm":
+        return optx.LevenbergMarquardt(**tol, norm=optx.rms_norm), _stock_fn
+    if options.solver == "gn":
+        return optx.GaussNewton(**tol, norm=optx.rms_norm), _stock_fn
+    return optx.Dogleg(**tol, norm=optx.rms_norm), _stock_fn
+
+
+def _solve_frame(solver, fn, max_steps, y0, args):
+    sol = optx.least_squares(
+        fn, solver, y0, args, has_aux=True, max_steps=max_steps, throw=False
+    )
+    ok = sol.result == optx.RESULTS.successful
+    y = jnp.where(jnp.all(jnp.isfinite(sol.value)), sol.value, y0)
+    return y, ok & jnp.all(jnp.isfinite(sol.value)), sol.stats["num_steps"]
+
+
+@eqx.filter_jit
+def _fit_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt):
+    """One compiled scan over a chunk of frames, warm start carried from frame to frame."""
+
+    def body(y_prev, frame):
+        meas, w = frame
+        y, ok, steps = _solve_frame(solver, fn, max_steps, y_prev, (problem, base, meas, w))
+        return y, (y, ok, steps)
+
+    y_last, (ys, ok, steps) = jax.lax.scan(body, y_start, (measured, w_sqrt))
+    q = jax.vmap(problem.full, in_axes=(0, None))(ys, base)
+    p = jax.vmap(lambda qq: marker_positions(problem.model, forward_kinematics(problem.model.skeleton, qq)))(q)
+    return y_last, q, p, ok, steps
+
+
+def rigid_root_guess(model: MarkerModel, measured: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """A frame vector with every channel at rest except the root's: its rotation and position
+    from a rigid (Kabsch) alignment of the rest-pose markers to one frame of measured markers.
+    With fewer than 3 markers only the position is aligned (centroids)."""
+    sk = model.skeleton
+    q = sk.zero_frame()
+    root = 0
+    chans = sk.channels[root]
+    start = int(sk.channel_start[root])
+    # Rest pose with the root at the origin: rotations are identities, so positions are sums of
+    # OFFSETs (numpy, no compilation).
+    nodes = sk.rest_positions() - sk.offsets[root]
+    rest = nodes[list(model.joints)] + np.asarray(model.offsets)
+    below_root = np.array([0 in sk.ancestors(j) for j in model.joints])
+    use = valid & below_root
+    if not use.any():
+        return sk.zero_frame()
+    a, b = rest[use], measured[use]
+    rot = np.eye(3)
+    if use.sum() >= 3:
+        ca, cb = a.mean(0), b.mean(0)
+        h = (a - ca).T @ (b - cb)
+        u, _, vt = np.linalg.svd(h)
+        d = np.sign(np.linalg.det(vt.T @ u.T))
+        rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+        if np.linalg.matrix_rank(a - ca, tol=1e-9 * max(sk.height(), 1.0)) < 2:
+            rot = np.eye(3)
+    t = b.mean(0) - rot @ a.mean(0)
+    rot_chans = [c for c in chans if is_rotation(c)]
+    if len(rot_chans) == 3:
+        order = "".join(c[0] for c in rot_chans)
+        first, _ = matrix_to_euler_np(rot, order)
+        it = iter(first)
+        for k, c in enumerate(chans):
+            if is_rotation(c):
+                q[start + k] = next(it)
+    else:
+        t = b.mean(0) - a.mean(0)
+    for k, c in enumerate(chans):
+        if not is_rotation(c):
+            q[start + k] = t[channel_axis(c)]
+    return q
+
+
+def fit(
+    model: MarkerModel,
+    positions: np.ndarray,
+    *,
+    weights: Sequence[float] | np.ndarray | None = None,
+    q_init: np.ndarray | None = None,
+    options: SolverOptions = SolverOptions(),
+    progress: Callable[[int, int], None] | None = None,
+) -> FitResult:
+    """Fit every frame of ``positions`` ((frames, markers, 3), skeleton units, BVH axes, NaN gaps,
+    columns in ``model.names`` order). ``q_init`` is frame 0's starting point (the analytic
+    solution where the marker set allows it); by default a rigid alignment of the root."""
+    t0 = time.perf_counter()
+    positions = np.asarray(positions, dtype=float)
+    n_frames, n_markers = positions.shape[:2]
+    if n_markers != len(model.names):
+        raise IkfitError(f"fit: {n_markers} marker columns for {len(model.names)} model markers")
+    if n_frames == 0:
+        raise IkfitError("fit: no frames to fit")
+    dtype = jnp.float64 if options.dtype == "float64" else jnp.float32
+    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
+        raise IkfitError("[solver] dtype float64 needs jax_enable_x64 (set JAX_ENABLE_X64=1)")
+    sk = model.skeleton
+    w = np.ones(n_markers) if weights is None else np.asarray(weights, dtype=float)
+    valid = np.isfinite(positions).all(axis=2)
+    w_sqrt = np.sqrt(w)[None, :] * valid
+    measured = np.where(valid[..., None], positions, 0.0)
+
+    free = free_channels(model, options)
+    if free.size == 0:
+        raise IkfitError("fit: no channel moves any marker; check the markers' joints")
+    q0 = rigid_root_guess(model, measured[0], valid[0]) if q_init is None else np.asarray(q_init, float)
+    q0 = np.where(np.isfinite(q0), q0, sk.zero_frame())
+    # Channels outside the fit: locked ones and non-root positions at rest, the rest (channels no
+    # marker moves) as the initial guess has them.
+    base = q0.copy()
+    held = locked_channels(model, options)
+    base[held] = sk.zero_frame()[held]
+    base[free] = 0.0
+
+    cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
+    model_d = eqx.tree_at(lambda m: (m.offsets, m.skeleton.offsets), model,
+                          (cast(model.offsets), cast(sk.offsets)))  # fmt: skip
+    problem = _Problem(model_d, _Static(model.channel_mask()), tuple(int(i) for i in free))
+    solver, fn = _make_solver(options, channel_scale(model, free), dtype)
+
+    # Frame 0 on its own, with room for many steps; then chunks of the scan.
+    # Chunk length: a power of two (so trials of similar length share one compiled scan).
+    chunk = min(options.chunk, 1 << max(int(np.ceil(np.log2(max(n_frames - 1, 1)))), 4))
+    t_compile = time.perf_counter()
+    y_last, q_0, p_0, ok_0, st_0 = _fit_chunk(
+        solver, fn, options.first_max_steps, problem, cast(base), cast(q0[free]),
+        cast(measured[:1]), cast(w_sqrt[:1]),
+    )  # fmt: skip
+    compile_s = time.perf_counter() - t_compile
+    outs = [(q_0, p_0, ok_0, st_0)]
+    done = 1
+    if progress:
+        progress(done, n_frames)
+    while done < n_frames:
+        n = min(chunk, n_frames - done)
+        pad = chunk - n
+        meas = np.concatenate([measured[done : done + n], np.zeros((pad, n_markers, 3))])
+        ws = np.concatenate([w_sqrt[done : done + n], np.zeros((pad, n_markers))])
+        t_c = time.perf_counter()
+        y_last_new, q, p, ok, st = _fit_chunk(
+            solver, fn, options.max_steps, problem, cast(base), y_last, cast(meas), cast(ws)
+        )
+        if done == 1:
+            jax.block_until_ready(q)
+            compile_s += time.perf_counter() - t_c  # first call of this shape compiles
+        # the warm start for the next chunk is the last *real* frame, not the padding
+        y_last = y_last_new if pad == 0 else (q[n - 1][free])
+        outs.append((q[:n], p[:n], ok[:n], st[:n]))
+        done += n
+        if progress:
+            progress(done, n_frames)
+    q_all = np.concatenate([np.asarray(o[0], dtype=float) for o in outs])
+    p_all = np.concatenate([np.asarray(o[1], dtype=float) for o in outs])
+    ok_all = np.concatenate([np.asarray(o[2]) for o in outs]).astype(bool)
+    st_all = np.concatenate([np.asarray(o[3]) for o in outs]).astype(int)
+    dist = np.linalg.norm(p_all - positions, axis=2) * unit_scale(sk.unit, "mm")
+    dist = np.where(valid, dist, np.nan)
+    return FitResult(
+        model=model, channels=q_all, model_markers=p_all, residual_mm=dist, converged=ok_all,
+        steps=st_all, free=free, method=f"lsq/{options.solver}",
+        seconds=time.perf_counter() - t0, compile_seconds=compile_s,
+    )  # fmt: skip
