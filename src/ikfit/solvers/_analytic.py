@@ -137,7 +137,11 @@ PAPER_MARKERS: tuple[Marker, ...] = (
 
 _SIDES = (("Left", "L"), ("Right", "R"))
 # (segment joint, its start marker, its end marker, the joint the end marker sits on)
-_LEG = (("Thigh", "THI", "KNE", "Shin"), ("Shin", "KNE", "ANK", "Foot"), ("Foot", "ANK", "TOE", "Toe"))
+_LEG = (
+    ("Thigh", "THI", "KNE", "Shin"),
+    ("Shin", "KNE", "ANK", "Foot"),
+    ("Foot", "ANK", "TOE", "Toe"),
+)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -152,9 +156,9 @@ class AnalyticResult:
     it reproduces the markers (exactly, for exact data).
     """
 
-    frames: Float[np.ndarray, "frames channels"]
+    frames: Float[np.ndarray, "frames channels"]  # noqa: F722
     k: float
-    determined: Bool[np.ndarray, " channels"]
+    determined: Bool[np.ndarray, " channels"]  # noqa: F722
     skeleton: Skeleton
 
 
@@ -184,7 +188,7 @@ def _check_order(order: str, zero: str) -> tuple[str, str]:
 
 def two_angle_solutions(
     order: str, rest: np.ndarray, target: np.ndarray, *, zero: str | None = None
-) -> Float[np.ndarray, "... 2 3"]:
+) -> Float[np.ndarray, "... 2 3"]:  # noqa: F722
     """Both Euler triples (degrees, in ``order``, the ``zero`` channel 0) whose rotation carries
     the direction of ``rest`` onto the direction of ``target``.
 
@@ -218,7 +222,7 @@ def solve_two_angles(
     *,
     zero: str | None = None,
     prefer: Literal["rest", "upright"] = "rest",
-) -> Float[np.ndarray, "... 3"]:
+) -> Float[np.ndarray, "... 3"]:  # noqa: F722
     """One Euler triple (degrees, in ``order``) from :func:`two_angle_solutions`: the one nearest
     the rest pose (``prefer="rest"``: the smaller rotation angle) or the one keeping the joint's
     y axis up (``prefer="upright"``: the larger ``R[1, 1]``, for a root)."""
@@ -300,7 +304,7 @@ def _to_local(r_world: np.ndarray, v_world: np.ndarray) -> np.ndarray:
 def solve_analytic(
     skeleton: Skeleton,
     names: Sequence[str],
-    positions: Float[np.ndarray, "frames markers 3"],
+    positions: Float[np.ndarray, "frames markers 3"],  # noqa: F722
     *,
     k: float | None = None,
 ) -> AnalyticResult:
@@ -357,9 +361,7 @@ def solve_analytic(
     hip_order = _rotation_order(sk, hip)
     hip_angles = solve_two_angles(hip_order, d_rest, d_meas, zero="X", prefer="upright")
     r_hip = euler_to_matrix_np(hip_angles, hip_order)
-    p_hip = 0.5 * (
-        marker("LTHI") - k * (r_hip @ l_left) + marker("RTHI") - k * (r_hip @ l_right)
-    )
+    p_hip = 0.5 * (marker("LTHI") - k * (r_hip @ l_left) + marker("RTHI") - k * (r_hip @ l_right))
     _set_rotation(sk, q, hip, hip_angles)
     start = int(sk.channel_start[hip])
     for n, c in enumerate(sk.channels[hip]):
