@@ -50,9 +50,16 @@ solver does the same for Thigh, Shin and Foot. The Foot's rest vector (Foot -> T
 ``(0, -2.2, 5.4)`` in) is not along y: with ``Yrotation`` zero the two channels reach every
 direction whose x-component (in the Shin frame, per unit length) is at most
 ``|l_y| / |l|`` = sin 22 degrees, which covers a foot's toe-in/out at zero twist; beyond it the
-clamp applies. (The paper's forms for the other orders, ``R_Z R_Y R_X`` and ``R_Y R_X R_Z``, zero
-the Y channel too, which is then not the innermost one: they rest on the same rule, "zero the
-rotation about the segment's long axis"; their printed signs and denominators are not used.)
+clamp applies.
+
+*The paper's forms for the other two orders* zero the Y channel too (the rotation about the
+segment's long axis), which there is not the innermost one; the general solve covers them, and
+the printed forms are not used because they are wrong. For ``R = R_Z R_Y R_X`` (Y zeroed):
+``R_Z(psi) R_X(theta) (0, l, 0) = (-sin psi cos theta, cos psi cos theta, sin theta) l``, so
+``sin theta = +L_z / l`` and ``tan psi = -L_x / L_y``, not the printed
+``sin theta = -(L_z / l_y)``, ``tan psi = L_x / l_y``. For ``R = R_Y R_X R_Z`` (Y zeroed, here the
+outermost): ``R = R_X R_Z``, exactly eq. 9, so eqs 10-11 hold unchanged; the printed pair (a copy
+of the previous one) is wrong.
 
 **Root, eq. 13.** Printed identically to eq. 12; it must be the left thigh:
 ``p_LThigh = p_Hip + k R_Hip (p^s_LThigh - p^s_Hip)``.
