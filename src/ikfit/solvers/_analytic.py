@@ -9,8 +9,8 @@ the paper's equation 3 prescribes (undo the parents' rotations, then find the se
 2. **Legs (eqs 3, 9-11).** Thigh (hip -> knee), Shin (knee -> ankle), Foot (ankle -> toe):
    the measured segment vector, expressed in the parent's frame, fixes two angles; the third
    (the twist, ``Yrotation`` on the figure's limbs) is unobservable and set to zero.
-3. **Trunk (not in the paper, which had no trunk marker but the shoulders).** Abdomen and Collars
-   zero; the Chest's three angles from the two shoulder markers (see below).
+3. **Trunk (an addition: the paper places shoulder markers but does not say how it used
+   them).** Abdomen and Collars zero; the Chest's three angles from the two shoulder markers.
 
 Everything else (Neck, Head, arms below the shoulder, Toe, the limbs' twists, the Hip's
 ``Xrotation``) is zero by convention; ``AnalyticResult.determined`` says which channels were
@@ -84,9 +84,10 @@ branch (``u = D / |D|``), and for thigh offsets that are not mirror images (``d`
 components) is still exact. Unlike ``asin`` in eq. 16, it recovers a heading ``phi`` beyond
 +-90 degrees (a subject facing backwards). With ``psi`` and ``phi`` known, eq. 14 or 15 gives
 ``p_Hip = p_Thigh - k R_Hip l^0``; the solver returns their mean (the same for exact data, the
-least-squares hip position given ``R_Hip`` and ``k`` with noise). The Hip's ``Xrotation``
-(pelvic tilt, the rotation about the thigh line) is unobservable from these markers and is 0 as
-in the paper.
+least-squares hip position given ``R_Hip`` and ``k`` with noise). A rotation of the pelvis
+about the thigh line moves neither thigh marker, so it is unobservable here; the paper fixes it
+by ``theta = 0`` (the Hip's ``Xrotation``; at rest the Hip's x axis is the thigh line), and so
+does the solver.
 
 **Chest (an addition).** The Chest turns about its own joint, whose position follows from the
 Hip (Abdomen zero). In the Chest's parent frame, the two shoulder vectors from the Chest joint
@@ -97,6 +98,11 @@ direction made orthogonal to it) in the rest pose and in the data gives
 ``R_Chest = T_data T_rest^T``, read as Euler angles in the Chest's channel order (middle angle
 within +-90 degrees). The midpoint is taken from the Chest joint, not the Hip: from the Hip the
 direction would mix in the fixed Abdomen -> Chest offset and not be ``R_Chest`` of anything.
+
+**Noise.** Segment vectors are the measured marker differences (the paper's ``L``), and only
+their directions are used: segment lengths stay the figure's times ``k``, so with noisy data the
+rebuilt chain does not pass exactly through the measured markers, and each segment's error
+carries into its children's frames.
 
 **Gaps.** NaN marker coordinates flow through the closed forms: a frame missing a marker gets
 NaN in exactly the channels that need it (the Hip and everything computed below it need both
