@@ -1,0 +1,228 @@
+"""C3D reader (with ezc3d): markers only, gaps as NaN, events, rate, units, first frame.
+
+What comes back:
+
+- labels from ``POINT:LABELS`` (+ ``LABELS2``, ...), subject prefixes stripped (``A22:LASI`` ->
+  ``LASI``) unless that would merge two subjects' markers;
+- the frame rate from ``POINT:RATE`` (the header's rate when absent), the unit from
+  ``POINT:UNITS`` (``mm`` when absent), the first frame from ``TRIAL:ACTUAL_START_FIELD`` (else
+  the header's, 1-based);
+- gaps as NaN, whichever way the file stores them: NaN, a negative residual, or ``(0, 0, 0)``;
+- points that are not markers (``ikfit.io._labels`` lists the rules) skipped, named with the
+  reason in ``meta["skipped"]``; points with no valid sample in ``meta["empty"]``; of labels
+  that occur twice, the copy with the most valid samples is kept (IkfitWarning), the others are
+  named in ``meta["duplicates"]``;
+- events ``EVENT:CONTEXTS`` + ``EVENT:LABELS`` at ``EVENT:TIMES`` (``("Left Foot Strike", 1.08)``),
+  on the file's clock (frame ``first_frame`` at ``(first_frame - 1) / rate`` s), sorted by time;
+- ``up`` from ``POINT:Y_SCREEN`` (the axis drawn upwards: ``+Z`` -> ``"z"``), ``"z"`` when the
+  file does not say.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .._errors import IkfitError, IkfitWarning
+from .._markers import MarkerData
+from ._labels import (
+    DECLARED_GROUPS,
+    POSITIONAL,
+    classify_non_markers,
+    reason_for_group,
+    strip_prefixes,
+)
+
+
+def _ezc3d():
+    try:
+        import ezc3d
+    except ImportError:
+        raise IkfitError(
+            'reading C3D files needs ezc3d: pip install "ikfit[c3d]" (or pip install ezc3d)'
+        ) from None
+    return ezc3d
+
+
+def _param(params, group: str, name: str, default=None):
+    try:
+        return params[group][name]["value"]
+    except KeyError:
+        return default
+
+
+def _strings(params, group: str, name: str) -> list[str]:
+    """A string-list parameter with its continuations (``LABELS``, ``LABELS2``, ...)."""
+    out: list[str] = []
+    value = _param(params, group, name)
+    k = 2
+    while value is not None:
+        out += [str(v).strip() for v in value]
+        value = _param(params, group, f"{name}{k}")
+        k += 1
+    return out
+
+
+def read_c3d(
+    path: str | Path, *, strip_prefix: bool = True, keep_non_markers: bool = False
+) -> MarkerData:
+    """Read the markers of a C3D file; see the module docstring for what is kept and how.
+
+    ``keep_non_markers=True`` keeps the positions a model computed (joint centres, segment axes,
+    virtual markers, unlabelled trajectories) beside the markers; angles, forces, moments,
+    powers, scalars and reactions are never positions and are always skipped.
+    """
+    ezc3d = _ezc3d()
+    path = Path(path)
+    if not path.is_file():
+        raise IkfitError("no such file; expected a C3D file", path=path)
+    with path.open("rb") as f:
+        head = f.read(512)
+    if len(head) < 512 or head[1] != 0x50:
+        raise IkfitError(
+            "not a C3D file (expected a 512-byte header whose second byte is 0x50)", path=path
+        )
+    try:
+        c3d = ezc3d.c3d(str(path))
+    except Exception as e:  # ezc3d raises RuntimeError/IndexError/... on corrupt files
+        raise IkfitError(f"not a readable C3D file: {e}", path=path) from None
+
+    params = c3d["parameters"]
+    header = c3d["header"]["points"]
+    raw_labels = _strings(params, "POINT", "LABELS")
+    descriptions = _strings(params, "POINT", "DESCRIPTIONS")
+    xyz = np.asarray(c3d["data"]["points"], dtype=float)[:3]  # (3, points, frames)
+    residuals = np.asarray(c3d["data"]["meta_points"]["residuals"], dtype=float)
+    n_points, n_frames = xyz.shape[1], xyz.shape[2]
+    if len(raw_labels) < n_points:
+        raise IkfitError(
+            f"POINT:LABELS names {len(raw_labels)} points, the data holds {n_points}", path=path
+        )
+    raw_labels = raw_labels[:n_points]
+
+    rate = _rate(params, header, path)
+    unit = _param(params, "POINT", "UNITS", ["mm"])
+    unit = str(unit[0]).strip() if len(unit) and str(unit[0]).strip() else "mm"
+    first_frame = _first_frame(params, header)
+    up = _up(params)
+
+    labels = strip_prefixes(raw_labels, source=str(path)) if strip_prefix else list(raw_labels)
+    declared: dict[str, str] = {}
+    groups = list(DECLARED_GROUPS)
+    type_groups = _strings(params, "POINT", "TYPE_GROUPS")
+    groups += [g for g in type_groups[0::2] if g and g not in groups]
+    for group in groups:
+        for lab in _strings(params, "POINT", group):
+            short = lab.rsplit(":", 1)[-1] if strip_prefix else lab
+            declared.setdefault(short, reason_for_group(group))
+            declared.setdefault(lab, reason_for_group(group))
+    non_markers = classify_non_markers(labels, declared=declared, descriptions=descriptions)
+
+    pos = np.moveaxis(xyz, 0, -1).transpose(1, 0, 2)  # (frames, points, 3)
+    pos = np.array(pos)
+    gap = np.isnan(pos).any(axis=2) | (pos == 0.0).all(axis=2)
+    if residuals.size:
+        gap |= residuals[0].T < 0
+    pos[gap] = np.nan
+    n_valid = (~gap).sum(axis=0)
+
+    skipped: dict[str, str] = {}
+    by_name: dict[str, list[int]] = {}
+    for i, name in enumerate(labels):
+        reason = non_markers.get(i)
+        if reason is not None and not (keep_non_markers and POSITIONAL[reason]):
+            skipped.setdefault(name, reason)
+        else:
+            by_name.setdefault(name, []).append(i)
+    empty: list[str] = []
+    duplicates: list[str] = []
+    chosen: list[int] = []
+    for name, idx in by_name.items():
+        best = max(idx, key=lambda i: (n_valid[i], -i))
+        if len(idx) > 1:
+            duplicates.append(name)
+            warnings.warn(
+                f"{path}: label {name!r} appears {len(idx)} times; kept point {best + 1} "
+                f"({n_valid[best]} of {n_frames} frames valid, the others "
+                f"{', '.join(str(n_valid[i]) for i in idx if i != best)})",
+                IkfitWarning,
+                stacklevel=2,
+            )
+        if n_valid[best] == 0:
+            empty.append(name)
+        else:
+            chosen.append(best)
+    chosen.sort()
+
+    meta = {
+        "format": "c3d",
+        "skipped": skipped,
+        "empty": tuple(empty),
+        "duplicates": tuple(duplicates),
+        "labels_in_file": tuple(raw_labels),
+        "manufacturer": " ".join(
+            str(v[0]).strip()
+            for g in ("MANUFACTURER",)
+            for k in ("COMPANY", "Company", "SOFTWARE", "Software")
+            if (v := _param(params, g, k)) is not None and len(v)
+        ),
+    }
+    return MarkerData(
+        names=tuple(labels[i] for i in chosen),
+        positions=pos[:, chosen],
+        rate=rate,
+        unit=unit,
+        up=up,
+        first_frame=first_frame,
+        source=str(path),
+        events=_events(params),
+        meta=meta,
+    )
+
+
+def _rate(params, header, path) -> float:
+    value = _param(params, "POINT", "RATE")
+    rate = float(value[0]) if value is not None and len(value) else float(header["frame_rate"])
+    if not np.isfinite(rate) or rate <= 0:
+        raise IkfitError(f"POINT:RATE is {rate}; expected a positive frame rate", path=path)
+    return rate
+
+
+def _first_frame(params, header) -> int:
+    start = _param(params, "TRIAL", "ACTUAL_START_FIELD")
+    if start is not None and len(start):
+        words = [int(w) & 0xFFFF for w in np.ravel(start)]
+        frame = words[0] + (words[1] << 16 if len(words) > 1 else 0)
+        if frame > 0:
+            return frame
+    return int(header["first_frame"]) + 1  # ezc3d reports the header's 1-based frame minus one
+
+
+def _up(params) -> str:
+    screen = _param(params, "POINT", "Y_SCREEN")
+    if screen is not None and len(screen):
+        s = str(screen[0]).strip().upper()
+        if s in ("+X", "+Y", "+Z"):
+            return s[1].lower()
+    return "z"
+
+
+def _events(params) -> tuple[tuple[str, float], ...]:
+    used = _param(params, "EVENT", "USED")
+    times = _param(params, "EVENT", "TIMES")
+    if used is None or times is None or int(np.ravel(used)[0]) <= 0:
+        return ()
+    n = int(np.ravel(used)[0])
+    times = np.asarray(times, dtype=float).reshape(2, -1) if np.size(times) else np.zeros((2, 0))
+    contexts = _strings(params, "EVENT", "CONTEXTS")
+    names = _strings(params, "EVENT", "LABELS")
+    events = []
+    for k in range(min(n, times.shape[1])):
+        parts = [p[k] for p in (contexts, names) if k < len(p) and p[k]]
+        label = " ".join(parts) or "Event"
+        # stored as float32: round to the microsecond so 1.08 reads back as 1.08
+        events.append((label, round(float(60.0 * times[0, k] + times[1, k]), 6)))
+    events.sort(key=lambda e: e[1])
+    return tuple(events)

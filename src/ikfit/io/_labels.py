@@ -1,0 +1,157 @@
+"""Marker labels shared by the readers: subject/asset prefixes and points that are not markers.
+
+Capture software stores more than markers as "points": joint angles, forces, joint centres,
+segment axes, virtual markers. A marker here is a point a camera system tracked on the skin.
+``classify_non_markers`` names, for each label that is not a marker, why (the rules, in order):
+
+1. declared: the label is listed in a C3D ``POINT`` group parameter (``ANGLES``, ``FORCES``,
+   ``MOMENTS``, ``POWERS``, ``SCALARS``, ``REACTIONS``, ``MODELED_MARKERS`` and whatever
+   ``POINT:TYPE_GROUPS`` names);
+2. segment axis: ``STEM+O``, ``STEM+A``, ``STEM+L`` and ``STEM+P`` are *all four* present
+   (Plug-in Gait / pyCGM2 origin, anterior, lateral, proximal points: ``PELO PELA PELL PELP``);
+3. name patterns: ``*Angle(s)``, ``*Force``, ``*GRF``, ``*Moment``, ``*Power`` (kinetic and angle
+   outputs stored as points), joint centres ``[mid][L|R]XJC[_...]`` (``LHJC``, ``RKJC_CGM_2.4``),
+   pyCGM2 midpoints ``mid*`` (``midASIS``), centre of mass ``CentreOfMass*``/``CenterOfMass*``,
+   any other pyCGM2 output ``*_CGM_*``;
+4. virtual (Motion Analysis Cortex): the label starts with ``V_`` or the point's description
+   starts with ``V_`` (Cortex writes ``V_Mid_ASIS``, ``V_R.Hip_JC`` there). A leading ``V``
+   alone is *not* enough: ``VSAC`` (description ``V.Sacral``) is a real sacral marker;
+5. unlabelled: Vicon's ``*12`` trajectories, Motive's ``Unlabeled 1000``.
+
+Angles, forces, moments, powers, scalars and reactions are not positions at all; the others are
+positions a model computed (``POSITIONAL`` says which), which readers keep on request.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+from collections.abc import Iterable, Mapping, Sequence
+
+from .._errors import IkfitWarning
+
+DECLARED_GROUPS = (
+    "ANGLES",
+    "FORCES",
+    "MOMENTS",
+    "POWERS",
+    "SCALARS",
+    "REACTIONS",
+    "MODELED_MARKERS",
+)
+
+# reason -> whether the point is a position (a model-made one) rather than an angle or a load
+POSITIONAL = {
+    "angle": False,
+    "force": False,
+    "moment": False,
+    "power": False,
+    "scalar": False,
+    "reaction": False,
+    "modelled marker": True,
+    "segment axis": True,
+    "joint centre": True,
+    "centre of mass": True,
+    "model output": True,
+    "virtual": True,
+    "unlabelled": True,
+}
+
+_GROUP_REASON = {
+    "ANGLES": "angle",
+    "ANGLE": "angle",
+    "FORCES": "force",
+    "FORCE": "force",
+    "MOMENTS": "moment",
+    "MOMENT": "moment",
+    "POWERS": "power",
+    "POWER": "power",
+    "SCALARS": "scalar",
+    "SCALAR": "scalar",
+    "REACTIONS": "reaction",
+    "REACTION": "reaction",
+    "MODELED_MARKERS": "modelled marker",
+    "MODELED_MARKER": "modelled marker",
+}
+
+_PATTERNS = (
+    (re.compile(r"Angles?$"), "angle"),
+    (re.compile(r"(Force|GRF)$"), "force"),
+    (re.compile(r"Moment$"), "moment"),
+    (re.compile(r"Power$"), "power"),
+    (re.compile(r"^(mid)?[LR]?[A-Z]{1,3}JC(_.*)?$"), "joint centre"),
+    (re.compile(r"^mid[A-Z]"), "model output"),
+    (re.compile(r"^(Centre|Center)OfMass"), "centre of mass"),
+)
+_CGM_SUFFIX = re.compile(r"_CGM_.*$")
+_UNLABELLED = re.compile(r"^(\*\d+|Unlabell?ed\b.*)$", re.IGNORECASE)
+_AXIS_SUFFIXES = ("O", "A", "L", "P")
+
+
+def reason_for_group(group: str) -> str:
+    """Reason for a C3D POINT group parameter name (``ANGLES`` -> ``"angle"``)."""
+    return _GROUP_REASON.get(group.upper(), "model output")
+
+
+def classify_non_markers(
+    labels: Sequence[str],
+    *,
+    declared: Mapping[str, str] | None = None,
+    descriptions: Sequence[str] | None = None,
+) -> dict[int, str]:
+    """Index -> reason for each label that is not a marker (see the module docstring).
+
+    ``declared`` maps a label to a reason taken from the file's own parameters; ``descriptions``
+    (one a label, C3D ``POINT:DESCRIPTIONS``) feeds the Motion Analysis virtual-marker rule.
+    """
+    declared = declared or {}
+    present = set(labels)
+    out: dict[int, str] = {}
+    for i, name in enumerate(labels):
+        desc = descriptions[i] if descriptions is not None and i < len(descriptions) else ""
+        reason = _classify(name, present, declared, desc)
+        if reason is not None:
+            out[i] = reason
+    return out
+
+
+def _classify(name: str, present: set[str], declared: Mapping[str, str], desc: str) -> str | None:
+    if name in declared:
+        return declared[name]
+    if len(name) >= 2 and name[-1] in _AXIS_SUFFIXES:
+        stem = name[:-1]
+        if all(stem + s in present for s in _AXIS_SUFFIXES):
+            return "segment axis"
+    base = _CGM_SUFFIX.sub("", name)
+    for pattern, reason in _PATTERNS:
+        if pattern.search(base) or pattern.search(name):
+            return reason
+    if "_CGM_" in name:
+        return "model output"
+    if name.startswith("V_") or desc.strip().startswith("V_"):
+        return "virtual"
+    if _UNLABELLED.match(name.strip()):
+        return "unlabelled"
+    return None
+
+
+def strip_prefixes(labels: Iterable[str], *, source: str = "") -> list[str]:
+    """``Subject:LASI`` -> ``LASI`` for every label, unless that makes two subjects' labels equal.
+
+    With several prefixes (two subjects, or two Motive assets each with a ``Marker1``) whose
+    stripped labels would collide, the labels are returned unchanged and an IkfitWarning says why.
+    """
+    labels = list(labels)
+    split = [lab.rsplit(":", 1) if ":" in lab else ["", lab] for lab in labels]
+    owner: dict[str, str] = {}
+    for prefix, short in split:
+        if owner.setdefault(short, prefix) != prefix:
+            where = f"{source}: " if source else ""
+            warnings.warn(
+                f"{where}labels {owner[short]}:{short} and {prefix}:{short} would both become "
+                f"{short!r}; subject prefixes kept",
+                IkfitWarning,
+                stacklevel=3,
+            )
+            return labels
+    return [short.strip() for _, short in split]
