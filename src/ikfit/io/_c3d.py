@@ -20,18 +20,17 @@ What comes back:
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import numpy as np
 
-from .._errors import IkfitError, IkfitWarning
+from .._errors import IkfitError
 from .._markers import MarkerData
 from ._labels import (
     DECLARED_GROUPS,
-    POSITIONAL,
     classify_non_markers,
     reason_for_group,
+    select_markers,
     strip_prefixes,
 )
 
@@ -95,7 +94,7 @@ def read_c3d(
     descriptions = _strings(params, "POINT", "DESCRIPTIONS")
     xyz = np.asarray(c3d["data"]["points"], dtype=float)[:3]  # (3, points, frames)
     residuals = np.asarray(c3d["data"]["meta_points"]["residuals"], dtype=float)
-    n_points, n_frames = xyz.shape[1], xyz.shape[2]
+    n_points = xyz.shape[1]
     if len(raw_labels) < n_points:
         raise IkfitError(
             f"POINT:LABELS names {len(raw_labels)} points, the data holds {n_points}", path=path
@@ -128,33 +127,9 @@ def read_c3d(
     pos[gap] = np.nan
     n_valid = (~gap).sum(axis=0)
 
-    skipped: dict[str, str] = {}
-    by_name: dict[str, list[int]] = {}
-    for i, name in enumerate(labels):
-        reason = non_markers.get(i)
-        if reason is not None and not (keep_non_markers and POSITIONAL[reason]):
-            skipped.setdefault(name, reason)
-        else:
-            by_name.setdefault(name, []).append(i)
-    empty: list[str] = []
-    duplicates: list[str] = []
-    chosen: list[int] = []
-    for name, idx in by_name.items():
-        best = max(idx, key=lambda i: (n_valid[i], -i))
-        if len(idx) > 1:
-            duplicates.append(name)
-            warnings.warn(
-                f"{path}: label {name!r} appears {len(idx)} times; kept point {best + 1} "
-                f"({n_valid[best]} of {n_frames} frames valid, the others "
-                f"{', '.join(str(n_valid[i]) for i in idx if i != best)})",
-                IkfitWarning,
-                stacklevel=2,
-            )
-        if n_valid[best] == 0:
-            empty.append(name)
-        else:
-            chosen.append(best)
-    chosen.sort()
+    chosen, skipped, empty, duplicates = select_markers(
+        labels, n_valid, non_markers, keep_non_markers=keep_non_markers, source=str(path)
+    )
 
     meta = {
         "format": "c3d",

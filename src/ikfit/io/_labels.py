@@ -155,3 +155,49 @@ def strip_prefixes(labels: Iterable[str], *, source: str = "") -> list[str]:
             )
             return labels
     return [short.strip() for _, short in split]
+
+
+def select_markers(
+    labels: Sequence[str],
+    n_valid: Sequence[int],
+    non_markers: Mapping[int, str],
+    *,
+    keep_non_markers: bool = False,
+    source: str = "",
+) -> tuple[list[int], dict[str, str], tuple[str, ...], tuple[str, ...]]:
+    """Which points to keep: ``(indices, skipped, empty, duplicates)``.
+
+    Non-markers are skipped (``skipped``: label -> reason; with ``keep_non_markers`` the
+    positional ones are kept). Of a label that occurs more than once, the copy with the most valid
+    samples is kept (the first on a tie) and an IkfitWarning names the counts; a label whose best
+    copy has no valid sample at all goes to ``empty``. ``indices`` are in file order.
+    """
+    skipped: dict[str, str] = {}
+    by_name: dict[str, list[int]] = {}
+    for i, name in enumerate(labels):
+        reason = non_markers.get(i)
+        if reason is not None and not (keep_non_markers and POSITIONAL[reason]):
+            skipped.setdefault(name, reason)
+        else:
+            by_name.setdefault(name, []).append(i)
+    empty: list[str] = []
+    duplicates: list[str] = []
+    chosen: list[int] = []
+    where = f"{source}: " if source else ""
+    for name, idx in by_name.items():
+        best = max(idx, key=lambda i: (n_valid[i], -i))
+        if len(idx) > 1:
+            duplicates.append(name)
+            others = ", ".join(str(int(n_valid[i])) for i in idx if i != best)
+            warnings.warn(
+                f"{where}label {name!r} appears {len(idx)} times; kept the copy with "
+                f"{int(n_valid[best])} valid frames (the others have {others})",
+                IkfitWarning,
+                stacklevel=3,
+            )
+        if n_valid[best] == 0:
+            empty.append(name)
+        else:
+            chosen.append(best)
+    chosen.sort()
+    return chosen, skipped, tuple(empty), tuple(duplicates)
