@@ -78,9 +78,8 @@ def test_helen_hayes_resolves_duplicates_and_skips_virtuals(data_dir):
     assert d.valid.all()  # the kept RKNE/RANK/LKNE/LANK are the copies with data
     assert d.meta["duplicates"] == ("RKNE", "RANK", "LKNE", "LANK")
     # 20 virtual points (V_* descriptions), 12 distinct labels; VSAC ("V.Sacral") is real
-    assert set(d.meta["skipped"]) == {
-        "VMID", "VPEL", "VRHI", "VLHI", "VRKN", "VLKN", "VRAN", "VLAN", "VRHA", "VLHA", "VRTO", "VLTO"
-    }  # fmt: skip
+    virtuals = "VMID VPEL VRHI VLHI VRKN VLKN VRAN VLAN VRHA VLHA VRTO VLTO".split()
+    assert set(d.meta["skipped"]) == set(virtuals)
     assert set(d.meta["skipped"].values()) == {"virtual"}
     assert d.events[0] == ("LHS", 0.566667) and len(d.events) == 8
 
