@@ -6,12 +6,12 @@ import warnings
 
 import numpy as np
 import pytest
-from test_formats_text import MOTIVE, NEXUS2, QTM
 
 from ikfit._errors import IkfitError, IkfitWarning
 from ikfit._inspect import format_inspection, marker_summary
 from ikfit._markers import MarkerData
 from ikfit.io._detect import detect_format, read_markers
+from test_formats_text import MOTIVE, NEXUS2, QTM
 
 
 @pytest.mark.parametrize(
