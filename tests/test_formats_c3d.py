@@ -175,3 +175,9 @@ def test_truncated_c3d_raises(tmp_path, data_dir):
     path.write_bytes(raw[:5000])
     with pytest.raises(IkfitError, match="cut.c3d"):
         read_c3d(path)
+
+
+def test_missing_ezc3d_says_how_to_install(monkeypatch, tiny_c3d):
+    monkeypatch.setitem(__import__("sys").modules, "ezc3d", None)
+    with pytest.raises(IkfitError, match=r'pip install "ikfit\[c3d\]"'):
+        read_c3d(tiny_c3d)
