@@ -21,7 +21,7 @@ from ._markers import MarkerData
 from ._presets import paper_skeleton
 from ._skeleton import Skeleton
 from ._units import unit_scale, up_rotation
-from ._paper_markers import PAPER_MARKERS
+from .solvers._analytic import PAPER_MARKERS
 
 SPEED_KMH = 5.6
 RATE = 60.0

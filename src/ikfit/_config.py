@@ -1,0 +1,207 @@
+"""TOML configuration -> frozen objects, with errors that name the file and the key.
+
+The contract (users and later features rely on it)::
+
+    [skeleton]
+    bvh = "skeleton.bvh"      # hierarchy and rest pose from this file, relative to the config
+    # or: preset = "paper"
+    unit = "cm"               # unit of the BVH's offsets: mm, cm, m or in
+    [input]
+    up = "z"                  # up axis of the marker file (x, y or z); default: from the file, else z
+    unit = "mm"               # only where the file does not say
+    rate = 60.0               # frames/s, only where the file does not say (plain CSV without time)
+    [markers]
+    LKNE = { joint = "LeftKnee", offset = [4.5, 0.0, 0.0], weight = 1.0 }
+    [solver]
+    method = "lsq"            # or "analytic"
+    solver = "lm"             # lm (default), optx-lm, gn, dogleg
+    lock = ["Hip:Xrotation"]  # channels held at rest: "Joint" or "Joint:Channel"
+    # also: max_steps, first_max_steps, rtol, atol, prior, dtype, free_positions, chunk
+
+Marker offsets are in that joint's frame, in the skeleton's unit. Unknown keys and markers on
+joints the skeleton lacks are errors; markers the capture lacks are warned about by the pipeline.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from pathlib import Path
+
+from ._errors import IkfitError
+from ._markers import Marker
+from ._presets import PRESETS, preset_skeleton
+from ._skeleton import Skeleton
+from ._units import normalize_unit
+from .solvers._least_squares import SOLVERS, SolverOptions
+
+METHODS = ("lsq", "analytic")
+_SECTIONS = {
+    "skeleton": {"bvh", "preset", "unit"},
+    "input": {"up", "unit", "rate"},
+    "markers": None,  # free keys: marker names
+    "solver": {"method"} | {f.name for f in dataclasses.fields(SolverOptions)},
+}
+_MARKER_KEYS = {"joint", "offset", "weight"}
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Config:
+    """A loaded configuration: skeleton, marker set, input defaults and solver options."""
+
+    skeleton: Skeleton
+    markers: tuple[Marker, ...]
+    method: str = "lsq"
+    solver: SolverOptions = SolverOptions()
+    input_up: str | None = None
+    input_unit: str | None = None
+    input_rate: float | None = None
+    name: str = ""  # preset name or config file stem
+    path: Path | None = None
+
+    def replace(self, **changes) -> Config:
+        return dataclasses.replace(self, **changes)
+
+
+def configs_dir() -> Path:
+    """The folder of the built-in presets: ``ikfit/configs`` when installed, else the source
+    tree's ``configs/``."""
+    here = Path(__file__).resolve().parent
+    for d in (here / "configs", here.parents[1] / "configs"):
+        if d.is_dir():
+            return d
+    raise IkfitError("the built-in configs folder is missing from this installation")
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in configs_dir().glob("*.toml"))
+
+
+def preset_config(name: str) -> Config:
+    """A built-in marker-set preset by name (``configs/NAME.toml``)."""
+    path = configs_dir() / f"{name}.toml"
+    if not path.is_file():
+        raise IkfitError(f"unknown preset {name!r}; known: {', '.join(preset_names())}")
+    return load_config(path)
+
+
+def load_config(path) -> Config:
+    """Read and validate a TOML config file."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise IkfitError(f"cannot read config: {e.strerror}", path=path) from None
+    try:
+        doc = tomllib.loads(raw.decode("utf-8-sig"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise IkfitError(f"not valid TOML: {e}", path=path) from None
+    return config_from_dict(doc, path=path)
+
+
+def config_from_dict(doc: dict, *, path: Path | None = None) -> Config:
+    """Validate a parsed TOML document (``path`` resolves relative BVH paths and names errors)."""
+    where = path or "<config>"
+    for section, value in doc.items():
+        if section not in _SECTIONS:
+            raise IkfitError(f"unknown section [{section}]; expected one of "
+                             f"{', '.join('[' + s + ']' for s in _SECTIONS)}", path=where)  # fmt: skip
+        if not isinstance(value, dict):
+            raise IkfitError(f"[{section}] must be a table", path=where)
+        allowed = _SECTIONS[section]
+        if allowed is not None:
+            for key in value:
+                if key not in allowed:
+                    raise IkfitError(f"[{section}] unknown key {key!r}; expected one of "
+                                     f"{', '.join(sorted(allowed))}", path=where)  # fmt: skip
+
+    skeleton = _skeleton(doc.get("skeleton", {}), path, where)
+    markers = _markers(doc.get("markers", {}), skeleton, where)
+    inp = doc.get("input", {})
+    up = inp.get("up")
+    if up is not None and str(up).lower() not in ("x", "y", "z"):
+        raise IkfitError(f"[input] up: {up!r} is not x, y or z", path=where)
+    unit = normalize_unit(inp["unit"], path=where, field="[input] unit") if "unit" in inp else None
+    rate = inp.get("rate")
+    if rate is not None and (not isinstance(rate, int | float) or rate <= 0):
+        raise IkfitError(f"[input] rate: {rate!r} must be a positive number", path=where)
+
+    sol = dict(doc.get("solver", {}))
+    method = sol.pop("method", "lsq")
+    if method not in METHODS:
+        raise IkfitError(f"[solver] method: {method!r} is not one of {', '.join(METHODS)}", path=where)
+    for key in ("lock", "free_positions"):
+        if key in sol:
+            if not isinstance(sol[key], list) or not all(isinstance(x, str) for x in sol[key]):
+                raise IkfitError(f"[solver] {key} must be a list of strings", path=where)
+            sol[key] = tuple(sol[key])
+    try:
+        options = SolverOptions(**sol)
+    except (TypeError, IkfitError) as e:
+        raise IkfitError(str(e), path=where) from None
+    for item in options.lock + options.free_positions:
+        joint, _, chan = item.partition(":")
+        if joint not in skeleton.names:
+            raise IkfitError(f"[solver] {item!r}: the skeleton has no joint {joint!r}", path=where)
+        if chan and chan not in skeleton.channels[skeleton.index(joint)]:
+            raise IkfitError(f"[solver] {item!r}: joint {joint!r} has no channel {chan!r}", path=where)
+    if options.solver not in SOLVERS:  # pragma: no cover - SolverOptions checks it
+        raise IkfitError(f"[solver] solver: {options.solver!r}", path=where)
+    return Config(
+        skeleton=skeleton, markers=markers, method=method, solver=options,
+        input_up=None if up is None else str(up).lower(), input_unit=unit,
+        input_rate=None if rate is None else float(rate),
+        name=path.stem if path is not None else "", path=path,
+    )  # fmt: skip
+
+
+def _skeleton(sec: dict, path: Path | None, where) -> Skeleton:
+    if ("bvh" in sec) == ("preset" in sec):
+        raise IkfitError("[skeleton] needs exactly one of bvh = \"FILE\" or preset = \"NAME\"",
+                         path=where)  # fmt: skip
+    if "preset" in sec:
+        name = sec["preset"]
+        if name not in PRESETS:
+            raise IkfitError(f"[skeleton] preset: unknown {name!r}; known: {', '.join(PRESETS)}",
+                             path=where)  # fmt: skip
+        skeleton = preset_skeleton(name)
+        if "unit" in sec and normalize_unit(sec["unit"], path=where) != skeleton.unit:
+            raise IkfitError(f"[skeleton] unit: preset {name!r} is in {skeleton.unit}", path=where)
+        return skeleton
+    from .io._bvh import read_bvh
+
+    unit = normalize_unit(sec.get("unit", "cm"), path=where, field="[skeleton] unit")
+    bvh = Path(sec["bvh"])
+    if not bvh.is_absolute() and path is not None:
+        bvh = path.parent / bvh
+    if not bvh.is_file():
+        raise IkfitError(f"[skeleton] bvh: file {bvh} not found", path=where)
+    return read_bvh(bvh, unit=unit).skeleton
+
+
+def _markers(sec: dict, skeleton: Skeleton, where) -> tuple[Marker, ...]:
+    if not sec:
+        raise IkfitError("[markers] is empty: list at least one marker", path=where)
+    out = []
+    for name, spec in sec.items():
+        if isinstance(spec, str):
+            spec = {"joint": spec}
+        if not isinstance(spec, dict) or "joint" not in spec:
+            raise IkfitError(f"[markers] {name}: expected {{ joint = \"...\", offset = [x, y, z] }}",
+                             path=where)  # fmt: skip
+        bad = set(spec) - _MARKER_KEYS
+        if bad:
+            raise IkfitError(f"[markers] {name}: unknown key {sorted(bad)[0]!r}; expected joint, "
+                             "offset, weight", path=where)  # fmt: skip
+        joint = spec["joint"]
+        if joint not in skeleton.names:
+            raise IkfitError(f"[markers] {name}: the skeleton has no joint {joint!r}", path=where)
+        offset = spec.get("offset", [0.0, 0.0, 0.0])
+        if (not isinstance(offset, list) or len(offset) != 3
+                or not all(isinstance(v, int | float) for v in offset)):  # fmt: skip
+            raise IkfitError(f"[markers] {name}: offset must be three numbers", path=where)
+        weight = spec.get("weight", 1.0)
+        if not isinstance(weight, int | float) or weight < 0:
+            raise IkfitError(f"[markers] {name}: weight must be a number >= 0", path=where)
+        out.append(Marker(name, joint, tuple(float(v) for v in offset), float(weight)))
+    return tuple(out)
