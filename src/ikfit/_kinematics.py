@@ -31,52 +31,132 @@ class Pose(eqx.Module):
     channel_origins: Float[Array, "channels 3"]  # world position of the channel's joint
 
 
-def _turn_columns(cols, axis: int, angle_rad):
-    """Columns of ``R @ R_axis(angle)`` from the columns of ``R``: only two columns mix, so this is
-    elementwise work (no ``dot`` ops, which XLA on CPU does not fuse; see benchmarks/README.md)."""
-    c, s = jnp.cos(angle_rad), jnp.sin(angle_rad)
-    x, y, z = cols
-    if axis == 0:
-        return (x, c * y + s * z, c * z - s * y)
-    if axis == 1:
-        return (c * x - s * z, y, s * x + c * z)
-    return (c * x + s * y, c * y - s * x, z)
+class _Layout:
+    """Static index arrays that let forward kinematics work on all joints of a tree level at once
+    (a few dozen ops whatever the joint count: compile time grows with the op count)."""
+
+    def __init__(self, skeleton: Skeleton):
+        n, c = skeleton.n_nodes, skeleton.n_channels
+        starts = skeleton.channel_start
+        self.rot_index = np.full((n, 3), c, dtype=np.int32)  # index into [q, 0]
+        self.rot_axis = np.zeros((n, 3), dtype=np.int32)
+        self.pos_index = np.full((n, 3), c, dtype=np.int32)
+        self.has_pos = np.zeros((n, 3), dtype=bool)
+        self.chan_node = np.zeros(c, dtype=np.int32)
+        self.chan_slot = np.zeros(c, dtype=np.int32)  # rotation slot 0-2, or 3 for a position
+        self.chan_axis = np.zeros(c, dtype=np.int32)
+        for i, chans in enumerate(skeleton.channels):
+            slot = 0
+            for k, name in enumerate(chans):
+                a = channel_axis(name)
+                j = int(starts[i]) + k
+                self.chan_node[j], self.chan_axis[j] = i, a
+                if is_rotation(name):
+                    self.rot_index[i, slot], self.rot_axis[i, slot] = j, a
+                    self.chan_slot[j] = slot
+                    slot += 1
+                else:
+                    self.pos_index[i, a], self.has_pos[i, a] = j, True
+                    self.chan_slot[j] = 3
+        depth = np.zeros(n, dtype=int)
+        for i, p in enumerate(skeleton.parents):
+            depth[i] = 0 if p < 0 else depth[p] + 1
+        self.levels = [np.flatnonzero(depth == d) for d in range(depth.max() + 1)] if n else []
+        order = np.concatenate(self.levels) if n else np.zeros(0, int)
+        self.level_position = np.argsort(order)  # node -> row in the level-ordered arrays
+        parents = np.asarray(skeleton.parents)
+        # Parent rows in the level-ordered arrays (root levels get -1: identity parent).
+        self.level_parents = [
+            np.where(parents[lv] >= 0, self.level_position[np.maximum(parents[lv], 0)], -1)
+            for lv in self.levels
+        ]
+
+
+def _axis_matrices(axis: np.ndarray, angle):
+    """(n, 3, 3) rotations about per-row static axes (0, 1, 2) by ``angle`` (n,) radians."""
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    o, z = jnp.ones_like(c), jnp.zeros_like(c)
+    mats = (
+        ((o, z, z), (z, c, -s), (z, s, c)),
+        ((c, z, s), (z, o, z), (-s, z, c)),
+        ((c, -s, z), (s, c, z), (z, z, o)),
+    )
+    out = 0.0
+    for a in range(3):
+        sel = axis == a
+        if sel.any():
+            m = jnp.stack([jnp.stack(r, axis=-1) for r in mats[a]], axis=-2)
+            out = out + jnp.where(sel[:, None, None], m, 0.0)
+    return out
+
+
+def _mm(a, b):
+    """Batched 3x3 @ 3x3 as a broadcast sum (fuses; XLA on CPU runs small dots slowly)."""
+    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+
+
+def _mv(a, v):
+    return jnp.sum(a * v[..., None, :], axis=-1)
 
 
 def forward_kinematics(skeleton: Skeleton, q: Float[Array, " channels"]) -> Pose:
     """World transforms of every joint and End Site for the frame vector ``q`` (BVH units)."""
-    offsets = jnp.asarray(skeleton.offsets, dtype=q.dtype)
-    eye = jnp.eye(3, dtype=q.dtype)
-    identity = (eye[:, 0], eye[:, 1], eye[:, 2])
-    cols_world, poss, axes, origins = [], [], [], []
-    starts = skeleton.channel_start
-    for i, (parent, chans) in enumerate(zip(skeleton.parents, skeleton.channels, strict=True)):
-        cols_parent = cols_world[parent] if parent >= 0 else identity
-        p_parent = poss[parent] if parent >= 0 else jnp.zeros(3, q.dtype)
-        t = [offsets[i, 0], offsets[i, 1], offsets[i, 2]]
-        cols = cols_parent
-        rot_axes = []
-        for k, c in enumerate(chans):
-            value = q[starts[i] + k]
-            if is_rotation(c):
-                rot_axes.append(cols[channel_axis(c)])  # world axis before this turn
-                cols = _turn_columns(cols, channel_axis(c), value * DEG)
-            else:
-                t[channel_axis(c)] = value
-        p = p_parent + cols_parent[0] * t[0] + cols_parent[1] * t[1] + cols_parent[2] * t[2]
-        cols_world.append(cols)
-        poss.append(p)
-        it = iter(rot_axes)
-        for c in chans:
-            axes.append(next(it) if is_rotation(c) else cols_parent[channel_axis(c)])
-            origins.append(p)
-    empty = jnp.zeros((0, 3), q.dtype)
-    return Pose(
-        rotations=jnp.stack([jnp.stack(c, axis=-1) for c in cols_world]),
-        positions=jnp.stack(poss),
-        channel_axes=jnp.stack(axes) if axes else empty,
-        channel_origins=jnp.stack(origins) if origins else empty,
-    )
+    lay = _layout(skeleton)
+    n = skeleton.n_nodes
+    dtype = q.dtype
+    offsets = jnp.asarray(skeleton.offsets, dtype=dtype)
+    qz = jnp.concatenate([q, jnp.zeros(1, dtype)])
+    theta = qz[lay.rot_index] * DEG  # (n, 3), unused slots read 0
+    r_slot = [_axis_matrices(lay.rot_axis[:, k], theta[:, k]) for k in range(3)]
+    t_local = jnp.where(lay.has_pos, qz[lay.pos_index], offsets)  # position channels replace
+    r01 = _mm(r_slot[0], r_slot[1])
+    r_local = _mm(r01, r_slot[2])
+    eye = jnp.eye(3, dtype=dtype)
+    rw_levels, pw_levels = [], []
+    rw_all = jnp.zeros((0, 3, 3), dtype)
+    pw_all = jnp.zeros((0, 3), dtype)
+    parent_r, parent_p = [], []
+    for lv, lp in zip(lay.levels, lay.level_parents, strict=True):
+        root = lp < 0
+        pr = jnp.where(root[:, None, None], eye, rw_all[np.maximum(lp, 0)]) if rw_all.shape[0] else jnp.broadcast_to(eye, (lv.size, 3, 3))
+        pp = jnp.where(root[:, None], 0.0, pw_all[np.maximum(lp, 0)]) if pw_all.shape[0] else jnp.zeros((lv.size, 3), dtype)
+        rw = _mm(pr, r_local[lv])
+        pw = pp + _mv(pr, t_local[lv])
+        rw_levels.append(rw)
+        pw_levels.append(pw)
+        parent_r.append(pr)
+        rw_all = jnp.concatenate([rw_all, rw])
+        pw_all = jnp.concatenate([pw_all, pw])
+        del parent_p
+        parent_p = []
+    back = lay.level_position
+    rotations = rw_all[back]
+    positions = pw_all[back]
+    r_parent = jnp.concatenate(parent_r)[back]  # (n, 3, 3) world rotation of each parent
+    if skeleton.n_channels == 0:
+        empty = jnp.zeros((0, 3), dtype)
+        return Pose(rotations, positions, empty, empty)
+    # World axis of rotation slot k: column `axis` of parent @ R_slot0 @ ... @ R_slot(k-1).
+    partial = jnp.stack([r_parent, _mm(r_parent, r_slot[0]), _mm(r_parent, r01)])  # (3, n, 3, 3)
+    node, slot, axis = lay.chan_node, lay.chan_slot, lay.chan_axis
+    rot_frames = partial[np.minimum(slot, 2), node]  # (C, 3, 3)
+    pos_frames = r_parent[node]
+    frames = jnp.where((slot == 3)[:, None, None], pos_frames, rot_frames)
+    onehot = np.eye(3)[axis]  # (C, 3)
+    axes = jnp.sum(frames * onehot[:, None, :], axis=-1)
+    return Pose(rotations, positions, axes, positions[node])
+
+
+_LAYOUTS: dict[int, tuple[Skeleton, _Layout]] = {}
+
+
+def _layout(skeleton: Skeleton) -> _Layout:
+    key = hash((skeleton.names, skeleton.parents, skeleton.channels))
+    hit = _LAYOUTS.get(key)
+    if hit is None or hit[0].names != skeleton.names or hit[0].channels != skeleton.channels:
+        hit = (skeleton, _Layout(skeleton))
+        _LAYOUTS[key] = hit
+    return hit[1]
 
 
 class MarkerModel(eqx.Module):
@@ -118,13 +198,10 @@ class MarkerModel(eqx.Module):
 def marker_positions(model: MarkerModel, pose: Pose) -> Float[Array, "markers 3"]:
     """World positions of the model's markers for a Pose."""
     off = jnp.asarray(model.offsets, pose.positions.dtype)
-    # Static indices and broadcast sums: XLA on CPU runs gathers and small dots as separate,
-    # slow kernels; slices and elementwise work fuse (see benchmarks/README.md).
-    out = [
-        pose.positions[j] + jnp.sum(pose.rotations[j] * off[m][None, :], axis=-1)
-        for m, j in enumerate(model.joints)
-    ]
-    return jnp.stack(out) if out else jnp.zeros((0, 3), pose.positions.dtype)
+    joints = np.asarray(model.joints, dtype=np.int32)
+    if joints.size == 0:
+        return jnp.zeros((0, 3), pose.positions.dtype)
+    return pose.positions[joints] + _mv(pose.rotations[joints], off)
 
 
 def marker_jacobian(
@@ -144,8 +221,8 @@ def marker_jacobian(
     idx = np.arange(rot.size) if channels is None else np.asarray(channels, dtype=int)
     if idx.size == 0:
         return jnp.zeros((p_markers.shape[0], 3, 0), p_markers.dtype)
-    axes = jnp.stack([pose.channel_axes[int(c)] for c in idx])  # static slices, no gather
-    origins = jnp.stack([pose.channel_origins[int(c)] for c in idx])
+    axes = pose.channel_axes[idx]
+    origins = pose.channel_origins[idx]
     lever = p_markers[:, None, :] - origins[None, :, :]  # (M, K, 3)
     a = jnp.broadcast_to(axes[None], lever.shape)
     cross = jnp.stack(

@@ -338,41 +338,43 @@ def fit(
     problem = _Problem(model_d, _Static(model.channel_mask()), tuple(int(i) for i in free))
     solver, fn = _make_solver(options, channel_scale(model, free), dtype)
 
-    # Frame 0 on its own, with room for many steps; then chunks of the scan.
-    # Chunk length: a power of two (so trials of similar length share one compiled scan).
-    chunk = min(options.chunk, 1 << max(int(np.ceil(np.log2(max(n_frames - 1, 1)))), 4))
-    t_compile = time.perf_counter()
-    y_last, q_0, p_0, ok_0, st_0 = _fit_chunk(
-        solver, fn, options.first_max_steps, problem, cast(base), cast(q0[free]),
-        cast(measured[:1]), cast(w_sqrt[:1]),
-    )  # fmt: skip
-    compile_s = time.perf_counter() - t_compile
-    outs = [(q_0, p_0, ok_0, st_0)]
-    done = 1
-    if progress:
-        progress(done, n_frames)
-    while done < n_frames:
-        n = min(chunk, n_frames - done)
+    # Frame 0 needs many steps (from the analytic solution or a rigid alignment); rather than
+    # compile a second solver for it, the scan sees it `repeat` times, each copy warm-started
+    # from the last, so one compiled chunk serves the whole trial.
+    repeat = max(1, int(np.ceil(options.first_max_steps / options.max_steps)))
+    meas_all = np.concatenate([np.repeat(measured[:1], repeat - 1, axis=0), measured])
+    w_all = np.concatenate([np.repeat(w_sqrt[:1], repeat - 1, axis=0), w_sqrt])
+    total = meas_all.shape[0]
+    # Chunk length: a power of two, so trials of similar length share one compiled scan.
+    chunk = min(options.chunk, 1 << max(int(np.ceil(np.log2(total))), 4))
+    y_last = cast(q0[free])
+    outs = []
+    done = 0
+    while done < total:
+        n = min(chunk, total - done)
         pad = chunk - n
-        meas = np.concatenate([measured[done : done + n], np.zeros((pad, n_markers, 3))])
-        ws = np.concatenate([w_sqrt[done : done + n], np.zeros((pad, n_markers))])
+        meas = np.concatenate([meas_all[done : done + n], np.zeros((pad, n_markers, 3))])
+        ws = np.concatenate([w_all[done : done + n], np.zeros((pad, n_markers))])
         t_c = time.perf_counter()
-        y_last_new, q, p, ok, st = _fit_chunk(
+        y_next, q, p, ok, st = _fit_chunk(
             solver, fn, options.max_steps, problem, cast(base), y_last, cast(meas), cast(ws)
         )
-        if done == 1:
+        if done == 0:
             jax.block_until_ready(q)
-            compile_s += time.perf_counter() - t_c  # first call of this shape compiles
-        # the warm start for the next chunk is the last *real* frame, not the padding
-        y_last = y_last_new if pad == 0 else (q[n - 1][free])
+            compile_s = time.perf_counter() - t_c  # the first call compiles (unless cached)
+        # the warm start for the next chunk is the last real frame, not the padding
+        y_last = y_next if pad == 0 else jnp.asarray(q[n - 1])[free]
         outs.append((q[:n], p[:n], ok[:n], st[:n]))
         done += n
         if progress:
-            progress(done, n_frames)
-    q_all = np.concatenate([np.asarray(o[0], dtype=float) for o in outs])
-    p_all = np.concatenate([np.asarray(o[1], dtype=float) for o in outs])
-    ok_all = np.concatenate([np.asarray(o[2]) for o in outs]).astype(bool)
-    st_all = np.concatenate([np.asarray(o[3]) for o in outs]).astype(int)
+            progress(max(done - (repeat - 1), 0), n_frames)
+    k = repeat - 1  # rows before frame 0's last copy
+    q_all = np.concatenate([np.asarray(o[0], dtype=float) for o in outs])[k:]
+    p_all = np.concatenate([np.asarray(o[1], dtype=float) for o in outs])[k:]
+    ok_all = np.concatenate([np.asarray(o[2]) for o in outs]).astype(bool)[k:]
+    st_raw = np.concatenate([np.asarray(o[3]) for o in outs]).astype(int)
+    st_all = st_raw[k:].copy()
+    st_all[0] = st_raw[: k + 1].sum()
     dist = np.linalg.norm(p_all - positions, axis=2) * unit_scale(sk.unit, "mm")
     dist = np.where(valid, dist, np.nan)
     return FitResult(
