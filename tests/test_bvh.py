@@ -771,3 +771,30 @@ def test_random_skeletons_round_trip(case, precision):
     assert np.all(np.abs(bvh.skeleton.offsets - sk.offsets) <= tol)
     # Printed again at the same precision, it is the same text.
     assert format_bvh(bvh.skeleton, bvh.motion, bvh.frame_time, precision=precision) == text
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.sampled_from([MIXED, FIGURE_2 + FIGURE_4]),
+    st.lists(
+        st.tuples(st.floats(0, 1), st.sampled_from(["", *"{} \n\r\t-+.eE09Ax:"])),
+        min_size=1,
+        max_size=4,
+    ),
+)
+def test_damaged_files_parse_or_raise_one_line_ikfit_error(text, edits):
+    # Replace, insert or delete characters anywhere: the reader returns a Bvh or raises
+    # IkfitError (one line, with the source and a line number), never anything else.
+    chars = list(text)
+    for where, char in edits:
+        k = int(where * (len(chars) - 1))
+        chars[k : k + 1] = [char] if char else []
+    damaged = "".join(chars)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IkfitWarning)
+        try:
+            bvh = parse_bvh(damaged, source="damaged.bvh")
+        except IkfitError as e:
+            assert re.match(r"damaged\.bvh:\d+: \S", str(e)) and "\n" not in str(e), str(e)
+        else:
+            assert bvh.motion.shape[1] == bvh.skeleton.n_channels
