@@ -266,7 +266,7 @@ def test_marker_jacobian_matches_jacfwd(cmu, cmu_markers):
     model = cmu_markers
 
     @jax.jit
-    def analytic(q):  # the model is closed over (see the xfail below for passing it)
+    def analytic(q):  # the model is closed over
         pose = forward_kinematics(model.skeleton, q)
         return marker_jacobian(model, pose, marker_positions(model, pose))
 
@@ -301,12 +301,7 @@ def test_marker_jacobian_matches_jacfwd_with_six_channel_joints(synthetic):
         np.testing.assert_allclose(j, auto, rtol=0, atol=1e-10)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=jax.errors.TracerArrayConversionError,
-    reason="MarkerModel.joints is a dynamic leaf but channel_mask() calls np.asarray on it, so "
-    "marker_jacobian cannot be jitted with the model as an argument (only closed over)",
-)
+
 def test_marker_jacobian_jits_with_the_model_as_an_argument(cmu, cmu_markers):
     @jax.jit
     def analytic(model, q):

@@ -13,6 +13,7 @@ moves p along its world axis; markers not below j do not move.
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -191,6 +192,8 @@ class MarkerModel(eqx.Module):
         joints = np.asarray(self.joints)
         mask = desc[owner][:, joints].T  # (M, C)
         on_own = owner[None, :] == joints[:, None]
+        if isinstance(self.offsets, jax.core.Tracer):  # traced (e.g. scaled): no refinement
+            return mask
         zero_offset = ~np.any(np.asarray(self.offsets) != 0.0, axis=1)
         return mask & ~(on_own & rot[None, :] & zero_offset[:, None])
 

@@ -248,6 +248,16 @@ def _fit_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt):
     return y_last, q, p, ok, steps
 
 
+@eqx.filter_jit
+def _markers_batch(model: MarkerModel, q):
+    return jax.vmap(lambda qq: marker_positions(model, forward_kinematics(model.skeleton, qq)))(q)
+
+
+def model_markers_batch(model: MarkerModel, channels: np.ndarray) -> np.ndarray:
+    """Model marker positions for every frame of ``channels`` (numpy in, numpy out)."""
+    return np.asarray(_markers_batch(model, jnp.asarray(channels)), dtype=float)
+
+
 def rigid_root_guess(model: MarkerModel, measured: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """A frame vector with every channel at rest except the root's: its rotation and position
     from a rigid (Kabsch) alignment of the rest-pose markers to one frame of measured markers.

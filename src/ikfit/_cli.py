@@ -1,0 +1,123 @@
+"""``ikfit run | inspect``: argument parsing over the pipeline, nothing more.
+
+Bad input prints one line (``ikfit: error: ...``) and exits with code 2; nothing is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+
+from ._errors import IkfitError, IkfitWarning
+
+PROGRESS_MIN_FRAMES = 2000
+
+
+class _Progress:
+    """A progress bar on stderr for long trials (updated between compiled chunks)."""
+
+    def __init__(self, stream=sys.stderr):
+        self.stream = stream
+        self.t0 = time.perf_counter()
+        self.shown = False
+
+    def __call__(self, done: int, total: int) -> None:
+        if total < PROGRESS_MIN_FRAMES:
+            return
+        width = 30
+        filled = int(width * done / max(total, 1))
+        rate = done / max(time.perf_counter() - self.t0, 1e-9)
+        self.stream.write(f"\rfitting [{'#' * filled}{'.' * (width - filled)}] {done}/{total} "
+                          f"frames ({rate:,.0f}/s)")  # fmt: skip
+        self.shown = True
+        if done >= total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ikfit", description="Motion-capture markers to BVH joint angles.")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="fit a capture and write a BVH")
+    r.add_argument("input", nargs="?", help="marker file (.trc, .csv, .c3d, .tsv ...)")
+    r.add_argument("-c", "--config", help="config TOML or preset name (default: paper)")
+    r.add_argument("-o", "--output", help="output BVH (default: INPUT with .bvh)")
+    r.add_argument("--method", choices=("lsq", "analytic"), help="override [solver] method")
+    r.add_argument("--rate", type=float, help="frame rate in Hz where the file has none")
+    r.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
+    r.add_argument("--demo", action="store_true",
+                   help="make the built-in treadmill walk (CSV beside the BVH) and fit it")  # fmt: skip
+    i = sub.add_parser("inspect", help="describe a marker file")
+    i.add_argument("input")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    warnings.simplefilter("default", IkfitWarning)
+    warnings.formatwarning = lambda msg, cat, *a, **k: f"ikfit: warning: {msg}\n"
+    try:
+        if args.command == "run":
+            return _run(args)
+        return _inspect(args)
+    except IkfitError as e:
+        print(f"ikfit: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ikfit: interrupted; nothing half-written was left", file=sys.stderr)
+        return 130
+
+
+def _run(args) -> int:
+    from ._pipeline import format_summary, run
+
+    if args.demo:
+        if args.input:
+            raise IkfitError("--demo takes no input file")
+        return _demo(args)
+    if not args.input:
+        raise IkfitError("ikfit run needs an input file (or --demo)")
+    result = run(args.input, config=args.config, output=args.output, method=args.method,
+                 rate=args.rate, up=args.up, progress=_Progress())  # fmt: skip
+    print(format_summary(result))
+    return 0
+
+
+def _demo(args) -> int:
+    from ._demo import demo_markers
+    from ._pipeline import format_summary, run
+    from .io._csv import write_csv
+
+    out = Path(args.output or "ikfit_demo.bvh")
+    if out.suffix.lower() != ".bvh":
+        raise IkfitError(f"demo output {out} should end in .bvh")
+    csv_path = out.with_suffix(".csv")
+    data, _ = demo_markers()
+    write_csv(csv_path, data)
+    print(f"demo: synthetic treadmill walk (10 markers, 60 fps, 300 frames, 5.6 km/h) -> {csv_path}")
+    result = run(csv_path, config=args.config or "paper", output=out, method=args.method,
+                 rate=60.0, progress=_Progress())  # fmt: skip
+    print(format_summary(result))
+    return 0
+
+
+def _inspect(args) -> int:
+    from ._inspect import format_inspection
+    from .io._detect import detect_format, read_markers
+
+    path = Path(args.input)
+    if not path.is_file():
+        raise IkfitError("input file not found", path=path)
+    fmt = detect_format(path)
+    data = read_markers(path)
+    print(format_inspection(data, fmt))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    sys.exit(main())

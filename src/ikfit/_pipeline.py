@@ -1,0 +1,263 @@
+"""read -> prepare -> fit -> write, as one function the CLI and scripts share.
+
+Data flows one way: file -> MarkerData -> (markers of the config, in the skeleton's unit and
+Y-up axes) -> fit (analytic or least squares) -> FitResult -> BVH (written atomically).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from ._atomic import atomic_write
+from ._config import Config, load_config, preset_config
+from ._errors import IkfitError, IkfitWarning
+from ._kinematics import MarkerModel
+from ._markers import MarkerData
+from ._skeleton import Skeleton
+from ._units import unit_scale
+from .solvers._analytic import PAPER_MARKERS, solve_analytic
+from .solvers._least_squares import FitResult, fit, model_markers_batch
+
+DEFAULT_UP = "z"
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Prepared:
+    """The capture restricted to the config's markers, in the skeleton's unit and axes."""
+
+    model: MarkerModel
+    positions: np.ndarray  # (frames, markers, 3) skeleton units, Y up, NaN gaps
+    weights: np.ndarray  # (markers,)
+    missing: tuple[str, ...]  # config markers the file lacks (left out of the fit)
+    unused: tuple[str, ...]  # file markers the config does not use
+    rate: float
+    up: str
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RunResult:
+    """What ``run`` did: the fit, where it wrote, and what a summary needs."""
+
+    fit: FitResult
+    skeleton: Skeleton  # the skeleton written to the BVH
+    data: MarkerData
+    prepared: Prepared
+    config: Config
+    input: Path | None
+    output: Path | None
+    seconds: float
+
+    @property
+    def rate(self) -> float:
+        return self.prepared.rate
+
+
+def resolve_config(config: Config | str | Path | None) -> Config:
+    """A Config from an object, a preset name or a TOML path (default: the ``paper`` preset)."""
+    if config is None:
+        return preset_config("paper")
+    if isinstance(config, Config):
+        return config
+    p = Path(config)
+    if p.suffix.lower() == ".toml" or p.exists():
+        return load_config(p)
+    return preset_config(str(config))
+
+
+def read_input(path, config: Config, *, rate: float | None = None) -> MarkerData:
+    """Read a marker file of any supported format, using the config's [input] where the file
+    says nothing (rate and unit for a plain CSV)."""
+    from .io._detect import detect_format, read_markers
+
+    path = Path(path)
+    if not path.is_file():
+        raise IkfitError("input file not found", path=path)
+    fmt = detect_format(path)
+    options = {}
+    if fmt == "csv":
+        options = {"rate": rate or config.input_rate, "unit": config.input_unit}
+    data = read_markers(path, **options)
+    if rate is not None and fmt != "csv" and abs(rate - data.rate) > 1e-9:
+        warnings.warn(f"{path}: --rate {rate} overrides the file's {data.rate} Hz", IkfitWarning,
+                      stacklevel=2)  # fmt: skip
+        data = data.replace(rate=float(rate))
+    return data
+
+
+def prepare(data: MarkerData, config: Config, *, up: str | None = None) -> Prepared:
+    """Select the config's markers (missing ones warned about and left out), convert to the
+    skeleton's unit and to Y up (``up``: argument, else config [input] up, else the file's,
+    else z)."""
+    up = (up or config.input_up or data.up or DEFAULT_UP).lower()
+    names = set(data.names)
+    present = [m for m in config.markers if m.name in names]
+    missing = tuple(m.name for m in config.markers if m.name not in names)
+    if not present:
+        raise IkfitError(
+            f"none of the config's markers are in the file (file has {_few(data.names)}; "
+            f"config {config.name or 'given'} expects {_few([m.name for m in config.markers])})",
+            path=data.source or None,
+        )
+    if missing:
+        warnings.warn(f"{data.source}: markers missing from the file, left out of the fit: "
+                      f"{', '.join(missing)}", IkfitWarning, stacklevel=2)  # fmt: skip
+    used = {m.name for m in present}
+    unused = tuple(n for n in data.names if n not in used)
+    conv = data.select([m.name for m in present]).to_unit(config.skeleton.unit).to_y_up(up)
+    return Prepared(
+        model=MarkerModel.build(config.skeleton, present), positions=conv.positions,
+        weights=np.array([m.weight for m in present]), missing=missing, unused=unused,
+        rate=data.rate, up=up,
+    )  # fmt: skip
+
+
+def _few(names, n: int = 10) -> str:
+    names = list(names)
+    return ", ".join(names[:n]) + (", ..." if len(names) > n else "")
+
+
+def analytic_applies(prepared: Prepared) -> bool:
+    """The paper's analytic solver needs its skeleton and all 10 of its markers on their joints."""
+    from ._presets import paper_skeleton
+
+    sk = prepared.model.skeleton
+    if sk.names != paper_skeleton().names:
+        return False
+    have = {(n, sk.names[j]) for n, j in zip(prepared.model.names, prepared.model.joints, strict=True)}
+    return all((m.name, m.joint) in have for m in PAPER_MARKERS)
+
+
+def fit_prepared(prepared: Prepared, config: Config, *, method: str | None = None,
+                 progress: Callable[[int, int], None] | None = None) -> tuple[FitResult, Skeleton]:  # fmt: skip
+    """Fit with the config's method (or ``method``); returns the fit and the skeleton it is for."""
+    method = method or config.method
+    model = prepared.model
+    if method == "analytic":
+        if not analytic_applies(prepared):
+            raise IkfitError("method analytic needs the paper preset's skeleton and its 10 markers "
+                             f"({', '.join(m.name for m in PAPER_MARKERS)})")  # fmt: skip
+        t0 = time.perf_counter()
+        res = solve_analytic(model.skeleton, model.names, prepared.positions)
+        channels = _fill_gaps(res.frames)
+        scaled = MarkerModel.build(res.skeleton, _markers_of(model))
+        p = model_markers_batch(scaled, channels)
+        dist = np.linalg.norm(p - prepared.positions, axis=2) * unit_scale(model.skeleton.unit, "mm")
+        dist = np.where(np.isfinite(prepared.positions).all(axis=2), dist, np.nan)
+        ok = np.isfinite(res.frames).all(axis=1)
+        result = FitResult(
+            model=scaled, channels=channels, model_markers=p, residual_mm=dist, converged=ok,
+            steps=np.zeros(len(channels), dtype=int), free=np.flatnonzero(res.determined),
+            method="analytic", seconds=time.perf_counter() - t0,
+        )  # fmt: skip
+        if progress:
+            progress(len(channels), len(channels))
+        return result, res.skeleton
+    if method != "lsq":
+        raise IkfitError(f"unknown method {method!r}; expected lsq or analytic")
+    q_init = None
+    if analytic_applies(prepared):
+        first = solve_analytic(model.skeleton, model.names, prepared.positions[:1]).frames[0]
+        if np.isfinite(first).all():
+            q_init = first
+    result = fit(model, prepared.positions, weights=prepared.weights, q_init=q_init,
+                 options=config.solver, progress=progress)  # fmt: skip
+    return result, model.skeleton
+
+
+def _markers_of(model: MarkerModel):
+    from ._markers import Marker
+
+    sk = model.skeleton
+    return [Marker(n, sk.names[j], tuple(o)) for n, j, o in
+            zip(model.names, model.joints, np.asarray(model.offsets), strict=True)]  # fmt: skip
+
+
+def _fill_gaps(frames: np.ndarray) -> np.ndarray:
+    """Channels the analytic solver could not compute (gaps) hold their last value (else 0):
+    no NaN ever reaches a BVH."""
+    out = np.array(frames, dtype=float)
+    for c in range(out.shape[1]):
+        col = out[:, c]
+        bad = ~np.isfinite(col)
+        if bad.all():
+            col[:] = 0.0
+        elif bad.any():
+            idx = np.where(~bad, np.arange(len(col)), 0)
+            np.maximum.accumulate(idx, out=idx)
+            first = np.flatnonzero(~bad)[0]
+            col[:] = col[idx]
+            col[:first] = col[first]
+    return out
+
+
+def write_result_bvh(path, skeleton: Skeleton, result: FitResult, rate: float, *, protect=()) -> None:
+    from .io._bvh import write_bvh
+
+    channels = result.channels
+    if not np.isfinite(channels).all():
+        raise IkfitError("internal: non-finite channel values would be written; nothing written",
+                         path=path)  # fmt: skip
+    write_bvh(path, skeleton, channels, 1.0 / rate, protect=protect)
+
+
+def run(input_path=None, *, config: Config | str | Path | None = None, output=None,
+        method: str | None = None, rate: float | None = None, up: str | None = None,
+        data: MarkerData | None = None,
+        progress: Callable[[int, int], None] | None = None) -> RunResult:  # fmt: skip
+    """Convert one capture: read ``input_path`` (or use ``data``), fit, write ``output`` (BVH;
+    default: the input with ``.bvh``; ``None`` with ``data`` writes nothing)."""
+    t0 = time.perf_counter()
+    cfg = resolve_config(config)
+    if data is None:
+        if input_path is None:
+            raise IkfitError("no input file given")
+        data = read_input(input_path, cfg, rate=rate)
+    inp = Path(input_path) if input_path is not None else None
+    out = Path(output) if output is not None else (inp.with_suffix(".bvh") if inp else None)
+    if out is not None and inp is not None and out.resolve() == inp.resolve():
+        raise IkfitError(f"output {out} is the input file; choose another output path")
+    if out is not None and not out.parent.resolve().is_dir():
+        raise IkfitError(f"output folder {out.parent} does not exist", path=out)
+    prepared = prepare(data, cfg, up=up)
+    result, skeleton = fit_prepared(prepared, cfg, method=method, progress=progress)
+    if out is not None:
+        write_result_bvh(out, skeleton, result, prepared.rate, protect=(inp,))
+    return RunResult(fit=result, skeleton=skeleton, data=data, prepared=prepared, config=cfg,
+                     input=inp, output=out, seconds=time.perf_counter() - t0)  # fmt: skip
+
+
+def format_summary(r: RunResult) -> str:
+    """The end-of-run summary a user reads: frames, rate, method, RMS/max, worst markers..."""
+    f = r.fit
+    lines = [
+        f"input      {r.input if r.input else r.data.source}"
+        f"  ({r.data.meta.get('format', 'data')}, {r.data.n_markers} markers, {r.data.unit}, "
+        f"{r.prepared.up.upper()} up)",
+        f"config     {r.config.name or r.config.path}  ({len(r.prepared.model.names)} markers used, "
+        f"skeleton {len(r.skeleton.joint_names)} joints, {r.skeleton.unit})",
+        f"frames     {f.n_frames} at {r.rate:g} Hz ({f.n_frames / r.rate:.2f} s)",
+        f"method     {f.method}",
+        f"marker RMS {f.rms_mm():.2f} mm   max {f.max_mm():.2f} mm",
+        "worst      " + ", ".join(f"{n} {v:.2f} mm" for n, v in f.worst_markers(3)),
+    ]
+    bad = np.flatnonzero(~f.converged)
+    lines.append(f"not converged  {bad.size} frames" + (f" (first: {_few(bad.tolist(), 8)})" if bad.size else ""))
+    if r.prepared.missing:
+        lines.append(f"missing    {', '.join(r.prepared.missing)} (left out of the fit)")
+    if r.output is not None:
+        lines.append(f"wrote      {r.output}")
+    fps = f.n_frames / max(f.seconds - f.compile_seconds, 1e-9)
+    lines.append(f"wall time  {r.seconds:.2f} s (fit {f.seconds:.2f} s, of which compile "
+                 f"{f.compile_seconds:.2f} s; {fps:,.0f} frames/s after compilation)")  # fmt: skip
+    return "\n".join(lines)
+
+
+def write_text(path, text: str, *, protect=()) -> None:
+    with atomic_write(path, protect=protect) as fh:
+        fh.write(text)
