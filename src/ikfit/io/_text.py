@@ -1,0 +1,229 @@
+"""What the text marker formats (TRC, CSV) share: reading lines, parsing cells, gaps, rates.
+
+Numbers: a cell is a float; an empty cell or ``NaN`` is a gap; ``Inf`` and anything that is not a
+number are errors naming the file, the line and the column. A marker's X/Y/Z triple is a gap as a
+whole: when one or two of its cells are empty (or NaN) the whole triple becomes NaN and the reader
+warns once; an exact ``(0, 0, 0)`` is the gap convention of several capture systems and also reads
+as a gap (counted in ``meta["zero_gaps"]``).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .._errors import IkfitError, IkfitWarning
+
+UP_AXES = ("x", "y", "z")
+
+
+def read_lines(path) -> list[str]:
+    """The file's lines (``\\n``, ``\\r\\n`` or ``\\r`` endings; a UTF-8 BOM dropped)."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise IkfitError("file not found", path=path) from None
+    except OSError as e:
+        raise IkfitError(f"cannot read: {e.strerror}", path=path) from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        text = raw.decode("latin-1")  # Windows exports; marker names are almost always ASCII
+    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    return lines
+
+
+def check_up(up: str | None, path) -> str | None:
+    if up is None:
+        return None
+    key = str(up).strip().lower()
+    if key not in UP_AXES:
+        raise IkfitError(f"up axis {up!r}: expected x, y or z", path=path)
+    return key
+
+
+def check_rate(rate, path, *, line: int | None = None, what: str = "rate") -> float:
+    try:
+        value = float(rate)
+    except (TypeError, ValueError):
+        raise IkfitError(f"{what} {rate!r} is not a number", path=path, line=line) from None
+    if not math.isfinite(value) or value <= 0:
+        raise IkfitError(
+            f"{what} must be a positive number of frames per second, got {rate!r}",
+            path=path,
+            line=line,
+        )
+    return value
+
+
+def parse_number(cell: str, *, path, line: int, what: str, decimal_comma: bool = False) -> float:
+    """One cell: a float, NaN for an empty cell or NaN; IkfitError for Inf or text."""
+    cell = cell.strip()
+    if not cell:
+        return math.nan
+    try:
+        value = float(cell)
+    except ValueError:
+        if decimal_comma and cell.count(",") == 1 and "." not in cell:
+            return parse_number(cell.replace(",", "."), path=path, line=line, what=what)
+        raise IkfitError(f"{what}: {cell!r} is not a number", path=path, line=line) from None
+    if math.isinf(value):
+        raise IkfitError(
+            f"{what}: {cell!r} is infinite; expected a coordinate, or an empty cell "
+            "or NaN for a gap",
+            path=path,
+            line=line,
+        )
+    return value
+
+
+def parse_frame_number(cell: str, *, path, line: int) -> int:
+    value = parse_number(cell, path=path, line=line, what="frame number")
+    if not math.isfinite(value) or value != int(value):
+        raise IkfitError(
+            f"frame number {cell.strip()!r}: expected a whole number", path=path, line=line
+        )
+    return int(value)
+
+
+def decimals(cell: str) -> int:
+    """Digits printed after the decimal point (0 for ``'3'`` or ``'1e-3'``)."""
+    cell = cell.strip().lower()
+    if "e" in cell or "." not in cell:
+        return 0
+    return len(cell) - cell.index(".") - 1
+
+
+def normalize_gaps(positions: np.ndarray, names, *, path) -> int:
+    """In place: partial triples and exact (0, 0, 0) become NaN. Returns the (0, 0, 0) count."""
+    nan = np.isnan(positions)
+    partial = nan.any(axis=2) & ~nan.all(axis=2)
+    if partial.any():
+        frames, markers = np.nonzero(partial)
+        warnings.warn(
+            f"{path}: {len(frames)} marker sample(s) have only some of X/Y/Z (first: "
+            f"{names[markers[0]]!r} in data row {frames[0] + 1}); read as gaps",
+            IkfitWarning,
+            stacklevel=3,
+        )
+        positions[partial] = np.nan
+    zero = (positions == 0.0).all(axis=2)
+    positions[zero] = np.nan
+    return int(zero.sum())
+
+
+def _shortest_decimal(lo: float, hi: float) -> float | None:
+    """The number in [lo, hi] with the fewest decimals (closest to the middle on a tie)."""
+    mid = 0.5 * (lo + hi)
+    for k in range(0, 10):
+        q = 10.0**-k
+        first, last = math.ceil(lo / q - 1e-9), math.floor(hi / q + 1e-9)
+        if first <= last:
+            best = min(range(first, min(last, first + 20) + 1), key=lambda j: abs(j * q - mid))
+            return round(best * q, k)
+    return None
+
+
+def time_resolution(cells: list[str], scale: float = 1.0) -> float:
+    """Half the last printed digit of a time column, in seconds (``scale``: file unit to s)."""
+    return 0.5 * 10.0 ** -max(decimals(c) for c in cells) * scale
+
+
+def rate_from_times(times: np.ndarray, cells, lines, *, path, half: float | None = None) -> float:
+    """Frames per second from an evenly spaced time column (seconds).
+
+    The rate is ``(n - 1) / (t_last - t_first)`` — not the median of the differences, which for
+    times rounded to milliseconds (OpenSim's walk: 0.017 s steps at 60 Hz) is 58.8 Hz. Each time
+    must lie within a quarter frame of the even grid (else a frame was dropped). The times fix the
+    rate only to within their printed resolution; the rate returned is the number with the fewest
+    decimals inside that interval (``0.016667`` s steps give 60, not 59.9988).
+    """
+    n = len(times)
+    steps = np.diff(times)
+    bad = np.nonzero(~(steps > 0))[0]
+    if bad.size:
+        i = bad[0] + 1
+        raise IkfitError(
+            f"time {cells[i].strip()!r} does not increase from the row before; "
+            "expected evenly spaced times in seconds",
+            path=path,
+            line=lines[i],
+        )
+    span = times[-1] - times[0]
+    half = time_resolution(cells) if half is None else half
+    check_grid(times, (n - 1) / span, cells, lines, path=path, fatal=True, half=half)
+    lo = (n - 1) / (span + 2 * half)
+    hi = (n - 1) / (span - 2 * half) if span > 2 * half else math.inf
+    snapped = _shortest_decimal(lo, hi) if math.isfinite(hi) else None
+    return snapped if snapped is not None and snapped > 0 else (n - 1) / span
+
+
+def check_grid(times, rate, cells, lines, *, path, fatal: bool, half=None, rows=None) -> bool:
+    """Every time within a quarter frame (plus print rounding) of ``t0 + (row - row0) / rate``.
+
+    ``rows`` gives each time's data-row index where some rows have no time (default 0..n-1).
+    """
+    half = time_resolution(cells) if half is None else half
+    rows = np.arange(len(times)) if rows is None else np.asarray(rows)
+    grid = times[0] + (rows - rows[0]) / rate
+    off = np.abs(times - grid) > 0.25 / rate + 2 * half
+    if not off.any():
+        return True
+    i = int(np.argmax(off))
+    frames = rows[-1] - rows[0]
+    implied = frames / (times[-1] - times[0]) if times[-1] > times[0] else math.nan
+    message = (
+        f"time {cells[i].strip()!r} is off the even {rate:g} Hz grid (the time column "
+        f"implies {implied:.6g} Hz over the whole file)"
+    )
+    if fatal:
+        raise IkfitError(
+            message + "; expected evenly spaced times (a dropped frame?)", path=path, line=lines[i]
+        )
+    warnings.warn(f"{path}:{lines[i]}: {message}", IkfitWarning, stacklevel=3)
+    return False
+
+
+def format_rate(rate: float) -> str:
+    """``60.0`` -> ``'60.00'`` (OpenSim's style) when exact, else the shortest exact repr."""
+    text = f"{rate:.2f}"
+    return text if float(text) == rate else repr(float(rate))
+
+
+def format_rows(first_frame: int, rate: float, positions: np.ndarray, precision: int, sep: str):
+    """Data rows ``frame sep time sep x sep y sep z ...``; NaN as an empty cell; no line ends."""
+    if isinstance(precision, bool) or not isinstance(precision, int) or not 0 <= precision <= 15:
+        raise IkfitError(f"precision must be a whole number of decimals 0..15, got {precision!r}")
+    flat = positions.reshape(len(positions), -1)
+    fmt = f"{{:.{precision}f}}".format
+    time_fmt = f"{{:.{max(precision, 6)}f}}".format
+    rows = []
+    for i, row in enumerate(flat):
+        cells = ["" if v != v else fmt(v) for v in row.tolist()]
+        frame = first_frame + i
+        rows.append(sep.join([str(frame), time_fmt((frame - 1) / rate), *cells]))
+    return rows
+
+
+def check_names_writable(names, path, *, forbidden: str) -> None:
+    seen = set()
+    for name in names:
+        if not isinstance(name, str) or not name or name != name.strip():
+            raise IkfitError(
+                f"marker name {name!r}: expected a non-empty name without leading or "
+                "trailing spaces",
+                path=path,
+            )
+        if any(c in name for c in forbidden) or any(ord(c) < 32 for c in name):
+            raise IkfitError(
+                f"marker name {name!r} contains a tab, newline or control character", path=path
+            )
+        if name in seen:
+            raise IkfitError(f"marker name {name!r} appears twice", path=path)
+        seen.add(name)

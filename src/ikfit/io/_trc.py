@@ -1,0 +1,288 @@
+"""TRC marker files, in OpenSim's layout (what OpenSim, Motion Analysis and most converters write).
+
+::
+
+    PathFileType  4  (X/Y/Z)  walk.trc
+    DataRate  CameraRate  NumFrames  NumMarkers  Units  OrigDataRate  OrigDataStartFrame  OrigNum...
+    60.00     60.00       151        41          mm     60.00         1                   151
+    Frame#  Time  R.ASIS        L.ASIS  ...
+                  X1  Y1  Z1    X2  Y2  Z2 ...
+    (an optional blank line)
+    1  0.000000  617.24762  1055.27502  170.78198  ...
+
+Cells are tab separated; a file with no tab in its names row may use commas, or runs of spaces
+when no marker name contains a space and no cell is empty (gaps then must be written ``NaN``).
+
+Gaps: an empty cell or ``NaN``; an exact ``(0, 0, 0)`` also reads as a gap. A data row may stop
+early (writers that drop trailing empty cells) only at a marker boundary: the markers it leaves
+out are gaps. A row that stops inside a marker's X/Y/Z triple is cut short, an error.
+
+The header is authoritative: the rate is ``DataRate`` (the time column is checked against it and a
+disagreement warns), the unit ``Units``, ``first_frame`` the first row's ``Frame#``. ``NumFrames``
+one off from the rows present warns and the rows win; more than one off is an error. Marker names
+must be unique (an error names the repeats). TRC does not say which axis is up; OpenSim's
+convention is Y, the default here.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .._atomic import atomic_write
+from .._errors import IkfitError, IkfitWarning
+from .._markers import MarkerData
+from .._units import normalize_unit
+from ._text import (
+    check_grid,
+    check_names_writable,
+    check_rate,
+    check_up,
+    format_rate,
+    format_rows,
+    normalize_gaps,
+    parse_frame_number,
+    parse_number,
+    read_lines,
+)
+
+_KEYS = (
+    "DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units",
+    "OrigDataRate", "OrigDataStartFrame", "OrigNumFrames",
+)  # fmt: skip
+_AXIS_LABEL = re.compile(r"([XYZ])(\d*)", re.IGNORECASE)
+
+
+def _splitter(names_line: str):
+    if "\t" in names_line:
+        return lambda s: s.split("\t"), "tab"
+    if "," in names_line:
+        return lambda s: s.split(","), "comma"
+    return lambda s: s.split(), "whitespace"
+
+
+def read_trc(path, *, up: str | None = None) -> MarkerData:
+    """Read a TRC file; ``up`` defaults to ``"y"`` (OpenSim's convention for TRC)."""
+    path = Path(path)
+    up = check_up(up, path) or "y"
+    lines = read_lines(path)
+    if not any(line.strip() for line in lines):
+        raise IkfitError("empty file; expected a TRC header starting with PathFileType", path=path)
+    if len(lines) < 5:
+        raise IkfitError(
+            f"TRC header cut short: {len(lines)} line(s); expected 5 header lines "
+            "(PathFileType, keys, values, names, X/Y/Z)",
+            path=path,
+            line=len(lines),
+        )
+    if not lines[0].strip().lower().startswith("pathfiletype"):
+        raise IkfitError(
+            f"expected a TRC file starting with 'PathFileType', got {lines[0][:40]!r}",
+            path=path,
+            line=1,
+        )
+    split, delimiter = _splitter(lines[3])
+
+    # Lines 2-3: keys and values.
+    keys = [k.strip() for k in split(lines[1])]
+    values = [v.strip() for v in split(lines[2])]
+    header = {k: (values[i] if i < len(values) else "") for i, k in enumerate(keys) if k}
+    for key in ("DataRate", "NumFrames", "NumMarkers", "Units"):
+        if key not in header:
+            raise IkfitError(
+                f"TRC key row has no {key}; expected {' '.join(_KEYS)}", path=path, line=2
+            )
+        if not header[key]:
+            raise IkfitError(f"no value for {key} in the TRC values row", path=path, line=3)
+    rate = check_rate(header["DataRate"], path, line=3, what="DataRate")
+    unit = normalize_unit(header["Units"], path=f"{path}:3", field="Units")
+    n_frames_header = _count(header["NumFrames"], "NumFrames", path)
+    n_markers = _count(header["NumMarkers"], "NumMarkers", path)
+
+    # Line 4: Frame# Time NAME (empty) (empty) NAME ...
+    cells = [c.strip() for c in split(lines[3])]
+    if len(cells) < 2 or not cells[0].lower().startswith("frame") or cells[1].lower() != "time":
+        raise IkfitError("TRC names row must start with 'Frame#' and 'Time'", path=path, line=4)
+    names = [c for c in cells[2:] if c]
+    if len(names) != n_markers:
+        raise IkfitError(
+            f"names row has {len(names)} marker names but NumMarkers is {n_markers}"
+            + (
+                " (in a file without tabs, names cannot contain spaces)"
+                if delimiter == "whitespace"
+                else ""
+            ),
+            path=path,
+            line=4,
+        )
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise IkfitError(
+            f"marker name(s) {', '.join(map(repr, repeated))} appear more than once "
+            "in the names row; expected unique names",
+            path=path,
+            line=4,
+        )
+
+    # Line 5: X1 Y1 Z1 X2 ...
+    labels = [c for c in (c.strip() for c in split(lines[4])) if c]
+    for j in range(max(len(labels), 3 * n_markers)):
+        name = names[j // 3] if j // 3 < n_markers else None
+        want = "XYZ"[j % 3]
+        got = labels[j] if j < len(labels) else None
+        match = _AXIS_LABEL.fullmatch(got) if got else None
+        if name is None or match is None or match.group(1).upper() != want:
+            raise IkfitError(
+                f"coordinate row: column {j + 3} is {got!r}; expected {want}{j // 3 + 1}"
+                + (
+                    f" for marker {name!r} (its X/Y/Z triple is incomplete)"
+                    if name
+                    else f" nothing: {n_markers} markers need {3 * n_markers} X/Y/Z labels"
+                ),
+                path=path,
+                line=5,
+            )
+
+    # Data rows.
+    width = 3 * n_markers
+    coords, times, time_cells, time_rows, frames, line_numbers = [], [], [], [], [], []
+    for number, line in enumerate(lines[5:], start=6):
+        if not line.strip():
+            continue
+        row = split(line)
+        if len(row) < 2 or not row[0].strip():
+            raise IkfitError(
+                "data row must start with a frame number and a time", path=path, line=number
+            )
+        frames.append(parse_frame_number(row[0], path=path, line=number))
+        t = parse_number(row[1], path=path, line=number, what="time")
+        if not math.isnan(t):
+            times.append(t)
+            time_cells.append(row[1])
+            time_rows.append(len(line_numbers))
+        values = row[2:]
+        if len(values) > width:
+            extra = [v for v in values[width:] if v.strip()]
+            if extra:
+                raise IkfitError(
+                    f"data row has {len(values)} coordinate cells; the header "
+                    f"declares {n_markers} markers ({width} cells)",
+                    path=path,
+                    line=number,
+                )
+            values = values[:width]
+        elif len(values) < width:
+            if delimiter == "whitespace" or len(values) % 3:
+                where = (
+                    f"inside marker {names[len(values) // 3]!r}'s X/Y/Z"
+                    if len(values) % 3
+                    else f"at marker {names[len(values) // 3]!r}"
+                )
+                raise IkfitError(
+                    f"data row cut short {where}: {len(values)} of {width} "
+                    "coordinate cells"
+                    + (
+                        " (a file without tabs must write gaps as NaN)"
+                        if delimiter == "whitespace"
+                        else ""
+                    ),
+                    path=path,
+                    line=number,
+                )
+            values = values + [""] * (width - len(values))  # trailing markers left out: gaps
+        coords.append(_floats(values, names, path, number))
+        line_numbers.append(number)
+
+    n_rows = len(coords)
+    if n_rows != n_frames_header:
+        message = f"NumFrames is {n_frames_header} but the file has {n_rows} data rows"
+        if abs(n_rows - n_frames_header) > 1:
+            raise IkfitError(message, path=path, line=3)
+        warnings.warn(f"{path}:3: {message}; using the rows", IkfitWarning, stacklevel=2)
+    positions = np.array(coords, dtype=float).reshape(n_rows, n_markers, 3)
+    if n_rows > 1 and frames != list(range(frames[0], frames[0] + n_rows)):
+        i = next(i for i in range(1, n_rows) if frames[i] != frames[i - 1] + 1)
+        warnings.warn(
+            f"{path}:{line_numbers[i]}: frame {frames[i]} follows frame "
+            f"{frames[i - 1]}; the rows are read as evenly spaced frames",
+            IkfitWarning,
+            stacklevel=2,
+        )
+    if len(times) > 1:
+        check_grid(
+            np.array(times),
+            rate,
+            time_cells,
+            [line_numbers[i] for i in time_rows],
+            path=path,
+            fatal=False,
+            rows=time_rows,
+        )
+    zero_gaps = normalize_gaps(positions, names, path=path)
+    meta = {
+        "format": "trc",
+        "delimiter": delimiter,
+        "header": header,
+        "path_file_type": lines[0].strip(),
+        "start_time": times[0] if times and time_rows[0] == 0 else None,
+        "zero_gaps": zero_gaps,
+    }
+    return MarkerData(
+        names=tuple(names),
+        positions=positions,
+        rate=rate,
+        unit=unit,
+        up=up,
+        first_frame=frames[0] if frames else 1,
+        source=str(path),
+        meta=meta,
+    )
+
+
+def _count(cell: str, key: str, path) -> int:
+    try:
+        value = int(cell)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise IkfitError(f"{key} {cell!r}: expected a whole number", path=path, line=3)
+    return value
+
+
+def _floats(values: list[str], names, path, number: int) -> list[float]:
+    try:
+        out = [float(v) if v.strip() else math.nan for v in values]
+    except ValueError:
+        out = None
+    if out is None or any(math.isinf(v) for v in out):
+        for j, v in enumerate(values):  # slow path: find the cell and say which one
+            parse_number(v, path=path, line=number, what=f"marker {names[j // 3]!r} {'XYZ'[j % 3]}")
+    return out
+
+
+def write_trc(path, data: MarkerData, *, precision: int = 5, protect=()) -> None:
+    """Write ``data`` as a TRC file in OpenSim's layout; NaN gaps as empty cells.
+
+    Deterministic: the same data gives the same bytes. Times are ``(frame - 1) / rate`` with at
+    least 6 decimals; coordinates have ``precision`` decimals in ``data.unit``.
+    """
+    path = Path(path)
+    check_names_writable(data.names, path, forbidden="\t\n\r")
+    n, m = data.n_frames, data.n_markers
+    rate = format_rate(data.rate)
+    rows = format_rows(data.first_frame, data.rate, data.positions, precision, "\t")
+    head = [
+        f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
+        "\t".join(_KEYS),
+        "\t".join([rate, rate, str(n), str(m), data.unit, rate, str(data.first_frame), str(n)]),
+        "Frame#\tTime\t" + "".join(f"{name}\t\t\t" for name in data.names),
+        "\t\t" + "".join(f"{a}{i}\t" for i in range(1, m + 1) for a in "XYZ"),
+        "",
+    ]
+    # Like OpenSim, every row after the key rows ends with a tab.
+    with atomic_write(path, protect=protect) as f:
+        f.write("\n".join(head + [row + "\t" for row in rows]) + "\n")
