@@ -180,7 +180,7 @@ def check_grid(times, rate, cells, lines, *, path, fatal: bool, half=None, rows=
     implied = frames / (times[-1] - times[0]) if times[-1] > times[0] else math.nan
     message = (
         f"time {cells[i].strip()!r} is off the even {rate:g} Hz grid (the time column "
-        f"implies {implied:.6g} Hz over the whole file)"
+        f"implies {implied:.4g} Hz over the whole file)"
     )
     if fatal:
         raise IkfitError(

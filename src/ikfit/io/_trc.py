@@ -88,8 +88,8 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
     split, delimiter = _splitter(lines[3])
 
     # Lines 2-3: keys and values.
-    keys = [k.strip() for k in split(lines[1])]
-    values = [v.strip() for v in split(lines[2])]
+    keys = [k.strip() for k in _splitter(lines[1])[0](lines[1])]
+    values = [v.strip() for v in _splitter(lines[2])[0](lines[2])]
     header = {k: (values[i] if i < len(values) else "") for i, k in enumerate(keys) if k}
     for key in ("DataRate", "NumFrames", "NumMarkers", "Units"):
         if key not in header:
@@ -99,7 +99,14 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
         if not header[key]:
             raise IkfitError(f"no value for {key} in the TRC values row", path=path, line=3)
     rate = check_rate(header["DataRate"], path, line=3, what="DataRate")
-    unit = normalize_unit(header["Units"], path=f"{path}:3", field="Units")
+    try:
+        unit = normalize_unit(header["Units"])
+    except IkfitError:
+        raise IkfitError(
+            f"Units {header['Units']!r}: unknown length unit; expected mm, cm, m or in",
+            path=path,
+            line=3,
+        ) from None
     n_frames_header = _count(header["NumFrames"], "NumFrames", path)
     n_markers = _count(header["NumMarkers"], "NumMarkers", path)
 
@@ -136,13 +143,15 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
         got = labels[j] if j < len(labels) else None
         match = _AXIS_LABEL.fullmatch(got) if got else None
         if name is None or match is None or match.group(1).upper() != want:
+            if name is None:
+                message = f"{n_markers} markers need only {3 * n_markers} X/Y/Z labels"
+            else:
+                message = (
+                    f"expected {want}{j // 3 + 1} for marker {name!r} (its X/Y/Z triple "
+                    "is incomplete)"
+                )
             raise IkfitError(
-                f"coordinate row: column {j + 3} is {got!r}; expected {want}{j // 3 + 1}"
-                + (
-                    f" for marker {name!r} (its X/Y/Z triple is incomplete)"
-                    if name
-                    else f" nothing: {n_markers} markers need {3 * n_markers} X/Y/Z labels"
-                ),
+                f"coordinate row: column {j + 3} is {got!r}; {message}",
                 path=path,
                 line=5,
             )
