@@ -334,7 +334,9 @@ def read_csv(
                 + "; pass the frame rate (rate=..., the CLI's --rate)",
                 path=path,
             )
-        rate = rate_from_times(times, time_cells, numbers, path=path, half=half)
+        rate = rate_from_times(
+            times, time_cells, numbers, path=path, half=half, frames=frames or None
+        )
         rate_from = "time column"
     else:
         if times.size > 1:

@@ -93,11 +93,11 @@ def parse_frame_number(cell: str, *, path, line: int) -> int:
 
 
 def decimals(cell: str) -> int:
-    """Digits printed after the decimal point (0 for ``'3'`` or ``'1e-3'``)."""
+    """Digits after the decimal point, trailing zeros left out (0 for ``'3'``, ``'1e-3'``)."""
     cell = cell.strip().lower()
     if "e" in cell or "." not in cell:
         return 0
-    return len(cell) - cell.index(".") - 1
+    return len(cell.rstrip("0")) - cell.index(".") - 1
 
 
 def normalize_gaps(positions: np.ndarray, names, *, path) -> int:
@@ -118,15 +118,41 @@ def normalize_gaps(positions: np.ndarray, names, *, path) -> int:
     return int(zero.sum())
 
 
-def _shortest_decimal(lo: float, hi: float) -> float | None:
-    """The number in [lo, hi] with the fewest decimals (closest to the middle on a tie)."""
-    mid = 0.5 * (lo + hi)
-    for k in range(0, 10):
-        q = 10.0**-k
-        first, last = math.ceil(lo / q - 1e-9), math.floor(hi / q + 1e-9)
-        if first <= last:
-            best = min(range(first, min(last, first + 20) + 1), key=lambda j: abs(j * q - mid))
-            return round(best * q, k)
+def _nearest(first: int, last: int, x: float, count: int) -> list[int]:
+    """Up to ``count`` integers of ``first..last``, nearest ``x`` first."""
+    centre = min(max(round(x), first), last)
+    out, step = [], 0
+    while len(out) < count and (centre - step >= first or centre + step <= last):
+        for j in (centre - step, centre + step) if step else (centre,):
+            if first <= j <= last:
+                out.append(j)
+        step += 1
+    return sorted(out[:count], key=lambda j: abs(j - x))
+
+
+def _simplest_rate(times, lo, hi, near, half, frames=None) -> float | None:
+    """The rate in [lo, hi] with the fewest decimals that reproduces ``times`` to their print.
+
+    First choice: with ``frames``, a rate that prints every time as ``(frame - 1) / rate`` (the
+    writers' convention, so write -> read -> write gives the same bytes). Else: one for which some
+    start time ``c`` puts every ``c + i / rate`` within ``half`` of ``times[i]``. Candidates nearer
+    ``near`` are tried first.
+    """
+    steps = np.arange(len(times))
+    slack = 2 * half * (1 + 1e-9) + 1e-12 * max(1.0, abs(times[-1]))
+    tests = []
+    if frames is not None:
+        base = np.asarray(frames, dtype=float) - 1
+        tests.append(lambda r: np.abs(base / r - times).max() <= half * (1 - 1e-6))
+    tests.append(lambda r: np.ptp(times - steps / r) <= slack)
+    for test in tests:
+        for k in range(0, 10):
+            q = 10.0**-k
+            first, last = math.ceil(lo / q - 1e-9), math.floor(hi / q + 1e-9)
+            for j in _nearest(first, last, near / q, 50):
+                rate = round(j * q, k)
+                if rate > 0 and test(rate):
+                    return rate
     return None
 
 
@@ -135,14 +161,16 @@ def time_resolution(cells: list[str], scale: float = 1.0) -> float:
     return 0.5 * 10.0 ** -max(decimals(c) for c in cells) * scale
 
 
-def rate_from_times(times: np.ndarray, cells, lines, *, path, half: float | None = None) -> float:
+def rate_from_times(times, cells, lines, *, path, half=None, frames=None) -> float:
     """Frames per second from an evenly spaced time column (seconds).
 
     The rate is ``(n - 1) / (t_last - t_first)`` — not the median of the differences, which for
     times rounded to milliseconds (OpenSim's walk: 0.017 s steps at 60 Hz) is 58.8 Hz. Each time
     must lie within a quarter frame of the even grid (else a frame was dropped). The times fix the
-    rate only to within their printed resolution; the rate returned is the number with the fewest
-    decimals inside that interval (``0.016667`` s steps give 60, not 59.9988).
+    rate only to within their printed resolution; the rate returned is the one with the fewest
+    decimals that reproduces every time to its printed digits (``0.016667`` s steps give 60, not
+    59.9988), else the estimate itself. Trailing zeros do not count as printed digits: OpenSim's
+    ``0.017000`` is a time rounded to milliseconds.
     """
     n = len(times)
     steps = np.diff(times)
@@ -158,10 +186,10 @@ def rate_from_times(times: np.ndarray, cells, lines, *, path, half: float | None
     span = times[-1] - times[0]
     half = time_resolution(cells) if half is None else half
     check_grid(times, (n - 1) / span, cells, lines, path=path, fatal=True, half=half)
+    estimate = (n - 1) / span
     lo = (n - 1) / (span + 2 * half)
-    hi = (n - 1) / (span - 2 * half) if span > 2 * half else math.inf
-    snapped = _shortest_decimal(lo, hi) if math.isfinite(hi) else None
-    return snapped if snapped is not None and snapped > 0 else (n - 1) / span
+    hi = (n - 1) / (span - 2 * half) if span > 2 * half else 10 * estimate
+    return _simplest_rate(times, lo, hi, estimate, half, frames) or estimate
 
 
 def check_grid(times, rate, cells, lines, *, path, fatal: bool, half=None, rows=None) -> bool:
