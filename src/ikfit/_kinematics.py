@@ -143,7 +143,7 @@ def forward_kinematics(skeleton: Skeleton, q: Float[Array, " channels"]) -> Pose
     rot_frames = partial[np.minimum(slot, 2), node]  # (C, 3, 3)
     pos_frames = r_parent[node]
     frames = jnp.where((slot == 3)[:, None, None], pos_frames, rot_frames)
-    onehot = np.eye(3)[axis]  # (C, 3)
+    onehot = jnp.asarray(np.eye(3)[axis], dtype)  # (C, 3)
     axes = jnp.sum(frames * onehot[:, None, :], axis=-1)
     return Pose(rotations, positions, axes, positions[node])
 

@@ -1,0 +1,130 @@
+"""The least-squares fitter against known truth, the paper's analytic solver and optimistix's
+stock solvers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ikfit._demo import demo_channels
+from ikfit._kinematics import MarkerModel
+from ikfit._pipeline import Prepared, analytic_applies
+from ikfit._presets import paper_skeleton
+from ikfit.solvers._analytic import PAPER_MARKERS, solve_analytic
+from ikfit.solvers._least_squares import (
+    SolverOptions,
+    fit,
+    free_channels,
+    model_markers_batch,
+)
+from ikfit._config import preset_config
+
+TIGHT = dict(dtype="float64", rtol=1e-12, atol=1e-9, max_steps=40)
+
+
+@pytest.fixture(scope="module")
+def paper():
+    cfg = preset_config("paper")
+    sk = cfg.skeleton
+    model = MarkerModel.build(sk, list(cfg.markers))
+    q = demo_channels(sk, n_frames=60)
+    p = model_markers_batch(model, q)
+    return cfg, sk, model, q, p
+
+
+def test_paper_config_matches_the_analytic_solver_marker_set():
+    assert tuple(preset_config("paper").markers) == PAPER_MARKERS
+
+
+def test_noise_free_both_solvers_recover_the_generating_angles(paper):
+    cfg, sk, model, q, p = paper
+    h = sk.height()
+    ana = solve_analytic(sk, model.names, p)
+    det = np.flatnonzero(ana.determined)
+    np.testing.assert_allclose(ana.frames[:, det], q[:, det], atol=1e-4)
+    np.testing.assert_allclose(model_markers_batch(model, ana.frames), p, atol=1e-6 * h)
+
+    opts = SolverOptions(lock=cfg.solver.lock, **TIGHT)
+    res = fit(model, p, q_init=ana.frames[0], options=opts)
+    free = free_channels(model, opts)
+    assert res.converged.all()
+    np.testing.assert_allclose(res.channels[:, free], q[:, free], atol=1e-4)
+    np.testing.assert_allclose(res.model_markers, p, atol=1e-6 * h)
+    # the fitter determines at least everything the analytic solver does
+    assert set(det) <= set(free)
+
+
+def test_from_a_rigid_alignment_without_the_analytic_start(paper):
+    cfg, sk, model, q, p = paper
+    opts = SolverOptions(lock=cfg.solver.lock, **TIGHT)
+    res = fit(model, p, options=opts)  # frame 0 from a Kabsch alignment of the root
+    assert res.converged.all()
+    assert res.max_mm() < 1e-3
+
+
+def test_with_2mm_noise_lsq_rms_is_at_most_the_analytic_rms_on_every_frame(paper):
+    cfg, sk, model, q, p = paper
+    rng = np.random.default_rng(7)
+    mm = 1.0 / 25.4  # the paper skeleton is in inches
+    noisy = p + rng.normal(scale=2.0 * mm, size=p.shape)
+    ana = solve_analytic(sk, model.names, noisy)
+    ana_p = model_markers_batch(MarkerModel.build(ana.skeleton, list(PAPER_MARKERS)), ana.frames)
+    ana_rms = np.sqrt(np.mean(np.sum((ana_p - noisy) ** 2, axis=2), axis=1)) * 25.4
+    res = fit(model, noisy, q_init=ana.frames[0],
+              options=SolverOptions(lock=cfg.solver.lock, dtype="float64"))  # fmt: skip
+    lsq_rms = res.frame_rms_mm()
+    assert res.converged.all()
+    assert np.all(lsq_rms <= ana_rms + 1e-9), (lsq_rms - ana_rms).max()
+    assert lsq_rms.mean() < 0.8 * ana_rms.mean()  # and markedly better on average
+
+
+@pytest.mark.parametrize("solver", ["optx-lm", "gn", "dogleg"])
+def test_stock_optimistix_solvers_reach_the_same_optimum(paper, solver):
+    cfg, sk, model, q, p = paper
+    rng = np.random.default_rng(3)
+    noisy = p[:20] + rng.normal(scale=0.05, size=p[:20].shape)
+    ours = fit(model, noisy, options=SolverOptions(lock=cfg.solver.lock, dtype="float64"))
+    ref = fit(model, noisy, options=SolverOptions(lock=cfg.solver.lock, dtype="float64",
+                                                  solver=solver, max_steps=200))  # fmt: skip
+    assert ref.converged.all()
+    np.testing.assert_allclose(ours.model_markers, ref.model_markers, atol=1e-3)
+    np.testing.assert_allclose(ours.rms_mm(), ref.rms_mm(), rtol=1e-3)
+    assert ours.steps[1:].mean() <= ref.steps[1:].mean()
+
+
+def test_missing_markers_are_zero_weights_and_the_rest_still_fit(paper):
+    cfg, sk, model, q, p = paper
+    gappy = p.copy()
+    gappy[10:20, 2] = np.nan  # LTHI gone for 10 frames
+    gappy[30, :] = np.nan  # a frame with nothing at all
+    res = fit(model, gappy, options=SolverOptions(lock=cfg.solver.lock, dtype="float64"))
+    assert np.isfinite(res.channels).all()
+    assert np.isnan(res.residual_mm[10:20, 2]).all() and np.isnan(res.residual_mm[30]).all()
+    ok = np.isfinite(res.residual_mm)
+    assert res.residual_mm[ok].max() < 0.5  # mm
+    # the empty frame holds the previous frame's pose
+    np.testing.assert_allclose(res.channels[30], res.channels[29], atol=1e-9)
+
+
+def test_float32_default_is_accurate_to_well_under_a_millimetre(paper):
+    cfg, sk, model, q, p = paper
+    res = fit(model, p, options=SolverOptions(lock=cfg.solver.lock))
+    assert res.channels.dtype == np.float64  # results come back as float64 arrays
+    assert res.max_mm() < 0.01
+
+
+def test_analytic_applies_only_to_the_paper_marker_set(paper):
+    cfg, sk, model, q, p = paper
+    prep = Prepared(model, p, np.ones(10), (), (), 60.0, "y")
+    assert analytic_applies(prep)
+    fewer = MarkerModel.build(sk, list(cfg.markers)[:9])
+    assert not analytic_applies(Prepared(fewer, p[:, :9], np.ones(9), (), (), 60.0, "y"))
+
+
+def test_locked_channels_stay_at_rest_and_unobserved_ones_at_the_start(paper):
+    cfg, sk, model, q, p = paper
+    q0 = sk.zero_frame()
+    q0[sk.channel_index("Left Forearm", "Zrotation")] = 33.0  # no marker below the forearm
+    res = fit(model, p[:5], q_init=q0, options=SolverOptions(lock=cfg.solver.lock))
+    assert np.all(res.channels[:, sk.channel_index("Hip", "Xrotation")] == 0.0)
+    assert np.all(res.channels[:, sk.channel_index("Left Forearm", "Zrotation")] == 33.0)
