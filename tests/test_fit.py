@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ikfit._config import preset_config
 from ikfit._demo import demo_channels
 from ikfit._kinematics import MarkerModel
 from ikfit._pipeline import Prepared, analytic_applies
-from ikfit._presets import paper_skeleton
 from ikfit.solvers._analytic import PAPER_MARKERS, solve_analytic
 from ikfit.solvers._least_squares import (
     SolverOptions,
@@ -17,7 +17,6 @@ from ikfit.solvers._least_squares import (
     free_channels,
     model_markers_batch,
 )
-from ikfit._config import preset_config
 
 TIGHT = dict(dtype="float64", rtol=1e-12, atol=1e-9, max_steps=40)
 
@@ -70,8 +69,12 @@ def test_with_2mm_noise_lsq_rms_is_at_most_the_analytic_rms_on_every_frame(paper
     ana = solve_analytic(sk, model.names, noisy)
     ana_p = model_markers_batch(MarkerModel.build(ana.skeleton, list(PAPER_MARKERS)), ana.frames)
     ana_rms = np.sqrt(np.mean(np.sum((ana_p - noisy) ** 2, axis=2), axis=1)) * 25.4
-    res = fit(model, noisy, q_init=ana.frames[0],
-              options=SolverOptions(lock=cfg.solver.lock, dtype="float64"))  # fmt: skip
+    res = fit(
+        model,
+        noisy,
+        q_init=ana.frames[0],
+        options=SolverOptions(lock=cfg.solver.lock, dtype="float64"),
+    )
     lsq_rms = res.frame_rms_mm()
     assert res.converged.all()
     assert np.all(lsq_rms <= ana_rms + 1e-9), (lsq_rms - ana_rms).max()
@@ -84,8 +87,11 @@ def test_stock_optimistix_solvers_reach_the_same_optimum(paper, solver):
     rng = np.random.default_rng(3)
     noisy = p[:20] + rng.normal(scale=0.05, size=p[:20].shape)
     ours = fit(model, noisy, options=SolverOptions(lock=cfg.solver.lock, dtype="float64"))
-    ref = fit(model, noisy, options=SolverOptions(lock=cfg.solver.lock, dtype="float64",
-                                                  solver=solver, max_steps=200))  # fmt: skip
+    ref = fit(
+        model,
+        noisy,
+        options=SolverOptions(lock=cfg.solver.lock, dtype="float64", solver=solver, max_steps=200),
+    )
     assert ref.converged.all()
     np.testing.assert_allclose(ours.model_markers, ref.model_markers, atol=1e-3)
     np.testing.assert_allclose(ours.rms_mm(), ref.rms_mm(), rtol=1e-3)

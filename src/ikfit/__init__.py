@@ -7,8 +7,15 @@ baseline. The public API is flat: ``ikfit.read_bvh``, ``ikfit.fit``, ``ikfit.run
 
 from importlib.metadata import PackageNotFoundError, version
 
+from ._config import Config as Config
+from ._config import load_config as load_config
+from ._config import preset_config as preset_config
+from ._config import preset_names as preset_names
+from ._demo import demo_markers as demo_markers
 from ._errors import IkfitError as IkfitError
 from ._errors import IkfitWarning as IkfitWarning
+from ._inspect import format_inspection as format_inspection
+from ._inspect import marker_summary as marker_summary
 from ._kinematics import MarkerModel as MarkerModel
 from ._kinematics import Pose as Pose
 from ._kinematics import forward_kinematics as forward_kinematics
@@ -17,9 +24,35 @@ from ._kinematics import marker_positions as marker_positions
 from ._kinematics import model_markers as model_markers
 from ._markers import Marker as Marker
 from ._markers import MarkerData as MarkerData
+from ._pipeline import RunResult as RunResult
+from ._pipeline import format_summary as format_summary
+from ._pipeline import prepare as prepare
+from ._pipeline import run as run
 from ._presets import preset_skeleton as preset_skeleton
 from ._skeleton import Skeleton as Skeleton
 from ._skeleton import make_skeleton as make_skeleton
+from .io._bvh import Bvh as Bvh
+from .io._bvh import format_bvh as format_bvh
+from .io._bvh import parse_bvh as parse_bvh
+from .io._bvh import read_bvh as read_bvh
+from .io._bvh import write_bvh as write_bvh
+from .io._c3d import read_c3d as read_c3d
+from .io._csv import read_csv as read_csv
+from .io._csv import write_csv as write_csv
+from .io._detect import detect_format as detect_format
+from .io._detect import read_markers as read_markers
+from .io._optitrack import read_motive_csv as read_motive_csv
+from .io._qualisys import read_qtm_tsv as read_qtm_tsv
+from .io._trc import read_trc as read_trc
+from .io._trc import write_trc as write_trc
+from .io._vicon_csv import read_vicon_csv as read_vicon_csv
+from .solvers._analytic import PAPER_MARKERS as PAPER_MARKERS
+from .solvers._analytic import AnalyticResult as AnalyticResult
+from .solvers._analytic import solve_analytic as solve_analytic
+from .solvers._least_squares import FitResult as FitResult
+from .solvers._least_squares import SolverOptions as SolverOptions
+from .solvers._least_squares import fit as fit
+from .solvers._normal_lm import NormalLevenbergMarquardt as NormalLevenbergMarquardt
 
 try:
     __version__ = version("ikfit")

@@ -31,8 +31,10 @@ class _Progress:
         width = 30
         filled = int(width * done / max(total, 1))
         rate = done / max(time.perf_counter() - self.t0, 1e-9)
-        self.stream.write(f"\rfitting [{'#' * filled}{'.' * (width - filled)}] {done}/{total} "
-                          f"frames ({rate:,.0f}/s)")  # fmt: skip
+        self.stream.write(
+            f"\rfitting [{'#' * filled}{'.' * (width - filled)}] {done}/{total} "
+            f"frames ({rate:,.0f}/s)"
+        )
         self.shown = True
         if done >= total:
             self.stream.write("\n")
@@ -40,7 +42,9 @@ class _Progress:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="ikfit", description="Motion-capture markers to BVH joint angles.")
+    p = argparse.ArgumentParser(
+        prog="ikfit", description="Motion-capture markers to BVH joint angles."
+    )
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="fit a capture and write a BVH")
     r.add_argument("input", nargs="?", help="marker file (.trc, .csv, .c3d, .tsv ...)")
@@ -49,8 +53,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--method", choices=("lsq", "analytic"), help="override [solver] method")
     r.add_argument("--rate", type=float, help="frame rate in Hz where the file has none")
     r.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
-    r.add_argument("--demo", action="store_true",
-                   help="make the built-in treadmill walk (CSV beside the BVH) and fit it")  # fmt: skip
+    r.add_argument(
+        "--demo",
+        action="store_true",
+        help="make the built-in treadmill walk (CSV beside the BVH) and fit it",
+    )
     i = sub.add_parser("inspect", help="describe a marker file")
     i.add_argument("input")
     return p
@@ -58,18 +65,23 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    warnings.simplefilter("default", IkfitWarning)
-    warnings.formatwarning = lambda msg, cat, *a, **k: f"ikfit: warning: {msg}\n"
-    try:
-        if args.command == "run":
-            return _run(args)
-        return _inspect(args)
-    except IkfitError as e:
-        print(f"ikfit: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("ikfit: interrupted; nothing half-written was left", file=sys.stderr)
-        return 130
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", IkfitWarning)
+        warnings.showwarning = _show_warning
+        try:
+            if args.command == "run":
+                return _run(args)
+            return _inspect(args)
+        except IkfitError as e:
+            print(f"ikfit: error: {e}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print("ikfit: interrupted; nothing half-written was left", file=sys.stderr)
+            return 130
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"ikfit: warning: {message}", file=sys.stderr)
 
 
 def _run(args) -> int:
@@ -81,8 +93,15 @@ def _run(args) -> int:
         return _demo(args)
     if not args.input:
         raise IkfitError("ikfit run needs an input file (or --demo)")
-    result = run(args.input, config=args.config, output=args.output, method=args.method,
-                 rate=args.rate, up=args.up, progress=_Progress())  # fmt: skip
+    result = run(
+        args.input,
+        config=args.config,
+        output=args.output,
+        method=args.method,
+        rate=args.rate,
+        up=args.up,
+        progress=_Progress(),
+    )
     print(format_summary(result))
     return 0
 
@@ -98,9 +117,17 @@ def _demo(args) -> int:
     csv_path = out.with_suffix(".csv")
     data, _ = demo_markers()
     write_csv(csv_path, data)
-    print(f"demo: synthetic treadmill walk (10 markers, 60 fps, 300 frames, 5.6 km/h) -> {csv_path}")
-    result = run(csv_path, config=args.config or "paper", output=out, method=args.method,
-                 rate=60.0, progress=_Progress())  # fmt: skip
+    print(
+        f"demo: synthetic treadmill walk (10 markers, 60 fps, 300 frames, 5.6 km/h) -> {csv_path}"
+    )
+    result = run(
+        csv_path,
+        config=args.config or "paper",
+        output=out,
+        method=args.method,
+        rate=60.0,
+        progress=_Progress(),
+    )
     print(format_summary(result))
     return 0
 

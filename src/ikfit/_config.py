@@ -104,16 +104,22 @@ def config_from_dict(doc: dict, *, path: Path | None = None) -> Config:
     where = path or "<config>"
     for section, value in doc.items():
         if section not in _SECTIONS:
-            raise IkfitError(f"unknown section [{section}]; expected one of "
-                             f"{', '.join('[' + s + ']' for s in _SECTIONS)}", path=where)  # fmt: skip
+            raise IkfitError(
+                f"unknown section [{section}]; expected one of "
+                f"{', '.join('[' + s + ']' for s in _SECTIONS)}",
+                path=where,
+            )
         if not isinstance(value, dict):
             raise IkfitError(f"[{section}] must be a table", path=where)
         allowed = _SECTIONS[section]
         if allowed is not None:
             for key in value:
                 if key not in allowed:
-                    raise IkfitError(f"[{section}] unknown key {key!r}; expected one of "
-                                     f"{', '.join(sorted(allowed))}", path=where)  # fmt: skip
+                    raise IkfitError(
+                        f"[{section}] unknown key {key!r}; expected one of "
+                        f"{', '.join(sorted(allowed))}",
+                        path=where,
+                    )
 
     skeleton = _skeleton(doc.get("skeleton", {}), path, where)
     markers = _markers(doc.get("markers", {}), skeleton, where)
@@ -129,7 +135,9 @@ def config_from_dict(doc: dict, *, path: Path | None = None) -> Config:
     sol = dict(doc.get("solver", {}))
     method = sol.pop("method", "lsq")
     if method not in METHODS:
-        raise IkfitError(f"[solver] method: {method!r} is not one of {', '.join(METHODS)}", path=where)
+        raise IkfitError(
+            f"[solver] method: {method!r} is not one of {', '.join(METHODS)}", path=where
+        )
     for key in ("lock", "free_positions"):
         if key in sol:
             if not isinstance(sol[key], list) or not all(isinstance(x, str) for x in sol[key]):
@@ -144,26 +152,35 @@ def config_from_dict(doc: dict, *, path: Path | None = None) -> Config:
         if joint not in skeleton.names:
             raise IkfitError(f"[solver] {item!r}: the skeleton has no joint {joint!r}", path=where)
         if chan and chan not in skeleton.channels[skeleton.index(joint)]:
-            raise IkfitError(f"[solver] {item!r}: joint {joint!r} has no channel {chan!r}", path=where)
+            raise IkfitError(
+                f"[solver] {item!r}: joint {joint!r} has no channel {chan!r}", path=where
+            )
     if options.solver not in SOLVERS:  # pragma: no cover - SolverOptions checks it
         raise IkfitError(f"[solver] solver: {options.solver!r}", path=where)
     return Config(
-        skeleton=skeleton, markers=markers, method=method, solver=options,
-        input_up=None if up is None else str(up).lower(), input_unit=unit,
+        skeleton=skeleton,
+        markers=markers,
+        method=method,
+        solver=options,
+        input_up=None if up is None else str(up).lower(),
+        input_unit=unit,
         input_rate=None if rate is None else float(rate),
-        name=path.stem if path is not None else "", path=path,
-    )  # fmt: skip
+        name=path.stem if path is not None else "",
+        path=path,
+    )
 
 
 def _skeleton(sec: dict, path: Path | None, where) -> Skeleton:
     if ("bvh" in sec) == ("preset" in sec):
-        raise IkfitError("[skeleton] needs exactly one of bvh = \"FILE\" or preset = \"NAME\"",
-                         path=where)  # fmt: skip
+        raise IkfitError(
+            '[skeleton] needs exactly one of bvh = "FILE" or preset = "NAME"', path=where
+        )
     if "preset" in sec:
         name = sec["preset"]
         if name not in PRESETS:
-            raise IkfitError(f"[skeleton] preset: unknown {name!r}; known: {', '.join(PRESETS)}",
-                             path=where)  # fmt: skip
+            raise IkfitError(
+                f"[skeleton] preset: unknown {name!r}; known: {', '.join(PRESETS)}", path=where
+            )
         skeleton = preset_skeleton(name)
         if "unit" in sec and normalize_unit(sec["unit"], path=where) != skeleton.unit:
             raise IkfitError(f"[skeleton] unit: preset {name!r} is in {skeleton.unit}", path=where)
@@ -187,18 +204,24 @@ def _markers(sec: dict, skeleton: Skeleton, where) -> tuple[Marker, ...]:
         if isinstance(spec, str):
             spec = {"joint": spec}
         if not isinstance(spec, dict) or "joint" not in spec:
-            raise IkfitError(f"[markers] {name}: expected {{ joint = \"...\", offset = [x, y, z] }}",
-                             path=where)  # fmt: skip
+            raise IkfitError(
+                f'[markers] {name}: expected {{ joint = "...", offset = [x, y, z] }}', path=where
+            )
         bad = set(spec) - _MARKER_KEYS
         if bad:
-            raise IkfitError(f"[markers] {name}: unknown key {sorted(bad)[0]!r}; expected joint, "
-                             "offset, weight", path=where)  # fmt: skip
+            raise IkfitError(
+                f"[markers] {name}: unknown key {sorted(bad)[0]!r}; expected joint, offset, weight",
+                path=where,
+            )
         joint = spec["joint"]
         if joint not in skeleton.names:
             raise IkfitError(f"[markers] {name}: the skeleton has no joint {joint!r}", path=where)
         offset = spec.get("offset", [0.0, 0.0, 0.0])
-        if (not isinstance(offset, list) or len(offset) != 3
-                or not all(isinstance(v, int | float) for v in offset)):  # fmt: skip
+        if (
+            not isinstance(offset, list)
+            or len(offset) != 3
+            or not all(isinstance(v, int | float) for v in offset)
+        ):
             raise IkfitError(f"[markers] {name}: offset must be three numbers", path=where)
         weight = spec.get("weight", 1.0)
         if not isinstance(weight, int | float) or weight < 0:

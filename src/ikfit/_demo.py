@@ -39,13 +39,18 @@ def gait_angles(phase: np.ndarray) -> dict[str, np.ndarray]:
     p = phase % 1.0
     hip = 10.0 + 20.0 * np.cos(2 * np.pi * (p - 0.02)) + 3.0 * np.cos(4 * np.pi * (p - 0.1))
     knee = 4.0 + 14.0 * _bump(p, 0.14, 0.07) + 56.0 * _bump(p, 0.72, 0.11)
-    ankle = (-4.0 * _bump(p, 0.05, 0.04) + 9.0 * _bump(p, 0.43, 0.12)
-             - 18.0 * _bump(p, 0.62, 0.055) + 1.0)  # fmt: skip
+    ankle = (
+        -4.0 * _bump(p, 0.05, 0.04)
+        + 9.0 * _bump(p, 0.43, 0.12)
+        - 18.0 * _bump(p, 0.62, 0.055)
+        + 1.0
+    )
     return {"hip": hip, "knee": knee, "ankle": ankle}
 
 
-def demo_channels(skeleton: Skeleton, n_frames: int = FRAMES, rate: float = RATE,
-                  speed_kmh: float = SPEED_KMH) -> np.ndarray:  # fmt: skip
+def demo_channels(
+    skeleton: Skeleton, n_frames: int = FRAMES, rate: float = RATE, speed_kmh: float = SPEED_KMH
+) -> np.ndarray:
     """BVH frame vectors (frames, channels) of the treadmill walk for the ``paper`` skeleton."""
     t = np.arange(n_frames) / rate
     speed = speed_kmh / 3.6  # m/s
@@ -82,17 +87,22 @@ def demo_channels(skeleton: Skeleton, n_frames: int = FRAMES, rate: float = RATE
         set_(f"{side} Forearm", "Yrotation", s * (20.0 + 8.0 * np.cos(2 * np.pi * phase)))
     # Hip height: the lowest foot point sits on the floor (y = 0) in every frame.
     q[:, skeleton.channel_index("Hip", "Yposition")] = 0.0
-    feet = [skeleton.index(f"{s} {j}") for s in ("Left", "Right") for j in ("Foot", "Toe", "Toe End")]
+    feet = [
+        skeleton.index(f"{s} {j}") for s in ("Left", "Right") for j in ("Foot", "Toe", "Toe End")
+    ]
     fk = jax.jit(jax.vmap(lambda qq: forward_kinematics(skeleton, qq).positions))
     pos = np.asarray(fk(jnp.asarray(q)))
     ankle_height = 2.6  # inches above the floor at the Foot joint when standing
-    lowest = np.minimum(pos[:, feet[0::3], 1].min(1) - ankle_height, pos[:, feet[1::3] + feet[2::3], 1].min(1))
+    lowest = np.minimum(
+        pos[:, feet[0::3], 1].min(1) - ankle_height, pos[:, feet[1::3] + feet[2::3], 1].min(1)
+    )
     q[:, skeleton.channel_index("Hip", "Yposition")] = -lowest
     return q
 
 
-def demo_markers(n_frames: int = FRAMES, rate: float = RATE, noise_mm: float = 0.5,
-                 seed: int = 2003) -> tuple[MarkerData, np.ndarray]:  # fmt: skip
+def demo_markers(
+    n_frames: int = FRAMES, rate: float = RATE, noise_mm: float = 0.5, seed: int = 2003
+) -> tuple[MarkerData, np.ndarray]:
     """(MarkerData in mm, Z up, subject facing lab +Y; the true channel values)."""
     skeleton = paper_skeleton()
     q = demo_channels(skeleton, n_frames, rate)
@@ -107,7 +117,12 @@ def demo_markers(n_frames: int = FRAMES, rate: float = RATE, noise_mm: float = 0
     rng = np.random.default_rng(seed)
     lab = lab + rng.normal(scale=noise_mm, size=lab.shape)
     data = MarkerData(
-        names=tuple(m.name for m in PAPER_MARKERS), positions=lab, rate=rate, unit="mm", up="z",
-        source="demo", meta={"description": "ikfit demo: synthetic treadmill walk, 5.6 km/h"},
-    )  # fmt: skip
+        names=tuple(m.name for m in PAPER_MARKERS),
+        positions=lab,
+        rate=rate,
+        unit="mm",
+        up="z",
+        source="demo",
+        meta={"description": "ikfit demo: synthetic treadmill walk, 5.6 km/h"},
+    )
     return data, q

@@ -103,7 +103,6 @@ def _mv(a, v):
 def forward_kinematics(skeleton: Skeleton, q: Float[Array, " channels"]) -> Pose:
     """World transforms of every joint and End Site for the frame vector ``q`` (BVH units)."""
     lay = _layout(skeleton)
-    n = skeleton.n_nodes
     dtype = q.dtype
     offsets = jnp.asarray(skeleton.offsets, dtype=dtype)
     qz = jnp.concatenate([q, jnp.zeros(1, dtype)])
@@ -113,23 +112,22 @@ def forward_kinematics(skeleton: Skeleton, q: Float[Array, " channels"]) -> Pose
     r01 = _mm(r_slot[0], r_slot[1])
     r_local = _mm(r01, r_slot[2])
     eye = jnp.eye(3, dtype=dtype)
-    rw_levels, pw_levels = [], []
+    # Level by level (roots first): every node of a level from its parent's world transform,
+    # gathered from the rows of the levels above (level-ordered arrays, one gather per level).
     rw_all = jnp.zeros((0, 3, 3), dtype)
     pw_all = jnp.zeros((0, 3), dtype)
-    parent_r, parent_p = [], []
+    parent_r = []
     for lv, lp in zip(lay.levels, lay.level_parents, strict=True):
-        root = lp < 0
-        pr = jnp.where(root[:, None, None], eye, rw_all[np.maximum(lp, 0)]) if rw_all.shape[0] else jnp.broadcast_to(eye, (lv.size, 3, 3))
-        pp = jnp.where(root[:, None], 0.0, pw_all[np.maximum(lp, 0)]) if pw_all.shape[0] else jnp.zeros((lv.size, 3), dtype)
-        rw = _mm(pr, r_local[lv])
-        pw = pp + _mv(pr, t_local[lv])
-        rw_levels.append(rw)
-        pw_levels.append(pw)
+        root = (lp < 0)[:, None]
+        if rw_all.shape[0]:
+            pr = jnp.where(root[..., None], eye, rw_all[np.maximum(lp, 0)])
+            pp = jnp.where(root, 0.0, pw_all[np.maximum(lp, 0)])
+        else:
+            pr = jnp.broadcast_to(eye, (lv.size, 3, 3))
+            pp = jnp.zeros((lv.size, 3), dtype)
         parent_r.append(pr)
-        rw_all = jnp.concatenate([rw_all, rw])
-        pw_all = jnp.concatenate([pw_all, pw])
-        del parent_p
-        parent_p = []
+        rw_all = jnp.concatenate([rw_all, _mm(pr, r_local[lv])])
+        pw_all = jnp.concatenate([pw_all, pp + _mv(pr, t_local[lv])])
     back = lay.level_position
     rotations = rw_all[back]
     positions = pw_all[back]

@@ -41,7 +41,9 @@ class MarkerData:
                 path=self.source or None,
             )
         if not np.isfinite(self.rate) or self.rate <= 0:
-            raise IkfitError(f"frame rate must be positive, got {self.rate}", path=self.source or None)
+            raise IkfitError(
+                f"frame rate must be positive, got {self.rate}", path=self.source or None
+            )
         if np.isinf(pos).any():
             raise IkfitError("marker coordinates contain Inf", path=self.source or None)
 
@@ -74,7 +76,9 @@ class MarkerData:
         """Rotate into the BVH's Y-up axes (see ``ikfit._units`` for the exact rotation)."""
         up = up or self.up
         if up is None:
-            raise IkfitError("up axis unknown: set [input] up in the config", path=self.source or None)
+            raise IkfitError(
+                "up axis unknown: set [input] up in the config", path=self.source or None
+            )
         rot = up_rotation(up)
         return self.replace(positions=self.positions @ rot.T, up="y")
 

@@ -84,8 +84,9 @@ def read_input(path, config: Config, *, rate: float | None = None) -> MarkerData
         options = {"rate": rate or config.input_rate, "unit": config.input_unit}
     data = read_markers(path, **options)
     if rate is not None and fmt != "csv" and abs(rate - data.rate) > 1e-9:
-        warnings.warn(f"{path}: --rate {rate} overrides the file's {data.rate} Hz", IkfitWarning,
-                      stacklevel=2)  # fmt: skip
+        warnings.warn(
+            f"{path}: --rate {rate} overrides the file's {data.rate} Hz", IkfitWarning, stacklevel=2
+        )
         data = data.replace(rate=float(rate))
     return data
 
@@ -105,20 +106,28 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None) -> Prepa
             path=data.source or None,
         )
     if missing:
-        warnings.warn(f"{data.source}: markers missing from the file, left out of the fit: "
-                      f"{', '.join(missing)}", IkfitWarning, stacklevel=2)  # fmt: skip
+        warnings.warn(
+            f"{data.source}: markers missing from the file, left out of the fit: "
+            f"{', '.join(missing)}",
+            IkfitWarning,
+            stacklevel=2,
+        )
     used = {m.name for m in present}
     unused = tuple(n for n in data.names if n not in used)
     conv = data.select([m.name for m in present]).to_unit(config.skeleton.unit).to_y_up(up)
     return Prepared(
-        model=MarkerModel.build(config.skeleton, present), positions=conv.positions,
-        weights=np.array([m.weight for m in present]), missing=missing, unused=unused,
-        rate=data.rate, up=up,
-    )  # fmt: skip
+        model=MarkerModel.build(config.skeleton, present),
+        positions=conv.positions,
+        weights=np.array([m.weight for m in present]),
+        missing=missing,
+        unused=unused,
+        rate=data.rate,
+        up=up,
+    )
 
 
 def _few(names, n: int = 10) -> str:
-    names = list(names)
+    names = [str(x) for x in names]
     return ", ".join(names[:n]) + (", ..." if len(names) > n else "")
 
 
@@ -129,32 +138,49 @@ def analytic_applies(prepared: Prepared) -> bool:
     sk = prepared.model.skeleton
     if sk.names != paper_skeleton().names:
         return False
-    have = {(n, sk.names[j]) for n, j in zip(prepared.model.names, prepared.model.joints, strict=True)}
+    have = {
+        (n, sk.names[j]) for n, j in zip(prepared.model.names, prepared.model.joints, strict=True)
+    }
     return all((m.name, m.joint) in have for m in PAPER_MARKERS)
 
 
-def fit_prepared(prepared: Prepared, config: Config, *, method: str | None = None,
-                 progress: Callable[[int, int], None] | None = None) -> tuple[FitResult, Skeleton]:  # fmt: skip
+def fit_prepared(
+    prepared: Prepared,
+    config: Config,
+    *,
+    method: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[FitResult, Skeleton]:
     """Fit with the config's method (or ``method``); returns the fit and the skeleton it is for."""
     method = method or config.method
     model = prepared.model
     if method == "analytic":
         if not analytic_applies(prepared):
-            raise IkfitError("method analytic needs the paper preset's skeleton and its 10 markers "
-                             f"({', '.join(m.name for m in PAPER_MARKERS)})")  # fmt: skip
+            raise IkfitError(
+                "method analytic needs the paper preset's skeleton and its 10 markers "
+                f"({', '.join(m.name for m in PAPER_MARKERS)})"
+            )
         t0 = time.perf_counter()
         res = solve_analytic(model.skeleton, model.names, prepared.positions)
         channels = _fill_gaps(res.frames)
         scaled = MarkerModel.build(res.skeleton, _markers_of(model))
         p = model_markers_batch(scaled, channels)
-        dist = np.linalg.norm(p - prepared.positions, axis=2) * unit_scale(model.skeleton.unit, "mm")
+        dist = np.linalg.norm(p - prepared.positions, axis=2) * unit_scale(
+            model.skeleton.unit, "mm"
+        )
         dist = np.where(np.isfinite(prepared.positions).all(axis=2), dist, np.nan)
         ok = np.isfinite(res.frames).all(axis=1)
         result = FitResult(
-            model=scaled, channels=channels, model_markers=p, residual_mm=dist, converged=ok,
-            steps=np.zeros(len(channels), dtype=int), free=np.flatnonzero(res.determined),
-            method="analytic", seconds=time.perf_counter() - t0,
-        )  # fmt: skip
+            model=scaled,
+            channels=channels,
+            model_markers=p,
+            residual_mm=dist,
+            converged=ok,
+            steps=np.zeros(len(channels), dtype=int),
+            free=np.flatnonzero(res.determined),
+            method="analytic",
+            seconds=time.perf_counter() - t0,
+        )
         if progress:
             progress(len(channels), len(channels))
         return result, res.skeleton
@@ -165,8 +191,14 @@ def fit_prepared(prepared: Prepared, config: Config, *, method: str | None = Non
         first = solve_analytic(model.skeleton, model.names, prepared.positions[:1]).frames[0]
         if np.isfinite(first).all():
             q_init = first
-    result = fit(model, prepared.positions, weights=prepared.weights, q_init=q_init,
-                 options=config.solver, progress=progress)  # fmt: skip
+    result = fit(
+        model,
+        prepared.positions,
+        weights=prepared.weights,
+        q_init=q_init,
+        options=config.solver,
+        progress=progress,
+    )
     return result, model.skeleton
 
 
@@ -174,8 +206,10 @@ def _markers_of(model: MarkerModel):
     from ._markers import Marker
 
     sk = model.skeleton
-    return [Marker(n, sk.names[j], tuple(o)) for n, j, o in
-            zip(model.names, model.joints, np.asarray(model.offsets), strict=True)]  # fmt: skip
+    return [
+        Marker(n, sk.names[j], tuple(o))
+        for n, j, o in zip(model.names, model.joints, np.asarray(model.offsets), strict=True)
+    ]
 
 
 def _fill_gaps(frames: np.ndarray) -> np.ndarray:
@@ -196,20 +230,30 @@ def _fill_gaps(frames: np.ndarray) -> np.ndarray:
     return out
 
 
-def write_result_bvh(path, skeleton: Skeleton, result: FitResult, rate: float, *, protect=()) -> None:
+def write_result_bvh(
+    path, skeleton: Skeleton, result: FitResult, rate: float, *, protect=()
+) -> None:
     from .io._bvh import write_bvh
 
     channels = result.channels
     if not np.isfinite(channels).all():
-        raise IkfitError("internal: non-finite channel values would be written; nothing written",
-                         path=path)  # fmt: skip
+        raise IkfitError(
+            "internal: non-finite channel values would be written; nothing written", path=path
+        )
     write_bvh(path, skeleton, channels, 1.0 / rate, protect=protect)
 
 
-def run(input_path=None, *, config: Config | str | Path | None = None, output=None,
-        method: str | None = None, rate: float | None = None, up: str | None = None,
-        data: MarkerData | None = None,
-        progress: Callable[[int, int], None] | None = None) -> RunResult:  # fmt: skip
+def run(
+    input_path=None,
+    *,
+    config: Config | str | Path | None = None,
+    output=None,
+    method: str | None = None,
+    rate: float | None = None,
+    up: str | None = None,
+    data: MarkerData | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RunResult:
     """Convert one capture: read ``input_path`` (or use ``data``), fit, write ``output`` (BVH;
     default: the input with ``.bvh``; ``None`` with ``data`` writes nothing)."""
     t0 = time.perf_counter()
@@ -228,8 +272,16 @@ def run(input_path=None, *, config: Config | str | Path | None = None, output=No
     result, skeleton = fit_prepared(prepared, cfg, method=method, progress=progress)
     if out is not None:
         write_result_bvh(out, skeleton, result, prepared.rate, protect=(inp,))
-    return RunResult(fit=result, skeleton=skeleton, data=data, prepared=prepared, config=cfg,
-                     input=inp, output=out, seconds=time.perf_counter() - t0)  # fmt: skip
+    return RunResult(
+        fit=result,
+        skeleton=skeleton,
+        data=data,
+        prepared=prepared,
+        config=cfg,
+        input=inp,
+        output=out,
+        seconds=time.perf_counter() - t0,
+    )
 
 
 def format_summary(r: RunResult) -> str:
@@ -247,14 +299,19 @@ def format_summary(r: RunResult) -> str:
         "worst      " + ", ".join(f"{n} {v:.2f} mm" for n, v in f.worst_markers(3)),
     ]
     bad = np.flatnonzero(~f.converged)
-    lines.append(f"not converged  {bad.size} frames" + (f" (first: {_few(bad.tolist(), 8)})" if bad.size else ""))
+    lines.append(
+        f"not converged  {bad.size} frames"
+        + (f" (first: {_few(bad.tolist(), 8)})" if bad.size else "")
+    )
     if r.prepared.missing:
         lines.append(f"missing    {', '.join(r.prepared.missing)} (left out of the fit)")
     if r.output is not None:
         lines.append(f"wrote      {r.output}")
     fps = f.n_frames / max(f.seconds - f.compile_seconds, 1e-9)
-    lines.append(f"wall time  {r.seconds:.2f} s (fit {f.seconds:.2f} s, of which compile "
-                 f"{f.compile_seconds:.2f} s; {fps:,.0f} frames/s after compilation)")  # fmt: skip
+    lines.append(
+        f"wall time  {r.seconds:.2f} s (fit {f.seconds:.2f} s, of which compile "
+        f"{f.compile_seconds:.2f} s; {fps:,.0f} frames/s after compilation)"
+    )
     return "\n".join(lines)
 
 

@@ -142,8 +142,14 @@ class Skeleton(eqx.Module):
         return float(y.max() - y.min())
 
     def with_offsets(self, offsets: np.ndarray) -> Skeleton:
-        return Skeleton(self.names, self.parents, self.channels, self.end_site,
-                        np.asarray(offsets, dtype=float), self.unit)  # fmt: skip
+        return Skeleton(
+            self.names,
+            self.parents,
+            self.channels,
+            self.end_site,
+            np.asarray(offsets, dtype=float),
+            self.unit,
+        )
 
     def zero_frame(self) -> np.ndarray:
         """A frame vector with every channel zero except position channels, set to the OFFSET."""
@@ -192,5 +198,6 @@ def make_skeleton(
         visit(root, -1)
     if len(names) != len(rows) + len(end_sites):
         raise IkfitError("make_skeleton: some joints have a parent that is not listed")
-    return Skeleton(tuple(names), tuple(parents), tuple(chans), tuple(ends),
-                    np.array(offs, dtype=float), unit)  # fmt: skip
+    return Skeleton(
+        tuple(names), tuple(parents), tuple(chans), tuple(ends), np.array(offs, dtype=float), unit
+    )

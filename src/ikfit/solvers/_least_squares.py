@@ -141,8 +141,9 @@ def locked_channels(model: MarkerModel, options: SolverOptions) -> np.ndarray:
     out = []
     for idx, (joint, chan) in enumerate(sk.channel_labels()):
         node = sk.index(joint)
-        fixed_position = (not is_rotation(chan) and sk.parents[node] >= 0
-                          and joint not in options.free_positions)  # fmt: skip
+        fixed_position = (
+            not is_rotation(chan) and sk.parents[node] >= 0 and joint not in options.free_positions
+        )
         if (joint, None) in locks or (joint, chan) in locks or fixed_position:
             out.append(idx)
     return np.array(out, dtype=np.int64)
@@ -225,9 +226,7 @@ def _make_solver(options: SolverOptions, scale: np.ndarray, dtype):
 
 
 def _solve_frame(solver, fn, max_steps, y0, args):
-    sol = optx.least_squares(
-        fn, solver, y0, args, has_aux=True, max_steps=max_steps, throw=False
-    )
+    sol = optx.least_squares(fn, solver, y0, args, has_aux=True, max_steps=max_steps, throw=False)
     ok = sol.result == optx.RESULTS.successful
     y = jnp.where(jnp.all(jnp.isfinite(sol.value)), sol.value, y0)
     return y, ok & jnp.all(jnp.isfinite(sol.value)), sol.stats["num_steps"]
@@ -244,7 +243,9 @@ def _fit_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt):
 
     y_last, (ys, ok, steps) = jax.lax.scan(body, y_start, (measured, w_sqrt))
     q = jax.vmap(problem.full, in_axes=(0, None))(ys, base)
-    p = jax.vmap(lambda qq: marker_positions(problem.model, forward_kinematics(problem.model.skeleton, qq)))(q)
+    p = jax.vmap(
+        lambda qq: marker_positions(problem.model, forward_kinematics(problem.model.skeleton, qq))
+    )(q)
     return y_last, q, p, ok, steps
 
 
@@ -333,7 +334,11 @@ def fit(
     free = free_channels(model, options)
     if free.size == 0:
         raise IkfitError("fit: no channel moves any marker; check the markers' joints")
-    q0 = rigid_root_guess(model, measured[0], valid[0]) if q_init is None else np.asarray(q_init, float)
+    q0 = (
+        rigid_root_guess(model, measured[0], valid[0])
+        if q_init is None
+        else np.asarray(q_init, float)
+    )
     q0 = np.where(np.isfinite(q0), q0, sk.zero_frame())
     # Channels outside the fit: locked ones and non-root positions at rest, the rest (channels no
     # marker moves) as the initial guess has them.
@@ -343,8 +348,9 @@ def fit(
     base[free] = 0.0
 
     cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
-    model_d = eqx.tree_at(lambda m: (m.offsets, m.skeleton.offsets), model,
-                          (cast(model.offsets), cast(sk.offsets)))  # fmt: skip
+    model_d = eqx.tree_at(
+        lambda m: (m.offsets, m.skeleton.offsets), model, (cast(model.offsets), cast(sk.offsets))
+    )
     problem = _Problem(model_d, _Static(model.channel_mask()), tuple(int(i) for i in free))
     solver, fn = _make_solver(options, channel_scale(model, free), dtype)
 
@@ -388,7 +394,14 @@ def fit(
     dist = np.linalg.norm(p_all - positions, axis=2) * unit_scale(sk.unit, "mm")
     dist = np.where(valid, dist, np.nan)
     return FitResult(
-        model=model, channels=q_all, model_markers=p_all, residual_mm=dist, converged=ok_all,
-        steps=st_all, free=free, method=f"lsq/{options.solver}",
-        seconds=time.perf_counter() - t0, compile_seconds=compile_s,
-    )  # fmt: skip
+        model=model,
+        channels=q_all,
+        model_markers=p_all,
+        residual_mm=dist,
+        converged=ok_all,
+        steps=st_all,
+        free=free,
+        method=f"lsq/{options.solver}",
+        seconds=time.perf_counter() - t0,
+        compile_seconds=compile_s,
+    )

@@ -1,0 +1,143 @@
+"""`ikfit run` / `ikfit inspect` as a user meets them: outputs, summaries, one-line errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ikfit._cli import main
+from ikfit.io._bvh import read_bvh
+from ikfit.io._csv import read_csv
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("demo")
+    out = folder / "walk.bvh"
+    code = main(["run", "--demo", "-o", str(out)])
+    return code, folder, out
+
+
+def _listing(folder):
+    return sorted(p.name for p in folder.iterdir())
+
+
+def test_demo_writes_the_csv_input_and_the_bvh(demo, capsys):
+    code, folder, out = demo
+    assert code == 0
+    assert _listing(folder) == ["walk.bvh", "walk.csv"]  # no temporary files left
+    bvh = read_bvh(out, unit="in")
+    assert bvh.n_frames == 300
+    assert bvh.frame_time == pytest.approx(1 / 60)
+    assert "Left Collar" in bvh.skeleton.names
+    data = read_csv(folder / "walk.csv")
+    assert data.n_markers == 10 and data.n_frames == 300 and data.rate == pytest.approx(60)
+    assert np.isfinite(bvh.motion).all()
+
+
+def test_demo_fit_is_within_the_noise(tmp_path, capsys):
+    code = main(["run", "--demo", "-o", str(tmp_path / "d.bvh")])
+    text = capsys.readouterr().out
+    assert code == 0
+    for word in ("frames     300 at 60 Hz", "marker RMS", "worst", "not converged  0 frames"):
+        assert word in text
+    rms = float(text.split("marker RMS")[1].split("mm")[0])
+    assert 0.3 < rms < 0.8  # the demo adds 0.5 mm of noise per coordinate
+
+
+def test_analytic_method_on_the_demo_csv(demo, tmp_path, capsys):
+    _, folder, _ = demo
+    out = tmp_path / "analytic.bvh"
+    assert main(["run", str(folder / "walk.csv"), "--method", "analytic", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "method     analytic" in text
+    assert read_bvh(out, unit="in").n_frames == 300
+
+
+def _fails(capsys, argv):
+    code = main(argv)
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert err.startswith("ikfit: error: ") and "\n" not in err and "Traceback" not in err
+    return err
+
+
+def test_missing_input_is_one_line_and_exit_2(tmp_path, capsys):
+    err = _fails(capsys, ["run", str(tmp_path / "nope.trc")])
+    assert "nope.trc" in err and "not found" in err
+    assert _listing(tmp_path) == []
+
+
+def test_garbage_input_writes_nothing(tmp_path, capsys):
+    bad = tmp_path / "junk.trc"
+    bad.write_bytes(bytes(range(256)) * 8)
+    before = bad.read_bytes()
+    err = _fails(capsys, ["run", str(bad)])
+    assert "junk.trc" in err
+    assert _listing(tmp_path) == ["junk.trc"] and bad.read_bytes() == before
+
+
+def test_output_equal_to_input_is_refused(demo, tmp_path, capsys):
+    _, folder, _ = demo
+    src = tmp_path / "walk.csv"
+    src.write_bytes((folder / "walk.csv").read_bytes())
+    before = src.read_bytes()
+    err = _fails(capsys, ["run", str(src), "-o", str(src)])
+    assert "is the input" in err
+    assert src.read_bytes() == before and _listing(tmp_path) == ["walk.csv"]
+
+
+def test_missing_output_folder_is_refused(demo, tmp_path, capsys):
+    _, folder, _ = demo
+    err = _fails(capsys, ["run", str(folder / "walk.csv"), "-o", str(tmp_path / "no" / "x.bvh")])
+    assert "does not exist" in err
+
+
+@pytest.mark.parametrize(
+    ("toml", "expect"),
+    [
+        ('[skeleton]\npreset = "paper"\n[markers]\nLKNE = { joint = "Left Shin" }\n[solver]\nspeed = 3\n',
+         "unknown key 'speed'"),
+        ('[skeleton]\npreset = "paper"\n[markers]\nLKNE = { joint = "Left Knee" }\n',
+         "no joint 'Left Knee'"),
+        ('[skeleton]\npreset = "paper"\n[markrs]\n', "unknown section [markrs]"),
+        ('[skeleton]\npreset = "paper"\n[markers]\nLKNE = { joint = "Left Shin", offset = [1, 2] }\n',
+         "offset must be three numbers"),
+        ("[skeleton\n", "not valid TOML"),
+    ],
+)  # fmt: skip
+def test_config_mistakes_are_named(demo, tmp_path, capsys, toml, expect):
+    _, folder, _ = demo
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(toml)
+    err = _fails(
+        capsys, ["run", str(folder / "walk.csv"), "-c", str(cfg), "-o", str(tmp_path / "o.bvh")]
+    )
+    assert expect in err and "bad.toml" in err
+    assert not (tmp_path / "o.bvh").exists()
+
+
+def test_markers_the_file_lacks_are_a_warning_and_left_out(demo, tmp_path, capsys):
+    _, folder, _ = demo
+    cfg = tmp_path / "more.toml"
+    cfg.write_text(
+        (folder.parent / "x").as_posix() and
+        '[skeleton]\npreset = "paper"\n[markers]\n'
+        + "".join(f'{n} = {{ joint = "{j}" }}\n' for n, j in [
+            ("LTHI", "Left Thigh"), ("RTHI", "Right Thigh"), ("LKNE", "Left Shin"),
+            ("RKNE", "Right Shin"), ("LANK", "Left Foot"), ("RANK", "Right Foot"),
+            ("LTOE", "Left Toe"), ("RTOE", "Right Toe"), ("LSHO", "Left Shoulder"),
+            ("RSHO", "Right Shoulder"), ("HEAD", "Head")])
+    )  # fmt: skip
+    code = main(["run", str(folder / "walk.csv"), "-c", str(cfg), "-o", str(tmp_path / "o.bvh")])
+    cap = capsys.readouterr()
+    assert code == 0
+    assert "HEAD" in cap.err and "missing" in cap.err
+    assert "missing    HEAD" in cap.out
+
+
+def test_inspect_prints_the_table(demo, capsys):
+    _, folder, _ = demo
+    assert main(["inspect", str(folder / "walk.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "LTHI" in out and "300" in out and "60" in out
