@@ -45,8 +45,8 @@ class SolverOptions:
     solver: str = "lm"
     max_steps: int = 30  # per frame after the first
     first_max_steps: int = 300  # frame 0, from the analytic solution or a rigid alignment
-    rtol: float = 1e-5
-    atol: float = 1e-4
+    rtol: float = 1e-3
+    atol: float = 1e-3  # a 1e-3 degree step moves a marker 1 m away by 0.02 mm
     prior: float = 1e-6  # pull toward the warm start (holds channels no marker determines)
     dtype: str = "float32"  # "float64" for exact-recovery checks
     lock: tuple[str, ...] = ()  # "Joint" (all its channels) or "Joint:Channel": held at rest

@@ -1,0 +1,129 @@
+"""Fitting speed: ikfit's scan vs optimistix's stock LM vs scipy.optimize.least_squares frame by frame.
+
+    python benchmarks/bench_fit.py [--frames 2000] [--baseline-frames 200]
+
+(a) the demo: the paper skeleton, its 10 markers, 300 frames; (b) full body: the real CMU skeleton
+(31 joints) with 2 markers per joint (62 markers, offsets ~5 cm), driven by the real CMU motion,
+1 mm noise. Frames/s after compilation; compile = the first call's extra time. All in one process,
+float32 for ikfit (its default), float64 for scipy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import ikfit
+from ikfit._kinematics import MarkerModel, forward_kinematics, marker_jacobian, marker_positions
+from ikfit.solvers._least_squares import SolverOptions, fit, free_channels, model_markers_batch
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def demo_problem(frames):
+    cfg = ikfit.preset_config("paper")
+    model = MarkerModel.build(cfg.skeleton, list(cfg.markers))
+    q = ikfit._demo.demo_channels(cfg.skeleton, n_frames=frames)
+    p = model_markers_batch(model, q)
+    rng = np.random.default_rng(0)
+    return model, p + rng.normal(scale=0.5 / 25.4, size=p.shape), q, cfg.solver.lock
+
+
+def cmu_problem(frames):
+    path = Path(os.environ.get("IKFIT_SHARED_DATA", ROOT.parent / "shared" / "data"))
+    bvh = ikfit.read_bvh(path / "bvh" / "cmu_131_01.bvh", unit="cm")
+    sk = bvh.skeleton
+    rng = np.random.default_rng(1)
+    markers = []
+    for j in sk.joint_names:
+        for k in range(2):
+            markers.append(ikfit.Marker(f"{j}_{k}", j, tuple(rng.normal(scale=0.9, size=3))))
+    model = MarkerModel.build(sk, markers)
+    idx = np.arange(frames) % bvh.n_frames
+    q = bvh.motion[idx]
+    p = model_markers_batch(model, q)
+    unit_mm = 56.4  # CMU length unit ~ 5.64 cm
+    return model, p + rng.normal(scale=1.0 / unit_mm, size=p.shape), q, ()
+
+
+def time_ikfit(model, p, lock, solver="lm", max_steps=30):
+    opts = SolverOptions(lock=lock, solver=solver, max_steps=max_steps)
+    t0 = time.perf_counter()
+    first = fit(model, p, options=opts)
+    t_first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = fit(model, p, options=opts)
+    t_run = time.perf_counter() - t0
+    return res, t_run, max(t_first - t_run, 0.0)
+
+
+def time_scipy(model, p, lock, frames):
+    from scipy.optimize import least_squares
+
+    free = free_channels(model, SolverOptions(lock=lock))
+    base = np.asarray(ikfit.solvers._least_squares.rigid_root_guess(
+        model, p[0], np.isfinite(p[0]).all(1)))
+    mask = model.channel_mask()
+
+    @jax.jit
+    def res_jac(y, base, meas):
+        q = base.at[free].set(y)
+        pose = forward_kinematics(model.skeleton, q)
+        pm = marker_positions(model, pose)
+        j = marker_jacobian(model, pose, pm, mask=mask, channels=free)
+        return (pm - meas).reshape(-1), j.reshape(-1, free.size)
+
+    y = base[free]
+    res_jac(jnp.asarray(y), jnp.asarray(base), jnp.asarray(p[0]))  # compile outside the timing
+    t0 = time.perf_counter()
+    rms = []
+    for f in range(frames):
+        fun = lambda yy: np.asarray(res_jac(jnp.asarray(yy), jnp.asarray(base), jnp.asarray(p[f]))[0])  # noqa: E731
+        jac = lambda yy: np.asarray(res_jac(jnp.asarray(yy), jnp.asarray(base), jnp.asarray(p[f]))[1])  # noqa: E731
+        sol = least_squares(fun, y, jac=jac, method="lm" if f else "trf", xtol=1e-8)
+        y = sol.x
+        rms.append(np.sqrt(np.mean(sol.fun.reshape(-1, 3) ** 2 * 3)))
+    return (time.perf_counter() - t0), float(np.mean(rms))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=2000)
+    ap.add_argument("--baseline-frames", type=int, default=200)
+    args = ap.parse_args()
+    print(f"machine: {platform.machine()} {os.cpu_count()} cores, python {sys.version.split()[0]}, "
+          f"jax {jax.__version__}, {jax.devices()[0].platform}")
+    rows = []
+    for name, make, unit_mm in (("demo (paper, 10 markers)", demo_problem, 25.4),
+                                ("full body (CMU 31 joints, 62 markers)", cmu_problem, 56.4)):
+        n = 300 if name.startswith("demo") else args.frames
+        model, p, q, lock = make(n)
+        free = free_channels(model, SolverOptions(lock=lock)).size
+        res, t_run, t_comp = time_ikfit(model, p, lock)
+        stock, s_run, s_comp = time_ikfit(model, p[: args.baseline_frames], lock, solver="optx-lm", max_steps=256)
+        sp_t, sp_rms = time_scipy(model, p, lock, min(args.baseline_frames, n))
+        fps = n / t_run
+        fps_stock = min(args.baseline_frames, n) / s_run
+        fps_sp = min(args.baseline_frames, n) / sp_t
+        rows.append((name, n, free, fps, t_comp, res.steps[1:].mean(), res.rms_mm(), fps_stock,
+                     stock.steps[1:].mean(), stock.rms_mm(), fps_sp, sp_rms * unit_mm))
+    print()
+    print("| problem | frames | free channels | ikfit frames/s | compile s | steps/frame | RMS mm |"
+          " optx.LM frames/s | optx steps | optx RMS mm | scipy frames/s | scipy RMS mm | ikfit/scipy | ikfit/optx |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:,.0f} | {r[4]:.1f} | {r[5]:.2f} | {r[6]:.3f} | "
+              f"{r[7]:,.0f} | {r[8]:.1f} | {r[9]:.3f} | {r[10]:,.0f} | {r[11]:.3f} | "
+              f"{r[3] / r[10]:.0f}x | {r[3] / r[7]:.0f}x |")
+
+
+if __name__ == "__main__":
+    main()
