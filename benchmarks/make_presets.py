@@ -268,7 +268,9 @@ def _toml(header: str, bvh: str, markers, lock: list[str], lock_note: str) -> st
     for key, (_, joint, off) in zip(keys, markers, strict=True):
         vals = ", ".join(_num(v) for v in off)
         lines.append(f'{key:<{width}} = {{ joint = "{joint}", offset = [{vals}] }}')
-    lines += ["", "[solver]", 'method = "lsq"']
+    # A nominal skeleton leaves residuals of tens of mm, and LM then needs more than the default
+    # 30 steps a frame to meet its tolerance on some frames (measured on the real files).
+    lines += ["", "[solver]", 'method = "lsq"', "max_steps = 100"]
     lines += [f"# {ln}" for ln in lock_note.strip().splitlines()]
     lines.append("lock = [")
     lines += [f'  "{x}",' for x in lock]
