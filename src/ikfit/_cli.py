@@ -48,7 +48,11 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="fit a capture and write a BVH")
     r.add_argument("input", nargs="?", help="marker file (.trc, .csv, .c3d, .tsv ...)")
-    r.add_argument("-c", "--config", help="config TOML or preset name (default: paper)")
+    r.add_argument(
+        "-c",
+        "--config",
+        help="config TOML or preset name (default: the preset whose markers match the file best)",
+    )
     r.add_argument("-o", "--output", help="output BVH (default: INPUT with .bvh)")
     r.add_argument("--method", choices=("lsq", "analytic"), help="override [solver] method")
     r.add_argument("--rate", type=float, help="frame rate in Hz where the file has none")
@@ -139,9 +143,12 @@ def _inspect(args) -> int:
     path = Path(args.input)
     if not path.is_file():
         raise IkfitError("input file not found", path=path)
+    from ._detect_preset import match_presets
+
     fmt = detect_format(path)
     data = read_markers(path)
-    print(format_inspection(data, fmt))
+    matches = match_presets(data.names)
+    print(format_inspection(data, fmt, preset_match=matches[0].describe() if matches else None))
     return 0
 
 

@@ -131,9 +131,11 @@ def match_presets(names: Iterable[str], presets: Sequence[str] | None = None) ->
 def choose_preset(data: MarkerData, presets: Sequence[str] | None = None) -> PresetMatch:
     """The best preset for ``data``'s markers with coverage >= ``MIN_COVERAGE``; IkfitError (one
     line naming the file's first markers and the presets tried) when there is none."""
+    if presets is None:  # the paper's set too, but only when every one of its markers is there
+        presets = auto_presets() + sorted(NOT_AUTO)
     matches = match_presets(data.names, presets)
     for m in matches:
-        if m.coverage >= MIN_COVERAGE:
+        if m.coverage >= (1.0 if m.preset in NOT_AUTO else MIN_COVERAGE):
             return m
     shown = ", ".join(data.names[:10]) + (", …" if len(data.names) > 10 else "")
     best = f"; best {matches[0].describe()}" if matches else ""

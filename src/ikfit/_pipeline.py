@@ -52,6 +52,7 @@ class RunResult:
     input: Path | None
     output: Path | None
     seconds: float
+    chosen: object = None  # the PresetMatch when the config was chosen automatically
 
     @property
     def rate(self) -> float:
@@ -70,7 +71,7 @@ def resolve_config(config: Config | str | Path | None) -> Config:
     return preset_config(str(config))
 
 
-def read_input(path, config: Config, *, rate: float | None = None) -> MarkerData:
+def read_input(path, config: Config | None, *, rate: float | None = None) -> MarkerData:
     """Read a marker file of any supported format, using the config's [input] where the file
     says nothing (rate and unit for a plain CSV)."""
     from .io._detect import detect_format, read_markers
@@ -81,7 +82,10 @@ def read_input(path, config: Config, *, rate: float | None = None) -> MarkerData
     fmt = detect_format(path)
     options = {}
     if fmt == "csv":
-        options = {"rate": rate or config.input_rate, "unit": config.input_unit}
+        options = {
+            "rate": rate or (config.input_rate if config else None),
+            "unit": config.input_unit if config else None,
+        }
     data = read_markers(path, **options)
     if rate is not None and fmt != "csv" and abs(rate - data.rate) > 1e-9:
         warnings.warn(
@@ -95,7 +99,17 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None) -> Prepa
     """Select the config's markers (missing ones warned about and left out), convert to the
     skeleton's unit and to Y up (``up``: argument, else config [input] up, else the file's,
     else z)."""
+    if up is None and config.input_up is None and data.up is None:
+        from ._detect_preset import detect_up
+
+        up = detect_up(data)  # from the markers: heads above feet
     up = (up or config.input_up or data.up or DEFAULT_UP).lower()
+    by_key = {n.lower(): n for n in data.names}  # preset names match the file's case-insensitively
+    rename = {m.name: by_key[m.name.lower()] for m in config.markers if m.name.lower() in by_key}
+    if any(k != v for k, v in rename.items()):
+        data = data.replace(
+            names=tuple({v: k for k, v in rename.items()}.get(n, n) for n in data.names)
+        )
     names = set(data.names)
     present = [m for m in config.markers if m.name in names]
     missing = tuple(m.name for m in config.markers if m.name not in names)
@@ -257,7 +271,18 @@ def run(
     """Convert one capture: read ``input_path`` (or use ``data``), fit, write ``output`` (BVH;
     default: the input with ``.bvh``; ``None`` with ``data`` writes nothing)."""
     t0 = time.perf_counter()
-    cfg = resolve_config(config)
+    chosen = None
+    if config is None:  # pick the preset whose marker names match best, and say why
+        from ._detect_preset import choose_preset
+
+        if data is None:
+            if input_path is None:
+                raise IkfitError("no input file given")
+            data = read_input(input_path, None, rate=rate)
+        chosen = choose_preset(data)
+        cfg = preset_config(chosen.preset)
+    else:
+        cfg = resolve_config(config)
     if data is None:
         if input_path is None:
             raise IkfitError("no input file given")
@@ -273,6 +298,7 @@ def run(
     if out is not None:
         write_result_bvh(out, skeleton, result, prepared.rate, protect=(inp,))
     return RunResult(
+        chosen=chosen,
         fit=result,
         skeleton=skeleton,
         data=data,
@@ -291,6 +317,7 @@ def format_summary(r: RunResult) -> str:
         f"input      {r.input if r.input else r.data.source}"
         f"  ({r.data.meta.get('format', 'data')}, {r.data.n_markers} markers, {r.data.unit}, "
         f"{r.prepared.up.upper()} up)",
+        *([f"preset     chosen automatically: {r.chosen.describe()}"] if r.chosen else []),
         f"config     {r.config.name or r.config.path}  ({len(r.prepared.model.names)} markers used, "
         f"skeleton {len(r.skeleton.joint_names)} joints, {r.skeleton.unit})",
         f"frames     {f.n_frames} at {r.rate:g} Hz ({f.n_frames / r.rate:.2f} s)",
