@@ -1,0 +1,208 @@
+"""The browser viewer: one self-contained HTML file that plays a BVH with its markers, offline.
+
+``write_viewer`` embeds the skeleton (names, parents, channel orders, offsets), the channel values,
+the measured and model markers and the flagged frames into ``ikfit/viewer/viewer.html`` (the
+page's own Canvas-2D code: no network, no CDN, no third-party code) and writes one file that opens
+from ``file://``. The page does forward kinematics itself from the hierarchy and the channel
+values, in ikfit's convention (``ikfit._skeleton``: nodes in topological order, ``T(t) @ R`` with
+position channels replacing the OFFSET components, rotation channels intrinsic in the order
+listed, degrees, Y up), so what the viewer draws is an independent check of the BVH.
+
+Arrays travel as float32, little-endian, byte-planes shuffled (all first bytes, then all second
+bytes ...) and zlib-compressed, then base64: the page inflates them with the browser's own
+``DecompressionStream("deflate")`` (Chromium 80+, Firefox 113+, Safari 16.4+). float32 keeps a
+channel value to 6e-8 of itself (1e-4 cm at 1,000 cm from the origin, 2e-5 degrees at 360), far
+below what a screen shows. Measured-marker gaps (NaN) stay NaN and are not drawn.
+
+For tests and scripts the page exposes ``window.ikfitViewer``: ``isReady``, ``frameCount``,
+``nodeNames``, ``unit``, ``frameTime``, ``setFrame(n)``, ``frame()``, ``jointPositions(n)``
+(one ``[x, y, z]`` a node, node order, skeleton units, Y up) and ``markerPositions(n)`` /
+``modelMarkerPositions(n)``.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import zlib
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ._atomic import atomic_write
+from ._errors import IkfitError
+from ._markers import MarkerData
+from ._skeleton import is_rotation
+from .io._bvh import Bvh, read_bvh
+
+__all__ = ["viewer_html", "write_viewer", "read_result_flags"]
+
+_DATA_SLOT = "/*IKFIT_DATA*/"
+_TITLE_SLOT = "<!--IKFIT_TITLE-->"
+FLAG_KINDS = ("limit", "swap", "jump", "intersection")  # the ones the page has colours for
+
+
+def _pack(array: np.ndarray) -> dict:
+    """float32 little-endian, byte planes shuffled, zlib, base64 (see the module docstring)."""
+    a = np.ascontiguousarray(np.asarray(array, dtype="<f4"))
+    planes = a.reshape(-1).view(np.uint8).reshape(-1, 4).T.copy()  # (4, n): byte k of each value
+    packed = zlib.compress(planes.tobytes(), 6)
+    return {"shape": list(a.shape), "encoding": "f32le-shuffle-zlib-base64",
+            "data": base64.b64encode(packed).decode("ascii")}  # fmt: skip
+
+
+def _as_bvh(bvh_or_path, unit: str) -> Bvh:
+    if isinstance(bvh_or_path, Bvh):
+        return bvh_or_path
+    if isinstance(bvh_or_path, str | Path):
+        return read_bvh(bvh_or_path, unit=unit)
+    raise IkfitError(f"write_viewer: expected a BVH path or an ikfit Bvh, got {type(bvh_or_path)}")
+
+
+def _clean_flags(flags: dict | None, n_frames: int) -> dict[str, list[int]]:
+    out: dict[str, list[int]] = {}
+    for kind, frames in (flags or {}).items():
+        arr = np.asarray(list(frames), dtype=float).reshape(-1)
+        if arr.size and (not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr))):
+            raise IkfitError(f"flags[{kind!r}]: expected whole frame numbers (0-based)")
+        idx = arr.astype(np.int64)
+        bad = idx[(idx < 0) | (idx >= n_frames)]
+        if bad.size:
+            raise IkfitError(
+                f"flags[{kind!r}]: frame {int(bad[0])} is outside 0..{n_frames - 1} (0-based)"
+            )
+        out[str(kind)] = sorted(set(int(i) for i in idx))
+    return out
+
+
+def _default_plot_channels(bvh: Bvh, k: int = 3) -> list[int]:
+    """``k`` rotation channels to plot first: the largest spread (standard deviation) weighted by
+    how many nodes the joint carries, so hips and knees come before thumbs."""
+    sk = bvh.skeleton
+    labels = sk.channel_labels()
+    rot = np.array([is_rotation(c) for _, c in labels], dtype=bool)
+    if not rot.any():
+        return []
+    carried = sk.descendant_matrix().sum(axis=1)
+    owner = np.repeat(np.arange(sk.n_nodes), [len(c) for c in sk.channels])
+    score = np.where(rot, np.std(bvh.motion, axis=0) * carried[owner], -1.0)
+    best = np.argsort(-score, kind="stable")[: min(k, int(rot.sum()))]
+    return sorted(int(i) for i in best)
+
+
+def viewer_html(
+    bvh_or_path,
+    *,
+    markers: MarkerData | None = None,
+    model_markers: np.ndarray | None = None,
+    model_marker_names: tuple[str, ...] | None = None,
+    flags: dict | None = None,
+    unit: str = "cm",
+    title: str | None = None,
+) -> str:
+    """The viewer page as a string; see :func:`write_viewer`."""
+    bvh = _as_bvh(bvh_or_path, unit)
+    sk = bvh.skeleton
+    n_frames = bvh.n_frames
+    if n_frames == 0:
+        raise IkfitError("write_viewer: the BVH has no frames to show", path=bvh.source or None)
+    if not np.isfinite(bvh.motion).all():
+        raise IkfitError("write_viewer: the motion contains NaN or Inf", path=bvh.source or None)
+
+    data: dict = {
+        "version": 1,
+        "title": title or (Path(bvh.source).name if bvh.source else "ikfit viewer"),
+        "unit": sk.unit,
+        "frameTime": bvh.frame_time,
+        "frameCount": n_frames,
+        "skeleton": {
+            "names": list(sk.names),
+            "parents": list(sk.parents),
+            "channels": [list(c) for c in sk.channels],
+            "endSite": list(sk.end_site),
+            "offsets": np.asarray(sk.offsets, dtype=float).tolist(),  # float64, exact
+            "height": sk.height(),
+        },
+        "motion": _pack(bvh.motion),
+        "markers": None,
+        "modelMarkers": None,
+        "flags": _clean_flags(flags, n_frames),
+        "plotChannels": _default_plot_channels(bvh),
+    }
+    names = None
+    if markers is not None:
+        if not isinstance(markers, MarkerData):
+            raise IkfitError(f"write_viewer: markers must be MarkerData, got {type(markers)}")
+        if markers.up != "y":
+            markers = markers.to_y_up()
+        m = markers.to_unit(sk.unit)
+        names = m.names
+        data["markers"] = {"names": list(m.names), **_pack(m.positions)}
+    if model_markers is not None:
+        mm = np.asarray(model_markers, dtype=float)
+        if mm.ndim != 3 or mm.shape[2] != 3:
+            raise IkfitError(f"model markers must be (frames, markers, 3), got {mm.shape}")
+        mm_names = tuple(model_marker_names) if model_marker_names is not None else names
+        if mm_names is not None and len(mm_names) != mm.shape[1]:
+            raise IkfitError(
+                f"model markers: {mm.shape[1]} markers, but {len(mm_names)} names "
+                "(the measured markers' names are used when none are given)"
+            )
+        if mm_names is None:
+            mm_names = tuple(f"model {i}" for i in range(mm.shape[1]))
+        data["modelMarkers"] = {"names": list(mm_names), **_pack(mm)}
+
+    payload = json.dumps(data, separators=(",", ":"), allow_nan=False)
+    # Inside <script>: nothing may close the element or open a comment.
+    payload = payload.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+    template = resources.files("ikfit").joinpath("viewer/viewer.html").read_text("utf-8")
+    page = template.replace(_TITLE_SLOT, html.escape(data["title"]))
+    return page.replace(_DATA_SLOT, payload, 1)
+
+
+def write_viewer(
+    bvh_or_path,
+    out_html,
+    *,
+    markers: MarkerData | None = None,
+    model_markers: np.ndarray | None = None,
+    flags: dict | None = None,
+    unit: str = "cm",
+    title: str | None = None,
+    model_marker_names: tuple[str, ...] | None = None,
+) -> Path:
+    """Write the viewer for a BVH (a path, read with ``unit``, or an ikfit ``Bvh``) to
+    ``out_html``, atomically; returns the path.
+
+    ``markers``: measured markers in any unit and up axis (converted here to the skeleton's unit
+    and Y up). ``model_markers``: ``(frames, markers, 3)`` in the skeleton's unit and BVH axes,
+    paired with the measured markers by index (residual lines are drawn where both exist; their
+    names are the measured ones unless ``model_marker_names`` says). Marker frame i is drawn with
+    motion frame i. ``flags``: ``{"limit": [frames], "swap": [...], "jump": [...],
+    "intersection": [...]}`` (0-based frames; other names are shown too) marked on the timeline.
+    """
+    bvh = _as_bvh(bvh_or_path, unit)
+    text = viewer_html(bvh, markers=markers, model_markers=model_markers, flags=flags,
+                       unit=unit, title=title, model_marker_names=model_marker_names)  # fmt: skip
+    protect = (bvh.source,) if bvh.source else ()
+    with atomic_write(out_html, protect=protect) as f:
+        f.write(text)
+    return Path(out_html)
+
+
+def read_result_flags(path) -> dict[str, list[int]]:
+    """The ``"flags"`` object of a fit's result JSON (``{"flags": {"limit": [frames], ...}}``);
+    ``{}`` when it has none."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text("utf-8"))
+    except FileNotFoundError:
+        raise IkfitError("no such file", path=path) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise IkfitError(f"cannot read the result JSON: {e}", path=path) from None
+    flags = doc.get("flags", {}) if isinstance(doc, dict) else None
+    if not isinstance(flags, dict) or not all(isinstance(v, list) for v in flags.values()):
+        raise IkfitError('"flags": expected an object of frame lists', path=path)
+    return {str(k): [int(x) for x in v] for k, v in flags.items()}
