@@ -35,6 +35,7 @@ from ._atomic import atomic_write
 from ._errors import IkfitError
 from ._markers import MarkerData
 from ._skeleton import is_rotation
+from ._units import unit_scale
 from .io._bvh import Bvh, read_bvh
 
 __all__ = ["viewer_html", "write_viewer", "read_result_flags"]
@@ -42,15 +43,51 @@ __all__ = ["viewer_html", "write_viewer", "read_result_flags"]
 _DATA_SLOT = "/*IKFIT_DATA*/"
 _TITLE_SLOT = "<!--IKFIT_TITLE-->"
 FLAG_KINDS = ("limit", "swap", "jump", "intersection")  # the ones the page has colours for
+MOTION_QUANTUM = 1e-6  # degrees / skeleton units: what a BVH printed with 6 decimals holds
+MARKER_QUANTUM_MM = 1e-3  # a micrometre, far below any capture's noise
 
 
-def _pack(array: np.ndarray) -> dict:
-    """float32 little-endian, byte planes shuffled, zlib, base64 (see the module docstring)."""
-    a = np.ascontiguousarray(np.asarray(array, dtype="<f4"))
-    planes = a.reshape(-1).view(np.uint8).reshape(-1, 4).T.copy()  # (4, n): byte k of each value
-    packed = zlib.compress(planes.tobytes(), 6)
-    return {"shape": list(a.shape), "encoding": "f32le-shuffle-zlib-base64",
-            "data": base64.b64encode(packed).decode("ascii")}  # fmt: skip
+def _shuffle_zlib_b64(a: np.ndarray) -> str:
+    """4-byte little-endian values, byte planes shuffled (all first bytes, then all second ...),
+    zlib, base64."""
+    planes = np.ascontiguousarray(a).reshape(-1).view(np.uint8).reshape(-1, 4).T.copy()
+    return base64.b64encode(zlib.compress(planes.tobytes(), 6)).decode("ascii")
+
+
+def _pack(array: np.ndarray, quantum: float) -> dict:
+    """An array of frames (axis 0) for the page, in the smallest of two encodings:
+
+    ``"qdelta"``: frame 0 exactly (``first``, float64 JSON), then ``round(x / quantum)``
+    differenced along the frames, channel-major (every frame of column 0, then column 1 ...),
+    int32, shuffled, zlib, base64; NaN (a marker gap) is carried by a separate bit mask, the
+    column holding its last value. The page sums the differences in float64 (exact integers) and
+    adds them to frame 0: error at most ``quantum`` (half from frame 0's rounding, half from
+    frame f's).
+    ``"f32"``: float32 (6e-8 of each value), shuffled, zlib, base64; used when a difference does
+    not fit in int32 (a quantum too fine for the range).
+    """
+    a = np.asarray(array, dtype=np.float64)
+    frames = a.shape[0]
+    flat = a.reshape(frames, -1)
+    gaps = ~np.isfinite(flat)
+    filled = flat.copy()
+    if gaps.any():  # carry the last seen value through a gap (0 before the first)
+        idx = np.where(gaps, 0, np.arange(frames)[:, None])
+        np.maximum.accumulate(idx, axis=0, out=idx)
+        filled = np.take_along_axis(np.where(gaps, 0.0, flat), idx, axis=0)
+        filled[np.cumsum(~gaps, axis=0) == 0] = 0.0
+    ints = np.round(filled / quantum)
+    deltas = np.diff(ints, axis=0, prepend=ints[:1])  # frame 0 differs from itself by 0
+    out: dict = {"shape": list(a.shape)}
+    if deltas.size and np.abs(deltas).max() >= 2**31 - 1:
+        out.update(encoding="f32", data=_shuffle_zlib_b64(flat.astype("<f4")))
+        return out
+    out.update(encoding="qdelta", quantum=quantum, first=filled[0].tolist(),
+               data=_shuffle_zlib_b64(np.ascontiguousarray(deltas.T).astype("<i4")))  # fmt: skip
+    if gaps.any():
+        bits = np.packbits(gaps.T.reshape(-1), bitorder="little")
+        out["gaps"] = base64.b64encode(zlib.compress(bits.tobytes(), 6)).decode("ascii")
+    return out
 
 
 def _as_bvh(bvh_or_path, unit: str) -> Bvh:
@@ -125,13 +162,14 @@ def viewer_html(
             "offsets": np.asarray(sk.offsets, dtype=float).tolist(),  # float64, exact
             "height": sk.height(),
         },
-        "motion": _pack(bvh.motion),
+        "motion": _pack(bvh.motion, MOTION_QUANTUM),
         "markers": None,
         "modelMarkers": None,
         "flags": _clean_flags(flags, n_frames),
         "plotChannels": _default_plot_channels(bvh),
     }
     names = None
+    marker_quantum = MARKER_QUANTUM_MM * unit_scale("mm", sk.unit)
     if markers is not None:
         if not isinstance(markers, MarkerData):
             raise IkfitError(f"write_viewer: markers must be MarkerData, got {type(markers)}")
@@ -139,7 +177,7 @@ def viewer_html(
             markers = markers.to_y_up()
         m = markers.to_unit(sk.unit)
         names = m.names
-        data["markers"] = {"names": list(m.names), **_pack(m.positions)}
+        data["markers"] = {"names": list(m.names), **_pack(m.positions, marker_quantum)}
     if model_markers is not None:
         mm = np.asarray(model_markers, dtype=float)
         if mm.ndim != 3 or mm.shape[2] != 3:
@@ -152,7 +190,7 @@ def viewer_html(
             )
         if mm_names is None:
             mm_names = tuple(f"model {i}" for i in range(mm.shape[1]))
-        data["modelMarkers"] = {"names": list(mm_names), **_pack(mm)}
+        data["modelMarkers"] = {"names": list(mm_names), **_pack(mm, marker_quantum)}
 
     payload = json.dumps(data, separators=(",", ":"), allow_nan=False)
     # Inside <script>: nothing may close the element or open a comment.

@@ -1,0 +1,405 @@
+"""The browser viewer: the page's own forward kinematics against ikfit's, in a real headless
+Chromium from a file:// URL; the embedded data against its source; screenshots; a 10-minute
+capture's size and load time.
+
+Browser tests need the Python package ``playwright`` and Debian's Chromium at /usr/bin/chromium
+(no browser download); they skip with the reason when either is missing.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+import shutil
+import time
+import zlib
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ikfit._demo import demo_markers
+from ikfit._errors import IkfitError
+from ikfit._kinematics import MarkerModel, forward_kinematics, marker_positions
+from ikfit._markers import MarkerData
+from ikfit._presets import paper_skeleton
+from ikfit._skeleton import make_skeleton
+from ikfit._viewer import read_result_flags, viewer_html, write_viewer
+from ikfit.io._bvh import Bvh, read_bvh
+from ikfit.solvers._analytic import PAPER_MARKERS
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
+VIEWPORT = {"width": 1100, "height": 800}
+
+# The 10-minute capture (72,000 frames at 120 Hz, 31 joints, 96 channels) must stay below these.
+TEN_MINUTES_MAX_MB = 30.0
+TEN_MINUTES_MAX_READY_S = 15.0
+
+
+# -- helpers ----------------------------------------------------------------------------------
+
+
+def fk_all(skeleton, motion) -> np.ndarray:
+    fn = jax.jit(jax.vmap(lambda q: forward_kinematics(skeleton, q).positions))
+    return np.asarray(fn(jnp.asarray(motion, dtype=jnp.float64)))
+
+
+def embedded(page_text: str) -> dict:
+    m = re.search(r'<script type="application/json" id="ikfit-data">(.*?)</script>', page_text, re.S)
+    assert m, "the data block is missing"
+    return json.loads(m.group(1))
+
+
+def unpack(p: dict) -> np.ndarray:
+    """An independent decoder of the page's encoding (the module docstring of ikfit._viewer)."""
+    raw = np.frombuffer(zlib.decompress(base64.b64decode(p["data"])), np.uint8)
+    values = raw.reshape(4, -1).T.copy().reshape(-1)
+    shape = p["shape"]
+    frames = shape[0]
+    if p["encoding"] == "f32":
+        return values.view("<f4").astype(np.float64).reshape(shape)
+    d = values.view("<i4").reshape(-1, frames).T.astype(np.float64)  # (frames, cols)
+    out = np.asarray(p["first"]) + np.cumsum(d, axis=0) * p["quantum"]
+    if "gaps" in p:
+        bits = np.unpackbits(
+            np.frombuffer(zlib.decompress(base64.b64decode(p["gaps"])), np.uint8), bitorder="little"
+        )[: out.size]
+        out[bits.reshape(-1, frames).T.astype(bool)] = np.nan
+    return out.reshape(shape)
+
+
+def six_channel_skeleton():
+    """Two roots; a non-root joint with six channels in an odd order; channel subsets (a
+    position-only root, a joint with one rotation, one with none); End Sites."""
+    rows = [
+        ("Base", None, (1.0, 2.0, 3.0), ("Zposition", "Yrotation", "Xposition")),
+        ("Arm", "Base", (0.0, 10.0, 0.0), ("Xrotation", "Zrotation", "Yrotation")),
+        ("Free Joint", "Arm", (0.0, 8.0, 1.0),
+         ("Yrotation", "Xposition", "Zrotation", "Yposition", "Xrotation", "Zposition")),
+        ("Tip", "Free Joint", (2.0, 3.0, -1.0), ("Zrotation",)),
+        ("Fixed", "Arm", (-3.0, 4.0, 0.5), ()),
+        ("Second Root", None, (5.0, 0.0, 0.0), ("Xposition", "Yposition", "Zposition")),
+        ("Leaf", "Second Root", (0.0, 6.0, 0.0), ("Yrotation", "Xrotation")),
+    ]
+    ends = {"Tip": (0.0, 2.5, 0.0), "Fixed": (1.0, 0.0, 0.0), "Leaf": (0.0, 0.0, 4.0)}
+    return make_skeleton(rows, unit="cm", end_sites=ends)
+
+
+def demo_case():
+    """The demo walk with its measured markers (turned back to face +Z like the skeleton, see
+    ikfit._demo) and the model markers of the true pose."""
+    data, q = demo_markers()
+    sk = paper_skeleton()
+    bvh = Bvh(sk, q, 1 / data.rate, source="demo")
+    y_up = data.to_unit(sk.unit).to_y_up()
+    half_turn = np.diag([-1.0, 1.0, -1.0])  # the demo turned the subject to face lab +Y
+    measured = y_up.replace(positions=y_up.positions @ half_turn)
+    model = MarkerModel.build(sk, list(PAPER_MARKERS))
+    fn = jax.jit(jax.vmap(lambda qq: marker_positions(model, forward_kinematics(sk, qq))))
+    return bvh, measured, np.asarray(fn(jnp.asarray(q)))
+
+
+def ten_minute_bvh() -> Bvh:
+    """72,000 frames at 120 Hz of a 31-joint skeleton (root 6 channels, 30 joints x 3): smooth
+    angle curves with 0.01 degree of noise, the root walking 1 m/s."""
+    r3 = ("Zrotation", "Xrotation", "Yrotation")
+    rows = [("Hips", None, (0.0, 90.0, 0.0), ("Xposition", "Yposition", "Zposition") + r3)]
+    for i in range(1, 31):
+        rows.append((f"J{i}", "Hips" if i % 5 == 1 else f"J{i - 1}", (3.0, -8.0, 1.0), r3))
+    sk = make_skeleton(rows, unit="cm", end_sites={"J30": (0.0, 5.0, 0.0)})
+    rng = np.random.default_rng(0)
+    frames, rate = 72_000, 120.0
+    t = np.arange(frames)[:, None] / rate
+    c = sk.n_channels
+    q = rng.uniform(5, 40, c) * np.sin(2 * np.pi * rng.uniform(0.3, 2, c) * t + rng.uniform(0, 6.3, c))
+    q += rng.normal(scale=0.01, size=q.shape)
+    q[:, 0] = 100.0 * t[:, 0]
+    q[:, 1] = 90.0 + 2.0 * np.sin(2 * np.pi * t[:, 0])
+    return Bvh(sk, q, 1 / rate, source="ten minutes")
+
+
+# -- without a browser --------------------------------------------------------------------------
+
+
+def test_embedded_motion_and_markers_match_their_sources(tmp_path):
+    bvh, measured, model = demo_case()
+    data, _ = demo_markers()
+    gappy = data.positions.copy()
+    gappy[10:20, 3] = np.nan  # a gap
+    gappy[0, 0] = np.nan  # a gap in frame 0
+    data = data.replace(positions=gappy)
+    out = write_viewer(bvh, tmp_path / "v.html", markers=data, model_markers=model)
+    doc = embedded(out.read_text("utf-8"))
+    sk = bvh.skeleton
+    assert doc["unit"] == "in" and doc["frameCount"] == bvh.n_frames
+    assert doc["skeleton"]["names"] == list(sk.names)
+    assert doc["skeleton"]["parents"] == list(sk.parents)
+    assert np.array_equal(doc["skeleton"]["offsets"], sk.offsets)
+    assert doc["motion"]["encoding"] == "qdelta"
+    assert np.abs(unpack(doc["motion"]) - bvh.motion).max() <= 1e-6
+    # Measured markers: the page gets them in the skeleton's unit (in) and Y up.
+    expected = data.to_unit("in").to_y_up().positions
+    got = unpack(doc["markers"])
+    assert np.array_equal(np.isnan(got), np.isnan(expected))
+    assert np.nanmax(np.abs(got - expected)) <= 1e-3 / 25.4 + 1e-12  # one micrometre, in inches
+    assert doc["markers"]["names"] == list(data.names)
+    assert np.abs(unpack(doc["modelMarkers"]) - model).max() <= 1e-3 / 25.4
+    assert doc["modelMarkers"]["names"] == list(data.names)
+
+
+def test_f32_fallback_when_differences_overflow(tmp_path):
+    sk = six_channel_skeleton()
+    rng = np.random.default_rng(1)
+    q = rng.uniform(-180, 180, (5, sk.n_channels))
+    q[2, 0] = 1e7  # a jump of 1e7 cm: 1e13 quanta, more than int32 holds
+    doc = embedded(viewer_html(Bvh(sk, q, 0.01)))
+    assert doc["motion"]["encoding"] == "f32"
+    assert np.allclose(unpack(doc["motion"]), q.astype(np.float32), rtol=0, atol=0)
+
+
+def test_names_and_title_cannot_break_out_of_the_page():
+    rows = [("a</script><b>&", None, (0.0, 0.0, 0.0), ("Xposition",))]
+    sk = make_skeleton(rows, unit="cm", end_sites={"a</script><b>&": (0.0, 1.0, 0.0)})
+    text = viewer_html(Bvh(sk, np.zeros((2, 1)), 0.1), title="<i>x</i> & y")
+    assert text.count("</script>") == 2  # the data block's and the code's own
+    assert "&lt;i&gt;x&lt;/i&gt; &amp; y" in text and "<i>x</i>" not in text
+    assert embedded(text)["skeleton"]["names"][0] == "a</script><b>&"
+
+
+def test_bad_flags_and_markers_raise_ikfit_errors(tmp_path):
+    bvh, measured, model = demo_case()
+    with pytest.raises(IkfitError, match=r"flags\['limit'\]: frame 300 is outside 0..299"):
+        viewer_html(bvh, flags={"limit": [3, 300]})
+    with pytest.raises(IkfitError, match="whole frame numbers"):
+        viewer_html(bvh, flags={"swap": [1.5]})
+    with pytest.raises(IkfitError, match=r"model markers must be \(frames, markers, 3\)"):
+        viewer_html(bvh, model_markers=model[..., :2])
+    with pytest.raises(IkfitError, match="9 markers, but 10 names"):
+        viewer_html(bvh, markers=measured, model_markers=model[:, :9])
+    unknown_up = measured.replace(up=None)
+    with pytest.raises(IkfitError, match="up axis unknown"):
+        viewer_html(bvh, markers=unknown_up)
+    doc = embedded(viewer_html(bvh, flags={"limit": [5, 3, 5], "swap": []}))
+    assert doc["flags"] == {"limit": [3, 5], "swap": []}
+
+
+def test_write_viewer_is_atomic_and_never_replaces_its_input(tmp_path):
+    src = tmp_path / "walk.bvh"
+    from ikfit.io._bvh import write_bvh
+
+    bvh, _, _ = demo_case()
+    write_bvh(src, bvh.skeleton, bvh.motion, bvh.frame_time)
+    before = src.read_bytes()
+    with pytest.raises(IkfitError, match="is the input file"):
+        write_viewer(src, src, unit="in")
+    assert src.read_bytes() == before
+    out = write_viewer(src, tmp_path / "walk.html", unit="in")
+    assert out.read_text("utf-8").startswith("<!DOCTYPE html>")
+    assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_read_result_flags(tmp_path):
+    p = tmp_path / "result.json"
+    p.write_text(json.dumps({"rms_mm": 1.2, "flags": {"limit": [1, 2], "jump": [7]}}))
+    assert read_result_flags(p) == {"limit": [1, 2], "jump": [7]}
+    p.write_text(json.dumps({"rms_mm": 1.2}))
+    assert read_result_flags(p) == {}
+    p.write_text("{not json")
+    with pytest.raises(IkfitError, match="result.json: cannot read the result JSON"):
+        read_result_flags(p)
+
+
+# -- in the browser -----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    if not CHROMIUM.exists() or shutil.which(str(CHROMIUM)) is None:
+        pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install chromium)")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is missing")
+    profile = tmp_path_factory.mktemp("chromium-profile")
+    with sync_api.sync_playwright() as p:
+        context = p.chromium.launch_persistent_context(
+            str(profile), executable_path=str(CHROMIUM), args=ARGS, headless=True,
+            viewport=VIEWPORT,
+        )  # fmt: skip
+        yield context
+        context.close()
+
+
+class Page:
+    """A viewer page opened from a file:// URL, with every console error and page error."""
+
+    def __init__(self, context, path: Path, timeout_s: float = 60.0):
+        self.errors: list[str] = []
+        self.page = context.new_page()
+        self.page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
+        self.page.on("pageerror", lambda e: self.errors.append(f"pageerror: {e}"))
+        t0 = time.perf_counter()
+        self.page.goto(path.resolve().as_uri())
+        self.page.wait_for_function(
+            "window.ikfitViewer && (window.ikfitViewer.isReady || window.ikfitViewer.error)",
+            timeout=timeout_s * 1000,
+        )
+        self.ready_s = time.perf_counter() - t0
+        err = self.page.evaluate("window.ikfitViewer.error || null")
+        assert err is None, err
+
+    def js(self, expr: str, arg=None):
+        return self.page.evaluate(expr, arg)
+
+    def close(self):
+        self.page.close()
+
+
+def check_fk(page: Page, bvh: Bvh, frames) -> float:
+    """The page's joint positions after setFrame(n) against ikfit's FK; returns the worst error
+    as a fraction of the figure's height."""
+    expected = fk_all(bvh.skeleton, bvh.motion[list(frames)])
+    height = bvh.skeleton.height()
+    assert page.js("window.ikfitViewer.nodeNames") == list(bvh.skeleton.names)
+    assert page.js("window.ikfitViewer.frameCount") == bvh.n_frames
+    worst = 0.0
+    for k, n in enumerate(frames):
+        assert page.js("n => window.ikfitViewer.setFrame(n)", int(n)) == n
+        assert page.js("window.ikfitViewer.frame()") == n
+        got = np.array(page.js("n => window.ikfitViewer.jointPositions(n)", int(n)))
+        assert got.shape == (bvh.skeleton.n_nodes, 3)
+        err = np.abs(got - expected[k]).max() / height
+        assert err <= 1e-5, f"frame {n}: {err:.2e} of the height"
+        worst = max(worst, err)
+    return worst
+
+
+def test_demo_page_loads_offline_without_errors_and_matches_fk(browser, tmp_path):
+    bvh, measured, model = demo_case()
+    out = write_viewer(bvh, tmp_path / "demo.html", markers=measured, model_markers=model,
+                       flags={"limit": [40, 41], "swap": [120], "jump": [200], "intersection": [250]})  # fmt: skip
+    page = Page(browser, out)
+    try:
+        assert " " in bvh.skeleton.names[6]  # "Left Shoulder": names with spaces
+        worst = check_fk(page, bvh, range(bvh.n_frames))  # every frame
+        print(f"demo: worst FK difference {worst:.1e} of the height over {bvh.n_frames} frames")
+        # The measured and model markers the page draws are the embedded ones.
+        got = np.array(page.js("window.ikfitViewer.markerPositions(123)"))
+        assert np.abs(got - measured.positions[123]).max() <= 1e-3 / 25.4 + 1e-6
+        got = np.array(page.js("window.ikfitViewer.modelMarkerPositions(123)"))
+        assert np.abs(got - model[123]).max() <= 1e-3 / 25.4 + 1e-6
+        assert page.js("window.ikfitViewer.unit") == "in"
+        # Drawn on the canvas under the view; the paper figure is 69 in tall: 20 in squares.
+        assert page.js("window.ikfitViewer.gridLabel") == "floor grid: 20 in squares \u00b7 Y up \u00b7 unit in"
+        legend = re.sub(r"\s+", "", page.page.inner_text("#flaglegend"))
+        assert legend == "flaggedframes:limit(2)swap(1)jump(1)intersection(1)"
+        page.js("window.ikfitViewer.setFrame(120)")
+        assert "flagged: swap" in page.page.inner_text("#frameinfo")
+        assert page.page.inner_text("#info").endswith("unit in, Y up")
+        assert page.errors == []
+    finally:
+        page.close()
+
+
+def test_cmu_file_matches_fk(browser, tmp_path, data_dir):
+    bvh = read_bvh(data_dir / "bvh" / "cmu_131_01.bvh")
+    out = write_viewer(data_dir / "bvh" / "cmu_131_01.bvh", tmp_path / "cmu.html")
+    page = Page(browser, out)
+    try:
+        frames = [0, 1, 137, 500, 871, bvh.n_frames - 1]
+        worst = check_fk(page, bvh, frames)
+        print(f"CMU 131_01: worst FK difference {worst:.1e} of the height")
+        assert page.errors == []
+    finally:
+        page.close()
+
+
+def test_six_channel_joint_and_two_roots_match_fk(browser, tmp_path):
+    sk = six_channel_skeleton()
+    rng = np.random.default_rng(7)
+    q = rng.uniform(-170, 170, (12, sk.n_channels))
+    labels = sk.channel_labels()
+    for k, (_, c) in enumerate(labels):
+        if c.endswith("position"):
+            q[:, k] = rng.uniform(-20, 20, 12)
+    bvh = Bvh(sk, q, 1 / 30)
+    out = write_viewer(bvh, tmp_path / "six.html")
+    page = Page(browser, out)
+    try:
+        check_fk(page, bvh, range(12))
+        # The position channels of the six-channel joint replace its OFFSET: moving one moves the
+        # joint by exactly that much along its parent's axis.
+        i = sk.index("Free Joint")
+        p = fk_all(sk, q[:1])[0]
+        assert not np.allclose(p[i], p[sk.index("Arm")] + sk.offsets[i])
+        assert page.errors == []
+    finally:
+        page.close()
+
+
+def _pixels(png: bytes) -> np.ndarray:
+    image = pytest.importorskip("PIL.Image", reason="Pillow is needed to read the screenshot")
+    import io
+
+    return np.asarray(image.open(io.BytesIO(png)).convert("RGB"))
+
+
+def test_screenshot_is_not_blank_and_changes_between_frames(browser, tmp_path):
+    bvh, measured, model = demo_case()
+    out = write_viewer(bvh, tmp_path / "demo.html", markers=measured, model_markers=model,
+                       flags={"limit": [40, 41], "swap": [120]}, title="demo walk")  # fmt: skip
+    page = Page(browser, out)
+    try:
+        shots = {}
+        for n in (30, 75):
+            page.js("n => window.ikfitViewer.setFrame(n)", n)
+            path = tmp_path / f"viewer_frame_{n}.png"
+            png = page.page.screenshot(path=str(path))
+            shots[n] = _pixels(png)
+            print(f"screenshot of frame {n}: {path}")
+        a, b = shots[30], shots[75]
+        assert a.shape == (VIEWPORT["height"], VIEWPORT["width"], 3)
+        assert len(np.unique(a.reshape(-1, 3), axis=0)) > 200  # many distinct colours
+        changed = np.any(a != b, axis=2)
+        assert changed.sum() > 2000  # the figure moved (and the cursor, the labels)
+        # The 3-D view itself changed, not just the labels: look above the controls.
+        scene = page.js("(() => { const r = document.getElementById('scene').getBoundingClientRect();"
+                        " return [r.top, r.bottom]; })()")  # fmt: skip
+        top, bottom = int(scene[0]) + 40, int(scene[1]) - 30
+        assert changed[top:bottom].sum() > 500
+        # Measured markers (orange discs) and model markers (cyan rings) are drawn; hidden with
+        # the checkbox, the orange goes.
+        def orange(img):
+            return int(np.sum(np.all(np.abs(img[top:bottom].astype(int) - [255, 165, 60]) < 12, axis=2)))
+
+        assert orange(b) > 20
+        page.page.click("#showmarkers")
+        assert orange(_pixels(page.page.screenshot())) == 0
+        assert page.errors == []
+    finally:
+        page.close()
+
+
+def test_ten_minute_capture_size_and_load_time(browser, tmp_path):
+    bvh = ten_minute_bvh()
+    assert bvh.n_frames == 72_000 and len(bvh.skeleton.joint_names) == 31
+    out = write_viewer(bvh, tmp_path / "ten.html", flags={"jump": list(range(0, 72_000, 997))})
+    mb = out.stat().st_size / 1e6
+    page = Page(browser, out, timeout_s=TEN_MINUTES_MAX_READY_S * 4)
+    try:
+        print(f"10-minute capture: {mb:.1f} MB, ready in {page.ready_s:.2f} s "
+              f"(decode {page.js('window.ikfitViewer.loadMs'):.0f} ms)")  # fmt: skip
+        assert mb < TEN_MINUTES_MAX_MB
+        assert page.ready_s < TEN_MINUTES_MAX_READY_S
+        check_fk(page, bvh, [0, 35_999, 71_999])
+        t0 = time.perf_counter()
+        for n in range(1000, 61_000, 6000):
+            page.js("n => window.ikfitViewer.setFrame(n)", n)
+        per_frame_ms = (time.perf_counter() - t0) / 10 * 1000
+        print(f"setFrame + redraw: {per_frame_ms:.1f} ms a frame")
+        assert per_frame_ms < 100
+        assert page.errors == []
+    finally:
+        page.close()
