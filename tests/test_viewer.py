@@ -24,7 +24,6 @@ import pytest
 from ikfit._demo import demo_markers
 from ikfit._errors import IkfitError
 from ikfit._kinematics import MarkerModel, forward_kinematics, marker_positions
-from ikfit._markers import MarkerData
 from ikfit._presets import paper_skeleton
 from ikfit._skeleton import make_skeleton
 from ikfit._viewer import read_result_flags, viewer_html, write_viewer
@@ -32,8 +31,16 @@ from ikfit.io._bvh import Bvh, read_bvh
 from ikfit.solvers._analytic import PAPER_MARKERS
 
 CHROMIUM = Path("/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 VIEWPORT = {"width": 1100, "height": 800}
 
 # The 10-minute capture (72,000 frames at 120 Hz, 31 joints, 96 channels) must stay below these.
@@ -50,7 +57,9 @@ def fk_all(skeleton, motion) -> np.ndarray:
 
 
 def embedded(page_text: str) -> dict:
-    m = re.search(r'<script type="application/json" id="ikfit-data">(.*?)</script>', page_text, re.S)
+    m = re.search(
+        r'<script type="application/json" id="ikfit-data">(.*?)</script>', page_text, re.S
+    )
     assert m, "the data block is missing"
     return json.loads(m.group(1))
 
@@ -79,8 +88,12 @@ def six_channel_skeleton():
     rows = [
         ("Base", None, (1.0, 2.0, 3.0), ("Zposition", "Yrotation", "Xposition")),
         ("Arm", "Base", (0.0, 10.0, 0.0), ("Xrotation", "Zrotation", "Yrotation")),
-        ("Free Joint", "Arm", (0.0, 8.0, 1.0),
-         ("Yrotation", "Xposition", "Zrotation", "Yposition", "Xrotation", "Zposition")),
+        (
+            "Free Joint",
+            "Arm",
+            (0.0, 8.0, 1.0),
+            ("Yrotation", "Xposition", "Zrotation", "Yposition", "Xrotation", "Zposition"),
+        ),
         ("Tip", "Free Joint", (2.0, 3.0, -1.0), ("Zrotation",)),
         ("Fixed", "Arm", (-3.0, 4.0, 0.5), ()),
         ("Second Root", None, (5.0, 0.0, 0.0), ("Xposition", "Yposition", "Zposition")),
@@ -116,7 +129,9 @@ def ten_minute_bvh() -> Bvh:
     frames, rate = 72_000, 120.0
     t = np.arange(frames)[:, None] / rate
     c = sk.n_channels
-    q = rng.uniform(5, 40, c) * np.sin(2 * np.pi * rng.uniform(0.3, 2, c) * t + rng.uniform(0, 6.3, c))
+    q = rng.uniform(5, 40, c) * np.sin(
+        2 * np.pi * rng.uniform(0.3, 2, c) * t + rng.uniform(0, 6.3, c)
+    )
     q += rng.normal(scale=0.01, size=q.shape)
     q[:, 0] = 100.0 * t[:, 0]
     q[:, 1] = 90.0 + 2.0 * np.sin(2 * np.pi * t[:, 0])
@@ -221,13 +236,18 @@ def test_read_result_flags(tmp_path):
 def browser(tmp_path_factory):
     if not CHROMIUM.exists() or shutil.which(str(CHROMIUM)) is None:
         pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install chromium)")
-    sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is missing")
+    sync_api = pytest.importorskip(
+        "playwright.sync_api", reason="the playwright package is missing"
+    )
     profile = tmp_path_factory.mktemp("chromium-profile")
     with sync_api.sync_playwright() as p:
         context = p.chromium.launch_persistent_context(
-            str(profile), executable_path=str(CHROMIUM), args=ARGS, headless=True,
+            str(profile),
+            executable_path=str(CHROMIUM),
+            args=ARGS,
+            headless=True,
             viewport=VIEWPORT,
-        )  # fmt: skip
+        )
         yield context
         context.close()
 
@@ -278,8 +298,13 @@ def check_fk(page: Page, bvh: Bvh, frames) -> float:
 
 def test_demo_page_loads_offline_without_errors_and_matches_fk(browser, tmp_path):
     bvh, measured, model = demo_case()
-    out = write_viewer(bvh, tmp_path / "demo.html", markers=measured, model_markers=model,
-                       flags={"limit": [40, 41], "swap": [120], "jump": [200], "intersection": [250]})  # fmt: skip
+    out = write_viewer(
+        bvh,
+        tmp_path / "demo.html",
+        markers=measured,
+        model_markers=model,
+        flags={"limit": [40, 41], "swap": [120], "jump": [200], "intersection": [250]},
+    )
     page = Page(browser, out)
     try:
         assert " " in bvh.skeleton.names[6]  # "Left Shoulder": names with spaces
@@ -292,7 +317,10 @@ def test_demo_page_loads_offline_without_errors_and_matches_fk(browser, tmp_path
         assert np.abs(got - model[123]).max() <= 1e-3 / 25.4 + 1e-6
         assert page.js("window.ikfitViewer.unit") == "in"
         # Drawn on the canvas under the view; the paper figure is 69 in tall: 20 in squares.
-        assert page.js("window.ikfitViewer.gridLabel") == "floor grid: 20 in squares \u00b7 Y up \u00b7 unit in"
+        assert (
+            page.js("window.ikfitViewer.gridLabel")
+            == "floor grid: 20 in squares \u00b7 Y up \u00b7 unit in"
+        )
         legend = re.sub(r"\s+", "", page.page.inner_text("#flaglegend"))
         assert legend == "flaggedframes:limit(2)swap(1)jump(1)intersection(1)"
         page.js("window.ikfitViewer.setFrame(120)")
@@ -348,8 +376,14 @@ def _pixels(png: bytes) -> np.ndarray:
 
 def test_screenshot_is_not_blank_and_changes_between_frames(browser, tmp_path):
     bvh, measured, model = demo_case()
-    out = write_viewer(bvh, tmp_path / "demo.html", markers=measured, model_markers=model,
-                       flags={"limit": [40, 41], "swap": [120]}, title="demo walk")  # fmt: skip
+    out = write_viewer(
+        bvh,
+        tmp_path / "demo.html",
+        markers=measured,
+        model_markers=model,
+        flags={"limit": [40, 41], "swap": [120]},
+        title="demo walk",
+    )
     page = Page(browser, out)
     try:
         shots = {}
@@ -365,14 +399,19 @@ def test_screenshot_is_not_blank_and_changes_between_frames(browser, tmp_path):
         changed = np.any(a != b, axis=2)
         assert changed.sum() > 2000  # the figure moved (and the cursor, the labels)
         # The 3-D view itself changed, not just the labels: look above the controls.
-        scene = page.js("(() => { const r = document.getElementById('scene').getBoundingClientRect();"
-                        " return [r.top, r.bottom]; })()")  # fmt: skip
+        scene = page.js(
+            "(() => { const r = document.getElementById('scene').getBoundingClientRect();"
+            " return [r.top, r.bottom]; })()"
+        )
         top, bottom = int(scene[0]) + 40, int(scene[1]) - 30
         assert changed[top:bottom].sum() > 500
+
         # Measured markers (orange discs) and model markers (cyan rings) are drawn; hidden with
         # the checkbox, the orange goes.
         def orange(img):
-            return int(np.sum(np.all(np.abs(img[top:bottom].astype(int) - [255, 165, 60]) < 12, axis=2)))
+            return int(
+                np.sum(np.all(np.abs(img[top:bottom].astype(int) - [255, 165, 60]) < 12, axis=2))
+            )
 
         assert orange(b) > 20
         page.page.click("#showmarkers")
@@ -389,8 +428,10 @@ def test_ten_minute_capture_size_and_load_time(browser, tmp_path):
     mb = out.stat().st_size / 1e6
     page = Page(browser, out, timeout_s=TEN_MINUTES_MAX_READY_S * 4)
     try:
-        print(f"10-minute capture: {mb:.1f} MB, ready in {page.ready_s:.2f} s "
-              f"(decode {page.js('window.ikfitViewer.loadMs'):.0f} ms)")  # fmt: skip
+        print(
+            f"10-minute capture: {mb:.1f} MB, ready in {page.ready_s:.2f} s "
+            f"(decode {page.js('window.ikfitViewer.loadMs'):.0f} ms)"
+        )
         assert mb < TEN_MINUTES_MAX_MB
         assert page.ready_s < TEN_MINUTES_MAX_READY_S
         check_fk(page, bvh, [0, 35_999, 71_999])
@@ -403,3 +444,32 @@ def test_ten_minute_capture_size_and_load_time(browser, tmp_path):
         assert page.errors == []
     finally:
         page.close()
+
+
+def test_viewer_server_serves_the_file_and_nothing_else(tmp_path):
+    import threading
+    import urllib.error
+    import urllib.request
+
+    from ikfit._viewer import viewer_server
+
+    bvh, _, _ = demo_case()
+    out = write_viewer(bvh, tmp_path / "walk.html")
+    (tmp_path / "secret.txt").write_text("not for the network")
+    server = viewer_server(out, port=0)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        assert server.url.startswith("http://127.0.0.1:")
+        with urllib.request.urlopen(server.url, timeout=10) as r:
+            assert r.read() == out.read_bytes()
+            assert r.headers["Content-Type"] == "text/html; charset=utf-8"
+        with urllib.request.urlopen(server.url + "walk.html", timeout=10) as r:
+            assert r.status == 200
+        with pytest.raises(urllib.error.HTTPError, match="404"):
+            urllib.request.urlopen(server.url + "secret.txt", timeout=10)
+    finally:
+        server.shutdown()
+        server.server_close()
+    with pytest.raises(IkfitError, match="cannot read the viewer"):
+        viewer_server(tmp_path / "missing.html", port=0)

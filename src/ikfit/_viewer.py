@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import base64
 import html
+import http.server
 import json
 import zlib
 from importlib import resources
@@ -38,7 +39,7 @@ from ._skeleton import is_rotation
 from ._units import unit_scale
 from .io._bvh import Bvh, read_bvh
 
-__all__ = ["viewer_html", "write_viewer", "read_result_flags"]
+__all__ = ["read_result_flags", "viewer_html", "viewer_server", "write_viewer"]
 
 _DATA_SLOT = "/*IKFIT_DATA*/"
 _TITLE_SLOT = "<!--IKFIT_TITLE-->"
@@ -244,3 +245,43 @@ def read_result_flags(path) -> dict[str, list[int]]:
     if not isinstance(flags, dict) or not all(isinstance(v, list) for v in flags.values()):
         raise IkfitError('"flags": expected an object of frame lists', path=path)
     return {str(k): [int(x) for x in v] for k, v in flags.items()}
+
+
+class _OneFileHandler(http.server.BaseHTTPRequestHandler):
+    """Serves the one viewer file at ``/`` (and its name); everything else is 404."""
+
+    body: bytes = b""
+    name: str = ""
+
+    def do_GET(self):  # noqa: N802 (http.server's name)
+        if self.path.split("?")[0] not in ("/", "/" + self.name):
+            self.send_error(404)
+            return
+        self.send_response(200)
+        self.send_header("Content-Type", "text/html; charset=utf-8")
+        self.send_header("Content-Length", str(len(self.body)))
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        self.wfile.write(self.body)
+
+    def log_message(self, format, *args):  # quiet: the CLI says what it serves
+        pass
+
+
+def viewer_server(html_path, *, host: str = "127.0.0.1", port: int = 8000):
+    """An HTTP server for a written viewer file (for ``ikfit view --serve``; the file also opens
+    from ``file://`` without one). Bound to ``host`` (localhost by default) and ``port`` (0: any
+    free port); its ``url`` attribute is the address to open. Call ``serve_forever()`` on it,
+    ``shutdown()`` / ``server_close()`` to stop."""
+    path = Path(html_path)
+    try:
+        body = path.read_bytes()
+    except OSError as e:
+        raise IkfitError(f"cannot read the viewer: {e.strerror}", path=path) from None
+    handler = type("ViewerHandler", (_OneFileHandler,), {"body": body, "name": path.name})
+    try:
+        server = http.server.ThreadingHTTPServer((host, port), handler)
+    except OSError as e:
+        raise IkfitError(f"cannot listen on {host}:{port}: {e.strerror}") from None
+    server.url = f"http://{host}:{server.server_address[1]}/"
+    return server
