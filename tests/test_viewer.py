@@ -473,3 +473,94 @@ def test_viewer_server_serves_the_file_and_nothing_else(tmp_path):
         server.server_close()
     with pytest.raises(IkfitError, match="cannot read the viewer"):
         viewer_server(tmp_path / "missing.html", port=0)
+
+
+def test_orbit_pan_zoom_with_mouse_and_touch(browser, tmp_path):
+    bvh, _, _ = demo_case()
+    page = Page(browser, write_viewer(bvh, tmp_path / "walk.html"))
+    try:
+        p = page.page
+        box = p.locator("#scene").bounding_box()
+        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        cam0 = page.js("window.ikfitViewer.camera()")
+        p.mouse.move(cx, cy)
+        p.mouse.down()
+        p.mouse.move(cx + 100, cy + 40, steps=5)
+        p.mouse.up()
+        cam1 = page.js("window.ikfitViewer.camera()")
+        assert cam1["yaw"] == pytest.approx(cam0["yaw"] - 100 * 0.008)  # orbit
+        assert cam1["pitch"] == pytest.approx(cam0["pitch"] + 40 * 0.008)
+        assert cam1["dist"] == cam0["dist"] and cam1["pan"] == cam0["pan"]
+        p.mouse.wheel(0, 200)
+        p.wait_for_function(f"window.ikfitViewer.camera().dist > {cam1['dist']}")
+        cam2 = page.js("window.ikfitViewer.camera()")
+        assert cam2["dist"] == pytest.approx(cam1["dist"] * np.exp(200 * 0.0015))  # zoom out
+        p.keyboard.down("Shift")
+        p.mouse.move(cx, cy)
+        p.mouse.down()
+        p.mouse.move(cx + 50, cy, steps=3)
+        p.mouse.up()
+        p.keyboard.up("Shift")
+        cam3 = page.js("window.ikfitViewer.camera()")
+        assert cam3["yaw"] == cam2["yaw"] and np.linalg.norm(cam3["pan"]) > 0  # pan
+        # Two fingers spreading apart: pinch zoom in (touch pointer events, as a phone sends).
+        page.js(
+            """([x, y]) => {
+            const el = document.getElementById('scene');
+            const ev = (type, id, px) => el.dispatchEvent(new PointerEvent(type, {pointerId: id,
+              pointerType: 'touch', clientX: px, clientY: y, bubbles: true, isPrimary: id === 1}));
+            ev('pointerdown', 1, x - 20); ev('pointerdown', 2, x + 20);
+            ev('pointermove', 1, x - 40); ev('pointermove', 2, x + 40);
+            ev('pointerup', 1, x - 40); ev('pointerup', 2, x + 40);
+            }""",
+            [cx, cy],
+        )
+        cam4 = page.js("window.ikfitViewer.camera()")
+        assert cam4["dist"] < cam3["dist"] * 0.75  # 40 px apart -> 80 px apart: a third closer
+        assert page.errors == []
+    finally:
+        page.close()
+
+
+def test_playback_and_the_plot_cursor_follow_the_frame(browser, tmp_path):
+    bvh, _, _ = demo_case()
+    page = Page(browser, write_viewer(bvh, tmp_path / "walk.html"))
+    white_columns = """() => {
+        const c = document.getElementById('plot'), d = c.getContext('2d')
+            .getImageData(0, 0, c.width, c.height).data, cols = [];
+        for (let x = 0; x < c.width; x++) {
+            let n = 0;
+            for (let y = 0; y < c.height; y++) { const i = 4 * (y * c.width + x);
+                if (d[i] === 255 && d[i + 1] === 255 && d[i + 2] === 255) n++; }
+            if (n > c.height / 2) cols.push(x);
+        }
+        return [cols, c.width / (window.devicePixelRatio || 1)];
+    }"""
+    try:
+        for n in (0, 150, 299):
+            page.js("n => window.ikfitViewer.setFrame(n)", n)
+            cols, width = page.js(white_columns)
+            x = 44 + n / 299 * (width - 44 - 8)  # the plot's left and right margins
+            assert cols and abs(np.mean(cols) - x) <= 1.5, (n, cols, x)
+        # The selects list every channel; choosing one re-draws the plot.
+        options = page.page.eval_on_selector_all("#chan0 option", "os => os.map(o => o.text)")
+        assert options[1:] == [f"{j} {c}" for j, c in bvh.skeleton.channel_labels()]
+        page.page.select_option("#chan0", label="Left Shin Xrotation")
+        assert page.js("document.getElementById('chan0').value") == str(
+            bvh.skeleton.channel_index("Left Shin", "Xrotation")
+        )
+        # Play at 4x for a moment: the frame advances; pause stops it.
+        page.js("window.ikfitViewer.setFrame(0)")
+        page.page.select_option("#speed", "4")
+        page.page.click("#play")
+        page.page.wait_for_function("window.ikfitViewer.frame() > 20", timeout=10_000)
+        page.page.click("#play")
+        stopped = page.js("window.ikfitViewer.frame()")
+        page.page.wait_for_timeout(300)
+        assert page.js("window.ikfitViewer.frame()") == stopped
+        page.page.click("#next")
+        assert page.js("window.ikfitViewer.frame()") == stopped + 1
+        assert f"frame {stopped + 1} / 299" in page.page.inner_text("#frameinfo")
+        assert page.errors == []
+    finally:
+        page.close()
