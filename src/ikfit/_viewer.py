@@ -14,10 +14,16 @@ bytes ...) and zlib-compressed, then base64: the page inflates them with the bro
 channel value to 6e-8 of itself (1e-4 cm at 1,000 cm from the origin, 2e-5 degrees at 360), far
 below what a screen shows. Measured-marker gaps (NaN) stay NaN and are not drawn.
 
+Size and load time, measured on a 2-core machine in headless Chromium (tests/test_viewer.py): a
+10-minute capture (72,000 frames at 120 Hz, 31 joints, 96 channels) is a 20 MB page, ready in
+about 1 s; with 41 measured and 41 model markers added (a synthetic random walk, harder to
+compress than real trajectories) 68 MB, ready in about 4 s. Moving to a frame and redrawing
+takes a few milliseconds.
+
 For tests and scripts the page exposes ``window.ikfitViewer``: ``isReady``, ``frameCount``,
 ``nodeNames``, ``unit``, ``frameTime``, ``setFrame(n)``, ``frame()``, ``jointPositions(n)``
 (one ``[x, y, z]`` a node, node order, skeleton units, Y up) and ``markerPositions(n)`` /
-``modelMarkerPositions(n)``.
+``modelMarkerPositions(n)``, ``camera()``, ``gridLabel``.
 """
 
 from __future__ import annotations
