@@ -8,11 +8,12 @@ values, in ikfit's convention (``ikfit._skeleton``: nodes in topological order, 
 position channels replacing the OFFSET components, rotation channels intrinsic in the order
 listed, degrees, Y up), so what the viewer draws is an independent check of the BVH.
 
-Arrays travel as float32, little-endian, byte-planes shuffled (all first bytes, then all second
-bytes ...) and zlib-compressed, then base64: the page inflates them with the browser's own
-``DecompressionStream("deflate")`` (Chromium 80+, Firefox 113+, Safari 16.4+). float32 keeps a
-channel value to 6e-8 of itself (1e-4 cm at 1,000 cm from the origin, 2e-5 degrees at 360), far
-below what a screen shows. Measured-marker gaps (NaN) stay NaN and are not drawn.
+Arrays travel compactly (``_pack``): frame 0 exactly, then integer differences between frames
+in quanta of 1e-6 (degrees or skeleton units: what a BVH printed with 6 decimals holds) for the
+channels and of 1 micrometre for markers, as int32, byte planes shuffled, zlib, base64; float32
+when a difference overflows int32. The page inflates them with the browser's own
+``DecompressionStream("deflate")`` (Chromium 80+, Firefox 113+, Safari 16.4+) and sums the
+differences in float64. Marker gaps (NaN) travel as a bit mask, stay NaN and are not drawn.
 
 Size and load time, measured on a 2-core machine in headless Chromium (tests/test_viewer.py): a
 10-minute capture (72,000 frames at 120 Hz, 31 joints, 96 channels) is a 20 MB page, ready in
