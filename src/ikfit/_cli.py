@@ -64,6 +64,19 @@ def _parser() -> argparse.ArgumentParser:
     )
     i = sub.add_parser("inspect", help="describe a marker file")
     i.add_argument("input")
+    v = sub.add_parser("view", help="write an offline HTML 3-D viewer of a BVH and its markers")
+    v.add_argument("bvh")
+    v.add_argument("--markers", help="the marker file the BVH was fitted to")
+    v.add_argument("--result", help="a result JSON with flagged frames")
+    v.add_argument("-o", "--output", help="viewer HTML (default: BVH with .html)")
+    v.add_argument(
+        "--unit",
+        default=None,
+        help="the BVH's length unit (default: in for the paper skeleton, else cm)",
+    )
+    v.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
+    v.add_argument("--serve", action="store_true", help="serve it on localhost and open a browser")
+    v.add_argument("--port", type=int, default=8000)
     return p
 
 
@@ -75,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             if args.command == "run":
                 return _run(args)
+            if args.command == "view":
+                return _view(args)
             return _inspect(args)
         except IkfitError as e:
             print(f"ikfit: error: {e}", file=sys.stderr)
@@ -149,6 +164,37 @@ def _inspect(args) -> int:
     data = read_markers(path)
     matches = match_presets(data.names)
     print(format_inspection(data, fmt, preset_match=matches[0].describe() if matches else None))
+    return 0
+
+
+def _view(args) -> int:
+    import webbrowser
+
+    from ._viewer import read_result_flags, viewer_server, write_viewer
+    from .io._bvh import read_bvh
+    from .io._detect import read_markers
+
+    bvh = read_bvh(args.bvh, unit=args.unit or "cm")
+    unit = args.unit or ("in" if "Left Collar" in bvh.skeleton.names else "cm")
+    markers = read_markers(args.markers) if args.markers else None
+    if markers is not None and (args.up or markers.up is None):
+        from ._detect_preset import detect_up
+
+        markers = markers.replace(up=args.up or detect_up(markers))
+    flags = read_result_flags(args.result) if args.result else None
+    out = Path(args.output) if args.output else Path(args.bvh).with_suffix(".html")
+    write_viewer(args.bvh, out, markers=markers, flags=flags, unit=unit)
+    print(f"wrote {out}")
+    if args.serve:
+        srv = viewer_server(out, port=args.port)
+        print(f"serving {srv.url} (Ctrl-C stops)")
+        webbrowser.open(srv.url)
+        try:
+            srv.serve_forever()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            srv.server_close()
     return 0
 
 
