@@ -204,3 +204,12 @@ def test_residuals_and_gaps(demo, tmp_path):
     assert 0.5 * 35 / 3000 < red / (red + seen) < 2 * 35 / 3000
     with pytest.raises(IkfitError, match="10 markers but 2 names"):
         plot_gaps(valid, ["a", "b"], gaps, rate=60)
+
+
+def test_without_matplotlib_the_error_names_the_extra(monkeypatch, tmp_path):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    with pytest.raises(IkfitError, match=r'pip install "ikfit\[plot\]"'):
+        plot_gaps(np.ones((3, 1), bool), ["a"], tmp_path / "g.png", rate=60)
+    assert not (tmp_path / "g.png").exists()
