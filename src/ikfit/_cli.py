@@ -64,6 +64,21 @@ def _parser() -> argparse.ArgumentParser:
     )
     i = sub.add_parser("inspect", help="describe a marker file")
     i.add_argument("input")
+    d = sub.add_parser(
+        "render", help="draw a BVH as an animation (GIF/MP4) and/or a Figure-5 strip"
+    )
+    d.add_argument("bvh")
+    d.add_argument("--markers", help="the marker file the BVH was fitted to")
+    d.add_argument("-o", "--output", required=True, help="anim.gif, anim.mp4 or strip.png")
+    d.add_argument("--strip", type=int, metavar="N", help="N frames side by side (PNG)")
+    d.add_argument("--view", choices=("3d", "front", "side", "all"), default="3d")
+    d.add_argument("--fps", type=float, help="playback rate (default: the capture's)")
+    d.add_argument("--step", type=int, default=1, help="draw every STEP-th frame")
+    d.add_argument(
+        "--unit",
+        default=None,
+        help="the BVH's length unit (default: in for the paper skeleton, else cm)",
+    )
     v = sub.add_parser("view", help="write an offline HTML 3-D viewer of a BVH and its markers")
     v.add_argument("bvh")
     v.add_argument("--markers", help="the marker file the BVH was fitted to")
@@ -90,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
                 return _run(args)
             if args.command == "view":
                 return _view(args)
+            if args.command == "render":
+                return _render(args)
             return _inspect(args)
         except IkfitError as e:
             print(f"ikfit: error: {e}", file=sys.stderr)
@@ -167,23 +184,47 @@ def _inspect(args) -> int:
     return 0
 
 
-def _view(args) -> int:
-    import webbrowser
-
-    from ._viewer import read_result_flags, viewer_server, write_viewer
+def _bvh_and_markers(args):
+    """The BVH (unit: --unit, else inches for the paper skeleton, else cm) and the markers."""
+    from ._detect_preset import detect_up
     from .io._bvh import read_bvh
     from .io._detect import read_markers
 
     bvh = read_bvh(args.bvh, unit=args.unit or "cm")
-    unit = args.unit or ("in" if "Left Collar" in bvh.skeleton.names else "cm")
+    if args.unit is None and "Left Collar" in bvh.skeleton.names:
+        bvh = read_bvh(args.bvh, unit="in")
     markers = read_markers(args.markers) if args.markers else None
-    if markers is not None and (args.up or markers.up is None):
-        from ._detect_preset import detect_up
+    if markers is not None and (getattr(args, "up", None) or markers.up is None):
+        markers = markers.replace(up=getattr(args, "up", None) or detect_up(markers))
+    return bvh, markers
 
-        markers = markers.replace(up=args.up or detect_up(markers))
+
+def _render(args) -> int:
+    from ._render import render_animation, render_strip
+
+    bvh, markers = _bvh_and_markers(args)
+    out = Path(args.output)
+    if args.strip:
+        png = out if out.suffix.lower() == ".png" else out.with_suffix(".png")
+        render_strip(bvh, png, n=args.strip, markers=markers)
+        print(f"wrote {png}")
+    if out.suffix.lower() in (".gif", ".mp4"):
+        render_animation(bvh, out, markers=markers, view=args.view, fps=args.fps, step=args.step)
+        print(f"wrote {out}")
+    elif not args.strip:
+        raise IkfitError(f"output {out}: expected .gif or .mp4 (or --strip N with a .png)")
+    return 0
+
+
+def _view(args) -> int:
+    import webbrowser
+
+    from ._viewer import read_result_flags, viewer_server, write_viewer
+
+    bvh, markers = _bvh_and_markers(args)
     flags = read_result_flags(args.result) if args.result else None
     out = Path(args.output) if args.output else Path(args.bvh).with_suffix(".html")
-    write_viewer(args.bvh, out, markers=markers, flags=flags, unit=unit)
+    write_viewer(bvh, out, markers=markers, flags=flags, unit=bvh.skeleton.unit)
     print(f"wrote {out}")
     if args.serve:
         srv = viewer_server(out, port=args.port)
