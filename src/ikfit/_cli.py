@@ -57,11 +57,21 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--method", choices=("lsq", "analytic"), help="override [solver] method")
     r.add_argument("--rate", type=float, help="frame rate in Hz where the file has none")
     r.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
+    r.add_argument("--subject", help="a subject calibration from `ikfit calibrate` (replaces -c)")
+    r.add_argument("--calibrate", action="store_true",
+                   help="calibrate scales and marker offsets on the trial itself first")  # fmt: skip
+    r.add_argument("--robust", choices=("none", "huber", "cauchy"), help="robust marker loss")
     r.add_argument(
         "--demo",
         action="store_true",
         help="make the built-in treadmill walk (CSV beside the BVH) and fit it",
     )
+    c = sub.add_parser("calibrate", help="fit segment scales and marker offsets on a static trial")
+    c.add_argument("input")
+    c.add_argument("-c", "--config", help="config TOML or preset name (default: best match)")
+    c.add_argument("-o", "--output", required=True, help="subject TOML (its BVH is written beside)")
+    c.add_argument("--rate", type=float)
+    c.add_argument("--up", choices=("x", "y", "z"))
     i = sub.add_parser("inspect", help="describe a marker file")
     i.add_argument("input")
     d = sub.add_parser(
@@ -107,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
                 return _view(args)
             if args.command == "render":
                 return _render(args)
+            if args.command == "calibrate":
+                return _calibrate(args)
             return _inspect(args)
         except IkfitError as e:
             print(f"ikfit: error: {e}", file=sys.stderr)
@@ -129,9 +141,22 @@ def _run(args) -> int:
         return _demo(args)
     if not args.input:
         raise IkfitError("ikfit run needs an input file (or --demo)")
+    config = args.subject or args.config
+    if args.subject and args.config:
+        raise IkfitError("--subject already holds a config; give one of -c and --subject")
+    if args.robust:
+        import dataclasses
+
+        from ._pipeline import resolve_config
+
+        if config is None:
+            raise IkfitError("--robust needs -c CONFIG or --subject (or set [solver] robust)")
+        cfg = resolve_config(config)
+        config = cfg.replace(solver=dataclasses.replace(cfg.solver, robust=args.robust))
     result = run(
         args.input,
-        config=args.config,
+        self_calibrate=args.calibrate,
+        config=config,
         output=args.output,
         method=args.method,
         rate=args.rate,
@@ -165,6 +190,18 @@ def _demo(args) -> int:
         progress=_Progress(),
     )
     print(format_summary(result))
+    return 0
+
+
+def _calibrate(args) -> int:
+    from ._pipeline import calibrate_file
+
+    subject, cfg = calibrate_file(args.input, config=args.config, output=args.output,
+                                  rate=args.rate, up=args.up)  # fmt: skip
+    print(f"calibrated {len(subject.markers)} markers on {len(subject.frames)} frames of "
+          f"{args.input} (config {cfg.name}): marker RMS {subject.rms_mm:.2f} mm")  # fmt: skip
+    print("scales     " + ", ".join(f"{k} {v:.3f}" for k, v in subject.scales.items()))
+    print(f"wrote      {args.output} and {Path(args.output).with_suffix('.bvh')}")
     return 0
 
 

@@ -40,6 +40,7 @@ _SECTIONS = {
     "skeleton": {"bvh", "preset", "unit"},
     "input": {"up", "unit", "rate"},
     "markers": None,  # free keys: marker names
+    "limits": None,  # free keys: joint names
     "solver": {"method"} | {f.name for f in dataclasses.fields(SolverOptions)},
 }
 _MARKER_KEYS = {"joint", "offset", "weight"}
@@ -56,6 +57,7 @@ class Config:
     input_up: str | None = None
     input_unit: str | None = None
     input_rate: float | None = None
+    limits: dict = dataclasses.field(default_factory=dict)  # {joint: {channel: (lo, hi)}} degrees
     name: str = ""  # preset name or config file stem
     path: Path | None = None
 
@@ -123,6 +125,7 @@ def config_from_dict(doc: dict, *, path: Path | None = None) -> Config:
 
     skeleton = _skeleton(doc.get("skeleton", {}), path, where)
     markers = _markers(doc.get("markers", {}), skeleton, where)
+    limits = _limits(doc.get("limits", {}), skeleton, where)
     inp = doc.get("input", {})
     up = inp.get("up")
     if up is not None and str(up).lower() not in ("x", "y", "z"):
@@ -165,6 +168,7 @@ def config_from_dict(doc: dict, *, path: Path | None = None) -> Config:
         input_up=None if up is None else str(up).lower(),
         input_unit=unit,
         input_rate=None if rate is None else float(rate),
+        limits=limits,
         name=path.stem if path is not None else "",
         path=path,
     )
@@ -228,3 +232,22 @@ def _markers(sec: dict, skeleton: Skeleton, where) -> tuple[Marker, ...]:
             raise IkfitError(f"[markers] {name}: weight must be a number >= 0", path=where)
         out.append(Marker(name, joint, tuple(float(v) for v in offset), float(weight)))
     return tuple(out)
+
+
+def _limits(sec: dict, skeleton: Skeleton, where) -> dict:
+    """``[limits] "Left Shin" = { Xrotation = [0, 150] }``: degrees, BVH channel values."""
+    out = {}
+    for joint, chans in sec.items():
+        if joint not in skeleton.names:
+            raise IkfitError(f"[limits] the skeleton has no joint {joint!r}", path=where)
+        if not isinstance(chans, dict):
+            raise IkfitError(f"[limits] {joint}: expected {{ Xrotation = [lo, hi], ... }}", path=where)
+        for chan, rng in chans.items():
+            if chan not in skeleton.channels[skeleton.index(joint)] or not chan.endswith("rotation"):
+                raise IkfitError(f"[limits] {joint}: no rotation channel {chan!r}", path=where)
+            if (not isinstance(rng, list) or len(rng) != 2
+                    or not all(isinstance(v, int | float) for v in rng) or rng[0] > rng[1]):  # fmt: skip
+                raise IkfitError(f"[limits] {joint}.{chan}: expected [lo, hi] degrees, lo <= hi",
+                                 path=where)  # fmt: skip
+            out.setdefault(joint, {})[chan] = (float(rng[0]), float(rng[1]))
+    return out

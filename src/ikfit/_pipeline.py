@@ -211,6 +211,7 @@ def fit_prepared(
         weights=prepared.weights,
         q_init=q_init,
         options=config.solver,
+        limits=config.limits,
         progress=progress,
     )
     return result, model.skeleton
@@ -257,6 +258,29 @@ def write_result_bvh(
     write_bvh(path, skeleton, channels, 1.0 / rate, protect=protect)
 
 
+def calibrate_file(static_path, *, config=None, output=None, rate=None, up=None, progress=None):
+    """``ikfit calibrate``: fit scales and marker offsets on a static (or any) trial and write
+    ``output`` (a complete subject config, TOML) with its skeleton BVH beside it."""
+    from ._calibrate import calibrate, subject_toml
+    from .io._bvh import write_bvh
+
+    cfg = resolve_config(config) if config is not None else None
+    data = read_input(static_path, cfg, rate=rate)
+    if cfg is None:
+        from ._detect_preset import choose_preset
+
+        cfg = preset_config(choose_preset(data).preset)
+    prepared = prepare(data, cfg, up=up)
+    subject = calibrate(prepared.model, prepared.positions, options=cfg.solver, limits=cfg.limits)
+    if output is not None:
+        out = Path(output)
+        bvh = out.with_suffix(".bvh")
+        write_bvh(bvh, subject.skeleton, subject.skeleton.zero_frame()[None], 1.0 / prepared.rate,
+                  protect=(static_path,))  # fmt: skip
+        write_text(out, subject_toml(subject, cfg, bvh.name), protect=(static_path,))
+    return subject, cfg
+
+
 def run(
     input_path=None,
     *,
@@ -266,6 +290,7 @@ def run(
     rate: float | None = None,
     up: str | None = None,
     data: MarkerData | None = None,
+    self_calibrate: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> RunResult:
     """Convert one capture: read ``input_path`` (or use ``data``), fit, write ``output`` (BVH;
@@ -294,6 +319,13 @@ def run(
     if out is not None and not out.parent.resolve().is_dir():
         raise IkfitError(f"output folder {out.parent} does not exist", path=out)
     prepared = prepare(data, cfg, up=up)
+    if self_calibrate:
+        from ._calibrate import calibrate
+
+        subject = calibrate(prepared.model, prepared.positions, options=cfg.solver,
+                            limits=cfg.limits)  # fmt: skip
+        cfg = subject.config(cfg)
+        prepared = prepare(data, cfg, up=prepared.up)
     result, skeleton = fit_prepared(prepared, cfg, method=method, progress=progress)
     if out is not None:
         write_result_bvh(out, skeleton, result, prepared.rate, protect=(inp,))
@@ -330,6 +362,13 @@ def format_summary(r: RunResult) -> str:
         f"not converged  {bad.size} frames"
         + (f" (first: {_few(bad.tolist(), 8)})" if bad.size else "")
     )
+    hits = f.limit_hits()
+    if hits:
+        n = int(f.at_limit.any(axis=1).sum())
+        shown = ", ".join(f"{j} {c} ({len(fr)})" for j, c, fr in hits[:4])
+        lines.append(f"at a limit {n} frames: {shown}" + (", ..." if len(hits) > 4 else ""))
+    else:
+        lines.append("at a limit 0 frames")
     if r.prepared.missing:
         lines.append(f"missing    {', '.join(r.prepared.missing)} (left out of the fit)")
     if r.output is not None:

@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+from jaxtyping import Array
 
 from .._errors import IkfitError
 from .._kinematics import MarkerModel, forward_kinematics, marker_jacobian, marker_positions
@@ -52,12 +53,20 @@ class SolverOptions:
     lock: tuple[str, ...] = ()  # "Joint" (all its channels) or "Joint:Channel": held at rest
     free_positions: tuple[str, ...] = ()  # non-root joints whose position channels are fitted
     chunk: int = 2048  # frames per compiled scan (padded; the last chunk too)
+    robust: str = "none"  # "none", "huber" or "cauchy": loss on each marker's distance
+    robust_scale_mm: float = 20.0  # distance at which the robust loss starts to discount
+    robust_rounds: int = 2  # reweighting rounds per frame (the first from the warm start)
+    limit_stiffness: float = 0.1  # penalty per degree beyond a limit, in figure heights
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
             raise IkfitError(f"[solver] solver: {self.solver!r} is not one of {', '.join(SOLVERS)}")
         if self.dtype not in ("float32", "float64"):
             raise IkfitError(f"[solver] dtype: {self.dtype!r} is not float32 or float64")
+        if self.robust not in ("none", "huber", "cauchy"):
+            raise IkfitError(f"[solver] robust: {self.robust!r} is not none, huber or cauchy")
+        if self.robust_scale_mm <= 0 or self.robust_rounds < 1 or self.limit_stiffness <= 0:
+            raise IkfitError("[solver] robust_scale_mm, robust_rounds, limit_stiffness must be > 0")
         if self.max_steps < 1 or self.first_max_steps < 1 or self.chunk < 1:
             raise IkfitError("[solver] max_steps, first_max_steps and chunk must be positive")
 
@@ -74,6 +83,7 @@ class FitResult:
     steps: np.ndarray  # (frames,) solver steps taken
     free: np.ndarray  # indices of the fitted channels
     method: str = "lsq"
+    at_limit: np.ndarray | None = None  # (frames, channels) bool: held at a joint limit
     seconds: float = 0.0  # wall time of the fit, compilation included
     compile_seconds: float = 0.0
 
@@ -109,6 +119,14 @@ class FitResult:
             r = r[np.isfinite(r)]
             out[name] = float(np.sqrt(np.mean(r**2))) if r.size else float("nan")
         return out
+
+    def limit_hits(self) -> list[tuple[str, str, np.ndarray]]:
+        """(joint, channel, frames) for every channel held at a joint limit in some frame."""
+        if self.at_limit is None:
+            return []
+        labels = self.model.skeleton.channel_labels()
+        return [(*labels[c], np.flatnonzero(self.at_limit[:, c]))
+                for c in np.flatnonzero(self.at_limit.any(axis=0))]  # fmt: skip
 
     def worst_markers(self, n: int = 3) -> list[tuple[str, float]]:
         items = [(k, v) for k, v in self.marker_rms_mm().items() if np.isfinite(v)]
@@ -149,6 +167,18 @@ def locked_channels(model: MarkerModel, options: SolverOptions) -> np.ndarray:
     return np.array(out, dtype=np.int64)
 
 
+def channel_limits(skeleton, limits: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) per channel from ``{joint: {channel: (lo, hi)}}`` (BVH channel values,
+    degrees for rotations); -inf / +inf where there is no limit."""
+    lower = np.full(skeleton.n_channels, -np.inf)
+    upper = np.full(skeleton.n_channels, np.inf)
+    for joint, chans in limits.items():
+        for chan, (lo, hi) in chans.items():
+            c = skeleton.channel_index(joint, chan)
+            lower[c], upper[c] = float(lo), float(hi)
+    return lower, upper
+
+
 def channel_scale(model: MarkerModel, free: np.ndarray) -> np.ndarray:
     """Typical marker motion per unit of each free channel (a tenth of the figure's height per
     radian for rotations, 1 for positions): the damping and prior act evenly on all channels."""
@@ -177,6 +207,10 @@ class _Problem(eqx.Module):
     model: MarkerModel
     mask: _Static = eqx.field(static=True)  # (markers, channels) bool, see channel_mask
     free: tuple[int, ...] = eqx.field(static=True)
+    lower: Array  # (free,) joint limits of the free channels (-inf / +inf where none)
+    upper: Array
+    limit_k: Array  # scalar: penalty residual per degree beyond a limit (skeleton units)
+    has_limits: bool = eqx.field(static=True)
 
     def full(self, y, base):
         """The whole frame vector: the free channels from ``y``, the others from ``base``."""
@@ -189,10 +223,20 @@ def _residual_and_jacobian(y, args):
     q = problem.full(y, base)
     pose = forward_kinematics(problem.model.skeleton, q)
     p = marker_positions(problem.model, pose)
-    r = (p - measured) * w_sqrt[:, None]
+    r = ((p - measured) * w_sqrt[:, None]).reshape(-1)
     jac = marker_jacobian(problem.model, pose, p, mask=problem.mask.a, channels=problem.free)
-    jac = jac * w_sqrt[:, None, None]
-    return r.reshape(-1), (jac.reshape(r.size, -1), None)
+    jac = (jac * w_sqrt[:, None, None]).reshape(r.size, -1)
+    if problem.has_limits:
+        # Joint limits as penalty residuals: zero inside, k * (degrees beyond) outside. A
+        # penalty keeps the problem smooth for the stock solvers too (optimistix takes no
+        # bounds; a change of variables would flatten the gradient at the limit, a projection
+        # would break the cost-decrease test); the result is clipped onto the limits after.
+        over = jnp.maximum(y - problem.upper, 0.0)
+        under = jnp.maximum(problem.lower - y, 0.0)
+        r = jnp.concatenate([r, problem.limit_k * (over - under)])
+        active = ((y > problem.upper) | (y < problem.lower)).astype(y.dtype)
+        jac = jnp.concatenate([jac, jnp.diag(problem.limit_k * active)])
+    return r, (jac, None)
 
 
 @jax.custom_jvp
@@ -232,21 +276,47 @@ def _solve_frame(solver, fn, max_steps, y0, args):
     return y, ok & jnp.all(jnp.isfinite(sol.value)), sol.stats["num_steps"]
 
 
+def _robust_weights(kind: str, scale, problem, y, base, measured, w_sqrt):
+    """IRLS weights (sqrt) per marker at pose ``y``: Huber ``min(1, c / d)``, Cauchy
+    ``1 / (1 + (d / c)^2)``, times the marker's own weight (zero for gaps)."""
+    q = problem.full(y, base)
+    p = marker_positions(problem.model, forward_kinematics(problem.model.skeleton, q))
+    d = jnp.sqrt(jnp.sum((p - measured) ** 2, axis=1) + 1e-12)
+    if kind == "huber":
+        w = jnp.minimum(1.0, scale / d)
+    else:
+        w = 1.0 / (1.0 + (d / scale) ** 2)
+    return w_sqrt * jnp.sqrt(w)
+
+
 @eqx.filter_jit
-def _fit_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt):
-    """One compiled scan over a chunk of frames, warm start carried from frame to frame."""
+def _fit_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt, robust):
+    """One compiled scan over a chunk of frames, warm start carried from frame to frame.
+
+    ``robust = (kind, rounds, scale)``: with a robust loss each frame is solved ``rounds``
+    times, reweighting the markers by their distance (iteratively reweighted least squares);
+    the first weights come from the warm start, so a marker that jumps away from where the
+    previous pose predicts it is discounted from the first step.
+    """
+    kind, rounds, scale = robust
 
     def body(y_prev, frame):
         meas, w = frame
-        y, ok, steps = _solve_frame(solver, fn, max_steps, y_prev, (problem, base, meas, w))
-        return y, (y, ok, steps)
+        y, steps, ok = y_prev, 0, True
+        for _ in range(rounds if kind != "none" else 1):
+            w_eff = w if kind == "none" else _robust_weights(kind, scale, problem, y, base, meas, w)
+            y, ok_r, st = _solve_frame(solver, fn, max_steps, y, (problem, base, meas, w_eff))
+            steps, ok = steps + st, ok_r
+        at_limit = (y >= problem.upper - 1e-3) | (y <= problem.lower + 1e-3)
+        y = jnp.clip(y, problem.lower, problem.upper)
+        return y, (y, ok, steps, at_limit)
 
-    y_last, (ys, ok, steps) = jax.lax.scan(body, y_start, (measured, w_sqrt))
+    y_last, (ys, ok, steps, at_limit) = jax.lax.scan(body, y_start, (measured, w_sqrt))
     q = jax.vmap(problem.full, in_axes=(0, None))(ys, base)
     p = jax.vmap(
         lambda qq: marker_positions(problem.model, forward_kinematics(problem.model.skeleton, qq))
     )(q)
-    return y_last, q, p, ok, steps
+    return y_last, q, p, ok, steps, at_limit
 
 
 @eqx.filter_jit
@@ -310,6 +380,7 @@ def fit(
     weights: Sequence[float] | np.ndarray | None = None,
     q_init: np.ndarray | None = None,
     options: SolverOptions = SolverOptions(),
+    limits: dict[str, dict[str, tuple[float, float]]] | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> FitResult:
     """Fit every frame of ``positions`` ((frames, markers, 3), skeleton units, BVH axes, NaN gaps,
@@ -351,7 +422,20 @@ def fit(
     model_d = eqx.tree_at(
         lambda m: (m.offsets, m.skeleton.offsets), model, (cast(model.offsets), cast(sk.offsets))
     )
-    problem = _Problem(model_d, _Static(model.channel_mask()), tuple(int(i) for i in free))
+    lower, upper = channel_limits(sk, limits or {})
+    lower, upper = lower[free], upper[free]
+    q0[free] = np.clip(q0[free], lower, upper)
+    problem = _Problem(
+        model_d,
+        _Static(model.channel_mask()),
+        tuple(int(i) for i in free),
+        cast(lower),
+        cast(upper),
+        cast(options.limit_stiffness * max(sk.height(), 1e-9)),
+        bool(np.isfinite(lower).any() or np.isfinite(upper).any()),
+    )
+    robust = (options.robust, options.robust_rounds,
+              options.robust_scale_mm * unit_scale("mm", sk.unit))  # fmt: skip
     solver, fn = _make_solver(options, channel_scale(model, free), dtype)
 
     # Frame 0 needs many steps (from the analytic solution or a rigid alignment); rather than
@@ -372,15 +456,15 @@ def fit(
         meas = np.concatenate([meas_all[done : done + n], np.zeros((pad, n_markers, 3))])
         ws = np.concatenate([w_all[done : done + n], np.zeros((pad, n_markers))])
         t_c = time.perf_counter()
-        y_next, q, p, ok, st = _fit_chunk(
-            solver, fn, options.max_steps, problem, cast(base), y_last, cast(meas), cast(ws)
+        y_next, q, p, ok, st, lim = _fit_chunk(
+            solver, fn, options.max_steps, problem, cast(base), y_last, cast(meas), cast(ws), robust
         )
         if done == 0:
             jax.block_until_ready(q)
             compile_s = time.perf_counter() - t_c  # the first call compiles (unless cached)
         # the warm start for the next chunk is the last real frame, not the padding
         y_last = y_next if pad == 0 else jnp.asarray(q[n - 1])[free]
-        outs.append((q[:n], p[:n], ok[:n], st[:n]))
+        outs.append((q[:n], p[:n], ok[:n], st[:n], lim[:n]))
         done += n
         if progress:
             progress(max(done - (repeat - 1), 0), n_frames)
@@ -391,6 +475,9 @@ def fit(
     st_raw = np.concatenate([np.asarray(o[3]) for o in outs]).astype(int)
     st_all = st_raw[k:].copy()
     st_all[0] = st_raw[: k + 1].sum()
+    lim_free = np.concatenate([np.asarray(o[4]) for o in outs]).astype(bool)[k:]
+    at_limit = np.zeros((n_frames, sk.n_channels), dtype=bool)
+    at_limit[:, free] = lim_free
     dist = np.linalg.norm(p_all - positions, axis=2) * unit_scale(sk.unit, "mm")
     dist = np.where(valid, dist, np.nan)
     return FitResult(
@@ -401,7 +488,8 @@ def fit(
         converged=ok_all,
         steps=st_all,
         free=free,
-        method=f"lsq/{options.solver}",
+        method=f"lsq/{options.solver}" + ("" if options.robust == "none" else f"+{options.robust}"),
+        at_limit=at_limit,
         seconds=time.perf_counter() - t0,
         compile_seconds=compile_s,
     )

@@ -1,0 +1,205 @@
+"""Subject calibration: segment scale factors and per-marker offsets from data.
+
+Markers sit on skin, not on joint centres, and people are not the size of the preset's figure.
+Calibration alternates (a) pose fits of a spread of frames with the current skeleton and marker
+offsets and (b) one linear least-squares solve for the scales and offsets with the poses held:
+with every rotation fixed, a marker's world position
+
+    p_m = t_root + sum_a s_g(a) * R_parent(a) @ OFFSET_a + R_joint(m) @ o_m
+
+is linear in the scale factors ``s`` (one per segment, shared by Left/Right twins when
+``symmetric``) and in the offsets ``o_m`` (in the marker's joint frame, skeleton units). Priors pull
+each scale toward 1 and each offset toward its nominal placement in the config, the offset prior
+weighted by the marker's ``stiffness`` (anatomical landmarks stiffer than tracking or cluster
+markers); offsets are capped at ``cap_mm`` from nominal. This generalises the paper's single
+coefficient k (eqs. 12-13) to one factor per segment.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+
+import numpy as np
+
+from ._config import Config
+from ._errors import IkfitError
+from ._kinematics import MarkerModel, forward_kinematics
+from ._markers import Marker
+from ._skeleton import Skeleton, is_rotation
+from ._units import unit_scale
+from .solvers._least_squares import SolverOptions, fit
+
+_SIDE = re.compile(r"^(Left|Right|L|R|l|r)(?=[A-Z _.]|$)|(_l|_r|\.L|\.R)$")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Subject:
+    """A calibrated subject: the scaled skeleton and the markers with calibrated offsets."""
+
+    skeleton: Skeleton
+    markers: tuple[Marker, ...]
+    scales: dict[str, float]  # segment (joint whose OFFSET is scaled) -> factor
+    rms_mm: float  # marker RMS of the final pose fits on the calibration frames
+    frames: np.ndarray  # the frames used
+
+    def config(self, base: Config) -> Config:
+        """``base`` with this subject's skeleton and markers (solver, limits kept)."""
+        return base.replace(skeleton=self.skeleton, markers=self.markers)
+
+
+def _twin(name: str) -> str:
+    """The name with its side marker removed, so Left/Right twins share a scale group."""
+    return _SIDE.sub("", name)
+
+
+def scale_groups(skeleton: Skeleton, symmetric: bool = True) -> list[list[int]]:
+    """Node indices whose OFFSET one scale factor multiplies (non-root nodes with a non-zero
+    OFFSET and no position channels), grouped by Left/Right twin when ``symmetric``."""
+    groups: dict[str, list[int]] = {}
+    for i, (name, parent, chans) in enumerate(
+        zip(skeleton.names, skeleton.parents, skeleton.channels, strict=True)
+    ):
+        if parent < 0 or not np.any(skeleton.offsets[i]) or any(not is_rotation(c) for c in chans):
+            continue
+        groups.setdefault(_twin(name) if symmetric else name, []).append(i)
+    return list(groups.values())
+
+
+def _linear_solve(model, markers, channels, measured, groups, stiffness, nominal, scale_w):
+    """Scales and offsets that best explain ``measured`` with every rotation of ``channels`` held."""
+    sk = model.skeleton
+    n_g, n_m = len(groups), len(markers)
+    group_of = {i: g for g, idx in enumerate(groups) for i in idx}
+    import jax
+
+    fk = jax.jit(jax.vmap(lambda q: forward_kinematics(sk, q)))
+    pose = fk(np.asarray(channels))
+    rot = np.asarray(pose.rotations)  # (F, nodes, 3, 3)
+    pos = np.asarray(pose.positions)
+    rows_a, rows_b = [], []
+    for f in range(len(channels)):
+        for m, j in enumerate(model.joints):
+            y = measured[f, m]
+            if not np.isfinite(y).all():
+                continue
+            a = np.zeros((3, n_g + 3 * n_m))
+            known = np.zeros(3)
+            chain = sk.ancestors(j)  # j up to the root
+            for node in chain:
+                parent = sk.parents[node]
+                if parent < 0:
+                    known += pos[f, node]  # the root's translation
+                elif node in group_of:
+                    a[:, group_of[node]] += rot[f, parent] @ sk.offsets[node]
+                else:
+                    known += pos[f, node] - pos[f, parent]  # unscaled link
+            a[:, n_g + 3 * m : n_g + 3 * m + 3] = rot[f, j] * markers[m].weight ** 0.5
+            a[:, :n_g] *= markers[m].weight ** 0.5
+            rows_a.append(a)
+            rows_b.append((y - known) * markers[m].weight ** 0.5)
+    # priors: scales toward 1, offsets toward nominal (weighted by stiffness)
+    prior_a = np.zeros((n_g + 3 * n_m, n_g + 3 * n_m))
+    prior_b = np.zeros(n_g + 3 * n_m)
+    prior_a[:n_g, :n_g] = np.eye(n_g) * scale_w
+    prior_b[:n_g] = scale_w
+    for m in range(n_m):
+        sl = slice(n_g + 3 * m, n_g + 3 * m + 3)
+        prior_a[sl, sl] = np.eye(3) * stiffness[m]
+        prior_b[sl] = stiffness[m] * nominal[m]
+    a = np.concatenate(rows_a + [prior_a])
+    b = np.concatenate(rows_b + [prior_b])
+    x, *_ = np.linalg.lstsq(a, b, rcond=None)
+    return x[:n_g], x[n_g:].reshape(n_m, 3)
+
+
+def calibrate(
+    model: MarkerModel,
+    positions: np.ndarray,
+    *,
+    options: SolverOptions = SolverOptions(),
+    limits: dict | None = None,
+    stiffness: dict[str, float] | None = None,
+    n_frames: int = 20,
+    iterations: int = 6,
+    symmetric: bool = True,
+    cap_mm: float = 40.0,
+    scale_range: tuple[float, float] = (0.6, 1.6),
+    q_init: np.ndarray | None = None,
+) -> Subject:
+    """Calibrate scales and marker offsets on a spread of ``n_frames`` frames of ``positions``
+    ((frames, markers, 3), skeleton units, Y up; a static trial or the trial itself)."""
+    sk0 = model.skeleton
+    valid_frames = np.flatnonzero(np.isfinite(positions).all(axis=2).sum(axis=1) >= 3)
+    if valid_frames.size == 0:
+        raise IkfitError("calibration: no frame has 3 or more markers")
+    pick = valid_frames[
+        np.linspace(0, valid_frames.size - 1, min(n_frames, valid_frames.size)).round().astype(int)
+    ]
+    pick = np.unique(pick)
+    meas = positions[pick]
+    markers = [Marker(n, sk0.names[j], tuple(o)) for n, j, o in
+               zip(model.names, model.joints, np.asarray(model.offsets), strict=True)]  # fmt: skip
+    nominal = np.array([m.offset for m in markers], dtype=float)
+    stiff = np.array([(stiffness or {}).get(m.name, 1.0) for m in markers], dtype=float)
+    stiff = np.sqrt(stiff * len(pick) / 10.0)  # stiffness 1: the prior weighs like 10 frames
+    groups = scale_groups(sk0, symmetric)
+    scale_w = np.sqrt(len(pick) * len(markers) / 50.0) * 0.05 * sk0.height()
+    cap = cap_mm * unit_scale("mm", sk0.unit)
+    opts = dataclasses.replace(options, max_steps=max(options.max_steps, 60))
+    scales = np.ones(len(groups))
+    offsets = nominal.copy()
+    current = model
+    q = q_init
+    res = None
+    for _ in range(iterations):
+        res = fit(current, meas, options=opts, limits=limits, q_init=q)
+        q = res.channels[0]
+        scales, offsets = _linear_solve(current, markers, res.channels, meas, groups, stiff,
+                                        nominal, scale_w)  # fmt: skip
+        scales = np.clip(scales, *scale_range)
+        delta = offsets - nominal
+        norm = np.linalg.norm(delta, axis=1, keepdims=True)
+        offsets = nominal + delta * np.minimum(1.0, cap / np.maximum(norm, 1e-12))
+        new_off = np.array(sk0.offsets, dtype=float)
+        for g, idx in enumerate(groups):
+            new_off[idx] = sk0.offsets[idx] * scales[g]
+        markers = [
+            dataclasses.replace(m, offset=tuple(map(float, o)))
+            for m, o in zip(markers, offsets, strict=True)
+        ]
+        current = MarkerModel.build(sk0.with_offsets(new_off), markers)
+    final = fit(current, meas, options=opts, limits=limits, q_init=q)
+    names = {sk0.names[idx[0]]: float(scales[g]) for g, idx in enumerate(groups)}
+    return Subject(skeleton=current.skeleton, markers=tuple(markers), scales=names,
+                   rms_mm=final.rms_mm(), frames=pick)  # fmt: skip
+
+
+def subject_toml(subject: Subject, base: Config, bvh_name: str) -> str:
+    """A complete config for the subject: its skeleton BVH (written beside), calibrated markers,
+    and the base config's [solver] and [limits]."""
+
+    def q(s):
+        return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+    lines = ["# ikfit subject calibration: use with  ikfit run TRIAL --subject THIS.toml",
+             f"# from config {base.name or base.path}; marker RMS on the calibration frames "
+             f"{subject.rms_mm:.2f} mm", "# segment scale factors: " + ", ".join(
+                 f"{k} {v:.3f}" for k, v in subject.scales.items()), "",
+             "[skeleton]", f"bvh = {q(bvh_name)}", f"unit = {q(subject.skeleton.unit)}", "",
+             "[markers]"]  # fmt: skip
+    for m in subject.markers:
+        off = ", ".join(f"{v:.6g}" for v in m.offset)
+        lines.append(
+            f"{q(m.name)} = {{ joint = {q(m.joint)}, offset = [{off}], weight = {m.weight:g} }}"
+        )
+    opts = base.solver
+    lines += ["", "[solver]", f"method = {q(base.method)}", f"solver = {q(opts.solver)}",
+              f"robust = {q(opts.robust)}", f"robust_scale_mm = {opts.robust_scale_mm:g}",
+              f"max_steps = {opts.max_steps}", "lock = [" + ", ".join(q(x) for x in opts.lock) + "]"]  # fmt: skip
+    if base.limits:
+        lines += ["", "[limits]"]
+        for joint, chans in base.limits.items():
+            inner = ", ".join(f"{c} = [{lo:g}, {hi:g}]" for c, (lo, hi) in chans.items())
+            lines.append(f"{q(joint)} = {{ {inner} }}")
+    return "\n".join(lines) + "\n"
