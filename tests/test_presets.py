@@ -232,15 +232,17 @@ def test_matching_ignores_case_and_subject_prefixes():
     assert (len(m.matched), m.missing, m.unmatched) == (16, ("SACR",), ())
 
 
-def test_paper_preset_is_never_chosen_automatically():
-    # exactly the paper's ten names: Plug-in Gait names on joint centres, covering only 8 of
-    # plug-in-gait-lower's 17, so nothing is chosen (paper is not even tried)
+def test_paper_preset_is_chosen_only_for_its_whole_marker_set():
+    # The paper's ten names are Plug-in Gait names on joint centres: the paper preset is picked
+    # only when all ten are there (its own demo CSV), never for a real Plug-in Gait capture.
     names = list(preset_marker_names("paper"))
-    assert "paper" not in [m.preset for m in match_presets(names)]
-    with pytest.raises(IkfitError, match="best plug-in-gait-lower: 8 of 17") as e:
-        choose_preset(MarkerData(names, np.zeros((1, 10, 3)), 60.0))
-    assert "paper" not in str(e.value).split("presets tried:")[1]
-    assert match_presets(names, ["paper"])[0].coverage == 1.0  # asked for by name, it matches
+    assert "paper" not in [m.preset for m in match_presets(names)]  # not a default candidate
+    m = choose_preset(MarkerData(names, np.zeros((1, 10, 3)), 60.0))
+    assert m.preset == "paper" and m.coverage == 1.0
+    with pytest.raises(IkfitError, match="no preset matches the file's 9 markers"):
+        choose_preset(MarkerData(names[:9], np.zeros((1, 9, 3)), 60.0))
+    pig = list(preset_marker_names("plug-in-gait-lower"))
+    assert choose_preset(MarkerData(pig, np.zeros((1, len(pig), 3)), 60.0)).preset != "paper"
 
 
 def test_nonsense_names_raise_one_line_error():
