@@ -18,7 +18,7 @@ from ikfit.solvers._least_squares import (
     model_markers_batch,
 )
 
-TIGHT = dict(dtype="float64", rtol=1e-12, atol=1e-9, max_steps=40)
+TIGHT = dict(dtype="float64", rtol=1e-12, atol=1e-9, tol_mm=1e-9, max_steps=40)
 
 
 @pytest.fixture(scope="module")

@@ -46,8 +46,11 @@ class SolverOptions:
     solver: str = "lm"
     max_steps: int = 30  # per frame after the first
     first_max_steps: int = 300  # frame 0, from the analytic solution or a rigid alignment
-    rtol: float = 1e-3
-    atol: float = 1e-3  # a 1e-3 degree step moves a marker 1 m away by 0.02 mm
+    rtol: float = 1e-3  # optimistix's stock solvers: relative step tolerance
+    atol: float = 1e-3  # ... and absolute (degrees, skeleton units)
+    # ikfit's solver stops when a step moves the markers less than this (mm). Gauss-Newton
+    # converges quadratically near the optimum, so the error left is far smaller (~0.001 mm).
+    tol_mm: float = 0.05
     prior: float = 1e-6  # pull toward the warm start (holds channels no marker determines)
     dtype: str = "float32"  # "float64" for exact-recovery checks
     lock: tuple[str, ...] = ()  # "Joint" (all its channels) or "Joint:Channel": held at rest
@@ -256,11 +259,16 @@ def _stock_fn(y, args):
     return _residual(y, args), None
 
 
-def _make_solver(options: SolverOptions, scale: np.ndarray, dtype):
+def _make_solver(options: SolverOptions, scale: np.ndarray, dtype, tol_unit: float = 1.0):
+    """The optimistix solver and the residual function it takes; ``tol_unit`` converts mm to
+    skeleton units."""
     tol = dict(rtol=options.rtol, atol=options.atol)
     if options.solver == "lm":
         return NormalLevenbergMarquardt(
-            **tol, scale=jnp.asarray(scale, dtype), prior=options.prior
+            rtol=options.rtol,
+            atol=options.tol_mm * tol_unit,
+            scale=jnp.asarray(scale, dtype),
+            prior=options.prior,
         ), _residual_and_jacobian
     if options.solver == "optx-lm":
         return optx.LevenbergMarquardt(**tol, norm=optx.rms_norm), _stock_fn
@@ -300,23 +308,32 @@ def _fit_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt, 
     """
     kind, rounds, scale = robust
 
-    def body(y_prev, frame):
+    def body(carry, frame):
+        y_prev, v_prev, seen_prev = carry
         meas, w = frame
-        y, steps, ok = y_prev, 0, True
+        # Warm start: constant-velocity extrapolation while this frame and the last two saw
+        # every marker (fewer steps per frame); otherwise the previous pose itself, so a segment
+        # whose markers are gone is held where it was, not carried on.
+        seen = jnp.all(w > 0)
+        y = jnp.where(seen & seen_prev, y_prev + v_prev, y_prev)
+        steps, ok = 0, True
         for _ in range(rounds if kind != "none" else 1):
             w_eff = w if kind == "none" else _robust_weights(kind, scale, problem, y, base, meas, w)
             y, ok_r, st = _solve_frame(solver, fn, max_steps, y, (problem, base, meas, w_eff))
             steps, ok = steps + st, ok_r
         at_limit = (y >= problem.upper - 1e-3) | (y <= problem.lower + 1e-3)
         y = jnp.clip(y, problem.lower, problem.upper)
-        return y, (y, ok, steps, at_limit)
+        return (y, y - y_prev, seen), (y, ok, steps, at_limit)
 
-    y_last, (ys, ok, steps, at_limit) = jax.lax.scan(body, y_start, (measured, w_sqrt))
+    y0, v0, seen0 = y_start
+    (y_last, v_last, seen_last), (ys, ok, steps, at_limit) = jax.lax.scan(
+        body, (y0, v0, seen0), (measured, w_sqrt)
+    )
     q = jax.vmap(problem.full, in_axes=(0, None))(ys, base)
     p = jax.vmap(
         lambda qq: marker_positions(problem.model, forward_kinematics(problem.model.skeleton, qq))
     )(q)
-    return y_last, q, p, ok, steps, at_limit
+    return (y_last, v_last, seen_last), q, p, ok, steps, at_limit
 
 
 @eqx.filter_jit
@@ -436,7 +453,7 @@ def fit(
     )
     robust = (options.robust, options.robust_rounds,
               options.robust_scale_mm * unit_scale("mm", sk.unit))  # fmt: skip
-    solver, fn = _make_solver(options, channel_scale(model, free), dtype)
+    solver, fn = _make_solver(options, channel_scale(model, free), dtype, unit_scale("mm", sk.unit))
 
     # Frame 0 needs many steps (from the analytic solution or a rigid alignment); rather than
     # compile a second solver for it, the scan sees it `repeat` times, each copy warm-started
@@ -447,7 +464,7 @@ def fit(
     total = meas_all.shape[0]
     # Chunk length: a power of two, so trials of similar length share one compiled scan.
     chunk = min(options.chunk, 1 << max(int(np.ceil(np.log2(total))), 4))
-    y_last = cast(q0[free])
+    y_last = (cast(q0[free]), cast(np.zeros(free.size)), jnp.asarray(False))
     outs = []
     done = 0
     while done < total:
@@ -463,7 +480,10 @@ def fit(
             jax.block_until_ready(q)
             compile_s = time.perf_counter() - t_c  # the first call compiles (unless cached)
         # the warm start for the next chunk is the last real frame, not the padding
-        y_last = y_next if pad == 0 else jnp.asarray(q[n - 1])[free]
+        if pad == 0:
+            y_last = y_next
+        else:  # padding frames have no markers: carry the last real frame, at rest
+            y_last = (jnp.asarray(q[n - 1])[free], cast(np.zeros(free.size)), jnp.asarray(False))
         outs.append((q[:n], p[:n], ok[:n], st[:n], lim[:n]))
         done += n
         if progress:

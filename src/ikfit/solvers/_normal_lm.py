@@ -12,7 +12,8 @@ Jacobian is known in closed form, so this solver:
   them with lineax's Cholesky on a positive-definite operator,
 - accepts a step only if it lowers the cost (else raises the damping ``mu`` tenfold), lowering
   ``mu`` after a success: the classical Levenberg-Marquardt control, with no search object;
-- stops when the step is small: ``rms(dy / (atol + rtol |y|)) < 1``.
+- stops when the step is small: with a ``scale``, when the step moves the markers by less than
+  ``atol`` (``rms(dy * scale) < atol``, skeleton units); without, ``rms(dy / (atol + rtol |y|)) < 1``.
 
 ``D`` is a fixed diagonal scaling (``scale**2``) and ``eps`` a tiny prior toward the starting
 point ``y0`` (the warm start): it holds directions the residuals do not see (unobservable
@@ -92,7 +93,10 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         old = self._cost(state.cost, y, state.y0)
         new = self._cost(cost_try, y_try, state.y0)
         accept = jnp.isfinite(new) & (new <= old)
-        small = self.norm(dy / (self.atol + self.rtol * jnp.abs(y))) < 1.0
+        if self.scale is None:
+            small = self.norm(dy / (self.atol + self.rtol * jnp.abs(y))) < 1.0
+        else:  # in marker motion: a tolerance that means the same for degrees and lengths
+            small = self.norm(dy * jnp.asarray(self.scale, y.dtype)) < self.atol
 
         def pick(a, b):
             return jnp.where(accept, a, b)
