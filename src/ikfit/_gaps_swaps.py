@@ -1,0 +1,344 @@
+"""Cleaning marker trajectories before a fit: jumps, swapped labels, gaps (numpy only).
+
+Positions are ``(frames, markers, 3)`` in ``unit`` (default mm), NaN where a marker is missing,
+as :class:`ikfit._markers.MarkerData` holds them. Flags are ``(frames, markers)`` bool;
+:func:`mask_flagged` turns flagged samples into gaps, which the fitter gives zero weight.
+
+- :func:`detect_jumps`: bursts of one to three frames where a marker leaves its smooth path
+  (an acceleration gate, judged from both sides so the good neighbours of a bad sample pass).
+- :func:`detect_swaps`: two markers that trade labels for a stretch of frames (left/right pairs
+  by name, and each marker's nearest neighbour), found by tracking the pair with a constant-
+  velocity prediction and asking, frame by frame, which labelling the motion supports.
+- :func:`gap_report`: per marker, the share of frames seen and every gap (start, length).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+
+from ._errors import IkfitError
+from ._metrics import _side_and_stem
+from ._units import unit_scale
+
+__all__ = [
+    "ACCEL_GATE",
+    "MAD_K",
+    "GapReport",
+    "Swap",
+    "apply_swaps",
+    "candidate_pairs",
+    "detect_jumps",
+    "detect_swaps",
+    "gap_report",
+    "mask_flagged",
+]
+
+ACCEL_GATE = 100.0
+"""Default absolute acceleration gate, m/s^2 (about 10 g).
+
+Marker accelerations in walking stay well below it: in the shared captures (50-100 frames/s,
+raw) the largest one-sided second difference of any marker is 40-50 m/s^2 apart from two
+samples that are plain tracking glitches, and the synthetic demo's fastest marker (a toe)
+reaches 73 m/s^2. A one-frame jump of ``h`` reads as ``h * rate**2``: 40 mm is 144 m/s^2 at
+60 frames/s and 400 m/s^2 at 100, so the gate catches jumps of 28 mm at 60 frames/s, 10 mm at
+100 and smaller at higher rates, where the noise term below takes over.
+"""
+
+MAD_K = 6.0
+"""The gate is also at least ``MAD_K`` robust standard deviations (1.4826 x the median absolute
+deviation) of the marker's own second differences: at high frame rates measurement noise
+dominates them (noise sigma gives ``sqrt(6) sigma rate**2``: 1 mm at 200 frames/s is already
+~100 m/s^2), and a fixed gate would flag noise."""
+
+
+def _check_positions(positions) -> np.ndarray:
+    p = np.asarray(positions, dtype=float)
+    if p.ndim != 3 or p.shape[2] != 3:
+        raise IkfitError(f"positions must be (frames, markers, 3), got {p.shape}")
+    return p
+
+
+def _check_rate(rate: float) -> float:
+    if not (np.isfinite(rate) and rate > 0):
+        raise IkfitError(f"frame rate must be positive, got {rate}")
+    return float(rate)
+
+
+def mask_flagged(positions: np.ndarray, flags: np.ndarray) -> np.ndarray:
+    """A copy of ``positions`` with the flagged samples ``(frames, markers)`` set to NaN."""
+    p = _check_positions(positions).copy()
+    f = np.asarray(flags, dtype=bool)
+    if f.shape != p.shape[:2]:
+        raise IkfitError(f"flags must be (frames, markers) = {p.shape[:2]}, got {f.shape}")
+    p[f] = np.nan
+    return p
+
+
+# -- jumps --------------------------------------------------------------------------------------
+
+
+def _robust_sigma(d2: np.ndarray) -> np.ndarray:
+    """Per marker: RMS over x, y, z of 1.4826 x MAD of the second differences (NaN ignored)."""
+    with np.errstate(invalid="ignore"), _quiet():
+        med = np.nanmedian(d2, axis=0)
+        mad = np.nanmedian(np.abs(d2 - med), axis=0) * 1.4826
+        return np.sqrt(np.nanmean(mad**2, axis=-1))
+
+
+class _quiet:
+    """Silence numpy's all-NaN-slice warnings (a marker never seen has no statistics)."""
+
+    def __enter__(self):
+        import warnings
+
+        self._w = warnings.catch_warnings()
+        self._w.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+
+    def __exit__(self, *exc):
+        self._w.__exit__(*exc)
+
+
+def detect_jumps(
+    positions: np.ndarray,
+    rate: float,
+    *,
+    unit: str = "mm",
+    accel_gate: float = ACCEL_GATE,
+    mad_k: float = MAD_K,
+    max_iter: int = 10,
+) -> np.ndarray:
+    """(frames, markers) True where a sample jumps off the marker's smooth path.
+
+    A sample ``p[t]`` is judged by its linear extrapolation from the two samples before it,
+    ``p[t] - 2 p[t-1] + p[t-2]``, and from the two after it, ``p[t] - 2 p[t+1] + p[t+2]``, both
+    times ``rate**2`` (an acceleration). It is flagged when both exceed the gate
+    ``max(accel_gate, mad_k x sigma)`` (m/s^2; sigma: see ``MAD_K``): the bad sample spoils one
+    side only of each good neighbour, so they pass. Then, with the flagged samples left out, a
+    sample whose one side ran through a flagged one is judged by its other side alone, until
+    nothing changes: bursts of up to three bad frames are flagged whole. Longer displaced
+    stretches (a marker offset for many frames, swapped labels) are not jumps; see
+    :func:`detect_swaps`. Samples with no two valid neighbours on either side (the first and last
+    two of each run) are not judged.
+    """
+    p = _check_positions(positions)
+    rate = _check_rate(rate)
+    to_ms2 = unit_scale(unit, "m") * rate**2
+    n = p.shape[0]
+    flags = np.zeros(p.shape[:2], dtype=bool)
+    if n < 5:
+        return flags
+    d2 = (p[2:] - 2 * p[1:-1] + p[:-2]) * to_ms2
+    gate = np.maximum(accel_gate, mad_k * np.nan_to_num(_robust_sigma(d2), nan=0.0))  # (M,)
+    seen = np.isfinite(p).all(axis=2)
+    for _ in range(max_iter):
+        q = np.where(flags[..., None], np.nan, p)
+        ok = seen & ~flags
+        past = np.full(flags.shape, np.nan)
+        fut = np.full(flags.shape, np.nan)
+        past[2:] = np.linalg.norm(q[2:] - 2 * q[1:-1] + q[:-2], axis=-1) * to_ms2
+        fut[:-2] = np.linalg.norm(q[:-2] - 2 * q[1:-1] + q[2:], axis=-1) * to_ms2
+        blocked_past = np.zeros_like(flags)
+        blocked_fut = np.zeros_like(flags)
+        blocked_past[2:] = flags[1:-1] | flags[:-2]
+        blocked_fut[:-2] = flags[1:-1] | flags[2:]
+        has_p, has_f = np.isfinite(past), np.isfinite(fut)
+        score = np.where(
+            has_p & has_f,
+            np.fmin(past, fut),
+            np.where(has_p & blocked_fut, past, np.where(has_f & blocked_past, fut, np.nan)),
+        )
+        with np.errstate(invalid="ignore"):
+            new = ok & (score > gate[None, :])
+        if not new.any():
+            break
+        flags |= new
+    return flags
+
+
+# -- swaps --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Swap:
+    """Markers ``a`` and ``b`` carry each other's labels in frames ``start`` to ``stop - 1``."""
+
+    a: str
+    b: str
+    start: int
+    stop: int
+
+    @property
+    def frames(self) -> range:
+        return range(self.start, self.stop)
+
+
+def candidate_pairs(
+    names: Sequence[str], positions: np.ndarray | None = None, *, first_frames: int = 10
+) -> list[tuple[int, int]]:
+    """Index pairs ``(i, j)``, ``i < j``, that could swap: left/right twins by name (``LKNE`` /
+    ``RKNE``, ``L.Knee`` / ``R.Knee``, ``Left Knee`` / ``Right Knee``) and, when ``positions`` are
+    given, each marker with its nearest neighbour (median distance over the first
+    ``first_frames`` frames where both are seen)."""
+    names = list(names)
+    pairs: set[tuple[int, int]] = set()
+    sides = [_side_and_stem(n) for n in names]
+    by_stem: dict[str, dict[str, int]] = {}
+    for k, (side, stem) in enumerate(sides):
+        if side is not None and stem:
+            by_stem.setdefault(stem, {})[side] = k
+    for twins in by_stem.values():
+        if len(twins) == 2:
+            pairs.add(tuple(sorted(twins.values())))
+    if positions is not None:
+        p = _check_positions(positions)
+        m = p.shape[1]
+        dist = np.full((m, m), np.inf)
+        for i in range(m):
+            for j in range(i + 1, m):
+                both = np.isfinite(p[:, i]).all(1) & np.isfinite(p[:, j]).all(1)
+                idx = np.flatnonzero(both)[:first_frames]
+                if idx.size:
+                    d = np.median(np.linalg.norm(p[idx, i] - p[idx, j], axis=-1))
+                    dist[i, j] = dist[j, i] = d
+        for i in range(m):
+            j = int(np.argmin(dist[i]))
+            if np.isfinite(dist[i, j]):
+                pairs.add((min(i, j), max(i, j)))
+    return sorted(pairs)
+
+
+def detect_swaps(
+    names: Sequence[str],
+    positions: np.ndarray,
+    rate: float,
+    *,
+    pairs: Sequence[tuple[str, str]] | None = None,
+    unit: str = "mm",
+    accel_gate: float = ACCEL_GATE,
+    ratio: float = 0.5,
+) -> list[Swap]:
+    """Frame ranges where two markers' labels are exchanged.
+
+    Each candidate pair (``pairs`` by name, default :func:`candidate_pairs`) is tracked through
+    the trial: from the two previous frames, already relabelled where a swap was found, each
+    marker's position is predicted at constant velocity; the labelling now in force is exchanged
+    when the other one brings *both* markers closer to their predictions, and cuts the summed
+    miss to less than ``ratio`` of it and by more than ``2 * accel_gate / rate**2`` (the most that
+    real motion can miss by, two markers at the jump gate). The exchange lasts until the labels
+    trade back. Frames where either marker, or its history, is missing keep the labelling in
+    force (a swap that starts inside a gap is not seen). Swaps are returned by start frame.
+    """
+    names = list(names)
+    p = _check_positions(positions)
+    rate = _check_rate(rate)
+    if len(names) != p.shape[1]:
+        raise IkfitError(f"{len(names)} names for {p.shape[1]} markers")
+    if pairs is None:
+        idx_pairs = candidate_pairs(names, p)
+    else:
+        lookup = {n: k for k, n in enumerate(names)}
+        try:
+            idx_pairs = sorted({tuple(sorted((lookup[a], lookup[b]))) for a, b in pairs})
+        except KeyError as e:
+            raise IkfitError(f"swap pair names an unknown marker {e.args[0]!r}") from None
+    if not idx_pairs or p.shape[0] < 3:
+        return []
+    margin = 2.0 * accel_gate / rate**2 / unit_scale(unit, "m")  # in `unit`
+    ii = np.array([a for a, _ in idx_pairs])
+    jj = np.array([b for _, b in idx_pairs])
+    n = p.shape[0]
+    swapped = np.zeros(len(idx_pairs), dtype=bool)
+    starts = np.full(len(idx_pairs), -1)
+    ci = p[:, ii].copy()  # relabelled tracks, filled as we go
+    cj = p[:, jj].copy()
+    found: list[Swap] = []
+    for t in range(n):
+        oi, oj = p[t, ii], p[t, jj]
+        if t >= 2:
+            pi = 2 * ci[t - 1] - ci[t - 2]
+            pj = 2 * cj[t - 1] - cj[t - 2]
+            ai = np.where(swapped[:, None], oj, oi)  # labelling in force
+            aj = np.where(swapped[:, None], oi, oj)
+            ei, ej = np.linalg.norm(ai - pi, axis=-1), np.linalg.norm(aj - pj, axis=-1)
+            fi, fj = np.linalg.norm(aj - pi, axis=-1), np.linalg.norm(ai - pj, axis=-1)
+            keep, other = ei + ej, fi + fj
+            with np.errstate(invalid="ignore"):
+                flip = (fi < ei) & (fj < ej) & (other < ratio * keep) & (keep - other > margin)
+            for k in np.flatnonzero(flip):
+                if swapped[k]:
+                    found.append(Swap(names[ii[k]], names[jj[k]], int(starts[k]), t))
+                else:
+                    starts[k] = t
+            swapped ^= flip
+        ci[t] = np.where(swapped[:, None], oj, oi)
+        cj[t] = np.where(swapped[:, None], oi, oj)
+    for k in np.flatnonzero(swapped):
+        found.append(Swap(names[ii[k]], names[jj[k]], int(starts[k]), n))
+    return sorted(found, key=lambda s: (s.start, s.a, s.b))
+
+
+def apply_swaps(positions: np.ndarray, names: Sequence[str], swaps: Sequence[Swap]) -> np.ndarray:
+    """A copy of ``positions`` with each swap undone (the two columns exchanged in its frames)."""
+    p = _check_positions(positions).copy()
+    names = list(names)
+    for s in swaps:
+        a, b = names.index(s.a), names.index(s.b)
+        p[s.start : s.stop, [a, b]] = p[s.start : s.stop, [b, a]]
+    return p
+
+
+# -- gaps ---------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class GapReport:
+    """Per marker: ``valid_percent`` and its gaps as ``(start frame, length)``."""
+
+    names: tuple[str, ...]
+    n_frames: int
+    rate: float
+    valid_percent: tuple[float, ...]
+    gaps: tuple[tuple[tuple[int, int], ...], ...]
+
+    def longest_gap_s(self) -> dict[str, float]:
+        return {
+            n: max((g[1] for g in gs), default=0) / self.rate
+            for n, gs in zip(self.names, self.gaps, strict=True)
+        }
+
+    def describe(self) -> str:
+        total = sum(sum(g[1] for g in gs) for gs in self.gaps)
+        cells = self.n_frames * len(self.names)
+        worst = min(range(len(self.names)), key=lambda k: self.valid_percent[k], default=None)
+        tail = (
+            f"; least seen {self.names[worst]} {self.valid_percent[worst]:.1f}%"
+            if worst is not None and total
+            else ""
+        )
+        return (
+            f"gaps: {100.0 * (cells - total) / max(cells, 1):.1f}% of samples seen, "
+            f"{sum(len(g) for g in self.gaps)} gaps in {sum(bool(g) for g in self.gaps)}/"
+            f"{len(self.names)} markers{tail}"
+        )
+
+
+def gap_report(positions: np.ndarray, names: Sequence[str], rate: float) -> GapReport:
+    """Share of frames each marker is seen in, and its runs of missing frames."""
+    p = _check_positions(positions)
+    rate = _check_rate(rate)
+    if len(names) != p.shape[1]:
+        raise IkfitError(f"{len(names)} names for {p.shape[1]} markers")
+    seen = np.isfinite(p).all(axis=2)
+    n = p.shape[0]
+    pct, gaps = [], []
+    for k in range(p.shape[1]):
+        miss = np.concatenate([[0], (~seen[:, k]).astype(np.int8), [0]])
+        d = np.diff(miss)
+        starts, stops = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+        gaps.append(tuple((int(s), int(e - s)) for s, e in zip(starts, stops, strict=True)))
+        pct.append(100.0 * float(seen[:, k].sum()) / n if n else 0.0)
+    return GapReport(tuple(names), n, rate, tuple(pct), tuple(gaps))
