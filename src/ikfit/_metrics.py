@@ -34,6 +34,7 @@ __all__ = [
     "abnormal_rotations",
     "find_legs",
     "joint_positions",
+    "joint_rotations",
     "leg_intersections",
     "segment_distance",
 ]
@@ -52,9 +53,7 @@ The threshold sits there, so a flag is unambiguous; ``min_distance`` gives the m
 # -- forward kinematics for a whole motion -------------------------------------------------------
 
 
-def joint_positions(skeleton: Skeleton, channels: np.ndarray) -> np.ndarray:
-    """World position of every node (joints and End Sites) for every frame: (frames, nodes, 3),
-    skeleton units, BVH axes. Uses :func:`ikfit._kinematics.forward_kinematics` under ``vmap``."""
+def _fk_batch(skeleton: Skeleton, channels: np.ndarray, what: str) -> np.ndarray:
     import jax
     import jax.numpy as jnp
 
@@ -65,8 +64,19 @@ def joint_positions(skeleton: Skeleton, channels: np.ndarray) -> np.ndarray:
         raise IkfitError(
             f"motion must be (frames, {skeleton.n_channels} channels), got {np.shape(channels)}"
         )
-    fk = jax.jit(jax.vmap(lambda qq: forward_kinematics(skeleton, qq).positions))
+    fk = jax.jit(jax.vmap(lambda qq: getattr(forward_kinematics(skeleton, qq), what)))
     return np.asarray(fk(jnp.asarray(q)), dtype=float)
+
+
+def joint_positions(skeleton: Skeleton, channels: np.ndarray) -> np.ndarray:
+    """World position of every node (joints and End Sites) for every frame: (frames, nodes, 3),
+    skeleton units, BVH axes. Uses :func:`ikfit._kinematics.forward_kinematics` under ``vmap``."""
+    return _fk_batch(skeleton, channels, "positions")
+
+
+def joint_rotations(skeleton: Skeleton, channels: np.ndarray) -> np.ndarray:
+    """``R_world_node`` of every node for every frame: (frames, nodes, 3, 3)."""
+    return _fk_batch(skeleton, channels, "rotations")
 
 
 # -- exact segment-segment distance -------------------------------------------------------------
