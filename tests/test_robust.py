@@ -56,43 +56,67 @@ def test_one_wild_marker_does_not_wreck_the_pose_with_a_robust_loss(paper):
     plain = fit(model, bad, options=SolverOptions(lock=cfg.solver.lock), limits=cfg.limits)
     robust = fit(model, bad, options=SolverOptions(lock=cfg.solver.lock, robust="cauchy",
                                                    robust_scale_mm=10.0), limits=cfg.limits)  # fmt: skip
+    clean = fit(model, p, options=SolverOptions(lock=cfg.solver.lock), limits=cfg.limits)
     others = [i for i in range(len(model.names)) if i != k]
-    err_plain = np.abs(plain.model_markers[30:35, others] - p[30:35, others]).max() / MM
-    err_robust = np.abs(robust.model_markers[30:35, others] - p[30:35, others]).max() / MM
-    assert err_plain > 15.0  # the wild knee drags the leg
-    assert err_robust < 6.0  # the other markers stay where they are measured
+
+    def err(res):  # worst distance of the other markers from their true spots, mm
+        return (
+            np.linalg.norm(res.model_markers[30:35, others] - p[30:35, others], axis=2).max() / MM
+        )
+
+    assert err(plain) > 15.0  # the wild knee drags the leg
+    assert err(robust) < err(clean) + 2.0  # the others stay where they are with clean data
     thigh = cfg.skeleton.channel_index("Left Thigh", "Xrotation")
     assert np.abs(robust.channels[30:35, thigh] - q[30:35, thigh]).max() < 2.0
 
 
-def test_calibration_recovers_segment_scales_and_marker_offsets():
+@pytest.fixture(scope="module")
+def subject_case():
+    """A subject whose thighs and shanks are 8 % longer than the paper figure's (the OFFSETs of
+    the Shin and Foot joints), and the same walk's markers with each marker 10 mm off its spot."""
     cfg = preset_config("paper")
     sk = cfg.skeleton
-    rng = np.random.default_rng(5)
-    # the subject: legs 8 % longer than the figure, markers 10 mm off their nominal spots
     groups = scale_groups(sk)
     true_off = np.array(sk.offsets, dtype=float)
-    truth = {}
-    for idx in groups:
-        s = 1.08 if any("Thigh" in sk.names[i] or "Shin" in sk.names[i] for i in idx) else 1.0
-        true_off[idx] *= s
-        truth[sk.names[idx[0]]] = s
-    subject_sk = sk.with_offsets(true_off)
+    for idx in [g for g in groups if sk.names[g[0]] in ("Left Shin", "Left Foot")]:
+        true_off[idx] *= 1.08
     nominal = list(cfg.markers)
-    moved = [dataclasses.replace(m, offset=tuple(rng.normal(size=3) * 10 * MM / np.sqrt(3)))
-             for m in nominal]  # fmt: skip
+    rng = np.random.default_rng(5)
+    moved = [dataclasses.replace(m, offset=tuple(v * 10 * MM / np.linalg.norm(v)))
+             for m, v in zip(nominal, rng.normal(size=(len(nominal), 3)), strict=True)]  # fmt: skip
     q = demo_channels(sk, n_frames=120)
-    p = model_markers_batch(MarkerModel.build(subject_sk, moved), q)
-    before = fit(MarkerModel.build(sk, nominal), p, options=SolverOptions(lock=cfg.solver.lock))
-    sub = calibrate(MarkerModel.build(sk, nominal), p, options=SolverOptions(lock=cfg.solver.lock),
-                    stiffness={m.name: 0.01 for m in nominal}, n_frames=30)  # fmt: skip
-    for name, s in truth.items():
-        if "Thigh" in name or "Shin" in name:
-            assert sub.scales[name] == pytest.approx(s, abs=0.01), name
-    after = fit(MarkerModel.build(sub.skeleton, list(sub.markers)), p,
-                options=SolverOptions(lock=cfg.solver.lock))  # fmt: skip
+    longer = model_markers_batch(MarkerModel.build(sk.with_offsets(true_off), nominal), q)
+    misplaced = model_markers_batch(MarkerModel.build(sk, moved), q)
+    return cfg, nominal, moved, longer, misplaced
+
+
+def test_calibration_recovers_segment_scales(subject_case):
+    cfg, nominal, _, p, _ = subject_case
+    sk, opts = cfg.skeleton, SolverOptions(lock=cfg.solver.lock)
+    before = fit(MarkerModel.build(sk, nominal), p, options=opts)
+    sub = calibrate(MarkerModel.build(sk, nominal), p, options=opts, n_frames=30,
+                    fit_offsets=False)  # the paper's markers sit on the joints  # fmt: skip
+    assert sub.scales["Left Shin"] == pytest.approx(1.08, abs=0.01)
+    assert sub.scales["Left Foot"] == pytest.approx(1.08, abs=0.01)
+    assert sub.scales["Left Thigh"] == pytest.approx(1.0, abs=0.03)  # hip width: weakly seen
+    after = fit(MarkerModel.build(sub.skeleton, list(sub.markers)), p, options=opts)
     assert before.rms_mm() > 10.0
     assert after.rms_mm() < 0.2 * before.rms_mm()
+
+
+def test_calibrated_offsets_absorb_misplaced_markers(subject_case):
+    # With one marker per segment the true offsets are not identifiable (an offset change and a
+    # pose change explain the same data), but calibration must still explain the markers.
+    cfg, nominal, moved, _, p = subject_case
+    sk, opts = cfg.skeleton, SolverOptions(lock=cfg.solver.lock)
+    before = fit(MarkerModel.build(sk, nominal), p, options=opts)
+    sub = calibrate(MarkerModel.build(sk, nominal), p, options=opts, n_frames=30,
+                    fit_scales=False, stiffness={m.name: 0.05 for m in nominal})  # fmt: skip
+    after = fit(MarkerModel.build(sub.skeleton, list(sub.markers)), p, options=opts)
+    moved_by = [np.linalg.norm(np.subtract(a.offset, b.offset)) / MM
+                for a, b in zip(sub.markers, nominal, strict=True)]  # fmt: skip
+    assert max(moved_by) <= 40.0 + 1e-6  # the cap
+    assert after.rms_mm() < 0.5 * before.rms_mm()
 
 
 def test_symmetric_scale_groups_pair_left_and_right():

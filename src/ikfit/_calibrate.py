@@ -66,8 +66,9 @@ def scale_groups(skeleton: Skeleton, symmetric: bool = True) -> list[list[int]]:
     return list(groups.values())
 
 
-def _linear_solve(model, markers, channels, measured, groups, stiffness, nominal, scale_w):
-    """Scales and offsets that best explain ``measured`` with every rotation of ``channels`` held."""
+def _linear_solve(model, markers, channels, measured, groups, stiffness, nominal, scale_w, base):
+    """Scales (relative to the ``base`` OFFSETs) and offsets that best explain ``measured`` with
+    every rotation of ``channels`` held."""
     sk = model.skeleton
     n_g, n_m = len(groups), len(markers)
     group_of = {i: g for g, idx in enumerate(groups) for i in idx}
@@ -91,7 +92,7 @@ def _linear_solve(model, markers, channels, measured, groups, stiffness, nominal
                 if parent < 0:
                     known += pos[f, node]  # the root's translation
                 elif node in group_of:
-                    a[:, group_of[node]] += rot[f, parent] @ sk.offsets[node]
+                    a[:, group_of[node]] += rot[f, parent] @ base[node]
                 else:
                     known += pos[f, node] - pos[f, parent]  # unscaled link
             a[:, n_g + 3 * m : n_g + 3 * m + 3] = rot[f, j] * markers[m].weight ** 0.5
@@ -121,11 +122,14 @@ def calibrate(
     limits: dict | None = None,
     stiffness: dict[str, float] | None = None,
     n_frames: int = 20,
-    iterations: int = 6,
+    iterations: int = 25,
     symmetric: bool = True,
     cap_mm: float = 40.0,
     scale_range: tuple[float, float] = (0.6, 1.6),
     q_init: np.ndarray | None = None,
+    fit_scales: bool = True,
+    fit_offsets: bool = True,
+    relax: float = 1.0,
 ) -> Subject:
     """Calibrate scales and marker offsets on a spread of ``n_frames`` frames of ``positions``
     ((frames, markers, 3), skeleton units, Y up; a static trial or the trial itself)."""
@@ -153,10 +157,23 @@ def calibrate(
     q = q_init
     res = None
     for _ in range(iterations):
+        prev_scales, prev_offsets = scales.copy(), offsets.copy()
         res = fit(current, meas, options=opts, limits=limits, q_init=q)
         q = res.channels[0]
-        scales, offsets = _linear_solve(current, markers, res.channels, meas, groups, stiff,
-                                        nominal, scale_w)  # fmt: skip
+        scales, offsets = _linear_solve(
+            current, markers, res.channels, meas, groups,
+            stiff if fit_offsets else stiff * 0 + 1e6, nominal, scale_w if fit_scales else 1e6,
+            np.asarray(sk0.offsets, dtype=float),
+        )  # fmt: skip
+        # ``relax`` > 1 over-relaxes the alternation (the poses, fitted with the previous
+        # skeleton, absorb part of any length change, so plain alternation converges linearly);
+        # with offsets and scales both free it oscillates, so the default is plain (1.0).
+        scales = prev_scales + relax * (scales - prev_scales)
+        offsets = prev_offsets + relax * (offsets - prev_offsets)
+        if not fit_scales:
+            scales = np.ones(len(groups))
+        if not fit_offsets:
+            offsets = nominal.copy()
         scales = np.clip(scales, *scale_range)
         delta = offsets - nominal
         norm = np.linalg.norm(delta, axis=1, keepdims=True)
