@@ -1,6 +1,9 @@
-"""``ikfit run | inspect``: argument parsing over the pipeline, nothing more.
+"""``ikfit run | inspect | view | batch``: argument parsing over the pipeline, nothing more.
 
 Bad input prints one line (``ikfit: error: ...``) and exits with code 2; nothing is written.
+``ikfit batch`` exits 0 when every trial converted or was up to date, 1 when some trials failed
+(each reported in the table), 2 on bad arguments. ``run`` and ``batch`` turn on JAX's persistent
+compilation cache (``ikfit._cache``; ``IKFIT_CACHE_DIR`` moves it).
 """
 
 from __future__ import annotations
@@ -77,6 +80,13 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
     v.add_argument("--serve", action="store_true", help="serve it on localhost and open a browser")
     v.add_argument("--port", type=int, default=8000)
+    b = sub.add_parser("batch", help="convert many trials (a process pool or a Dask cluster)")
+    b.add_argument("inputs", nargs="+", help="marker files, folders or globs ('**' recursive)")
+    b.add_argument("-o", "--output", required=True, help="output folder (BVH files + summary CSV)")
+    b.add_argument("-c", "--config", help="config TOML or preset name for every trial")
+    b.add_argument("--workers", type=int, help="local worker processes (default: CPU count)")
+    b.add_argument("--scheduler", help="Dask scheduler address tcp://HOST:PORT (shared files)")
+    b.add_argument("--force", action="store_true", help="redo trials whose BVH is up to date")
     return p
 
 
@@ -86,6 +96,10 @@ def main(argv: list[str] | None = None) -> int:
         warnings.simplefilter("always", IkfitWarning)
         warnings.showwarning = _show_warning
         try:
+            if args.command in ("run", "batch"):
+                _enable_cache()
+            if args.command == "batch":
+                return _batch(args)
             if args.command == "run":
                 return _run(args)
             if args.command == "view":
@@ -101,6 +115,52 @@ def main(argv: list[str] | None = None) -> int:
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
     print(f"ikfit: warning: {message}", file=sys.stderr)
+
+
+def _enable_cache() -> None:
+    from ._cache import enable_compilation_cache
+
+    try:
+        enable_compilation_cache()
+    except IkfitError as e:
+        print(f"ikfit: warning: compilation cache off: {e}", file=sys.stderr)
+
+
+class _TrialProgress:
+    """A progress bar over a batch's trials, on stderr."""
+
+    def __init__(self, stream=sys.stderr):
+        self.stream = stream
+        self.failed = 0
+
+    def __call__(self, done: int, total: int, row) -> None:
+        self.failed += row.status == "failed"
+        width = 30
+        filled = int(width * done / max(total, 1))
+        self.stream.write(
+            f"\rtrials [{'#' * filled}{'.' * (width - filled)}] {done}/{total}"
+            + (f" ({self.failed} failed)" if self.failed else "")
+        )
+        if done >= total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def _batch(args) -> int:
+    from ._batch import SUMMARY_NAME, batch, format_table
+
+    rows = batch(
+        args.inputs,
+        args.output,
+        config=args.config,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        force=args.force,
+        progress=_TrialProgress(),
+    )
+    print(format_table(rows))
+    print(f"summary    {Path(args.output) / SUMMARY_NAME}")
+    return 1 if any(r.status == "failed" for r in rows) else 0
 
 
 def _run(args) -> int:

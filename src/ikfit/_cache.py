@@ -1,0 +1,45 @@
+"""JAX's persistent compilation cache in the user's cache folder, so a second ``ikfit run`` of the
+same kind (same skeleton, marker set, solver options and chunk length) loads the compiled scan
+instead of compiling it again.
+
+Opt-in: importing ikfit changes no JAX setting; the CLI calls :func:`enable_compilation_cache`.
+The folder is ``$IKFIT_CACHE_DIR`` when set, else ``$XDG_CACHE_HOME/ikfit/jax``, else
+``~/.cache/ikfit/jax``. JAX keys each entry on the program, the JAX/XLA versions and the device,
+so a stale entry is never used for a different program.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from ._errors import IkfitError
+
+# Programs that compile faster than this are not worth a file (tiny ops compile in milliseconds).
+MIN_COMPILE_SECONDS = 0.2
+
+
+def cache_dir() -> Path:
+    """Where the compiled programs go (see the module docstring for the order of precedence)."""
+    env = os.environ.get("IKFIT_CACHE_DIR")
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
+    return base / "ikfit" / "jax"
+
+
+def enable_compilation_cache(path=None) -> Path:
+    """Turn on JAX's persistent compilation cache in ``path`` (default :func:`cache_dir`) for this
+    process and return the folder. Safe to call more than once with the same folder."""
+    import jax
+
+    folder = Path(path).expanduser() if path is not None else cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise IkfitError(f"cannot create the compilation cache folder: {e.strerror}", path=folder)
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return folder
