@@ -38,7 +38,9 @@ def enable_compilation_cache(path=None) -> Path:
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise IkfitError(f"cannot create the compilation cache folder: {e.strerror}", path=folder)
+        raise IkfitError(
+            f"cannot create the compilation cache folder: {e.strerror}", path=folder
+        ) from None
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

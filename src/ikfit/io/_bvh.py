@@ -414,6 +414,30 @@ def format_bvh(skeleton: Skeleton, motion, frame_time: float, *, precision: int 
     End Sites are written as ``End Site`` whatever their name (BVH cannot name them); the reader
     names them ``"<parent> End"``.
     """
+    motion = _check_motion(skeleton, motion)
+    header = _format_header(skeleton, motion.shape[0], frame_time, precision)
+    return header + _format_rows(motion, precision)
+
+
+# Frames formatted at a time by write_bvh: the text of one block is held, never the whole file's.
+WRITE_BLOCK_FRAMES = 4096
+
+
+def write_bvh(
+    path, skeleton: Skeleton, motion, frame_time: float, *, precision: int = 6, protect=()
+) -> None:
+    """Write :func:`format_bvh`'s text to ``path`` atomically (never over a ``protect`` path),
+    streaming: the header, then the frames :data:`WRITE_BLOCK_FRAMES` at a time, into a
+    temporary file renamed onto ``path`` at the end."""
+    motion = _check_motion(skeleton, motion)
+    header = _format_header(skeleton, motion.shape[0], frame_time, precision)
+    with atomic_write(path, protect=protect) as f:
+        f.write(header)
+        for start in range(0, motion.shape[0], WRITE_BLOCK_FRAMES):
+            f.write(_format_rows(motion[start : start + WRITE_BLOCK_FRAMES], precision))
+
+
+def _check_motion(skeleton: Skeleton, motion) -> np.ndarray:
     motion = np.asarray(motion, dtype=np.float64)
     if motion.ndim != 2 or motion.shape[1] != skeleton.n_channels:
         raise IkfitError(
@@ -421,13 +445,22 @@ def format_bvh(skeleton: Skeleton, motion, frame_time: float, *, precision: int 
         )
     if not np.isfinite(motion).all():
         raise IkfitError("motion contains NaN or Inf; BVH holds finite numbers only")
-    frame_time = float(frame_time)
-    if not (np.isfinite(frame_time) and frame_time > 0):
-        raise IkfitError(f"frame time must be positive seconds per frame, got {frame_time}")
+    return motion
+
+
+def _check_precision(precision) -> None:
     if isinstance(precision, bool) or not isinstance(precision, int | np.integer):
         raise IkfitError(f"precision must be an integer from 0 to 17, got {precision!r}")
     if not 0 <= precision <= 17:
         raise IkfitError(f"precision must be an integer from 0 to 17, got {precision!r}")
+
+
+def _format_header(skeleton: Skeleton, n_frames: int, frame_time, precision: int) -> str:
+    """HIERARCHY ... ``Frame Time:`` line, newline-terminated."""
+    frame_time = float(frame_time)
+    if not (np.isfinite(frame_time) and frame_time > 0):
+        raise IkfitError(f"frame time must be positive seconds per frame, got {frame_time}")
+    _check_precision(precision)
     _check_writable(skeleton)
 
     fmt = f"%.{precision}f"
@@ -459,20 +492,22 @@ def format_bvh(skeleton: Skeleton, motion, frame_time: float, *, precision: int 
     for root in (i for i, p in enumerate(skeleton.parents) if p < 0):
         node(root, 0)
     out.append("MOTION")
-    out.append(f"Frames: {motion.shape[0]}")
+    out.append(f"Frames: {n_frames}")
     out.append(f"Frame Time: {np.format_float_positional(frame_time, unique=True, trim='-')}")
-    for row in motion:
-        out.append(" ".join(number(v) for v in row))
     return "\n".join(out) + "\n"
 
 
-def write_bvh(
-    path, skeleton: Skeleton, motion, frame_time: float, *, precision: int = 6, protect=()
-) -> None:
-    """Write :func:`format_bvh`'s text to ``path`` atomically (never over a ``protect`` path)."""
-    text = format_bvh(skeleton, motion, frame_time, precision=precision)
-    with atomic_write(path, protect=protect) as f:
-        f.write(text)
+# A number that printed as minus zero ("-0", "-0.000"): a whole space-separated word.
+_MINUS_ZERO = re.compile(r"(?<!\S)-(0(?:\.0*)?)(?!\S)")
+
+
+def _format_rows(motion: np.ndarray, precision: int) -> str:
+    """One line a frame, values space-separated with ``precision`` decimals, ``-0`` as ``0``."""
+    if motion.shape[0] == 0:
+        return ""
+    line = " ".join([f"%.{precision}f"] * motion.shape[1]) if motion.shape[1] else ""
+    text = "\n".join([line % tuple(row) for row in motion.tolist()]) + "\n"
+    return _MINUS_ZERO.sub(r"\1", text)
 
 
 def _check_writable(skeleton: Skeleton) -> None:

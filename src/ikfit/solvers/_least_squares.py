@@ -232,9 +232,9 @@ def _solve_frame(solver, fn, max_steps, y0, args):
     return y, ok & jnp.all(jnp.isfinite(sol.value)), sol.stats["num_steps"]
 
 
-@eqx.filter_jit
-def _fit_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt):
-    """One compiled scan over a chunk of frames, warm start carried from frame to frame."""
+def _scan_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt):
+    """One scan over a chunk of frames, warm start carried from frame to frame (``_fit_chunk``
+    compiles it; ``ikfit.solvers._fit_many`` vmaps it over trials)."""
 
     def body(y_prev, frame):
         meas, w = frame
@@ -247,6 +247,9 @@ def _fit_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt):
         lambda qq: marker_positions(problem.model, forward_kinematics(problem.model.skeleton, qq))
     )(q)
     return y_last, q, p, ok, steps
+
+
+_fit_chunk = eqx.filter_jit(_scan_chunk)
 
 
 @eqx.filter_jit
@@ -303,19 +306,41 @@ def rigid_root_guess(model: MarkerModel, measured: np.ndarray, valid: np.ndarray
     return q
 
 
-def fit(
-    model: MarkerModel,
-    positions: np.ndarray,
-    *,
-    weights: Sequence[float] | np.ndarray | None = None,
-    q_init: np.ndarray | None = None,
-    options: SolverOptions = SolverOptions(),
-    progress: Callable[[int, int], None] | None = None,
-) -> FitResult:
-    """Fit every frame of ``positions`` ((frames, markers, 3), skeleton units, BVH axes, NaN gaps,
-    columns in ``model.names`` order). ``q_init`` is frame 0's starting point (the analytic
-    solution where the marker set allows it); by default a rigid alignment of the root."""
-    t0 = time.perf_counter()
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Setup:
+    """What a fit of one trial needs before its scan: the compiled pieces and its numpy inputs."""
+
+    problem: _Problem
+    solver: object
+    fn: Callable
+    dtype: object
+    free: np.ndarray
+    base: np.ndarray  # (channels,) the frame vector outside the fitted channels
+    y0: np.ndarray  # (free,) frame 0's starting point
+    positions: np.ndarray  # (frames, markers, 3) as given (NaN gaps), not copied
+    valid: np.ndarray  # (frames, markers) bool
+    w_sqrt: np.ndarray  # (markers,) square roots of the marker weights
+    repeat: int  # frame 0 is fed to the scan this many times (see fit)
+
+    @property
+    def n_rows(self) -> int:
+        """Scan rows: the frames plus frame 0's extra copies."""
+        return self.positions.shape[0] + self.repeat - 1
+
+    def chunk_inputs(self, start: int, length: int, n: int):
+        """Measured markers (zeros at gaps) and weights for scan rows ``start:start+n``, padded
+        with zero weights to ``length`` rows; and the frame index of each of the ``n`` rows."""
+        frames = np.maximum(np.arange(start, start + n) - (self.repeat - 1), 0)
+        n_markers = self.positions.shape[1]
+        v = self.valid[frames]
+        meas = np.zeros((length, n_markers, 3))
+        meas[:n] = np.where(v[..., None], self.positions[frames], 0.0)
+        ws = np.zeros((length, n_markers))
+        ws[:n] = self.w_sqrt[None, :] * v
+        return meas, ws, frames
+
+
+def _setup(model, positions, weights, q_init, options) -> _Setup:
     positions = np.asarray(positions, dtype=float)
     n_frames, n_markers = positions.shape[:2]
     if n_markers != len(model.names):
@@ -328,17 +353,14 @@ def fit(
     sk = model.skeleton
     w = np.ones(n_markers) if weights is None else np.asarray(weights, dtype=float)
     valid = np.isfinite(positions).all(axis=2)
-    w_sqrt = np.sqrt(w)[None, :] * valid
-    measured = np.where(valid[..., None], positions, 0.0)
 
     free = free_channels(model, options)
     if free.size == 0:
         raise IkfitError("fit: no channel moves any marker; check the markers' joints")
-    q0 = (
-        rigid_root_guess(model, measured[0], valid[0])
-        if q_init is None
-        else np.asarray(q_init, float)
-    )
+    if q_init is None:
+        q0 = rigid_root_guess(model, np.where(valid[0][:, None], positions[0], 0.0), valid[0])
+    else:
+        q0 = np.asarray(q_init, float)
     q0 = np.where(np.isfinite(q0), q0, sk.zero_frame())
     # Channels outside the fit: locked ones and non-root positions at rest, the rest (channels no
     # marker moves) as the initial guess has them.
@@ -353,55 +375,105 @@ def fit(
     )
     problem = _Problem(model_d, _Static(model.channel_mask()), tuple(int(i) for i in free))
     solver, fn = _make_solver(options, channel_scale(model, free), dtype)
-
     # Frame 0 needs many steps (from the analytic solution or a rigid alignment); rather than
     # compile a second solver for it, the scan sees it `repeat` times, each copy warm-started
     # from the last, so one compiled chunk serves the whole trial.
     repeat = max(1, int(np.ceil(options.first_max_steps / options.max_steps)))
-    meas_all = np.concatenate([np.repeat(measured[:1], repeat - 1, axis=0), measured])
-    w_all = np.concatenate([np.repeat(w_sqrt[:1], repeat - 1, axis=0), w_sqrt])
-    total = meas_all.shape[0]
-    # Chunk length: a power of two, so trials of similar length share one compiled scan.
-    chunk = min(options.chunk, 1 << max(int(np.ceil(np.log2(total))), 4))
-    y_last = cast(q0[free])
-    outs = []
+    return _Setup(problem, solver, fn, dtype, free, base, q0[free], positions, valid,
+                  np.sqrt(w), repeat)  # fmt: skip
+
+
+def chunk_length(rows: int, options: SolverOptions) -> int:
+    """Frames per compiled scan: a power of two (at least 16, at most ``options.chunk``), so
+    trials of similar length share one compiled scan."""
+    return min(options.chunk, 1 << max(int(np.ceil(np.log2(rows))), 4))
+
+
+class _Outputs:
+    """A trial's per-frame outputs, allocated once and filled chunk by chunk (each chunk's device
+    arrays become numpy once, straight into place)."""
+
+    def __init__(self, s: _Setup, n_channels: int):
+        n_frames, n_markers = s.positions.shape[:2]
+        out_dtype = np.float64 if s.dtype == jnp.float64 else np.float32
+        self.s = s
+        self.channels = np.empty((n_frames, n_channels))
+        self.model_markers = np.empty((n_frames, n_markers, 3), dtype=out_dtype)
+        self.residual_mm = np.empty((n_frames, n_markers))
+        self.converged = np.empty(n_frames, dtype=bool)
+        self.steps = np.zeros(n_frames, dtype=np.int64)
+        self.to_mm = unit_scale(s.problem.model.skeleton.unit, "mm")
+
+    def put(self, start: int, frames: np.ndarray, q, p, ok, steps) -> None:
+        """Scan rows ``start:start+len(frames)`` (device arrays, at least that long) into place;
+        frame 0's copies add their steps to frame 0, its last copy gives its values."""
+        n = frames.size
+        keep = np.arange(start, start + n) >= self.s.repeat - 1
+        at = frames[keep]
+        p_np = np.asarray(p)[:n][keep]
+        self.channels[at] = np.asarray(q)[:n][keep]
+        self.model_markers[at] = p_np
+        self.converged[at] = np.asarray(ok)[:n][keep]
+        np.add.at(self.steps, frames, np.asarray(steps)[:n].astype(np.int64))
+        dist = np.linalg.norm(p_np - self.s.positions[at], axis=2) * self.to_mm
+        self.residual_mm[at] = np.where(self.s.valid[at], dist, np.nan)
+
+    def result(self, model, options, seconds, compile_seconds) -> FitResult:
+        return FitResult(
+            model=model,
+            channels=self.channels,
+            model_markers=self.model_markers,
+            residual_mm=self.residual_mm,
+            converged=self.converged,
+            steps=self.steps,
+            free=self.s.free,
+            method=f"lsq/{options.solver}",
+            seconds=seconds,
+            compile_seconds=compile_seconds,
+        )
+
+
+def fit(
+    model: MarkerModel,
+    positions: np.ndarray,
+    *,
+    weights: Sequence[float] | np.ndarray | None = None,
+    q_init: np.ndarray | None = None,
+    options: SolverOptions = SolverOptions(),
+    progress: Callable[[int, int], None] | None = None,
+) -> FitResult:
+    """Fit every frame of ``positions`` ((frames, markers, 3), skeleton units, BVH axes, NaN gaps,
+    columns in ``model.names`` order). ``q_init`` is frame 0's starting point (the analytic
+    solution where the marker set allows it); by default a rigid alignment of the root.
+
+    Memory: the inputs are read chunk by chunk (no full copy), the outputs allocated once and
+    filled as each chunk finishes; ``model_markers`` is kept in the solve's dtype."""
+    t0 = time.perf_counter()
+    s = _setup(model, positions, weights, q_init, options)
+    n_frames = s.positions.shape[0]
+    cast = lambda a: jnp.asarray(a, s.dtype)  # noqa: E731
+    total = s.n_rows
+    chunk = chunk_length(total, options)
+    out = _Outputs(s, model.skeleton.n_channels)
+    base = cast(s.base)
+    y_last = cast(s.y0)
+    compile_s = 0.0
     done = 0
     while done < total:
         n = min(chunk, total - done)
-        pad = chunk - n
-        meas = np.concatenate([meas_all[done : done + n], np.zeros((pad, n_markers, 3))])
-        ws = np.concatenate([w_all[done : done + n], np.zeros((pad, n_markers))])
+        meas, ws, frames = s.chunk_inputs(done, chunk, n)
         t_c = time.perf_counter()
         y_next, q, p, ok, st = _fit_chunk(
-            solver, fn, options.max_steps, problem, cast(base), y_last, cast(meas), cast(ws)
+            s.solver, s.fn, options.max_steps, s.problem, base, y_last, cast(meas), cast(ws)
         )
         if done == 0:
             jax.block_until_ready(q)
             compile_s = time.perf_counter() - t_c  # the first call compiles (unless cached)
         # the warm start for the next chunk is the last real frame, not the padding
-        y_last = y_next if pad == 0 else jnp.asarray(q[n - 1])[free]
-        outs.append((q[:n], p[:n], ok[:n], st[:n]))
+        y_last = y_next if n == chunk else jnp.asarray(q[n - 1])[s.free]
+        out.put(done, frames, q, p, ok, st)
+        del q, p, ok, st
         done += n
         if progress:
-            progress(max(done - (repeat - 1), 0), n_frames)
-    k = repeat - 1  # rows before frame 0's last copy
-    q_all = np.concatenate([np.asarray(o[0], dtype=float) for o in outs])[k:]
-    p_all = np.concatenate([np.asarray(o[1], dtype=float) for o in outs])[k:]
-    ok_all = np.concatenate([np.asarray(o[2]) for o in outs]).astype(bool)[k:]
-    st_raw = np.concatenate([np.asarray(o[3]) for o in outs]).astype(int)
-    st_all = st_raw[k:].copy()
-    st_all[0] = st_raw[: k + 1].sum()
-    dist = np.linalg.norm(p_all - positions, axis=2) * unit_scale(sk.unit, "mm")
-    dist = np.where(valid, dist, np.nan)
-    return FitResult(
-        model=model,
-        channels=q_all,
-        model_markers=p_all,
-        residual_mm=dist,
-        converged=ok_all,
-        steps=st_all,
-        free=free,
-        method=f"lsq/{options.solver}",
-        seconds=time.perf_counter() - t0,
-        compile_seconds=compile_s,
-    )
+            progress(max(done - (s.repeat - 1), 0), n_frames)
+    return out.result(model, options, time.perf_counter() - t0, compile_s)
