@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import jax
 import pytest
+
+# The CLI turns on JAX's persistent compilation cache; keep the tests' out of the user's folder.
+os.environ.setdefault("IKFIT_CACHE_DIR", tempfile.mkdtemp(prefix="ikfit-test-cache-"))
 
 # The exact-recovery and gradient tests need float64; ikfit's fitter picks its own dtype.
 jax.config.update("jax_enable_x64", True)

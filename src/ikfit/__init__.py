@@ -7,6 +7,9 @@ baseline. The public API is flat: ``ikfit.read_bvh``, ``ikfit.fit``, ``ikfit.run
 
 from importlib.metadata import PackageNotFoundError, version
 
+from ._batch import TrialRow as TrialRow
+from ._batch import batch as batch
+from ._cache import enable_compilation_cache as enable_compilation_cache
 from ._config import Config as Config
 from ._config import load_config as load_config
 from ._config import preset_config as preset_config
@@ -49,6 +52,7 @@ from .io._vicon_csv import read_vicon_csv as read_vicon_csv
 from .solvers._analytic import PAPER_MARKERS as PAPER_MARKERS
 from .solvers._analytic import AnalyticResult as AnalyticResult
 from .solvers._analytic import solve_analytic as solve_analytic
+from .solvers._fit_many import fit_many as fit_many
 from .solvers._least_squares import FitResult as FitResult
 from .solvers._least_squares import SolverOptions as SolverOptions
 from .solvers._least_squares import fit as fit

@@ -129,8 +129,8 @@ def _enable_cache() -> None:
 class _TrialProgress:
     """A progress bar over a batch's trials, on stderr."""
 
-    def __init__(self, stream=sys.stderr):
-        self.stream = stream
+    def __init__(self, stream=None):
+        self.stream = stream or sys.stderr
         self.failed = 0
 
     def __call__(self, done: int, total: int, row) -> None:

@@ -1,0 +1,145 @@
+"""``ikfit batch``: many trials in this process, a spawn process pool and a Dask cluster; bad files
+reported and skipped; resumable; the summary table and CSV."""
+
+from __future__ import annotations
+
+import csv
+import os
+
+import pytest
+
+from ikfit._batch import SUMMARY_NAME, batch, expand_inputs, format_table, output_paths
+from ikfit._cli import main
+from ikfit._demo import demo_markers
+from ikfit._errors import IkfitError
+from ikfit.io._bvh import read_bvh
+from ikfit.io._csv import write_csv
+
+
+@pytest.fixture(scope="module")
+def trials(tmp_path_factory, data_dir):
+    """Two demo walks of 300 and 250 frames (CSV, the paper preset), a real OpenSim TRC
+    (151 frames, gait2354 preset) and a file that is no marker file."""
+    folder = tmp_path_factory.mktemp("trials")
+    data, _ = demo_markers()
+    write_csv(folder / "walk300.csv", data)
+    write_csv(folder / "walk250.csv", data.replace(positions=data.positions[:250]))
+    (folder / "broken.trc").write_text("this is not a marker file\n")
+    real = data_dir / "opensim-gait2354" / "subject01_walk1.trc"
+    return folder, real
+
+
+@pytest.fixture(scope="module")
+def in_process(trials, tmp_path_factory):
+    folder, real = trials
+    out = tmp_path_factory.mktemp("out1")
+    seen = []
+    rows = batch([folder, real], out, workers=1, progress=lambda d, t, r: seen.append((d, t)))
+    return rows, out, seen
+
+
+def test_expand_inputs_folders_globs_files(trials, tmp_path):
+    folder, real = trials
+    (folder / SUMMARY_NAME).write_text("input\n")  # a previous summary is never an input
+    try:
+        got = expand_inputs([folder, str(folder / "walk*.csv"), real])
+    finally:
+        (folder / SUMMARY_NAME).unlink()
+    assert [p.name for p in got] == ["broken.trc", "walk250.csv", "walk300.csv", real.name]
+    with pytest.raises(IkfitError, match="no files match"):
+        expand_inputs([str(folder / "*.c3d")])
+    with pytest.raises(IkfitError, match="input not found"):
+        expand_inputs([tmp_path / "absent.trc"])
+
+
+def test_output_names_never_collide(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    ins = [a / "walk.trc", b / "walk.trc", a / "walk.c3d", a / "run.trc"]
+    outs = output_paths(ins, tmp_path / "o")
+    assert [p.name for p in outs] == ["a-walk.trc.bvh", "b-walk.trc.bvh", "a-walk.c3d.bvh", "run.bvh"]
+
+
+def test_batch_converts_good_trials_and_reports_the_bad_one(in_process, trials):
+    rows, out, seen = in_process
+    by_name = {os.path.basename(r.input): r for r in rows}
+    assert [os.path.basename(r.input) for r in rows] == [
+        "broken.trc", "walk250.csv", "walk300.csv", "subject01_walk1.trc"
+    ]  # fmt: skip
+    bad = by_name["broken.trc"]
+    assert bad.status == "failed" and "broken.trc" in bad.error and "\n" not in bad.error
+    assert not (out / "broken.bvh").exists()
+    for name, frames, preset in [
+        ("walk250.csv", 250, "paper"), ("walk300.csv", 300, "paper"),
+        ("subject01_walk1.trc", 151, "gait2354"),
+    ]:  # fmt: skip
+        r = by_name[name]
+        assert (r.status, r.frames, r.preset) == ("ok", frames, preset)
+        assert read_bvh(r.output, unit="in").n_frames == frames
+        assert r.not_converged == 0 and r.rms_mm <= r.max_mm
+    assert by_name["walk300.csv"].rms_mm < 0.8  # 0.5 mm of noise per coordinate
+    assert seen == [(k, 4) for k in range(1, 5)]
+    with open(out / SUMMARY_NAME, newline="") as f:
+        table = list(csv.DictReader(f))
+    assert [t["status"] for t in table] == [r.status for r in rows]
+    assert table[3]["frames"] == "151" and "R.Knee.Lat" in table[3]["warnings"]
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["walk250.bvh", "walk300.bvh", "subject01_walk1.bvh", SUMMARY_NAME]
+    )  # no temporary files left
+
+
+def test_batch_resumes_skipping_up_to_date_outputs(in_process, trials):
+    rows, out, _ = in_process
+    folder, real = trials
+    again = batch([folder, real], out, workers=1)
+    assert [r.status for r in again] == ["failed", "skipped", "skipped", "skipped"]
+    st = (folder / "walk250.csv").stat()
+    bvh = out / "walk250.bvh"
+    os.utime(folder / "walk250.csv", ns=(st.st_atime_ns, bvh.stat().st_mtime_ns + 10**9))
+    redo = batch([folder / "walk250.csv", folder / "walk300.csv"], out, workers=1)
+    assert [r.status for r in redo] == ["ok", "skipped"]  # the input changed after its output
+    forced = batch([folder / "walk300.csv"], out, workers=1, force=True)
+    assert forced[0].status == "ok" and forced[0].frames == 300
+    text = format_table(again)
+    assert "up to date" in text and "1 failed" in text and "broken.trc" in text
+
+
+def test_process_pool_gives_the_same_bvh(in_process, trials, tmp_path):
+    rows, out, _ = in_process
+    folder, _ = trials
+    pooled = batch([folder / "walk250.csv", folder / "walk300.csv"], tmp_path, workers=2)
+    assert [r.status for r in pooled] == ["ok", "ok"]
+    for name in ("walk250.bvh", "walk300.bvh"):
+        assert (tmp_path / name).read_text() == (out / name).read_text()
+
+
+def test_dask_cluster_gives_the_same_bvh(in_process, trials, tmp_path):
+    distributed = pytest.importorskip("dask.distributed", reason="dask[distributed] not installed")
+    rows, out, _ = in_process
+    folder, _ = trials
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        got = batch(
+            [folder / "walk250.csv", folder / "broken.trc", folder / "walk300.csv"],
+            tmp_path,
+            scheduler=cluster.scheduler_address,
+        )
+    assert [r.status for r in got] == ["ok", "failed", "ok"]
+    assert "not a marker file" in got[1].error
+    for name in ("walk250.bvh", "walk300.bvh"):
+        assert (tmp_path / name).read_text() == (out / name).read_text()
+
+
+def test_cli_batch_exit_codes(in_process, trials, tmp_path, capsys):
+    rows, out, _ = in_process
+    folder, _ = trials
+    assert main(["batch", str(folder), "-o", str(out), "--workers", "1"]) == 1  # broken.trc
+    captured = capsys.readouterr()
+    assert "trials [" in captured.err and "3/3 (1 failed)" in captured.err
+    assert "RMS mm" in captured.out and "up to date" in captured.out
+    assert "broken.trc" in captured.out
+    good = str(folder / "walk*.csv")
+    assert main(["batch", good, "-o", str(out), "--workers", "1"]) == 0
+    assert main(["batch", str(tmp_path / "nothing.trc"), "-o", str(out)]) == 2
+    assert "input not found" in capsys.readouterr().err
+    assert main(["batch", good, "-o", str(out), "-c", str(tmp_path / "no.toml")]) == 2
