@@ -1,0 +1,113 @@
+"""Scale: the compiled scan reused across trials, the persistent compilation cache across
+processes, chunking that does not change the result, the streaming BVH writer, fit_many."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from jax import monitoring
+
+import ikfit.io._bvh as bvh_io
+from ikfit._config import preset_config
+from ikfit._demo import demo_channels, demo_markers
+from ikfit._kinematics import MarkerModel
+from ikfit.io._bvh import format_bvh, read_bvh, write_bvh
+from ikfit.io._csv import write_csv
+from ikfit.solvers._fit_many import fit_many
+from ikfit.solvers._least_squares import fit, model_markers_batch
+
+ROOT = Path(__file__).resolve().parents[1]
+_COMPILES: list[str] = []
+
+
+def _on_event(event, duration, **kw):
+    if event == "/jax/core/compile/backend_compile_duration":
+        _COMPILES.append(str(kw.get("fun_name", "")))
+
+
+monitoring.register_event_duration_secs_listener(_on_event)
+
+
+@pytest.fixture(scope="module")
+def paper():
+    cfg = preset_config("paper")
+    model = MarkerModel.build(cfg.skeleton, list(cfg.markers))
+    rng = np.random.default_rng(3)
+
+    def trial(n, phase=0):
+        q = demo_channels(cfg.skeleton, n_frames=n + phase)[phase:]
+        p = model_markers_batch(model, q)
+        return p + rng.normal(scale=0.5 / 25.4, size=p.shape)  # 0.5 mm noise, inches
+
+    return cfg, model, trial
+
+
+def test_second_trial_of_another_length_in_the_bucket_does_not_compile(paper):
+    cfg, model, trial = paper
+    _COMPILES.clear()
+    first = fit(model, trial(300), options=cfg.solver)
+    assert any("_scan_chunk" in f for f in _COMPILES)  # the listener sees compilations
+    _COMPILES.clear()
+    second = fit(model, trial(400, phase=7), options=cfg.solver)  # 300 and 400 pad to 512 rows
+    assert [f for f in _COMPILES if "_scan_chunk" in f] == []
+    assert second.n_frames == 400 and first.n_frames == 300 and second.converged.all()
+
+
+def test_chunk_length_does_not_change_the_channels(paper):
+    cfg, model, trial = paper
+    p = trial(300)
+    small = fit(model, p, options=cfg.solver.__class__(**{**vars(cfg.solver), "chunk": 64}))
+    big = fit(model, p, options=cfg.solver.__class__(**{**vars(cfg.solver), "chunk": 4096}))
+    np.testing.assert_allclose(small.channels, big.channels, rtol=1e-5, atol=1e-4)  # float32
+    np.testing.assert_array_equal(small.steps.sum(), big.steps.sum())
+
+
+def test_fit_many_matches_trial_by_trial(paper):
+    cfg, model, trial = paper
+    ps = [trial(300), trial(250, phase=11), trial(400, phase=5)]
+    many = fit_many(model, ps, cfg.solver)
+    for p, m in zip(ps, many, strict=True):
+        one = fit(model, p, options=cfg.solver)
+        assert m.n_frames == len(p) and m.converged.all()
+        assert np.abs(m.channels - one.channels).max() < 0.05  # degrees; tolerance 1e-3 a step
+        assert m.rms_mm() == pytest.approx(one.rms_mm(), abs=1e-3)
+
+
+def test_streaming_writer_writes_format_bvh_text(data_dir, tmp_path, monkeypatch):
+    cmu = read_bvh(data_dir / "bvh" / "cmu_131_01.bvh")
+    motion = cmu.motion.copy()
+    motion[::5, ::4] = -0.0  # minus zero is written as 0, in every block
+    motion[1::5, ::4] = -4e-7
+    monkeypatch.setattr(bvh_io, "WRITE_BLOCK_FRAMES", 7)  # many blocks, a short last one
+    write_bvh(tmp_path / "s.bvh", cmu.skeleton, motion, cmu.frame_time)
+    text = (tmp_path / "s.bvh").read_text()
+    assert text == format_bvh(cmu.skeleton, motion, cmu.frame_time)
+    assert " -0.000000" not in text and read_bvh(tmp_path / "s.bvh").n_frames == 994
+    assert os.listdir(tmp_path) == ["s.bvh"]  # temporary file renamed
+
+
+def _compile_seconds(cache, csv, out) -> float:
+    env = {**os.environ, "IKFIT_CACHE_DIR": str(cache), "JAX_PLATFORMS": "cpu",
+           "PYTHONPATH": str(ROOT / "src")}  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "ikfit._cli", "run", str(csv), "-o", str(out)],
+        env=env, capture_output=True, text=True, timeout=600, check=True,
+    )  # fmt: skip
+    return float(re.search(r"of which compile ([\d.]+) s", r.stdout).group(1))
+
+
+def test_persistent_cache_second_run_does_not_compile(tmp_path):
+    data, _ = demo_markers()
+    write_csv(tmp_path / "walk.csv", data)
+    cache = tmp_path / "cache"
+    first = _compile_seconds(cache, tmp_path / "walk.csv", tmp_path / "a.bvh")
+    assert any(cache.iterdir())
+    second = _compile_seconds(cache, tmp_path / "walk.csv", tmp_path / "b.bvh")
+    assert second < 0.5 * first, (first, second)
+    assert (tmp_path / "a.bvh").read_text() == (tmp_path / "b.bvh").read_text()
