@@ -1,0 +1,97 @@
+"""Long captures in flat memory: peak resident memory and speed of ``ikfit.run`` (fit + streaming
+BVH write) on a synthetic capture of the paper skeleton with 40 markers at 120 Hz.
+
+    python benchmarks/bench_long.py [--frames 43200 86400] [--full]
+
+Each size runs in its own subprocess (``resource.getrusage`` maxrss of that process); ``--full``
+adds the 1-hour capture (432,000 frames). The markers are made in memory (``run(data=...)``), so
+file reading is not part of the figure. The table ends with a straight-line fit of peak memory
+against frames, extrapolated to one hour.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def child(frames: int, out: str) -> None:
+    import resource
+
+    import numpy as np
+
+    import ikfit
+    from ikfit._demo import demo_channels
+    from ikfit.solvers._least_squares import model_markers_batch
+
+    cfg = ikfit.preset_config("paper")
+    rng = np.random.default_rng(0)
+    joints = [m.joint for m in cfg.markers]
+    markers = tuple(
+        ikfit.Marker(f"M{k:02d}", joints[k % len(joints)], tuple(rng.normal(scale=2.0, size=3)))
+        for k in range(40)
+    )
+    cfg = cfg.replace(markers=markers)
+    model = ikfit.MarkerModel.build(cfg.skeleton, list(markers))
+    base = demo_channels(cfg.skeleton, n_frames=1200)  # 10 s of walking, repeated
+    p = np.empty((frames, 40, 3))
+    for s in range(0, frames, 1200):
+        n = min(1200, frames - s)
+        p[s : s + n] = model_markers_batch(model, base[:n])
+    p += rng.normal(scale=0.5 / 25.4, size=p.shape)
+    data = ikfit.MarkerData(tuple(m.name for m in markers), p, 120.0, unit="in", up="y")
+    del p
+    t0 = time.perf_counter()
+    r = ikfit.run(data=data, config=cfg, output=out)
+    wall = time.perf_counter() - t0
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB (Linux)
+    print(json.dumps({
+        "frames": frames, "wall_s": wall, "fit_s": r.fit.seconds,
+        "compile_s": r.fit.compile_seconds, "rms_mm": r.fit.rms_mm(),
+        "not_converged": int((~r.fit.converged).sum()), "maxrss_mib": rss,
+        "bvh_mib": os.path.getsize(out) / 2**20,
+    }))  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, nargs="+", default=[43200, 86400])
+    ap.add_argument("--full", action="store_true", help="also the 1-hour capture, 432,000 frames")
+    ap.add_argument("--child", type=int)
+    ap.add_argument("--out", default="/tmp/ikfit_bench_long.bvh")
+    a = ap.parse_args()
+    if a.child:
+        return child(a.child, a.out)
+    sizes = [*a.frames, *([432000] if a.full else [])]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT / "src")}
+    print(f"# {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+          f"load {os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d')}")  # fmt: skip
+    print("| frames | capture | wall s | frames/s (after compile) | compile s | RMS mm | peak RSS MiB | BVH MiB |")  # noqa: E501
+    print("|---|---|---|---|---|---|---|---|")
+    rows = []
+    for n in sizes:
+        r = subprocess.run([sys.executable, __file__, "--child", str(n), "--out", a.out],
+                           env=env, capture_output=True, text=True, check=True)  # fmt: skip
+        d = json.loads(r.stdout.strip().splitlines()[-1])
+        rows.append(d)
+        fps = n / max(d["fit_s"] - d["compile_s"], 1e-9)
+        print(f"| {n:,} | {n / 120 / 60:.1f} min | {d['wall_s']:.1f} | {fps:,.0f} | "
+              f"{d['compile_s']:.1f} | {d['rms_mm']:.3f} | {d['maxrss_mib']:,.0f} | "
+              f"{d['bvh_mib']:.0f} |", flush=True)  # fmt: skip
+    if len(rows) >= 2:
+        (x0, y0), (x1, y1) = [(r["frames"], r["maxrss_mib"]) for r in (rows[0], rows[-1])]
+        slope = (y1 - y0) / (x1 - x0)
+        print(f"\npeak RSS ~ {y0 - slope * x0:,.0f} MiB + {slope * 1e3:.3f} MiB per 1,000 frames"
+              f" -> 432,000 frames: {y0 + slope * (432000 - x0):,.0f} MiB (extrapolated)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
