@@ -3,6 +3,7 @@ processes, chunking that does not change the result, the streaming BVH writer, f
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import subprocess
@@ -50,11 +51,12 @@ def paper():
 
 def test_second_trial_of_another_length_in_the_bucket_does_not_compile(paper):
     cfg, model, trial = paper
+    opts = dataclasses.replace(cfg.solver, max_steps=29)  # a scan no other test compiled
     _COMPILES.clear()
-    first = fit(model, trial(300), options=cfg.solver)
+    first = fit(model, trial(300), options=opts)
     assert any("_scan_chunk" in f for f in _COMPILES)  # the listener sees compilations
     _COMPILES.clear()
-    second = fit(model, trial(400, phase=7), options=cfg.solver)  # 300 and 400 pad to 512 rows
+    second = fit(model, trial(400, phase=7), options=opts)  # 300 and 400 pad to 512 rows
     assert [f for f in _COMPILES if "_scan_chunk" in f] == []
     assert second.n_frames == 400 and first.n_frames == 300 and second.converged.all()
 
@@ -62,8 +64,8 @@ def test_second_trial_of_another_length_in_the_bucket_does_not_compile(paper):
 def test_chunk_length_does_not_change_the_channels(paper):
     cfg, model, trial = paper
     p = trial(300)
-    small = fit(model, p, options=cfg.solver.__class__(**{**vars(cfg.solver), "chunk": 64}))
-    big = fit(model, p, options=cfg.solver.__class__(**{**vars(cfg.solver), "chunk": 4096}))
+    small = fit(model, p, options=dataclasses.replace(cfg.solver, chunk=64))
+    big = fit(model, p, options=dataclasses.replace(cfg.solver, chunk=4096))
     np.testing.assert_allclose(small.channels, big.channels, rtol=1e-5, atol=1e-4)  # float32
     np.testing.assert_array_equal(small.steps.sum(), big.steps.sum())
 
