@@ -260,7 +260,7 @@ def _num(v: float) -> str:
     return text + "0" if text.endswith(".") else text
 
 
-def _toml(header: str, bvh: str, markers, lock: list[str], lock_note: str) -> str:
+def _toml(header: str, bvh: str, markers, lock: list[str], lock_note: str, limits=()) -> str:
     lines = [f"# {ln}" if ln else "#" for ln in header.strip().splitlines()]
     lines += ["", "[skeleton]", f'bvh = "{bvh}"', 'unit = "mm"', "", "[markers]"]
     keys = [n if n.replace("_", "").isalnum() else f'"{n}"' for n, _, _ in markers]
@@ -275,7 +275,46 @@ def _toml(header: str, bvh: str, markers, lock: list[str], lock_note: str) -> st
     lines.append("lock = [")
     lines += [f'  "{x}",' for x in lock]
     lines.append("]")
+    if limits:
+        note, rows = limits
+        lines += ["", *[f"# {ln}" for ln in note.strip().splitlines()], "[limits]"]
+        for joint, chans in rows:
+            inner = ", ".join(f"{c} = [{lo}, {hi}]" for c, (lo, hi) in chans.items())
+            lines.append(f'"{joint}" = {{ {inner} }}')
     return "\n".join(lines) + "\n"
+
+
+PIG_LIMIT_NOTE = """Anatomical ranges in this skeleton's channels (degrees). Signs (facing +Z, left +X):
+hip +Xrotation is extension, knee +Xrotation flexion, ankle +Xrotation plantarflexion, hip
++Zrotation moves the foot toward +X (abduction on the left, adduction on the right)."""
+
+
+def _leg_limits():
+    rows = []
+    for side, abd in (("Left", (-30, 45)), ("Right", (-45, 30))):
+        rows += [
+            (f"{side}Hip", {"Xrotation": (-125, 30), "Zrotation": abd, "Yrotation": (-45, 45)}),
+            (f"{side}Knee", {"Xrotation": (-5, 150), "Zrotation": (-15, 15), "Yrotation": (-30, 30)}),
+            (f"{side}Ankle", {"Xrotation": (-30, 50), "Zrotation": (-30, 30), "Yrotation": (-30, 30)}),
+        ]  # fmt: skip
+    return rows
+
+
+GAIT2354_LIMIT_NOTE = """Anatomical ranges in OpenSim's axes (degrees; X forward, Y up, Z right): femur +Z is hip
+flexion, tibia -Z knee flexion, talus +Z dorsiflexion, torso +Z lumbar extension; femur_r +X is
+adduction, femur_l +X abduction (its axis is OpenSim's negated)."""
+
+
+def _gait2354_limits():
+    return [
+        ("femur_r", {"Zrotation": (-30, 125), "Xrotation": (-45, 30), "Yrotation": (-45, 45)}),
+        ("femur_l", {"Zrotation": (-30, 125), "Xrotation": (-30, 45), "Yrotation": (-45, 45)}),
+        ("tibia_r", {"Zrotation": (-150, 5)}),
+        ("tibia_l", {"Zrotation": (-150, 5)}),
+        ("talus_r", {"Zrotation": (-50, 30), "Xrotation": (-30, 30), "Yrotation": (-30, 30)}),
+        ("talus_l", {"Zrotation": (-50, 30), "Xrotation": (-30, 30), "Yrotation": (-30, 30)}),
+        ("torso", {"Zrotation": (-60, 45), "Xrotation": (-30, 30), "Yrotation": (-40, 40)}),
+    ]
 
 
 def _bvh_text(skeleton) -> str:
@@ -301,6 +340,7 @@ def outputs(osim: Path | None) -> dict[str, str]:
         "lower-body.bvh", _pelvis_markers(True) + pig_leg_markers(), toes + ankle_roll,
         "No marker sits on the toes; the foot's roll about its long axis (ankle Zrotation) is\n"
         "seen by HEE alone and is missing where HEE is (vicon370), as Plug-in Gait's own foot.",
+        (PIG_LIMIT_NOTE, _leg_limits()),
     )  # fmt: skip
     out["plug-in-gait.toml"] = _toml(
         "Vicon Plug-in Gait, full body: 36 markers (head, thorax, arms, pelvis, legs). A nominal\n"
@@ -314,6 +354,7 @@ def outputs(osim: Path | None) -> dict[str, str]:
         "neck (the four head markers fit Neck's rotation); the clavicle's twist (SHO is its only\n"
         "marker); the elbow's carrying angle (the elbow is a hinge with pronation, Yrotation);\n"
         "the hand's twist about the forearm (FIN is the hand's only marker).",
+        (PIG_LIMIT_NOTE, _leg_limits()),
     )  # fmt: skip
     out["helen-hayes.toml"] = _toml(
         "Helen Hayes marker set (Kadaba et al. 1990) as Motion Analysis Cortex labels it: 15\n"
@@ -322,6 +363,7 @@ def outputs(osim: Path | None) -> dict[str, str]:
         + COMMON.format(bvh="lower-body.bvh"),
         "lower-body.bvh", helen_hayes_markers(), toes + ankle_roll,
         "No marker sits on the toes; the foot's roll (ankle Zrotation) has no marker but HEE.",
+        (PIG_LIMIT_NOTE, _leg_limits()),
     )  # fmt: skip
     if osim is not None and osim.is_file():
         sk, markers = gait2354(osim)
@@ -337,6 +379,7 @@ def outputs(osim: Path | None) -> dict[str, str]:
             "benchmarks/make_presets.py from the .osim (edit that, not this).",
             "gait2354.bvh", markers, ["toes_r", "toes_l"],
             "The toes (mtp) carry no marker in gait2354 (the toe markers are on calcn).",
+            (GAIT2354_LIMIT_NOTE, _gait2354_limits()),
         )  # fmt: skip
     return out
 
