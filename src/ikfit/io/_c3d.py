@@ -20,6 +20,9 @@ What comes back:
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +46,43 @@ def _ezc3d():
             'reading C3D files needs ezc3d: pip install "ikfit[c3d]" (or pip install ezc3d)'
         ) from None
     return ezc3d
+
+
+# ezc3d (C++) crashes the interpreter (SIGSEGV) or allocates without bound on some corrupt files
+# (a flipped byte in the parameter section is enough). Before reading in this process, the file
+# is opened once by ezc3d in a child interpreter: a child killed by a signal, or one that takes
+# longer than this, means a damaged file, reported as an IkfitError instead of a crash.
+PROBE_TIMEOUT_S = 60.0
+_PROBE = "import sys, ezc3d\ntry:\n    ezc3d.c3d(sys.argv[1])\nexcept Exception:\n    pass\n"
+
+
+def _probe_in_child(path: Path) -> None:
+    if not sys.executable:  # embedded interpreter: no child to run, read directly
+        return
+    try:
+        child = subprocess.run(
+            [sys.executable, "-c", _PROBE, str(path)],
+            capture_output=True,
+            timeout=PROBE_TIMEOUT_S,
+        )
+    except subprocess.TimeoutExpired:
+        raise IkfitError(
+            f"not a readable C3D file: the C3D library did not finish reading it in "
+            f"{PROBE_TIMEOUT_S:g} s (a corrupt size field?)",
+            path=path,
+        ) from None
+    except OSError:
+        return  # cannot start a child: read directly
+    if child.returncode < 0:
+        try:
+            name = signal.Signals(-child.returncode).name
+        except ValueError:
+            name = f"signal {-child.returncode}"
+        raise IkfitError(
+            f"not a readable C3D file: the C3D library (ezc3d) crashed on it ({name}); "
+            "the file is damaged",
+            path=path,
+        )
 
 
 def _param(params, group: str, name: str, default=None):
@@ -83,6 +123,7 @@ def read_c3d(
         raise IkfitError(
             "not a C3D file (expected a 512-byte header whose second byte is 0x50)", path=path
         )
+    _probe_in_child(path)
     try:
         c3d = ezc3d.c3d(str(path))
     except Exception as e:  # ezc3d raises RuntimeError/IndexError/... on corrupt files
@@ -100,6 +141,13 @@ def read_c3d(
             f"POINT:LABELS names {len(raw_labels)} points, the data holds {n_points}", path=path
         )
     raw_labels = raw_labels[:n_points]
+    n_declared = _header_frames(path)  # ezc3d rewrites its header to the frames it could read
+    if n_declared is not None and xyz.shape[2] < n_declared:
+        raise IkfitError(
+            f"C3D data cut short: the header declares {n_declared} frames, the file holds "
+            f"{xyz.shape[2]} (a truncated copy?)",
+            path=path,
+        )
 
     rate = _rate(params, header, path)
     unit = _param(params, "POINT", "UNITS", ["mm"])
@@ -155,6 +203,21 @@ def read_c3d(
         events=_events(params),
         meta=meta,
     )
+
+
+def _header_frames(path: Path) -> int | None:
+    """Frames the file's own 512-byte header declares (words 4 and 5: first and last frame, in
+    the byte order of the processor type the parameter section names); None where it cannot
+    say (a count at the 16-bit limit, an unreadable parameter block)."""
+    with path.open("rb") as f:
+        head = f.read(512)
+        f.seek(max(head[0] - 1, 0) * 512 + 3)
+        proc = f.read(1)
+    order = ">" if proc == b"\x56" else "<"  # 86 (0x56): MIPS, big-endian; 84/85 little
+    first, last = np.frombuffer(head[6:10], dtype=f"{order}u2")
+    if last >= 0xFFFF or last < first:
+        return None
+    return int(last) - int(first) + 1
 
 
 def _rate(params, header, path) -> float:
