@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
                 return _view(args)
             return _inspect(args)
         except IkfitError as e:
-            print(f"ikfit: error: {e}", file=sys.stderr)
+            print(f"ikfit: error: {_one_line(str(e))}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:
             print("ikfit: interrupted; nothing half-written was left", file=sys.stderr)
@@ -100,7 +100,19 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
-    print(f"ikfit: warning: {message}", file=sys.stderr)
+    print(f"ikfit: warning: {_one_line(str(message))}", file=sys.stderr)
+
+
+MESSAGE_MAX_CHARS = 600
+
+
+def _one_line(message: str) -> str:
+    """A message as one line a terminal shows whole: line breaks (a C++ library's message, a
+    quoted cell) become spaces, and a message longer than ``MESSAGE_MAX_CHARS`` is cut."""
+    text = " ".join(part.strip() for part in message.splitlines() if part.strip())
+    if len(text) > MESSAGE_MAX_CHARS:
+        text = text[: MESSAGE_MAX_CHARS - 5] + " ..."
+    return text
 
 
 def _run(args) -> int:

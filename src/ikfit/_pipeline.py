@@ -20,7 +20,7 @@ from ._errors import IkfitError, IkfitWarning
 from ._kinematics import MarkerModel
 from ._markers import MarkerData
 from ._skeleton import Skeleton
-from ._units import unit_scale
+from ._units import METRES_PER_UNIT, unit_scale
 from .solvers._analytic import PAPER_MARKERS, solve_analytic
 from .solvers._least_squares import FitResult, fit, model_markers_batch
 
@@ -99,6 +99,12 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None) -> Prepa
     """Select the config's markers (missing ones warned about and left out), convert to the
     skeleton's unit and to Y up (``up``: argument, else config [input] up, else the file's,
     else z)."""
+    if not data.valid.any():
+        raise IkfitError(
+            f"every marker is missing in every frame ({data.n_frames} frames x "
+            f"{data.n_markers} markers, all gaps); nothing to fit",
+            path=data.source or None,
+        )
     if up is None and config.input_up is None and data.up is None:
         from ._detect_preset import detect_up
 
@@ -117,6 +123,12 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None) -> Prepa
         raise IkfitError(
             f"none of the config's markers are in the file (file has {_few(data.names)}; "
             f"config {config.name or 'given'} expects {_few([m.name for m in config.markers])})",
+            path=data.source or None,
+        )
+    if not data.select([m.name for m in present]).valid.any():
+        raise IkfitError(
+            f"the config's markers in the file ({_few([m.name for m in present])}) are missing "
+            "in every frame (all gaps); nothing to fit",
             path=data.source or None,
         )
     if missing:
@@ -244,6 +256,65 @@ def _fill_gaps(frames: np.ndarray) -> np.ndarray:
     return out
 
 
+# A fit of a marker set that matches its capture leaves a few mm to a few tens of mm (skin
+# markers on a nominal, unscaled skeleton: up to ~40 mm on the real captures of the tests). Far
+# beyond that, or markers that span a very different size from the skeleton, the output is
+# garbage with a cause a user can fix: the unit, the marker-to-joint table, the preset.
+IMPLAUSIBLE_RMS_MM = 60.0
+PLAUSIBLE_SCALE = (0.5, 2.0)  # measured marker spread / the skeleton's, at rest
+_SCALE_FRAMES = 200  # frames sampled for the spread
+
+
+def marker_scale(prepared: Prepared) -> float:
+    """How many times larger the measured markers spread than the skeleton's markers at rest
+    (median over marker pairs of the median measured distance over their rest distance); NaN
+    with fewer than two markers seen together."""
+    model = prepared.model
+    rest = model_markers_batch(model, model.skeleton.zero_frame()[None])[0]
+    pos = prepared.positions
+    if pos.shape[1] < 2:
+        return float("nan")
+    pos = pos[np.unique(np.linspace(0, len(pos) - 1, _SCALE_FRAMES).astype(int))]
+    d0 = np.linalg.norm(rest[:, None] - rest[None], axis=-1)
+    with warnings.catch_warnings(), np.errstate(invalid="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)  # pairs never seen together: NaN
+        d = np.nanmedian(np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1), axis=0)
+        pairs = np.triu(d0 > 0.05 * d0.max(), 1) & np.isfinite(d)
+        return float(np.median(d[pairs] / d0[pairs])) if pairs.any() else float("nan")
+
+
+def plausibility_warning(prepared: Prepared, result: FitResult, data: MarkerData) -> str | None:
+    """One line naming the likely cause when the fit cannot be right, else None: markers that
+    span a size unlike the skeleton's (the file's unit is wrong; the unit that would fit is
+    named), or an RMS no matching marker set leaves (markers on the wrong joints, wrong preset)."""
+    rms = result.rms_mm()
+    where = f"{data.source}: " if data.source else ""
+    scale = marker_scale(prepared)
+    lo, hi = PLAUSIBLE_SCALE
+    if np.isfinite(scale) and not lo <= scale <= hi:
+        said = "as assumed" if data.meta.get("unit_assumed") else "as the file says"
+        guess = min(METRES_PER_UNIT, key=lambda u: abs(np.log(scale / unit_scale(data.unit, u))))
+        fits = abs(np.log(scale / unit_scale(data.unit, guess))) < np.log(1.5)
+        cause = (
+            f"the coordinates look like {guess}, not {data.unit} {said} (set [input] unit "
+            "or fix the file's unit)"
+            if fits and guess != data.unit
+            else "check the file's unit and the skeleton's"
+        )
+        return (
+            f"{where}the markers span {scale:.3g} times the skeleton's size: {cause}; "
+            f"fit RMS {rms:.0f} mm, the output is likely garbage"
+        )
+    if np.isfinite(rms) and rms > IMPLAUSIBLE_RMS_MM:
+        worst = ", ".join(f"{n} {v:.0f} mm" for n, v in result.worst_markers(3))
+        return (
+            f"{where}fit RMS {rms:.0f} mm is implausible for a marker set that matches the "
+            f"capture (expected under ~{IMPLAUSIBLE_RMS_MM:.0f} mm): markers on the wrong "
+            f"joints or the wrong preset? worst: {worst}"
+        )
+    return None
+
+
 def write_result_bvh(
     path, skeleton: Skeleton, result: FitResult, rate: float, *, protect=()
 ) -> None:
@@ -295,6 +366,9 @@ def run(
         raise IkfitError(f"output folder {out.parent} does not exist", path=out)
     prepared = prepare(data, cfg, up=up)
     result, skeleton = fit_prepared(prepared, cfg, method=method, progress=progress)
+    message = plausibility_warning(prepared, result, data)
+    if message:
+        warnings.warn(message, IkfitWarning, stacklevel=2)
     if out is not None:
         write_result_bvh(out, skeleton, result, prepared.rate, protect=(inp,))
     return RunResult(

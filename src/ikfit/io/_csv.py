@@ -126,8 +126,9 @@ class _Columns:
         elif not label and not any(cells[j + 1 :]):
             self.ignored.append(j)  # trailing empty header cells (rows ending in a delimiter)
         else:
+            shown = label if len(label) <= 40 else label[:40] + "..."
             raise IkfitError(
-                f"column {j + 1} {label!r}: expected Frame, Time or a marker coordinate such as "
+                f"column {j + 1} {shown!r}: expected Frame, Time or a marker coordinate such as "
                 "NAME_X, NAME:X or NAME X",
                 path=self.path,
                 line=self.line,
