@@ -3,11 +3,18 @@
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
 import tempfile
+import time
 from pathlib import Path
 
 from ._errors import IkfitError
+
+# Temporary files are ``.NAME.PID.RANDOM.tmp`` beside the target. A process killed outright
+# (SIGKILL, power loss) cannot remove its own; the next write of the same target removes those
+# whose process is gone and that were last written before this process started.
+_STARTED = time.time()
 
 
 @contextlib.contextmanager
@@ -24,8 +31,9 @@ def atomic_write(path, *, mode: str = "w", protect: tuple = (), newline: str | N
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise IkfitError(f"output folder {folder} does not exist", path=path)
+    remove_stale_temporaries(path)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=folder)
     except OSError as e:
         raise IkfitError(f"cannot write in {folder}: {e.strerror}", path=path) from None
     try:
@@ -49,3 +57,39 @@ def _same_file(a: Path, b: Path) -> bool:
         return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
     except OSError:
         return False
+
+
+def remove_stale_temporaries(path) -> list[Path]:
+    """Remove the temporary files a killed ikfit left beside ``path``: ``.NAME.PID.*.tmp`` whose
+    process no longer runs and that were last modified before this process started (so a
+    concurrent writer's file is never touched). Returns what was removed. Not on Windows, where
+    no signal-free liveness check exists."""
+    if os.name == "nt":
+        return []
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    prefix = f".{path.name}."
+    removed = []
+    for p in folder.glob(glob.escape(prefix) + "*.tmp"):
+        pid, _, rest = p.name[len(prefix) : -len(".tmp")].partition(".")
+        if not pid.isdigit() or not rest or int(pid) == os.getpid() or _alive(int(pid)):
+            continue
+        try:
+            if p.stat().st_mtime < _STARTED:
+                p.unlink()
+                removed.append(p)
+        except OSError:
+            pass
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    except OSError:
+        return True
+    return True

@@ -41,10 +41,17 @@ class _Progress:
         self.stream.flush()
 
 
+class _UsageError(Exception):
+    """A bad command line (argparse's message), printed as one line like any other error."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise _UsageError(f"{message} (see {self.prog} --help)")
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="ikfit", description="Motion-capture markers to BVH joint angles."
-    )
+    p = _Parser(prog="ikfit", description="Motion-capture markers to BVH joint angles.")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="fit a capture and write a BVH")
     r.add_argument("input", nargs="?", help="marker file (.trc, .csv, .c3d, .tsv ...)")
@@ -81,7 +88,11 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    try:
+        args = _parser().parse_args(argv)
+    except _UsageError as e:
+        print(f"ikfit: error: {_one_line(str(e))}", file=sys.stderr)
+        return 2
     with warnings.catch_warnings():
         warnings.simplefilter("always", IkfitWarning)
         warnings.showwarning = _show_warning

@@ -79,11 +79,13 @@ def read_input(path, config: Config | None, *, rate: float | None = None) -> Mar
     path = Path(path)
     if not path.is_file():
         raise IkfitError("input file not found", path=path)
+    if rate is not None and not (np.isfinite(rate) and rate > 0):
+        raise IkfitError(f"rate {rate!r}: expected a positive number of frames per second")
     fmt = detect_format(path)
     options = {}
     if fmt == "csv":
         options = {
-            "rate": rate or (config.input_rate if config else None),
+            "rate": rate if rate is not None else (config.input_rate if config else None),
             "unit": config.input_unit if config else None,
         }
     data = read_markers(path, **options)

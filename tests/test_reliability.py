@@ -1,0 +1,440 @@
+"""Bad input as users make it: every case either works where a user would expect it to, or fails
+with one line (``ikfit: error: FILE[:LINE]: what was expected``), exit code 2, no traceback, no
+output file, the input untouched; the library raises IkfitError and nothing else. Then: nothing is
+ever lost (every writer is atomic, a killed run leaves the old file or a complete new one, stale
+temporaries of a killed run are cleaned), runs are byte-for-byte repeatable, no NaN or Inf is ever
+written, and a fit that cannot be right says why.
+
+The capture behind the cases is the built-in demo walk (10 markers, 300 frames, 60 Hz, mm, Z up)
+written in each format and then damaged, so the cases that fit share one compiled shape.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ikfit import IkfitError, demo_markers, read_bvh, read_markers, write_bvh, write_csv, write_trc
+from ikfit._atomic import remove_stale_temporaries
+from ikfit._cli import main
+from ikfit._pipeline import run, write_text
+from ikfit._presets import paper_skeleton
+from ikfit._viewer import write_viewer
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src"
+NAMES = ("LSHO", "RSHO", "LTHI", "RTHI", "LKNE", "RKNE", "LANK", "RANK", "LTOE", "RTOE")
+PAPER_JOINTS = {
+    "LSHO": "Left Shoulder", "RSHO": "Right Shoulder", "LTHI": "Left Thigh",
+    "RTHI": "Right Thigh", "LKNE": "Left Shin", "RKNE": "Right Shin", "LANK": "Left Foot",
+    "RANK": "Right Foot", "LTOE": "Left Toe", "RTOE": "Right Toe",
+}  # fmt: skip
+
+
+# -- the demo capture in every format -----------------------------------------------------------
+
+
+def _cells(row) -> list[str]:
+    return ["" if not np.isfinite(v) else f"{v:.5f}" for v in row]
+
+
+def qtm_tsv(data) -> str:
+    n, m = data.n_frames, data.n_markers
+    head = [
+        f"NO_OF_FRAMES\t{n}", "NO_OF_CAMERAS\t8", f"NO_OF_MARKERS\t{m}",
+        f"FREQUENCY\t{data.rate:g}", "NO_OF_ANALOG\t0", "ANALOG_FREQUENCY\t0",
+        "DESCRIPTION\t--", "TIME_STAMP\t2024-01-02, 03:04:05.678\t1.0", "DATA_INCLUDED\t3D",
+        "MARKER_NAMES\t" + "\t".join(data.names),
+        "Frame\tTime\t" + "\t".join(f"{k} {a}" for k in data.names for a in "XYZ"),
+    ]  # fmt: skip
+    rows = [
+        "\t".join([str(i + 1), f"{i / data.rate:.5f}", *_cells(data.positions[i].ravel())])
+        for i in range(n)
+    ]
+    return "\n".join(head + rows) + "\n"
+
+
+def vicon_csv(data) -> str:
+    head = [
+        "Trajectories",
+        f"{data.rate:g}",
+        ",," + ",".join(f"Walker:{k},," for k in data.names),
+        "Frame,Sub Frame," + ",".join("X,Y,Z" for _ in data.names),
+        ",," + ",".join("mm,mm,mm" for _ in data.names),
+    ]
+    rows = [
+        ",".join([str(i + 1), "0", *_cells(data.positions[i].ravel())])
+        for i in range(data.n_frames)
+    ]
+    return "\n".join(head + rows) + "\n"
+
+
+def motive_csv(data) -> str:
+    y_up = data.to_unit("m").to_y_up("z")  # Motive's world is metres, Y up
+    m = data.n_markers
+    meta = (
+        "Format Version,1.23,Take Name,demo,Capture Frame Rate,60.000000,"
+        f"Export Frame Rate,60.000000,Total Exported Frames,{data.n_frames},"
+        "Rotation Type,Quaternion,Length Units,Meters,Coordinate Space,Global"
+    )
+    head = [
+        meta,
+        "",
+        ",Type," + ",".join(["Marker"] * 3 * m),
+        ",Name," + ",".join(f"Walker:{k}" for k in data.names for _ in range(3)),
+        ",ID," + ",".join(f"1:{j}" for j in range(m) for _ in range(3)),
+        ",," + ",".join(["Position"] * 3 * m),
+        "Frame,Time (Seconds)," + ",".join("X,Y,Z" for _ in range(m)),
+    ]
+    rows = [
+        ",".join([str(i), f"{i / 60:.6f}", *(f"{v:.6f}" for v in y_up.positions[i].ravel())])
+        for i in range(data.n_frames)
+    ]
+    return "\n".join(head + rows) + "\n"
+
+
+def c3d_bytes(data, folder: Path) -> bytes:
+    ezc3d = pytest.importorskip("ezc3d")
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [data.rate]
+    c["parameters"]["POINT"]["LABELS"]["value"] = tuple(data.names)
+    c.add_parameter("POINT", "UNITS", ["mm"])
+    pts = np.ones((4, data.n_markers, data.n_frames))
+    pts[:3] = np.transpose(data.positions, (2, 1, 0))
+    c["data"]["points"] = pts
+    path = folder / "demo.c3d"
+    c.write(str(path))
+    return path.read_bytes()
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory) -> dict:
+    """The demo capture as bytes of each format, and the MarkerData itself."""
+    folder = tmp_path_factory.mktemp("formats")
+    data, _ = demo_markers()
+    write_csv(folder / "demo.csv", data)
+    write_trc(folder / "demo.trc", data)
+    return {
+        "data": data,
+        "csv": (folder / "demo.csv").read_bytes(),
+        "trc": (folder / "demo.trc").read_bytes(),
+        "tsv": qtm_tsv(data).encode(),
+        "vicon": vicon_csv(data).encode(),
+        "motive": motive_csv(data).encode(),
+        "c3d": c3d_bytes(data, folder),
+    }
+
+
+# -- damage -------------------------------------------------------------------------------------
+
+
+def lines_of(raw: bytes) -> list[bytes]:
+    return raw.split(b"\n")
+
+
+def edit_line(raw: bytes, index: int, fn: Callable[[bytes], bytes]) -> bytes:
+    lines = lines_of(raw)
+    lines[index] = fn(lines[index])
+    return b"\n".join(lines)
+
+
+def edit_cell(raw: bytes, index: int, column: int, value: bytes, sep: bytes) -> bytes:
+    def fn(line: bytes) -> bytes:
+        cells = line.split(sep)
+        cells[column] = value
+        return sep.join(cells)
+
+    return edit_line(raw, index, fn)
+
+
+def trc_value(raw: bytes, column: int, value: bytes) -> bytes:
+    """Change a cell of the TRC values row (DataRate, CameraRate, NumFrames, NumMarkers, Units)."""
+    return edit_cell(raw, 2, column, value, b"\t")
+
+
+def keep_rows(raw: bytes, header_lines: int, n: int) -> bytes:
+    lines = [ln for ln in lines_of(raw) if ln]
+    return b"\n".join(lines[: header_lines + n]) + b"\n"
+
+
+def all_gaps_csv(raw: bytes) -> bytes:
+    lines = [ln for ln in lines_of(raw) if ln]
+    rows = [b",".join(ln.split(b",")[:2] + [b""] * 30) for ln in lines[1:]]
+    return b"\n".join([lines[0], *rows]) + b"\n"
+
+
+def random_bytes(n: int, seed: int) -> bytes:
+    return np.random.default_rng(seed).bytes(n)
+
+
+def random_text(n: int, seed: int) -> bytes:
+    return bytes(np.random.default_rng(seed).integers(32, 127, n, dtype=np.uint8))
+
+
+def unicode_names(raw: bytes) -> bytes:
+    head, _, rest = raw.partition(b"\n")
+    for k in NAMES:
+        head = head.replace(f"{k}_".encode(), f"{k}-\u00e9\u2192\u5f8c_".encode())
+    return head + b"\n" + rest
+
+
+def paper_toml(markers: dict[str, str] | None = None, extra: str = "") -> str:
+    markers = markers or PAPER_JOINTS
+    body = "".join(f'"{k}" = {{ joint = "{j}" }}\n' for k, j in markers.items())
+    lock = (
+        '[solver]\nlock = ["Hip:Xrotation", "Abdomen", "Left Collar", "Right Collar", '
+        '"Left Thigh:Yrotation", "Right Thigh:Yrotation", "Left Shin:Yrotation", '
+        '"Right Shin:Yrotation", "Left Foot:Yrotation", "Right Foot:Yrotation"]\n'
+    )
+    return '[skeleton]\npreset = "paper"\n[markers]\n' + body + lock + extra
+
+
+def bad_skeleton_bvh(frames_declared: int) -> bytes:
+    from ikfit import format_bvh
+
+    sk = paper_skeleton()
+    text = format_bvh(sk, np.zeros((3, sk.n_channels)), 1 / 60)
+    return text.replace("Frames: 3", f"Frames: {frames_declared}").encode()
+
+
+# -- the corpus ---------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    id: str
+    name: str  # the input's file name (may contain spaces)
+    make: Callable[[dict], bytes]
+    args: tuple[str, ...] = ("-c", "paper")
+    ok: bool = False  # the run works (exit 0, a BVH of `frames` frames)
+    words: tuple[str, ...] = ()  # the error line (or, for ok, stderr) contains each
+    read_ok: bool | None = None  # read_markers: True works, False IkfitError, None either
+    frames: int = 300
+    files: tuple[tuple[str, Callable[[dict], bytes]], ...] = ()  # more files beside the input
+    line: int | None = None  # the error names this line: "FILE:LINE:"
+
+
+def _trc(d):
+    return d["trc"]
+
+
+def _csv(d):
+    return d["csv"]
+
+
+CASES = [
+    # empty and random files under every extension
+    *[
+        Case(f"empty{ext}", f"trial{ext}", lambda d: b"", words=("empty",), read_ok=False)
+        for ext in (".c3d", ".trc", ".csv", ".tsv", ".bvh")
+    ],
+    *[
+        Case(f"random{ext}", f"trial{ext}", lambda d, s=k: random_bytes(4096, s),
+             words=("binary",), read_ok=False)
+        for k, ext in enumerate((".c3d", ".trc", ".csv", ".tsv", ".bvh"))
+    ],  # fmt: skip
+    Case("random-text.csv", "trial.csv", lambda d: random_text(5000, 7),
+         words=("expected Frame, Time or a marker coordinate",), read_ok=False, line=1),
+    # truncated files
+    Case("c3d-cut-in-half", "cut.c3d", lambda d: d["c3d"][: len(d["c3d"]) // 2],
+         words=("cut short", "declares 300 frames"), read_ok=False),
+    Case("c3d-header-only", "head.c3d", lambda d: d["c3d"][:512],
+         words=("not a readable C3D",), read_ok=False),
+    Case("trc-cut-in-half", "cut.trc", lambda d: d["trc"][: len(d["trc"]) // 2],
+         words=("NumFrames is 300",), read_ok=False, line=3),
+    Case("trc-last-row-cut-in-a-triple", "cut.trc",
+         lambda d: d["trc"].rstrip(b"\n").rsplit(b"\t", 5)[0] + b"\n",
+         words=("cut short inside marker",), read_ok=False, line=306),
+    Case("csv-last-row-cut", "cut.csv", lambda d: d["csv"].rstrip(b"\n").rsplit(b",", 4)[0],
+         words=("cut short",), read_ok=False, line=301),
+    # header counts that disagree with the data
+    Case("trc-numframes-500", "walk.trc", lambda d: trc_value(d["trc"], 2, b"500"),
+         words=("NumFrames is 500 but the file has 300 data rows",), read_ok=False, line=3),
+    Case("trc-numframes-one-off-warns", "walk.trc", lambda d: trc_value(d["trc"], 2, b"301"),
+         ok=True, words=("NumFrames is 301",), read_ok=True),
+    Case("trc-nummarkers-11", "walk.trc", lambda d: trc_value(d["trc"], 3, b"11"),
+         words=("NumMarkers is 11",), read_ok=False, line=4),
+    Case("qtm-no-of-frames-350", "walk.tsv",
+         lambda d: d["tsv"].replace(b"NO_OF_FRAMES\t300", b"NO_OF_FRAMES\t350"),
+         words=("NO_OF_FRAMES is 350", "300 data rows"), read_ok=False, line=1),
+    Case("skeleton-bvh-frames-9-of-3", "walk.csv", _csv,
+         args=("-c", "{dir}/cfg.toml"), words=("bad.bvh", "Frames: 9 but 3 rows"),
+         files=(("bad.bvh", lambda d: bad_skeleton_bvh(9)),
+                ("cfg.toml", lambda d: paper_toml().replace(
+                    'preset = "paper"', 'bvh = "bad.bvh"\nunit = "in"').encode()))),
+    # cells that are not coordinates
+    Case("csv-text-cell", "walk.csv", lambda d: edit_cell(d["csv"], 10, 5, b"12.3.4", b","),
+         words=("'12.3.4' is not a number", "RSHO"), read_ok=False, line=11),
+    Case("trc-text-cell", "walk.trc", lambda d: edit_cell(d["trc"], 20, 4, b"abc", b"\t"),
+         words=("'abc' is not a number",), read_ok=False, line=21),
+    Case("qtm-text-cell", "walk.tsv", lambda d: edit_cell(d["tsv"], 30, 4, b"x1", b"\t"),
+         words=("'x1' is not a number",), read_ok=False, line=31),
+    Case("vicon-text-cell", "walk.csv", lambda d: edit_cell(d["vicon"], 9, 3, b"?", b","),
+         words=("'?' is not a number",), read_ok=False, line=10),
+    Case("csv-inf", "walk.csv", lambda d: edit_cell(d["csv"], 10, 5, b"inf", b","),
+         words=("infinite",), read_ok=False, line=11),
+    Case("trc-minus-inf", "walk.trc", lambda d: edit_cell(d["trc"], 20, 4, b"-Infinity", b"\t"),
+         words=("infinite",), read_ok=False, line=21),
+    Case("qtm-inf", "walk.tsv", lambda d: edit_cell(d["tsv"], 30, 4, b"inf", b"\t"),
+         words=("infinite",), read_ok=False, line=31),
+    # gaps work
+    Case("csv-nan-cell", "walk.csv", lambda d: edit_cell(d["csv"], 10, 5, b"NaN", b","),
+         ok=True, read_ok=True),
+    Case("csv-empty-cells", "walk.csv",
+         lambda d: edit_cell(edit_cell(d["csv"], 10, 5, b"", b","), 50, 20, b"", b","),
+         ok=True, read_ok=True),
+    Case("trc-nan-triple", "walk.trc",
+         lambda d: edit_line(d["trc"], 40, lambda ln: ln.replace(ln.split(b"\t")[2], b"NaN", 1)),
+         ok=True, read_ok=True),
+    Case("csv-all-markers-missing", "gaps.csv", lambda d: all_gaps_csv(d["csv"]),
+         words=("missing in every frame",), read_ok=True),
+    Case("csv-all-markers-missing-up-given", "gaps.csv", lambda d: all_gaps_csv(d["csv"]),
+         args=("-c", "paper", "--up", "z"), words=("missing in every frame",), read_ok=True),
+    # a single frame
+    Case("trc-single-frame", "static.trc",
+         lambda d: trc_value(trc_value(keep_rows(d["trc"], 5, 1), 2, b"1"), 7, b"1"),
+         ok=True, frames=1, read_ok=True),
+    Case("csv-single-frame-needs-a-rate", "static.csv", lambda d: keep_rows(d["csv"], 1, 1),
+         words=("one frame only", "--rate"), read_ok=False),
+    Case("csv-single-frame-with-rate", "static.csv", lambda d: keep_rows(d["csv"], 1, 1),
+         args=("-c", "paper", "--rate", "60"), ok=True, frames=1),
+    # names
+    Case("trc-duplicate-names", "dup.trc",
+         lambda d: edit_line(d["trc"], 3, lambda ln: ln.replace(b"RSHO", b"LSHO")),
+         words=("'LSHO'", "more than once"), read_ok=False, line=4),
+    Case("csv-duplicate-names-warn", "dup.csv",
+         lambda d: edit_line(d["csv"], 0, lambda ln: ln.replace(b"RSHO", b"LSHO")),
+         ok=True, words=("'LSHO' appear more than once", "RSHO"), read_ok=True),
+    Case("csv-unicode-names", "walk.csv", lambda d: unicode_names(d["csv"]),
+         args=("-c", "{dir}/unicode.toml"), ok=True, read_ok=True,
+         files=(("unicode.toml", lambda d: paper_toml(
+             {f"{k}-\u00e9\u2192\u5f8c": j for k, j in PAPER_JOINTS.items()}).encode()),)),
+    # rates and units
+    Case("trc-rate-zero", "walk.trc", lambda d: trc_value(d["trc"], 0, b"0"),
+         words=("DataRate", "positive"), read_ok=False, line=3),
+    Case("trc-rate-negative", "walk.trc", lambda d: trc_value(d["trc"], 0, b"-60"),
+         words=("DataRate", "positive"), read_ok=False, line=3),
+    Case("qtm-frequency-zero", "walk.tsv",
+         lambda d: d["tsv"].replace(b"FREQUENCY\t60", b"FREQUENCY\t0"),
+         words=("FREQUENCY", "positive"), read_ok=False, line=4),
+    Case("cli-rate-zero", "static.csv", lambda d: keep_rows(d["csv"], 1, 1),
+         args=("-c", "paper", "--rate", "0"), words=("rate", "positive")),
+    Case("trc-units-furlongs", "walk.trc", lambda d: trc_value(d["trc"], 4, b"furlongs"),
+         words=("'furlongs'", "mm, cm, m or in"), read_ok=False, line=3),
+    # encodings and line endings work
+    Case("csv-crlf-and-bom", "walk.csv", lambda d: b"\xef\xbb\xbf" + d["csv"].replace(b"\n", b"\r\n"),
+         ok=True, read_ok=True),
+    Case("trc-crlf", "walk.trc", lambda d: d["trc"].replace(b"\n", b"\r\n"), ok=True, read_ok=True),
+    Case("qtm-bom-crlf", "walk.tsv", lambda d: b"\xef\xbb\xbf" + d["tsv"].replace(b"\n", b"\r\n"),
+         ok=True, read_ok=True),
+    Case("path-with-spaces", "my walk 1.csv", _csv, ok=True, read_ok=True),
+    # every other format of the same capture works
+    Case("c3d-works", "walk.c3d", lambda d: d["c3d"], ok=True, read_ok=True),
+    Case("vicon-works", "walk.csv", lambda d: d["vicon"], ok=True, read_ok=True),
+    Case("motive-works", "walk.csv", lambda d: d["motive"], ok=True, read_ok=True),
+    # configs
+    Case("config-typo-in-key", "walk.csv", _csv, args=("-c", "{dir}/cfg.toml"),
+         words=("cfg.toml", "unknown key 'max_step'"),
+         files=(("cfg.toml", lambda d: paper_toml(extra="max_step = 5\n").encode()),)),
+    Case("config-unknown-section", "walk.csv", _csv, args=("-c", "{dir}/cfg.toml"),
+         words=("cfg.toml", "unknown section [solvr]"),
+         files=(("cfg.toml", lambda d: (paper_toml() + "[solvr]\nx = 1\n").encode()),)),
+    Case("config-marker-on-unknown-joint", "walk.csv", _csv, args=("-c", "{dir}/cfg.toml"),
+         words=("cfg.toml", "LKNE", "no joint 'Left Knee'"),
+         files=(("cfg.toml", lambda d: paper_toml(
+             {**PAPER_JOINTS, "LKNE": "Left Knee"}).encode()),)),
+    Case("config-marker-unknown-key", "walk.csv", _csv, args=("-c", "{dir}/cfg.toml"),
+         words=("cfg.toml", "unknown key 'ofset'"),
+         files=(("cfg.toml", lambda d: paper_toml().replace(
+             '"LSHO" = { joint = "Left Shoulder" }',
+             '"LSHO" = { joint = "Left Shoulder", ofset = [0, 0, 1] }').encode()),)),
+    Case("config-not-toml", "walk.csv", _csv, args=("-c", "{dir}/cfg.toml"),
+         words=("cfg.toml", "not valid TOML"), files=(("cfg.toml", lambda d: b"[skeleton\n"),)),
+    Case("config-file-missing", "walk.csv", _csv, args=("-c", "{dir}/nope.toml"),
+         words=("nope.toml", "cannot read config")),
+    Case("config-unknown-preset", "walk.csv", _csv, args=("-c", "paperr"),
+         words=("unknown preset 'paperr'", "paper")),
+]  # fmt: skip
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def _lines(err: str) -> list[str]:
+    return [ln for ln in err.splitlines() if ln.strip()]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_bad_input(case: Case, demo, tmp_path, capsys):
+    src = tmp_path / "in"
+    out_dir = tmp_path / "out"
+    src.mkdir()
+    out_dir.mkdir()
+    path = src / case.name
+    path.write_bytes(case.make(demo))
+    for name, make in case.files:
+        (src / name).write_bytes(make(demo))
+    before = _snapshot(src)
+    out = out_dir / "result.bvh"
+    args = [a.replace("{dir}", str(src)) for a in case.args]
+
+    code = main(["run", str(path), *args, "-o", str(out)])
+    err = capsys.readouterr().err
+    lines = _lines(err)
+
+    assert _snapshot(src) == before  # the input untouched, nothing added beside it
+    assert "Traceback" not in err
+    assert all(ln.startswith(("ikfit: warning: ", "ikfit: error: ")) for ln in lines), err
+    if case.ok:
+        assert code == 0, err
+        assert sorted(p.name for p in out_dir.iterdir()) == ["result.bvh"]
+        bvh = read_bvh(out, unit="in")
+        assert bvh.n_frames == case.frames
+        assert np.isfinite(bvh.motion).all()
+        assert bvh.frame_time == pytest.approx(1 / 60)
+        for word in case.words:
+            assert word in err
+        assert not any(ln.startswith("ikfit: error: ") for ln in lines)
+    else:
+        assert code == 2
+        errors = [ln for ln in lines if ln.startswith("ikfit: error: ")]
+        assert len(errors) == 1 and errors[0] == lines[-1], err
+        line = errors[0]
+        assert len(line) < 700
+        named = case.files[0][0] if case.files and case.id.startswith("skeleton") else None
+        if named is None and not case.id.startswith(("config-", "cli-")):
+            assert str(path) in line  # names the file
+        if case.line is not None:
+            assert f"{path}:{case.line}: " in line
+        for word in case.words:
+            assert word in line, line
+        assert list(out_dir.iterdir()) == []  # no output, no temporary file
+
+    if case.read_ok is not None:  # the library: the reader alone
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if case.read_ok:
+                data = read_markers(path)
+                assert data.n_frames == case.frames and data.n_markers >= 9
+            else:
+                with pytest.raises(IkfitError) as info:
+                    read_markers(path)
+                assert str(path) in str(info.value)
+
+
+def test_corpus_has_at_least_30_cases_that_fail_and_some_that_work():
+    assert sum(not c.ok for c in CASES) >= 30
+    assert sum(c.ok for c in CASES) >= 10
+    assert len({c.id for c in CASES}) == len(CASES)
