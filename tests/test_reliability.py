@@ -438,3 +438,303 @@ def test_corpus_has_at_least_30_cases_that_fail_and_some_that_work():
     assert sum(not c.ok for c in CASES) >= 30
     assert sum(c.ok for c in CASES) >= 10
     assert len({c.id for c in CASES}) == len(CASES)
+
+
+# -- the command line and the output path -------------------------------------------------------
+
+
+def _one_error(capsys) -> str:
+    err = capsys.readouterr().err
+    lines = _lines(err)
+    assert "Traceback" not in err
+    assert lines and lines[-1].startswith("ikfit: error: "), err
+    assert all(ln.startswith("ikfit: warning: ") for ln in lines[:-1]), err
+    return lines[-1]
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["run", "x.csv", "--rate", "abc"], ("--rate", "'abc'", "ikfit run --help")),
+        (["run", "x.csv", "--method", "fastest"], ("--method", "'fastest'")),
+        (["run", "x.csv", "--up", "w"], ("--up", "'w'")),
+        (["frobnicate"], ("invalid choice", "'frobnicate'")),
+        ([], ("required",)),
+        (["run"], ("needs an input file",)),
+    ],
+)
+def test_command_line_mistakes_are_one_line_and_exit_2(argv, words, capsys):
+    assert main(argv) == 2
+    line = _one_error(capsys)
+    for word in words:
+        assert word in line
+
+
+@pytest.fixture
+def walk(demo, tmp_path) -> Path:
+    path = tmp_path / "in" / "walk.csv"
+    path.parent.mkdir()
+    path.write_bytes(demo["csv"])
+    return path
+
+
+def test_output_folder_missing_or_a_file(walk, capsys):
+    assert main(["run", str(walk), "-o", str(walk.parent / "no" / "x.bvh")]) == 2
+    assert "does not exist" in _one_error(capsys)
+    assert main(["run", str(walk), "-o", str(walk / "x.bvh")]) == 2  # under a regular file
+    assert "is a file, not a folder" in _one_error(capsys)
+    assert sorted(p.name for p in walk.parent.iterdir()) == ["walk.csv"]
+
+
+def test_read_only_output_folder(walk, tmp_path, capsys):
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o555)
+    try:
+        probe = folder / "probe"
+        try:
+            probe.write_bytes(b"")
+        except OSError:
+            pass
+        else:
+            probe.unlink()
+            pytest.skip("chmod 0555 does not stop this user (root) from writing: nothing to test")
+        assert main(["run", str(walk), "-c", "paper", "-o", str(folder / "x.bvh")]) == 2
+        assert "cannot write" in _one_error(capsys)
+        assert list(folder.iterdir()) == []
+    finally:
+        folder.chmod(0o755)
+
+
+def test_output_equal_to_the_input_however_spelt(walk, capsys):
+    before = walk.read_bytes()
+    link = walk.parent / "link.csv"
+    link.symlink_to(walk)
+    hard = walk.parent / "hard.csv"
+    os.link(walk, hard)
+    spellings = [str(walk), str(walk.parent / ".." / "in" / "walk.csv"), str(link), str(hard)]
+    for out in spellings:
+        assert main(["run", str(walk), "-c", "paper", "-o", out]) == 2
+        assert "is the input" in _one_error(capsys)
+    # a capture named .bvh: the default output (INPUT with .bvh) is the input itself
+    named = walk.parent / "walk.bvh"
+    named.write_bytes(before)
+    assert main(["run", str(named), "-c", "paper"]) == 2
+    assert "is the input" in _one_error(capsys)
+    assert walk.read_bytes() == before and named.read_bytes() == before
+    assert sorted(p.name for p in walk.parent.iterdir()) == [
+        "hard.csv", "link.csv", "walk.bvh", "walk.csv"
+    ]  # fmt: skip
+
+
+def _motion_text(frames: int, *, value: str = "0") -> bytes:
+    sk = paper_skeleton()
+    from ikfit import format_bvh
+
+    text = format_bvh(sk, np.zeros((frames, sk.n_channels)), 1 / 60)
+    head, _, motion = text.partition("Frame Time: ")
+    time_line, _, rows = motion.partition("\n")
+    return (head + "Frame Time: 0.02\n" + rows.replace("0.000000", value, 1)).encode()
+
+
+@pytest.mark.parametrize(
+    ("content", "words"),
+    [
+        (b"", ("expected HIERARCHY",)),
+        (random_bytes(3000, 11), ("UTF-8",)),
+        (random_text(3000, 12), ("expected HIERARCHY",)),
+        (_motion_text(4)[:-40], ("truncated motion",)),
+        (_motion_text(4).replace(b"Frames: 4", b"Frames: 9"), ("Frames: 9 but 4 rows",)),
+        (_motion_text(4, value="nan"), ("'nan'", "finite")),
+        (_motion_text(4, value="1e999"), ("out of range",)),
+        (_motion_text(4).replace(b"Frame Time: 0.02", b"Frame Time: 0"), ("positive",)),
+        (_motion_text(4).split(b"MOTION")[0], ("missing MOTION",)),
+    ],
+    ids=["empty", "random", "random-text", "cut", "frames-off", "nan", "overflow",
+         "frame-time-0", "no-motion"],
+)  # fmt: skip
+def test_bad_bvh_for_view_and_read_bvh(tmp_path, capsys, content, words):
+    path = tmp_path / "bad.bvh"
+    path.write_bytes(content)
+    assert main(["view", str(path), "--unit", "in", "-o", str(tmp_path / "v.html")]) == 2
+    line = _one_error(capsys)
+    assert str(path) in line
+    for word in words:
+        assert word in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.bvh"]
+    with pytest.raises(IkfitError, match="bad.bvh"):
+        read_bvh(path, unit="in")
+
+
+# -- nothing lost -------------------------------------------------------------------------------
+
+
+def _writers(demo):
+    data = demo["data"]
+    sk = paper_skeleton()
+    motion = np.zeros((5, sk.n_channels))
+    from ikfit import Bvh
+
+    return {
+        "write_bvh": lambda p: write_bvh(p, sk, motion, 1 / 60),
+        "write_trc": lambda p: write_trc(p, data),
+        "write_csv": lambda p: write_csv(p, data),
+        "write_viewer": lambda p: write_viewer(Bvh(sk, motion, 1 / 60), p, unit="in"),
+        "write_text": lambda p: write_text(p, "result\n"),
+    }
+
+
+@pytest.mark.parametrize("writer", ["write_bvh", "write_trc", "write_csv", "write_viewer",
+                                    "write_text"])  # fmt: skip
+def test_every_writer_is_atomic(writer, demo, tmp_path, monkeypatch):
+    """A disk that fails at the last moment (fsync: ENOSPC) leaves the old file whole, no
+    temporary file, and an IkfitError: only a write through atomic_write behaves so."""
+    import errno
+
+    import ikfit._atomic as atomic
+
+    target = tmp_path / "out.file"
+    target.write_bytes(b"the old bytes\n")
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(atomic.os, "fsync", full)
+    with pytest.raises(IkfitError, match="No space left on device"):
+        _writers(demo)[writer](target)
+    assert target.read_bytes() == b"the old bytes\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.file"]
+    monkeypatch.undo()
+    _writers(demo)[writer](target)  # and with a working disk it writes
+    assert target.read_bytes() != b"the old bytes\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.file"]
+
+
+def test_a_full_disk_during_a_run_is_one_line(walk, tmp_path, monkeypatch, capsys):
+    import errno
+
+    import ikfit._atomic as atomic
+
+    out = tmp_path / "out.bvh"
+    out.write_bytes(b"old\n")
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(atomic.os, "fsync", full)
+    assert main(["run", str(walk), "-c", "paper", "-o", str(out)]) == 2
+    assert "No space left on device" in _one_error(capsys)
+    assert out.read_bytes() == b"old\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in", "out.bvh"]
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_writers_refuse_nan_and_inf(bad, demo, tmp_path):
+    sk = paper_skeleton()
+    motion = np.zeros((5, sk.n_channels))
+    motion[2, 4] = bad
+    target = tmp_path / "out.bvh"
+    target.write_bytes(b"old\n")
+    with pytest.raises(IkfitError, match="NaN or Inf"):
+        write_bvh(target, sk, motion, 1 / 60)
+    with pytest.raises(IkfitError, match="positive"):
+        write_bvh(target, sk, np.zeros((5, sk.n_channels)), bad)
+    from ikfit import Bvh
+
+    with pytest.raises(IkfitError, match="NaN or Inf"):
+        write_viewer(Bvh(sk, motion, 1 / 60), tmp_path / "v.html", unit="in")
+    # marker files: NaN is a gap (an empty cell), Inf cannot even make a MarkerData
+    pos = demo["data"].positions.copy()
+    pos[3, 2, 1] = np.inf if np.isinf(bad) else np.nan
+    if np.isinf(bad):
+        with pytest.raises(IkfitError, match="Inf"):
+            demo["data"].replace(positions=pos)
+    else:
+        write_trc(tmp_path / "gap.trc", demo["data"].replace(positions=pos))
+        back = read_markers(tmp_path / "gap.trc")
+        assert np.isnan(back.positions[3, 2]).all() and np.isfinite(back.positions[4]).all()
+    assert target.read_bytes() == b"old\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) in (["out.bvh"], ["gap.trc", "out.bvh"])
+
+
+def test_stale_temporaries_of_a_dead_run_are_removed_and_nothing_else(tmp_path):
+    target = tmp_path / "walk.bvh"
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+    stale = tmp_path / f".walk.bvh.{dead}.abc123.tmp"  # a killed run's half file
+    alive = tmp_path / f".walk.bvh.{os.getppid()}.def456.tmp"  # a running process's
+    fresh = tmp_path / f".walk.bvh.{dead}.ghi789.tmp"  # written after this process started
+    other = tmp_path / f".other.bvh.{dead}.jkl012.tmp"  # another target's
+    for p in (stale, alive, other):
+        p.write_bytes(b"half")
+        os.utime(p, (1_000_000_000, 1_000_000_000))
+    fresh.write_bytes(b"half")
+    write_text(target, "new\n")
+    assert target.read_text() == "new\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [alive.name, fresh.name, other.name, target.name]
+    )
+    assert remove_stale_temporaries(target) == []
+
+
+def test_same_input_and_config_give_the_same_bytes(walk, tmp_path):
+    a, b = tmp_path / "a.bvh", tmp_path / "b.bvh"
+    run(walk, config="paper", output=a)
+    run(walk, config="paper", output=b)
+    assert a.read_bytes() == b.read_bytes()
+    d1, d2 = tmp_path / "d1", tmp_path / "d2"
+    d1.mkdir()
+    d2.mkdir()
+    assert main(["run", "--demo", "-o", str(d1 / "demo.bvh")]) == 0
+    assert main(["run", "--demo", "-o", str(d2 / "demo.bvh")]) == 0
+    for name in ("demo.csv", "demo.bvh"):
+        assert (d1 / name).read_bytes() == (d2 / name).read_bytes()
+    assert (d1 / "demo.bvh").read_bytes() == a.read_bytes()  # the demo CSV is walk.csv's bytes
+
+
+# -- a fit that cannot be right says why ---------------------------------------------------------
+
+
+def _warnings(err: str) -> list[str]:
+    return [ln for ln in _lines(err) if ln.startswith("ikfit: warning: ")]
+
+
+def test_wrong_unit_warns_with_the_unit_that_fits(demo, tmp_path, capsys):
+    path = tmp_path / "metres.trc"  # millimetre numbers declared as metres
+    path.write_bytes(trc_value(demo["trc"], 4, b"m"))
+    assert main(["run", str(path), "-c", "paper", "-o", str(tmp_path / "o.bvh")]) == 0
+    warned = [w for w in _warnings(capsys.readouterr().err) if "skeleton's size" in w]
+    assert len(warned) == 1
+    assert "look like mm, not m as the file says" in warned[0] and str(path) in warned[0]
+
+
+def test_markers_on_the_wrong_joints_warn(walk, tmp_path, capsys):
+    swapped = {**PAPER_JOINTS, "LKNE": "Left Foot", "LANK": "Left Shin"}
+    cfg = tmp_path / "swapped.toml"
+    cfg.write_text(paper_toml(swapped))
+    assert main(["run", str(walk), "-c", str(cfg), "-o", str(tmp_path / "o.bvh")]) == 0
+    warned = [w for w in _warnings(capsys.readouterr().err) if "implausible" in w]
+    assert len(warned) == 1 and "wrong joints" in warned[0] and "LANK" in warned[0]
+
+
+def test_a_good_fit_does_not_warn(walk, tmp_path, capsys):
+    assert main(["run", str(walk), "-c", "paper", "-o", str(tmp_path / "o.bvh")]) == 0
+    assert _warnings(capsys.readouterr().err) == []
+
+
+def test_damaged_real_c3d_that_crashed_ezc3d(data_dir, tmp_path, capsys):
+    """Regression: one byte of the parameter section (offset 836 set to 135) made ezc3d
+    segfault, killing the interpreter; now the file is reported as damaged."""
+    good = (data_dir / "c3d" / "vicon370_gait-raw.c3d").read_bytes()
+    raw = bytearray(good)
+    raw[836] = 135
+    path = tmp_path / "damaged.c3d"
+    path.write_bytes(bytes(raw))
+    with pytest.raises(IkfitError, match="crashed on it"):
+        read_markers(path)
+    assert main(["run", str(path), "-o", str(tmp_path / "o.bvh")]) == 2
+    assert "damaged.c3d" in _one_error(capsys)
+    cut = tmp_path / "cut.c3d"  # regression: a C3D cut in half read as a shorter trial
+    cut.write_bytes(good[: len(good) // 2])
+    with pytest.raises(IkfitError, match="declares 142 frames, the file holds 66"):
+        read_markers(cut)

@@ -46,9 +46,12 @@ def atomic_write(path, *, mode: str = "w", protect: tuple = (), newline: str | N
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file normal permissions
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(e, OSError):  # disk full, I/O error, target is a folder ...
+            reason = e.strerror or str(e)
+            raise IkfitError(f"cannot write: {reason}; nothing written", path=path) from None
         raise
 
 

@@ -365,7 +365,8 @@ def run(
     if out is not None and inp is not None and out.resolve() == inp.resolve():
         raise IkfitError(f"output {out} is the input file; choose another output path")
     if out is not None and not out.parent.resolve().is_dir():
-        raise IkfitError(f"output folder {out.parent} does not exist", path=out)
+        what = "is a file, not a folder" if out.parent.exists() else "does not exist"
+        raise IkfitError(f"output folder {out.parent} {what}", path=out)
     prepared = prepare(data, cfg, up=up)
     result, skeleton = fit_prepared(prepared, cfg, method=method, progress=progress)
     message = plausibility_warning(prepared, result, data)
