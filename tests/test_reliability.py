@@ -738,3 +738,143 @@ def test_damaged_real_c3d_that_crashed_ezc3d(data_dir, tmp_path, capsys):
     cut.write_bytes(good[: len(good) // 2])
     with pytest.raises(IkfitError, match="declares 142 frames, the file holds 66"):
         read_markers(cut)
+
+
+# -- the kill test ------------------------------------------------------------------------------
+
+# Runs `ikfit run --demo -o OUT.bvh` in a child interpreter with two hooks that only make the
+# moments reachable: the child prints "PHASE fit" as the fit starts and "PHASE write NAME" when
+# a temporary file NAME is half written, and at the phase named by its first argument it waits
+# there (up to 60 s) for the signal the test sends.
+HARNESS = """
+import os, sys, time
+sys.path.insert(0, {src!r})
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+mode, argv = sys.argv[1], sys.argv[2:]
+import ikfit._pipeline as pipeline
+real_fdopen, real_fit = os.fdopen, pipeline.fit_prepared
+
+class HalfWritten:
+    def __init__(self, f, name):
+        self.f, self.name = f, name
+    def __enter__(self):
+        return self
+    def __exit__(self, *exc):
+        return self.f.__exit__(*exc)
+    def write(self, text):
+        self.f.write(text[: len(text) // 2])
+        self.f.flush()
+        print("PHASE write", self.name, flush=True)
+        time.sleep(60)
+        return self.f.write(text[len(text) // 2 :])
+    def flush(self):
+        self.f.flush()
+    def fileno(self):
+        return self.f.fileno()
+
+def fdopen(fd, *args, **kwargs):
+    f = real_fdopen(fd, *args, **kwargs)
+    name = os.path.basename(os.readlink(f"/proc/self/fd/{{fd}}"))
+    slow = {{"csv": ".csv.", "bvh": ".bvh."}}.get(mode)
+    return HalfWritten(f, name) if slow and slow in name else f
+
+def fit_prepared(*args, **kwargs):
+    print("PHASE fit", flush=True)
+    if mode == "fit":
+        time.sleep(60)
+    return real_fit(*args, **kwargs)
+
+os.fdopen, pipeline.fit_prepared = fdopen, fit_prepared
+from ikfit._cli import main
+sys.exit(main(argv))
+"""
+
+
+def _child(tmp_path: Path, out: Path, mode: str, sig: int | None, cache: Path):
+    script = tmp_path / "harness.py"
+    script.write_text(HARNESS.format(src=str(SRC)))
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": str(cache)}
+    proc = subprocess.Popen(
+        [sys.executable, str(script), mode, "run", "--demo", "-o", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    want = {"fit": "PHASE fit", "csv": "PHASE write", "bvh": "PHASE write"}.get(mode)
+    seen = []
+    try:
+        if sig is not None and want is None:  # a kill at a moment of the start-up
+            time.sleep(0.5)
+            proc.send_signal(sig)
+        elif sig is not None:
+            for line in proc.stdout:
+                seen.append(line)
+                if line.startswith(want) and (mode != "bvh" or ".bvh." in line):
+                    if mode != "fit":  # mid-write, really: the half file is there
+                        assert tmp_path.joinpath(line.split()[-1]).stat().st_size > 0
+                    proc.send_signal(sig)
+                    break
+            else:
+                pytest.fail(f"the child ended before {want!r}: {''.join(seen)}")
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, "".join(seen) + stdout, stderr
+
+
+def _temporaries(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if p.name.endswith(".tmp"))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the harness reads /proc")
+def test_killed_or_interrupted_runs_never_lose_the_output(tmp_path, tmp_path_factory):
+    cache = tmp_path_factory.mktemp("jax-cache")
+    work = tmp_path / "work"
+    work.mkdir()
+    out, csv = work / "OUT.bvh", work / "OUT.csv"
+    old = b"the previous result, which must survive\n"
+    out.write_bytes(old)
+
+    # SIGKILL during start-up: nothing touched
+    code, _, _ = _child(work, out, "none", signal.SIGKILL, cache)
+    assert code == -signal.SIGKILL
+    assert out.read_bytes() == old and not csv.exists()
+
+    # SIGKILL while the demo CSV is half written: no CSV, the old BVH; the half file stays
+    code, _, _ = _child(work, out, "csv", signal.SIGKILL, cache)
+    assert code == -signal.SIGKILL
+    assert out.read_bytes() == old and not csv.exists()
+    assert [t.split(".")[2] for t in _temporaries(work)] == ["csv"]
+
+    # SIGKILL as the fit starts: the CSV is complete (and the stale half CSV removed)
+    code, _, _ = _child(work, out, "fit", signal.SIGKILL, cache)
+    assert code == -signal.SIGKILL
+    assert out.read_bytes() == old and _temporaries(work) == []
+    assert read_markers(csv).n_frames == 300
+
+    # SIGKILL while the BVH is half written: the old BVH, whole
+    code, _, _ = _child(work, out, "bvh", signal.SIGKILL, cache)
+    assert code == -signal.SIGKILL
+    assert out.read_bytes() == old
+    assert [t.split(".")[2] for t in _temporaries(work)] == ["bvh"]
+
+    # a run to the end: a complete new BVH, and the killed run's temporary gone
+    code, stdout, stderr = _child(work, out, "none", None, cache)
+    assert code == 0, stderr
+    new = out.read_bytes()
+    assert read_bvh(out, unit="in").n_frames == 300
+    assert _temporaries(work) == []
+
+    # SIGINT (Ctrl-C) as the fit starts, and while the BVH is half written: exit 130, one line,
+    # the file as it was, no temporary left
+    for mode in ("fit", "bvh"):
+        code, _, stderr = _child(work, out, mode, signal.SIGINT, cache)
+        assert code == 130, stderr
+        assert _lines(stderr)[-1] == "ikfit: interrupted; nothing half-written was left"
+        assert "Traceback" not in stderr
+        assert out.read_bytes() == new
+        assert _temporaries(work) == []
+    assert sorted(p.name for p in work.iterdir()) == ["OUT.bvh", "OUT.csv", "harness.py"]
