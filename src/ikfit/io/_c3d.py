@@ -51,24 +51,27 @@ def _ezc3d():
 # ezc3d (C++) crashes the interpreter (SIGSEGV) or allocates without bound on some corrupt files
 # (a flipped byte in the parameter section is enough). Before reading in this process, the file
 # is opened once by ezc3d in a child interpreter: a child killed by a signal, or one that takes
-# longer than this, means a damaged file, reported as an IkfitError instead of a crash.
-PROBE_TIMEOUT_S = 60.0
+# longer than this (ezc3d loops forever on some), means a damaged file, reported as an IkfitError
+# instead of a crash or a hang. Reading takes well under a second per 10 MB.
+PROBE_TIMEOUT_S = 10.0
+PROBE_SECONDS_PER_MB = 1.0
 _PROBE = "import sys, ezc3d\ntry:\n    ezc3d.c3d(sys.argv[1])\nexcept Exception:\n    pass\n"
 
 
 def _probe_in_child(path: Path) -> None:
     if not sys.executable:  # embedded interpreter: no child to run, read directly
         return
+    limit = PROBE_TIMEOUT_S + PROBE_SECONDS_PER_MB * path.stat().st_size / 1e6
     try:
         child = subprocess.run(
             [sys.executable, "-c", _PROBE, str(path)],
             capture_output=True,
-            timeout=PROBE_TIMEOUT_S,
+            timeout=limit,
         )
     except subprocess.TimeoutExpired:
         raise IkfitError(
             f"not a readable C3D file: the C3D library did not finish reading it in "
-            f"{PROBE_TIMEOUT_S:g} s (a corrupt size field?)",
+            f"{limit:.0f} s (a corrupt count or size field?)",
             path=path,
         ) from None
     except OSError:
