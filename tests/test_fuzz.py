@@ -70,7 +70,7 @@ SEEDS = {
     "csv-names-row": ",," + ",".join(f"{n},," for n in NAMES) + "\n"
     "Frame,Time," + ",".join("X,Y,Z" for _ in NAMES) + "\n"
     + "\n".join(_rows(",", lambda i: [str(i + 1), f"{i / 100:.6f}"])) + "\n",
-    "qtm": f"NO_OF_FRAMES\t4\nNO_OF_CAMERAS\t8\nNO_OF_MARKERS\t3\nFREQUENCY\t100\n"
+    "qtm": "NO_OF_FRAMES\t4\nNO_OF_CAMERAS\t8\nNO_OF_MARKERS\t3\nFREQUENCY\t100\n"
     "DATA_INCLUDED\t3D\nEVENT\tLeft Foot Strike\t2\t0.01\nMARKER_NAMES\t" + "\t".join(NAMES)
     + "\nFrame\tTime\t" + "\t".join(f"{n} {a}" for n in NAMES for a in "XYZ") + "\n"
     + "\n".join(_rows("\t", lambda i: [str(i + 1), f"{i / 100:.5f}"])) + "\n",
@@ -239,9 +239,17 @@ def skeletons(draw):
 @given(sk=skeletons(), frames=st.integers(0, 5), data=st.data())
 def test_bvh_round_trip(sk, frames, data):
     motion = np.array(
-        data.draw(st.lists(st.lists(st.floats(-1e4, 1e4, allow_nan=False),
-                                    min_size=sk.n_channels, max_size=sk.n_channels),
-                           min_size=frames, max_size=frames))  # fmt: skip
+        data.draw(
+            st.lists(
+                st.lists(
+                    st.floats(-1e4, 1e4, allow_nan=False),
+                    min_size=sk.n_channels,
+                    max_size=sk.n_channels,
+                ),
+                min_size=frames,
+                max_size=frames,
+            )
+        )  # fmt: skip
     ).reshape(frames, sk.n_channels)
     frame_time = data.draw(st.floats(1e-4, 1.0))
     text = format_bvh(sk, motion, frame_time)
