@@ -24,7 +24,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ikfit import IkfitError, demo_markers, read_bvh, read_markers, write_bvh, write_csv, write_trc
+from ikfit import (
+    IkfitError,
+    IkfitWarning,
+    demo_markers,
+    read_bvh,
+    read_markers,
+    write_bvh,
+    write_csv,
+    write_trc,
+)
 from ikfit._atomic import remove_stale_temporaries
 from ikfit._cli import main
 from ikfit._pipeline import run, write_text
@@ -650,7 +659,8 @@ def test_writers_refuse_nan_and_inf(bad, demo, tmp_path):
             demo["data"].replace(positions=pos)
     else:
         write_trc(tmp_path / "gap.trc", demo["data"].replace(positions=pos))
-        back = read_markers(tmp_path / "gap.trc")
+        with pytest.warns(IkfitWarning, match="only some of X/Y/Z"):  # the whole triple a gap
+            back = read_markers(tmp_path / "gap.trc")
         assert np.isnan(back.positions[3, 2]).all() and np.isfinite(back.positions[4]).all()
     assert target.read_bytes() == b"old\n"
     assert sorted(p.name for p in tmp_path.iterdir()) in (["out.bvh"], ["gap.trc", "out.bvh"])
