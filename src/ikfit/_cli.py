@@ -44,10 +44,17 @@ class _Progress:
         self.stream.flush()
 
 
+class _UsageError(Exception):
+    """A bad command line (argparse's message), printed as one line like any other error."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise _UsageError(f"{message} (see {self.prog} --help)")
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="ikfit", description="Motion-capture markers to BVH joint angles."
-    )
+    p = _Parser(prog="ikfit", description="Motion-capture markers to BVH joint angles.")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="fit a capture and write a BVH")
     r.add_argument("input", nargs="?", help="marker file (.trc, .csv, .c3d, .tsv ...)")
@@ -116,7 +123,11 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    try:
+        args = _parser().parse_args(argv)
+    except _UsageError as e:
+        print(f"ikfit: error: {_one_line(str(e))}", file=sys.stderr)
+        return 2
     with warnings.catch_warnings():
         warnings.simplefilter("always", IkfitWarning)
         warnings.showwarning = _show_warning
@@ -135,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
                 return _calibrate(args)
             return _inspect(args)
         except IkfitError as e:
-            print(f"ikfit: error: {e}", file=sys.stderr)
+            print(f"ikfit: error: {_one_line(str(e))}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:
             print("ikfit: interrupted; nothing half-written was left", file=sys.stderr)
@@ -143,7 +154,19 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
-    print(f"ikfit: warning: {message}", file=sys.stderr)
+    print(f"ikfit: warning: {_one_line(str(message))}", file=sys.stderr)
+
+
+MESSAGE_MAX_CHARS = 600
+
+
+def _one_line(message: str) -> str:
+    """A message as one line a terminal shows whole: line breaks (a C++ library's message, a
+    quoted cell) become spaces, and a message longer than ``MESSAGE_MAX_CHARS`` is cut."""
+    text = " ".join(part.strip() for part in message.splitlines() if part.strip())
+    if len(text) > MESSAGE_MAX_CHARS:
+        text = text[: MESSAGE_MAX_CHARS - 5] + " ..."
+    return text
 
 
 def _enable_cache() -> None:
