@@ -71,6 +71,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--calibrate", action="store_true",
                    help="calibrate scales and marker offsets on the trial itself first")  # fmt: skip
     r.add_argument("--robust", choices=("none", "huber", "cauchy"), help="robust marker loss")
+    r.add_argument("--lowpass", type=float, metavar="HZ", help="low-pass the markers first")
     r.add_argument(
         "--demo",
         action="store_true",
@@ -227,15 +228,21 @@ def _run(args) -> int:
     config = args.subject or args.config
     if args.subject and args.config:
         raise IkfitError("--subject already holds a config; give one of -c and --subject")
-    if args.robust:
+    if args.robust or args.lowpass is not None:
         import dataclasses
 
         from ._pipeline import resolve_config
 
         if config is None:
-            raise IkfitError("--robust needs -c CONFIG or --subject (or set [solver] robust)")
+            raise IkfitError("--robust and --lowpass need -c CONFIG or --subject")
         cfg = resolve_config(config)
-        config = cfg.replace(solver=dataclasses.replace(cfg.solver, robust=args.robust))
+        if args.robust:
+            cfg = cfg.replace(solver=dataclasses.replace(cfg.solver, robust=args.robust))
+        if args.lowpass is not None:
+            if args.lowpass < 0:
+                raise IkfitError(f"--lowpass {args.lowpass}: expected a cutoff in Hz > 0")
+            cfg = cfg.replace(input_lowpass_hz=args.lowpass or None)
+        config = cfg
     result = run(
         args.input,
         self_calibrate=args.calibrate,

@@ -10,6 +10,8 @@ The contract (users and later features rely on it)::
     up = "z"                  # up axis of the marker file (x, y or z); default: from the file, else z
     unit = "mm"               # only where the file does not say
     rate = 60.0               # frames/s, only where the file does not say (plain CSV without time)
+    clean = true              # leave out jumps (acceleration gate) and swapped labels
+    lowpass_hz = 6.0          # zero-lag Butterworth of the markers before the fit (default: off)
     [markers]
     LKNE = { joint = "LeftKnee", offset = [4.5, 0.0, 0.0], weight = 1.0 }
     [solver]
@@ -38,7 +40,7 @@ from .solvers._least_squares import SOLVERS, SolverOptions
 METHODS = ("lsq", "analytic")
 _SECTIONS = {
     "skeleton": {"bvh", "preset", "unit"},
-    "input": {"up", "unit", "rate"},
+    "input": {"up", "unit", "rate", "clean", "lowpass_hz"},
     "markers": None,  # free keys: marker names
     "limits": None,  # free keys: joint names
     "solver": {"method"} | {f.name for f in dataclasses.fields(SolverOptions)},
@@ -58,6 +60,8 @@ class Config:
     input_unit: str | None = None
     input_rate: float | None = None
     limits: dict = dataclasses.field(default_factory=dict)  # {joint: {channel: (lo, hi)}} degrees
+    input_clean: bool = True  # leave out jumps and swapped labels
+    input_lowpass_hz: float | None = None  # zero-lag Butterworth cutoff; None: no filter
     name: str = ""  # preset name or config file stem
     path: Path | None = None
 
@@ -169,6 +173,8 @@ def config_from_dict(doc: dict, *, path: Path | None = None) -> Config:
         input_unit=unit,
         input_rate=None if rate is None else float(rate),
         limits=limits,
+        input_clean=bool(inp.get("clean", True)),
+        input_lowpass_hz=_lowpass(inp.get("lowpass_hz"), where),
         name=path.stem if path is not None else "",
         path=path,
     )
@@ -241,9 +247,13 @@ def _limits(sec: dict, skeleton: Skeleton, where) -> dict:
         if joint not in skeleton.names:
             raise IkfitError(f"[limits] the skeleton has no joint {joint!r}", path=where)
         if not isinstance(chans, dict):
-            raise IkfitError(f"[limits] {joint}: expected {{ Xrotation = [lo, hi], ... }}", path=where)
+            raise IkfitError(
+                f"[limits] {joint}: expected {{ Xrotation = [lo, hi], ... }}", path=where
+            )
         for chan, rng in chans.items():
-            if chan not in skeleton.channels[skeleton.index(joint)] or not chan.endswith("rotation"):
+            if chan not in skeleton.channels[skeleton.index(joint)] or not chan.endswith(
+                "rotation"
+            ):
                 raise IkfitError(f"[limits] {joint}: no rotation channel {chan!r}", path=where)
             if (not isinstance(rng, list) or len(rng) != 2
                     or not all(isinstance(v, int | float) for v in rng) or rng[0] > rng[1]):  # fmt: skip
@@ -251,3 +261,13 @@ def _limits(sec: dict, skeleton: Skeleton, where) -> dict:
                                  path=where)  # fmt: skip
             out.setdefault(joint, {})[chan] = (float(rng[0]), float(rng[1]))
     return out
+
+
+def _lowpass(value, where) -> float | None:
+    if value is None or value == 0:
+        return None
+    if not isinstance(value, int | float) or value < 0:
+        raise IkfitError(
+            f"[input] lowpass_hz: {value!r} must be a positive number (Hz)", path=where
+        )
+    return float(value)

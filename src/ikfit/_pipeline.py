@@ -38,6 +38,9 @@ class Prepared:
     unused: tuple[str, ...]  # file markers the config does not use
     rate: float
     up: str
+    jumps: np.ndarray | None = None  # (frames, markers) samples left out as jumps
+    swaps: tuple = ()  # Swap(a, b, start, stop): label swaps left out while they last
+    lowpass_hz: float | None = None
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -97,10 +100,13 @@ def read_input(path, config: Config | None, *, rate: float | None = None) -> Mar
     return data
 
 
-def prepare(data: MarkerData, config: Config, *, up: str | None = None) -> Prepared:
+def prepare(data: MarkerData, config: Config, *, up: str | None = None,
+            clean: bool | None = None, lowpass_hz: float | None = None) -> Prepared:  # fmt: skip
     """Select the config's markers (missing ones warned about and left out), convert to the
     skeleton's unit and to Y up (``up``: argument, else config [input] up, else the file's,
-    else z)."""
+    else z). ``clean`` (default: config [input] clean, on) leaves out samples that jump (an
+    acceleration gate) and markers while their labels are swapped; ``lowpass_hz`` (default:
+    config [input] lowpass_hz, off) low-passes the trajectories (zero-lag Butterworth)."""
     if not data.valid.any():
         raise IkfitError(
             f"every marker is missing in every frame ({data.n_frames} frames x "
@@ -142,7 +148,24 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None) -> Prepa
         )
     used = {m.name for m in present}
     unused = tuple(n for n in data.names if n not in used)
-    conv = data.select([m.name for m in present]).to_unit(config.skeleton.unit).to_y_up(up)
+    sel = data.select([m.name for m in present])
+    jumps, swaps = None, ()
+    if config.input_clean if clean is None else clean:
+        from ._gaps_swaps import detect_jumps, detect_swaps
+
+        jumps = detect_jumps(sel.positions, sel.rate, unit=sel.unit)
+        swaps = tuple(detect_swaps(sel.names, sel.positions, sel.rate, unit=sel.unit))
+        pos = np.where(jumps[..., None], np.nan, sel.positions)
+        for sw in swaps:
+            for name in (sw.a, sw.b):
+                pos[sw.start : sw.stop, sel.index(name)] = np.nan
+        sel = sel.replace(positions=pos)
+    cutoff = config.input_lowpass_hz if lowpass_hz is None else lowpass_hz
+    if cutoff:
+        from ._filter import filter_markers
+
+        sel = filter_markers(sel, cutoff)
+    conv = sel.to_unit(config.skeleton.unit).to_y_up(up)
     return Prepared(
         model=MarkerModel.build(config.skeleton, present),
         positions=conv.positions,
@@ -151,6 +174,9 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None) -> Prepa
         unused=unused,
         rate=data.rate,
         up=up,
+        jumps=jumps,
+        swaps=swaps,
+        lowpass_hz=cutoff or None,
     )
 
 
@@ -439,6 +465,14 @@ def format_summary(r: RunResult) -> str:
         f"not converged  {bad.size} frames"
         + (f" (first: {_few(bad.tolist(), 8)})" if bad.size else "")
     )
+    p = r.prepared
+    if p.jumps is not None:
+        lines.append(f"left out  {int(p.jumps.sum())} jump samples"
+                     + (", swaps: " + ", ".join(f"{s.a}/{s.b} frames {s.start}-{s.stop - 1}"
+                                                 for s in p.swaps) if p.swaps else ", no label swaps"))  # fmt: skip
+    if p.lowpass_hz:
+        lines.append(f"low-pass   {p.lowpass_hz:g} Hz (zero-lag Butterworth)")
+    lines.extend(quality_lines(r))
     hits = f.limit_hits()
     if hits:
         n = int(f.at_limit.any(axis=1).sum())
@@ -456,6 +490,24 @@ def format_summary(r: RunResult) -> str:
         f"{f.compile_seconds:.2f} s; {fps:,.0f} frames/s after compilation)"
     )
     return "\n".join(lines)
+
+
+def quality_lines(r: RunResult) -> list[str]:
+    """The seed paper's two problems, measured on the written motion: legs intersecting and
+    abnormal rotations (jumps > 30 degrees between frames)."""
+    from ._metrics import abnormal_rotations, find_legs, leg_intersections
+
+    out = []
+    try:
+        find_legs(r.skeleton)
+        out.append("legs       " + leg_intersections(r.skeleton, r.fit.channels).describe())
+    except IkfitError:
+        pass  # no recognisable legs in this skeleton
+    out.append(
+        "rotations  "
+        + abnormal_rotations(r.skeleton, r.fit.channels, limits=r.config.limits).describe()
+    )
+    return out
 
 
 def write_text(path, text: str, *, protect=()) -> None:
