@@ -73,6 +73,12 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--robust", choices=("none", "huber", "cauchy"), help="robust marker loss")
     r.add_argument("--lowpass", type=float, metavar="HZ", help="low-pass the markers first")
     r.add_argument(
+        "--angles", metavar="FILE", help="also write the joint angles (.csv or OpenSim .mot)"
+    )
+    r.add_argument(
+        "--markers-out", metavar="FILE", help="also write the fitted markers (.trc or .csv)"
+    )
+    r.add_argument(
         "--demo",
         action="store_true",
         help="make the built-in treadmill walk (CSV beside the BVH) and fit it",
@@ -225,6 +231,10 @@ def _run(args) -> int:
         return _demo(args)
     if not args.input:
         raise IkfitError("ikfit run needs an input file (or --demo)")
+    for opt, value, allowed in (("--angles", args.angles, (".csv", ".mot")),
+                                ("--markers-out", args.markers_out, (".trc", ".csv"))):  # fmt: skip
+        if value is not None and Path(value).suffix.lower() not in allowed:
+            raise IkfitError(f"{opt} {value}: expected a {' or '.join(allowed)} file")
     config = args.subject or args.config
     if args.subject and args.config:
         raise IkfitError("--subject already holds a config; give one of -c and --subject")
@@ -254,6 +264,10 @@ def _run(args) -> int:
         progress=_Progress(),
     )
     print(format_summary(result))
+    from ._pipeline import write_extras
+
+    for extra in write_extras(result, angles=args.angles, markers_out=args.markers_out):
+        print(f"wrote      {extra}")
     return 0
 
 

@@ -510,6 +510,34 @@ def quality_lines(r: RunResult) -> list[str]:
     return out
 
 
+def write_extras(r: RunResult, *, angles=None, markers_out=None) -> list[Path]:
+    """The other outputs labs open: the channel values as a joint-angle table (``.csv`` or
+    OpenSim ``.mot``) and the fitted model markers (``.trc`` or ``.csv``, mm, in the capture's
+    axes as read, so they overlay the input)."""
+    from .io._angles import write_angles_csv, write_mot
+
+    written = []
+    protect = (r.input,)
+    if angles is not None:
+        a = Path(angles)
+        writer = write_mot if a.suffix.lower() == ".mot" else write_angles_csv
+        writer(a, r.skeleton, r.fit.channels, r.rate, protect=protect)
+        written.append(a)
+    if markers_out is not None:
+        from ._units import up_rotation
+        from .io._csv import write_csv
+        from .io._trc import write_trc
+
+        m = Path(markers_out)
+        p = np.asarray(r.fit.model_markers, dtype=float) * unit_scale(r.skeleton.unit, "mm")
+        p = p @ up_rotation(r.prepared.up)  # Y up -> the capture's axes (inverse rotation)
+        data = MarkerData(r.prepared.model.names, p, r.rate, unit="mm", up=r.prepared.up,
+                          source=str(m))  # fmt: skip
+        (write_trc if m.suffix.lower() == ".trc" else write_csv)(m, data, protect=protect)
+        written.append(m)
+    return written
+
+
 def write_text(path, text: str, *, protect=()) -> None:
     with atomic_write(path, protect=protect) as fh:
         fh.write(text)

@@ -1,0 +1,83 @@
+"""Joint-angle tables: the fitted channel values as a CSV and as an OpenSim-style ``.mot``.
+
+Both hold one row per frame: the time in seconds, then every channel of the skeleton in BVH order
+(degrees for rotations, the skeleton's unit for positions), named ``Joint:Channel`` in the CSV
+and ``Joint_Channel`` (spaces as underscores) in the ``.mot``, whose header is OpenSim's Storage
+layout (``name``, ``version=1``, ``nRows``, ``nColumns``, ``inDegrees=yes``, ``endheader``).
+The readers return ``(labels, times, values)`` so tables round-trip.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .._atomic import atomic_write
+from .._errors import IkfitError
+from .._skeleton import Skeleton
+
+
+def _check(skeleton: Skeleton, channels: np.ndarray, rate: float, path) -> np.ndarray:
+    q = np.asarray(channels, dtype=float)
+    if q.ndim != 2 or q.shape[1] != skeleton.n_channels:
+        raise IkfitError(
+            f"angles must be (frames, {skeleton.n_channels}), got {q.shape}", path=path
+        )
+    if not np.isfinite(q).all():
+        raise IkfitError("angles contain NaN or Inf; nothing written", path=path)
+    if not rate > 0:
+        raise IkfitError(f"rate must be positive, got {rate}", path=path)
+    return q
+
+
+def _row(t: float, values: np.ndarray, sep: str, precision: int) -> str:
+    cells = [f"{t:.6f}"] + [f"{v:.{precision}f}" for v in values]
+    return sep.join("0" + c[2:] if c.startswith("-0") and float(c) == 0 else c for c in cells)
+
+
+def write_angles_csv(path, skeleton: Skeleton, channels, rate: float, *, precision: int = 4,
+                     protect=()) -> None:  # fmt: skip
+    """``Time,Joint:Channel,...`` one row per frame."""
+    q = _check(skeleton, channels, rate, path)
+    labels = [f"{j}:{c}" for j, c in skeleton.channel_labels()]
+    with atomic_write(path, protect=protect) as f:
+        f.write(",".join(["Time"] + [f'"{x}"' if "," in x else x for x in labels]) + "\n")
+        for k, row in enumerate(q):
+            f.write(_row(k / rate, row, ",", precision) + "\n")
+
+
+def write_mot(path, skeleton: Skeleton, channels, rate: float, *, precision: int = 6,
+              protect=()) -> None:  # fmt: skip
+    """OpenSim Storage (``.mot``): header, ``endheader``, then ``time`` and every channel."""
+    q = _check(skeleton, channels, rate, path)
+    labels = [f"{j}_{c}".replace(" ", "_") for j, c in skeleton.channel_labels()]
+    with atomic_write(path, protect=protect) as f:
+        f.write(f"{Path(path).stem}\nversion=1\nnRows={q.shape[0]}\nnColumns={q.shape[1] + 1}\n")
+        f.write("inDegrees=yes\nendheader\n")
+        f.write("\t".join(["time"] + labels) + "\n")
+        for k, row in enumerate(q):
+            f.write(_row(k / rate, row, "\t", precision) + "\n")
+
+
+def read_angles(path) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """``(labels, times (frames,), values (frames, columns))`` from a file of either writer."""
+    path = Path(path)
+    try:
+        lines = path.read_text(encoding="utf-8-sig").splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise IkfitError(f"cannot read angle table: {e}", path=path) from None
+    start = 0
+    if "endheader" in lines:
+        start = lines.index("endheader") + 1
+    sep = "\t" if "\t" in lines[start] else ","
+    labels = [c.strip('"') for c in lines[start].split(sep)][1:]
+    try:
+        rows = np.array(
+            [[float(c) for c in ln.split(sep)] for ln in lines[start + 1 :] if ln.strip()]
+        )
+    except ValueError as e:
+        raise IkfitError(f"non-numeric cell in angle table: {e}", path=path) from None
+    if rows.size == 0:
+        rows = np.zeros((0, len(labels) + 1))
+    return labels, rows[:, 0], rows[:, 1:]

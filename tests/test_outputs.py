@@ -1,0 +1,52 @@
+"""The outputs besides the BVH: joint angles (.csv, OpenSim .mot) and the fitted markers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ikfit._cli import main
+from ikfit.io._angles import read_angles
+from ikfit.io._bvh import read_bvh
+from ikfit.io._detect import read_markers
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("out")
+    assert main(["run", "--demo", "-o", str(d / "demo.bvh")]) == 0
+    code = main(["run", str(d / "demo.csv"), "-c", "paper", "-o", str(d / "fit.bvh"),
+                 "--angles", str(d / "fit.mot"), "--markers-out", str(d / "fit.trc")])  # fmt: skip
+    assert code == 0
+    main(["run", str(d / "demo.csv"), "-c", "paper", "-o", str(d / "fit2.bvh"),
+          "--angles", str(d / "fit.csv")])  # fmt: skip
+    return d
+
+
+def test_mot_and_csv_hold_the_bvh_channels(run):
+    bvh = read_bvh(run / "fit.bvh", unit="in")
+    for name in ("fit.mot", "fit.csv"):
+        labels, times, values = read_angles(run / name)
+        assert len(labels) == bvh.skeleton.n_channels
+        np.testing.assert_allclose(times, np.arange(300) / 60.0, atol=1e-6)
+        np.testing.assert_allclose(values, bvh.motion, atol=1e-4)
+    labels, _, _ = read_angles(run / "fit.mot")
+    assert labels[0] == "Hip_Xposition" and "Left_Shin_Xrotation" in labels
+    header = (run / "fit.mot").read_text().splitlines()[:6]
+    assert header[1:6] == ["version=1", "nRows=300", f"nColumns={len(labels) + 1}",
+                           "inDegrees=yes", "endheader"]  # fmt: skip
+
+
+def test_fitted_markers_overlay_the_input(run):
+    measured = read_markers(run / "demo.csv")
+    model = read_markers(run / "fit.trc")
+    assert model.names == measured.names and model.unit == "mm"
+    d = np.linalg.norm(model.positions - measured.positions, axis=2)
+    assert 0.3 < np.sqrt(np.mean(d**2)) < 0.8  # the demo's 0.5 mm noise per coordinate
+
+
+def test_bad_extension_is_refused_before_anything_is_written(run, capsys):
+    code = main(["run", str(run / "demo.csv"), "-c", "paper", "-o", str(run / "x.bvh"),
+                 "--angles", str(run / "x.txt")])  # fmt: skip
+    assert code == 2 and "--angles" in capsys.readouterr().err
+    assert not (run / "x.bvh").exists()
