@@ -60,6 +60,7 @@ class SolverOptions:
     robust_scale_mm: float = 20.0  # distance at which the robust loss starts to discount
     robust_rounds: int = 2  # reweighting rounds per frame (the first from the warm start)
     limit_stiffness: float = 0.1  # penalty per degree beyond a limit, in figure heights
+    extrapolate: float = 1.0  # warm start: previous pose + this x the last frame's change
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -214,6 +215,8 @@ class _Problem(eqx.Module):
     upper: Array
     limit_k: Array  # scalar: penalty residual per degree beyond a limit (skeleton units)
     has_limits: bool = eqx.field(static=True)
+    extrapolate: float = eqx.field(static=True, default=1.0)  # warm start: y + extrapolate * v
+    rotation: tuple[bool, ...] = eqx.field(static=True, default=())  # free channel is a rotation
 
     def full(self, y, base):
         """The whole frame vector: the free channels from ``y``, the others from ``base``."""
@@ -277,8 +280,12 @@ def _make_solver(options: SolverOptions, scale: np.ndarray, dtype, tol_unit: flo
     return optx.Dogleg(**tol, norm=optx.rms_norm), _stock_fn
 
 
-def _solve_frame(solver, fn, max_steps, y0, args):
-    sol = optx.least_squares(fn, solver, y0, args, has_aux=True, max_steps=max_steps, throw=False)
+def _solve_frame(solver, fn, max_steps, y0, args, center=None):
+    options = {} if center is None or not isinstance(solver, NormalLevenbergMarquardt) else {
+        "prior_center": center}  # fmt: skip
+    sol = optx.least_squares(
+        fn, solver, y0, args, options=options, has_aux=True, max_steps=max_steps, throw=False
+    )
     ok = sol.result == optx.RESULTS.successful
     y = jnp.where(jnp.all(jnp.isfinite(sol.value)), sol.value, y0)
     return y, ok & jnp.all(jnp.isfinite(sol.value)), sol.stats["num_steps"]
@@ -315,12 +322,20 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt,
         # every marker (fewer steps per frame); otherwise the previous pose itself, so a segment
         # whose markers are gone is held where it was, not carried on.
         seen = jnp.all(w > 0)
-        y = jnp.where(seen & seen_prev, y_prev + v_prev, y_prev)
+        # ... and only for channels moving less than 15 degrees (or units) a frame: a jump in the
+        # data must not be carried on
+        v = jnp.where(jnp.abs(v_prev) < 15.0, v_prev, 0.0)
+        y = jnp.where(seen & seen_prev, y_prev + problem.extrapolate * v, y_prev)
         steps, ok = 0, True
         for _ in range(rounds if kind != "none" else 1):
             w_eff = w if kind == "none" else _robust_weights(kind, scale, problem, y, base, meas, w)
-            y, ok_r, st = _solve_frame(solver, fn, max_steps, y, (problem, base, meas, w_eff))
+            y, ok_r, st = _solve_frame(solver, fn, max_steps, y, (problem, base, meas, w_eff),
+                                       y_prev)  # fmt: skip
             steps, ok = steps + st, ok_r
+        # Continuity: a rotation is the same pose 360 degrees on, so take the turn nearest the
+        # previous frame (no wraps in the output, and no spin carried into the next warm start).
+        rot = np.asarray(problem.rotation, dtype=bool) if problem.rotation else False
+        y = jnp.where(rot, y - 360.0 * jnp.round((y - y_prev) / 360.0), y)
         at_limit = (y >= problem.upper - 1e-3) | (y <= problem.lower + 1e-3)
         y = jnp.clip(y, problem.lower, problem.upper)
         return (y, y - y_prev, seen), (y, ok, steps, at_limit)
@@ -476,6 +491,8 @@ def _setup(model, positions, weights, q_init, options, limits=None) -> _Setup:
         cast(upper),
         cast(options.limit_stiffness * max(sk.height(), 1e-9)),
         bool(np.isfinite(lower).any() or np.isfinite(upper).any()),
+        float(options.extrapolate),
+        tuple(bool(is_rotation(sk.channel_labels()[int(c)][1])) for c in free),
     )
     solver, fn = _make_solver(options, channel_scale(model, free), dtype, unit_scale("mm", sk.unit))
     robust = (options.robust, options.robust_rounds,

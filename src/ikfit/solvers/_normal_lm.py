@@ -15,8 +15,9 @@ Jacobian is known in closed form, so this solver:
 - stops when the step is small: with a ``scale``, when the step moves the markers by less than
   ``atol`` (``rms(dy * scale) < atol``, skeleton units); without, ``rms(dy / (atol + rtol |y|)) < 1``.
 
-``D`` is a fixed diagonal scaling (``scale**2``) and ``eps`` a tiny prior toward the starting
-point ``y0`` (the warm start): it holds directions the residuals do not see (unobservable
+``D`` is a fixed diagonal scaling (``scale**2``) and ``eps`` a small prior toward ``y0``: the
+starting point, or ``options["prior_center"]`` (ikfit passes the previous frame's pose while it
+starts from an extrapolation): it holds directions the residuals do not see (unobservable
 channels) where they were and keeps the normal matrix definite, so every frame's problem is well
 posed. It runs inside optimistix's own iteration loop, with its max_steps and RESULTS.
 """
@@ -43,6 +44,7 @@ class _State(eqx.Module):
     aux: Any
     terminate: Bool[Array, ""]
     num_accepted: Int[Array, ""]
+    n_residuals: int = eqx.field(static=True, default=1)
 
 
 class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
@@ -71,7 +73,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
         cost, normal, grad, aux = self._evaluate(fn, y, args)
         return _State(
-            y0=y,
+            y0=options.get("prior_center", y),  # the prior's centre: by default the start
             cost=cost,
             normal=normal,
             grad=grad,
@@ -79,6 +81,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
             aux=aux,
             terminate=jnp.array(False),
             num_accepted=jnp.array(0),
+            n_residuals=max(int(aux[0].shape[0]) // 3, 1),  # ~ markers (3 rows each)
         )
 
     def step(self, fn, y, args, options, state: _State, tags):
@@ -95,8 +98,13 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         accept = jnp.isfinite(new) & (new <= old)
         if self.scale is None:
             small = self.norm(dy / (self.atol + self.rtol * jnp.abs(y))) < 1.0
-        else:  # in marker motion: a tolerance that means the same for degrees and lengths
-            small = self.norm(dy * jnp.asarray(self.scale, y.dtype)) < self.atol
+        else:
+            # In marker motion: how far the step moves the residuals, |J dy| (RMS over the
+            # residual entries), from the normal matrix: a tolerance that means the same for
+            # degrees and lengths, for a hip and for a finger.
+            n_res = jnp.asarray(state.n_residuals, y.dtype)
+            moved = jnp.sqrt(jnp.maximum(dy @ (state.normal @ dy), 0.0) / n_res)
+            small = moved < self.atol
 
         def pick(a, b):
             return jnp.where(accept, a, b)
@@ -111,6 +119,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
             aux=_tree_pick(accept, aux_try, state.aux),
             terminate=small,
             num_accepted=state.num_accepted + accept.astype(state.num_accepted.dtype),
+            n_residuals=state.n_residuals,
         )
         return y_new, state, state.aux
 
