@@ -66,7 +66,9 @@ def main() -> None:
         cfg, model = problem(m)
         for b in a.trials:
             ps = trials(cfg, model, b, a.frames)
-            t1 = timed(lambda ps=ps, model=model, cfg=cfg: [fit(model, p, options=cfg.solver) for p in ps])
+            t1 = timed(
+                lambda ps=ps, model=model, cfg=cfg: [fit(model, p, options=cfg.solver) for p in ps]
+            )
             t2 = timed(lambda ps=ps, model=model, cfg=cfg: fit_many(model, ps, cfg.solver))
             n = b * a.frames
             print(f"| {b} x {a.frames} | {m} | {n / t1:,.0f} | {n / t2:,.0f} | {t1 / t2:.2f}x |",

@@ -3,8 +3,8 @@
     python benchmarks/bench_fit.py [--frames 2000] [--baseline-frames 200]
 
 (a) the demo: the paper skeleton, its 10 markers, 300 frames; (b) full body: the real CMU skeleton
-(31 joints) with 2 markers per joint (62 markers, offsets ~5 cm), driven by the real CMU motion,
-1 mm noise. Frames/s after compilation; compile = the first call's extra time. All in one process,
+(31 joints, scaled from CMU's 5.64 cm unit to cm) with 2 markers per joint (62 markers, offsets
+~5 cm), driven by the real CMU motion (tiled past its 994 frames), 1 mm noise. Frames/s after compilation; compile = the first call's extra time. All in one process,
 float32 for ikfit (its default), float64 for scipy.
 """
 
@@ -40,24 +40,27 @@ def demo_problem(frames):
 def cmu_problem(frames):
     path = Path(os.environ.get("IKFIT_SHARED_DATA", ROOT.parent / "shared" / "data"))
     bvh = ikfit.read_bvh(path / "bvh" / "cmu_131_01.bvh", unit="cm")
-    sk = bvh.skeleton
+    # CMU's length unit is about 5.64 cm: scale offsets and root positions into real centimetres
+    unit_cm = 5.64
+    sk = bvh.skeleton.with_offsets(bvh.skeleton.offsets * unit_cm)
+    pos_cols = [i for i, (_, c) in enumerate(sk.channel_labels()) if c.endswith("position")]
     rng = np.random.default_rng(1)
     markers = []
     for j in sk.joint_names:
         for k in range(2):
-            markers.append(ikfit.Marker(f"{j}_{k}", j, tuple(rng.normal(scale=0.9, size=3))))
+            markers.append(ikfit.Marker(f"{j}_{k}", j, tuple(rng.normal(scale=5.0, size=3))))
     model = MarkerModel.build(sk, markers)
     idx = np.arange(frames) % bvh.n_frames
-    q = bvh.motion[idx]
+    q = bvh.motion[idx].copy()
+    q[:, pos_cols] *= unit_cm
     p = model_markers_batch(model, q)
-    unit_mm = 56.4  # CMU length unit ~ 5.64 cm
-    return model, p + rng.normal(scale=1.0 / unit_mm, size=p.shape), q, ()
+    return model, p + rng.normal(scale=0.1, size=p.shape), q, ()  # 1 mm noise
 
 
 def time_ikfit(model, p, lock, solver="lm", max_steps=30):
     opts = SolverOptions(lock=lock, solver=solver, max_steps=max_steps)
     t0 = time.perf_counter()
-    first = fit(model, p, options=opts)
+    fit(model, p, options=opts)
     t_first = time.perf_counter() - t0
     t0 = time.perf_counter()
     res = fit(model, p, options=opts)
@@ -69,8 +72,13 @@ def time_scipy(model, p, lock, frames):
     from scipy.optimize import least_squares
 
     free = free_channels(model, SolverOptions(lock=lock))
-    base = np.asarray(ikfit.solvers._least_squares.rigid_root_guess(
-        model, p[0], np.isfinite(p[0]).all(1)))
+    from ikfit.solvers._least_squares import locked_channels
+
+    base = np.asarray(
+        ikfit.solvers._least_squares.rigid_root_guess(model, p[0], np.isfinite(p[0]).all(1))
+    )
+    held = locked_channels(model, SolverOptions(lock=lock))
+    base[held] = model.skeleton.zero_frame()[held]  # as ikfit holds them
     mask = model.channel_mask()
 
     @jax.jit
@@ -86,8 +94,14 @@ def time_scipy(model, p, lock, frames):
     t0 = time.perf_counter()
     rms = []
     for f in range(frames):
-        fun = lambda yy: np.asarray(res_jac(jnp.asarray(yy), jnp.asarray(base), jnp.asarray(p[f]))[0])  # noqa: E731
-        jac = lambda yy: np.asarray(res_jac(jnp.asarray(yy), jnp.asarray(base), jnp.asarray(p[f]))[1])  # noqa: E731
+        meas = jnp.asarray(p[f])
+
+        def fun(yy, meas=meas):
+            return np.asarray(res_jac(jnp.asarray(yy), jnp.asarray(base), meas)[0])
+
+        def jac(yy, meas=meas):
+            return np.asarray(res_jac(jnp.asarray(yy), jnp.asarray(base), meas)[1])
+
         sol = least_squares(fun, y, jac=jac, method="lm" if f else "trf", xtol=1e-8)
         y = sol.x
         rms.append(np.sqrt(np.mean(sol.fun.reshape(-1, 3) ** 2 * 3)))
@@ -99,30 +113,54 @@ def main():
     ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--baseline-frames", type=int, default=200)
     args = ap.parse_args()
-    print(f"machine: {platform.machine()} {os.cpu_count()} cores, python {sys.version.split()[0]}, "
-          f"jax {jax.__version__}, {jax.devices()[0].platform}")
+    print(
+        f"machine: {platform.machine()} {os.cpu_count()} cores, python {sys.version.split()[0]}, "
+        f"jax {jax.__version__}, {jax.devices()[0].platform}"
+    )
     rows = []
-    for name, make, unit_mm in (("demo (paper, 10 markers)", demo_problem, 25.4),
-                                ("full body (CMU 31 joints, 62 markers)", cmu_problem, 56.4)):
-        n = 300 if name.startswith("demo") else args.frames
+    for name, make, unit_mm, n in (
+        ("demo (paper, 10 markers), 300 frames", demo_problem, 25.4, 300),
+        ("paper walk, 10 markers, long", demo_problem, 25.4, args.frames),
+        ("full body (CMU 31 joints, 62 markers)", cmu_problem, 10.0, args.frames),
+    ):
         model, p, q, lock = make(n)
         free = free_channels(model, SolverOptions(lock=lock)).size
         res, t_run, t_comp = time_ikfit(model, p, lock)
-        stock, s_run, s_comp = time_ikfit(model, p[: args.baseline_frames], lock, solver="optx-lm", max_steps=256)
+        stock, s_run, s_comp = time_ikfit(
+            model, p[: args.baseline_frames], lock, solver="optx-lm", max_steps=256
+        )
         sp_t, sp_rms = time_scipy(model, p, lock, min(args.baseline_frames, n))
         fps = n / t_run
         fps_stock = min(args.baseline_frames, n) / s_run
         fps_sp = min(args.baseline_frames, n) / sp_t
-        rows.append((name, n, free, fps, t_comp, res.steps[1:].mean(), res.rms_mm(), fps_stock,
-                     stock.steps[1:].mean(), stock.rms_mm(), fps_sp, sp_rms * unit_mm))
+        rows.append(
+            (
+                name,
+                n,
+                free,
+                fps,
+                t_comp,
+                res.steps[1:].mean(),
+                res.rms_mm(),
+                fps_stock,
+                stock.steps[1:].mean(),
+                stock.rms_mm(),
+                fps_sp,
+                sp_rms * unit_mm,
+            )
+        )
     print()
-    print("| problem | frames | free channels | ikfit frames/s | compile s | steps/frame | RMS mm |"
-          " optx.LM frames/s | optx steps | optx RMS mm | scipy frames/s | scipy RMS mm | ikfit/scipy | ikfit/optx |")
+    print(
+        "| problem | frames | free channels | ikfit frames/s | compile s | steps/frame | RMS mm |"
+        " optx.LM frames/s | optx steps | optx RMS mm | scipy frames/s | scipy RMS mm | ikfit/scipy | ikfit/optx |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:,.0f} | {r[4]:.1f} | {r[5]:.2f} | {r[6]:.3f} | "
-              f"{r[7]:,.0f} | {r[8]:.1f} | {r[9]:.3f} | {r[10]:,.0f} | {r[11]:.3f} | "
-              f"{r[3] / r[10]:.0f}x | {r[3] / r[7]:.0f}x |")
+        print(
+            f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:,.0f} | {r[4]:.1f} | {r[5]:.2f} | {r[6]:.3f} | "
+            f"{r[7]:,.0f} | {r[8]:.1f} | {r[9]:.3f} | {r[10]:,.0f} | {r[11]:.3f} | "
+            f"{r[3] / r[10]:.0f}x | {r[3] / r[7]:.0f}x |"
+        )
 
 
 if __name__ == "__main__":

@@ -74,7 +74,9 @@ def main() -> None:
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT / "src")}
     print(f"# {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"load {os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d')}")  # fmt: skip
-    print("| frames | capture | wall s | frames/s (after compile) | compile s | RMS mm | peak RSS MiB | BVH MiB |")  # noqa: E501
+    print(
+        "| frames | capture | wall s | frames/s (after compile) | compile s | RMS mm | peak RSS MiB | BVH MiB |"
+    )  # noqa: E501
     print("|---|---|---|---|---|---|---|---|")
     rows = []
     for n in sizes:
