@@ -50,3 +50,25 @@ def test_bad_extension_is_refused_before_anything_is_written(run, capsys):
                  "--angles", str(run / "x.txt")])  # fmt: skip
     assert code == 2 and "--angles" in capsys.readouterr().err
     assert not (run / "x.bvh").exists()
+
+
+def test_report_html_and_json_agree_with_the_fit(run, capsys):
+    import json
+
+    code = main(
+        ["run", str(run / "demo.csv"), "-c", "paper", "-o", str(run / "rep.bvh"), "--report"]
+    )
+    out = capsys.readouterr().out
+    assert code == 0 and "rep.html" in out and "rep.json" in out
+    numbers = json.loads((run / "rep.json").read_text())
+    rms = float(out.split("marker RMS")[1].split("mm")[0])
+    assert numbers["frames"] == 300 and abs(numbers["marker_rms_mm"] - rms) < 0.01
+    assert {m["marker"] for m in numbers["markers"]} == {"LSHO", "RSHO", "LTHI", "RTHI", "LKNE",
+                                                         "RKNE", "LANK", "RANK", "LTOE", "RTOE"}  # fmt: skip
+    assert (
+        numbers["flags"]["leg_intersection"] == [] and numbers["flags"]["abnormal_rotation"] == []
+    )
+    page = (run / "rep.html").read_text()
+    assert page.count("data:image/png;base64,") == 3  # angles, residuals, gaps embedded
+    assert "<iframe" in page and "ikfitViewer" in page  # the 3-D viewer, embedded
+    assert "http://" not in page.replace("http://www.w3.org", "")  # nothing fetched from a network

@@ -79,6 +79,9 @@ def _parser() -> argparse.ArgumentParser:
         "--markers-out", metavar="FILE", help="also write the fitted markers (.trc or .csv)"
     )
     r.add_argument(
+        "--report", action="store_true", help="also write an HTML quality report + JSON beside the BVH"
+    )
+    r.add_argument(
         "--demo",
         action="store_true",
         help="make the built-in treadmill walk (CSV beside the BVH) and fit it",
@@ -268,6 +271,11 @@ def _run(args) -> int:
 
     for extra in write_extras(result, angles=args.angles, markers_out=args.markers_out):
         print(f"wrote      {extra}")
+    if args.report:
+        from ._report import write_report
+
+        for path in write_report(result, result.output.with_suffix(".html")):
+            print(f"wrote      {path}")
     return 0
 
 
