@@ -3,6 +3,8 @@ stock solvers."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -134,3 +136,17 @@ def test_locked_channels_stay_at_rest_and_unobserved_ones_at_the_start(paper):
     res = fit(model, p[:5], q_init=q0, options=SolverOptions(lock=cfg.solver.lock))
     assert np.all(res.channels[:, sk.channel_index("Hip", "Xrotation")] == 0.0)
     assert np.all(res.channels[:, sk.channel_index("Left Forearm", "Zrotation")] == 33.0)
+
+
+def test_frames_that_do_not_converge_are_retried_from_a_fresh_start(paper):
+    cfg, sk, model, q, p = paper
+    rng = np.random.default_rng(11)
+    noisy = p + rng.normal(scale=0.05, size=p.shape)
+    starved = SolverOptions(lock=cfg.solver.lock, max_steps=1, first_max_steps=60, retries=0)
+    first = fit(model, noisy, options=starved)
+    assert (~first.converged).sum() > 10  # one step a frame is not enough to meet the tolerance
+    again = fit(model, noisy, options=dataclasses.replace(starved, retries=5))
+    retried = again.retried
+    assert len(retried) == 5 and list(retried) == list(np.flatnonzero(~first.converged)[:5])
+    assert again.converged[retried].all()
+    assert np.all(again.frame_rms_mm()[retried] <= first.frame_rms_mm()[retried] + 1e-9)

@@ -166,7 +166,9 @@ def run_trial(inp: str, out: str, config=None, cache: str | bool | None = None) 
         try:
             r = run(inp, config=config, output=out)
         except Exception as e:  # noqa: BLE001 - a trial's failure is reported, never fatal
-            msg = str(e) if isinstance(e, IkfitError) else f"internal error: {type(e).__name__}: {e}"
+            msg = (
+                str(e) if isinstance(e, IkfitError) else f"internal error: {type(e).__name__}: {e}"
+            )
             return TrialRow(
                 str(inp), str(out), "failed", seconds=time.perf_counter() - t0,
                 error=" ".join(msg.split()), warnings=_messages(seen),
@@ -278,7 +280,9 @@ def _run_pool(n: int, todo, jobs, cache, finished) -> None:
 
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-        futures = {pool.submit(run_trial, *job, cache): k for k, job in zip(todo, jobs, strict=True)}
+        futures = {
+            pool.submit(run_trial, *job, cache): k for k, job in zip(todo, jobs, strict=True)
+        }
         for fut in as_completed(futures):
             k = futures[fut]
             try:

@@ -79,7 +79,9 @@ def _parser() -> argparse.ArgumentParser:
         "--markers-out", metavar="FILE", help="also write the fitted markers (.trc or .csv)"
     )
     r.add_argument(
-        "--report", action="store_true", help="also write an HTML quality report + JSON beside the BVH"
+        "--report",
+        action="store_true",
+        help="also write an HTML quality report + JSON beside the BVH",
     )
     r.add_argument(
         "--demo",

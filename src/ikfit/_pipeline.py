@@ -464,6 +464,11 @@ def format_summary(r: RunResult) -> str:
     lines.append(
         f"not converged  {bad.size} frames"
         + (f" (first: {_few(bad.tolist(), 8)})" if bad.size else "")
+        + (
+            f"; {len(f.retried)} retried from a fresh start"
+            if f.retried is not None and len(f.retried)
+            else ""
+        )  # fmt: skip
     )
     p = r.prepared
     if p.jumps is not None:

@@ -61,6 +61,7 @@ class SolverOptions:
     robust_rounds: int = 2  # reweighting rounds per frame (the first from the warm start)
     limit_stiffness: float = 0.1  # penalty per degree beyond a limit, in figure heights
     extrapolate: float = 1.0  # warm start: previous pose + this x the last frame's change
+    retries: int = 50  # frames that did not converge, solved again from a fresh start
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -88,6 +89,7 @@ class FitResult:
     free: np.ndarray  # indices of the fitted channels
     method: str = "lsq"
     at_limit: np.ndarray | None = None  # (frames, channels) bool: held at a joint limit
+    retried: np.ndarray | None = None  # frames solved again from a fresh start (not converged)
     seconds: float = 0.0  # wall time of the fit, compilation included
     compile_seconds: float = 0.0
 
@@ -525,6 +527,7 @@ class _Outputs:
         self.converged = np.empty(n_frames, dtype=bool)
         self.steps = np.zeros(n_frames, dtype=np.int64)
         self.at_limit = np.zeros((n_frames, n_channels), dtype=bool)
+        self.retried: list[int] = []
         self.to_mm = unit_scale(s.problem.model.skeleton.unit, "mm")
 
     def put(self, start: int, frames: np.ndarray, q, p, ok, steps, at_limit) -> None:
@@ -556,6 +559,7 @@ class _Outputs:
             method=f"lsq/{options.solver}"
             + ("" if options.robust == "none" else f"+{options.robust}"),
             at_limit=self.at_limit,
+            retried=np.array(self.retried, dtype=int),
             seconds=seconds,
             compile_seconds=compile_seconds,
         )
@@ -613,4 +617,44 @@ def fit(
         done += n
         if progress:
             progress(max(done - (s.repeat - 1), 0), n_frames)
+    _retry(s, out, options, base, chunk, cast, model)
     return out.result(model, options, time.perf_counter() - t0, compile_s)
+
+
+def _retry(s: _Setup, out: _Outputs, options: SolverOptions, base, chunk: int, cast, model) -> None:
+    """Frames that did not converge are solved again from a fresh start (a rigid alignment of
+    the root), fed to the same compiled scan (no new compilation), and the new solution kept
+    when it converged and fits the markers at least as well. At most ``options.retries``."""
+    bad = np.flatnonzero(~out.converged)[: options.retries]
+    n_markers = s.positions.shape[1]
+    for f in bad:
+        v = s.valid[f]
+        if not v.any():
+            continue
+        meas_f = np.where(v[:, None], s.positions[f], 0.0)
+        q0 = rigid_root_guess(model, meas_f, v)
+        q0[~np.isin(np.arange(q0.size), s.free)] = s.base[~np.isin(np.arange(q0.size), s.free)]
+        n = min(s.repeat, chunk)
+        meas = np.zeros((chunk, n_markers, 3))
+        ws = np.zeros((chunk, n_markers))
+        meas[:n], ws[:n] = meas_f, s.w_sqrt * v
+        start = (cast(q0[s.free]), cast(np.zeros(s.free.size)), jnp.asarray(False))
+        _, q, p, ok, st, lim = _fit_chunk(
+            s.solver, s.fn, options.max_steps, s.problem, base, start, cast(meas), cast(ws),
+            s.robust,
+        )  # fmt: skip
+        k = n - 1
+        p_k = np.asarray(p[k], dtype=float)
+        dist = np.linalg.norm(p_k - s.positions[f], axis=2 if p_k.ndim == 3 else 1) * out.to_mm
+        new_rms = np.sqrt(np.mean(dist[v] ** 2))
+        old_rms = np.sqrt(np.nanmean(out.residual_mm[f] ** 2))
+        out.steps[f] += int(np.asarray(st)[:n].sum())
+        if bool(ok[k]) and new_rms <= old_rms + 1e-9:
+            out.channels[f] = np.asarray(q[k])
+            out.model_markers[f] = p_k
+            out.residual_mm[f] = np.where(v, dist, np.nan)
+            out.converged[f] = True
+            lim_row = np.zeros(out.channels.shape[1], dtype=bool)
+            lim_row[s.free] = np.asarray(lim[k])
+            out.at_limit[f] = lim_row
+        out.retried.append(int(f))
