@@ -10,6 +10,13 @@ from importlib.metadata import PackageNotFoundError, version
 from ._batch import TrialRow as TrialRow
 from ._batch import batch as batch
 from ._cache import enable_compilation_cache as enable_compilation_cache
+from ._compare import METHODS as METHODS
+from ._compare import Method as Method
+from ._compare import Trial as Trial
+from ._compare import compare as compare
+from ._compare import rows_to_csv as rows_to_csv
+from ._compare import rows_to_markdown as rows_to_markdown
+from ._compare import synth as synth
 from ._config import Config as Config
 from ._config import load_config as load_config
 from ._config import preset_config as preset_config

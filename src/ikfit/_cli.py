@@ -94,6 +94,17 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("-o", "--output", required=True, help="subject TOML (its BVH is written beside)")
     c.add_argument("--rate", type=float)
     c.add_argument("--up", choices=("x", "y", "z"))
+    y = sub.add_parser("synth", help="make a synthetic trial (TRC + config) from a BVH motion")
+    y.add_argument("motion", help="a BVH motion (the truth)")
+    y.add_argument("-o", "--output", required=True, help="trial .trc (its config .toml beside)")
+    y.add_argument("-c", "--config", help="markers from this config (default: 2 per joint)")
+    y.add_argument("--unit", default="cm", help="the BVH's length unit (default cm)")
+    y.add_argument("--soft-tissue", type=float, default=10.0, metavar="MM")
+    y.add_argument("--noise", type=float, default=1.0, metavar="MM")
+    y.add_argument("--gaps", type=float, default=0.03, metavar="FRACTION")
+    y.add_argument("--misplace", type=float, default=10.0, metavar="MM",
+                   help="how far the config's nominal offsets are from the true ones")  # fmt: skip
+    y.add_argument("--seed", type=int, default=0)
     i = sub.add_parser("inspect", help="describe a marker file")
     i.add_argument("input")
     d = sub.add_parser(
@@ -156,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
                 return _render(args)
             if args.command == "calibrate":
                 return _calibrate(args)
+            if args.command == "synth":
+                return _synth(args)
             return _inspect(args)
         except IkfitError as e:
             print(f"ikfit: error: {_one_line(str(e))}", file=sys.stderr)
@@ -317,6 +330,48 @@ def _calibrate(args) -> int:
     print("scales     " + ", ".join(f"{k} {v:.3f}" for k, v in subject.scales.items()))
     print(f"wrote      {args.output} and {Path(args.output).with_suffix('.bvh')}")
     return 0
+
+
+def _synth(args) -> int:
+    from ._compare import default_markers, synth
+    from ._pipeline import resolve_config
+    from .io._bvh import read_bvh
+    from .io._trc import write_trc
+
+    out = Path(args.output)
+    if out.suffix.lower() != ".trc":
+        raise IkfitError(f"synth output {out}: expected a .trc file")
+    bvh = read_bvh(args.motion, unit=args.unit)
+    if args.config:
+        cfg = resolve_config(args.config)
+        if cfg.skeleton.names != bvh.skeleton.names:
+            raise IkfitError(f"config {args.config}: its skeleton is not the motion's")
+        markers = list(cfg.markers)
+    else:
+        markers = default_markers(bvh.skeleton, seed=args.seed)
+    trial = synth(bvh.skeleton, bvh.motion, markers, rate=bvh.rate, soft_tissue_mm=args.soft_tissue,
+                  noise_mm=args.noise, gaps=args.gaps, misplace_mm=args.misplace, seed=args.seed,
+                  name=out.stem)  # fmt: skip
+    write_trc(out, trial.data, protect=(args.motion,))
+    toml = out.with_suffix(".toml")
+    lines = ["# ikfit synth: nominal (misplaced) marker offsets for " + out.name, "",
+             "[skeleton]", f"bvh = {_q(str(Path(args.motion).resolve()))}",
+             f"unit = {_q(bvh.skeleton.unit)}", "", "[input]", 'up = "y"', "", "[markers]"]  # fmt: skip
+    for m in trial.config.markers:
+        off = ", ".join(f"{v:.6g}" for v in m.offset)
+        lines.append(f"{_q(m.name)} = {{ joint = {_q(m.joint)}, offset = [{off}] }}")
+    from ._pipeline import write_text
+
+    write_text(toml, "\n".join(lines) + "\n", protect=(args.motion,))
+    print(f"synthetic trial: {trial.data.n_frames} frames at {trial.data.rate:g} Hz, "
+          f"{trial.data.n_markers} markers (soft tissue {args.soft_tissue:g} mm, noise "
+          f"{args.noise:g} mm, gaps {100 * args.gaps:g} %, offsets off by {args.misplace:g} mm)")  # fmt: skip
+    print(f"wrote      {out} and {toml}  (truth: {args.motion})")
+    return 0
+
+
+def _q(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 def _inspect(args) -> int:

@@ -1,0 +1,189 @@
+"""Research API: synthetic trials with known truth, and fitting methods compared side by side.
+
+``synth(...)`` makes a trial from any BVH motion and marker set (soft-tissue artefact following
+the joint motion, noise, gaps in runs, a swapped pair, misplaced nominal offsets; reproducible by
+seed). ``compare(trials, methods)`` fits every trial with every named method and returns tidy
+rows (one per method x trial) with marker RMS/max, joint-centre error and per-channel angle
+RMSE against the truth where a trial has it, the paper's two problems, limit hits and frames/s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from ._config import Config
+from ._errors import IkfitError
+from ._kinematics import MarkerModel
+from ._markers import Marker, MarkerData
+from ._skeleton import Skeleton
+from ._units import unit_scale
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Trial:
+    """A capture to fit, with its config and, for synthetic trials, the true channel values."""
+
+    name: str
+    data: MarkerData
+    config: Config
+    truth: np.ndarray | None = None  # (frames, channels) BVH values on config.skeleton
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """A named way of fitting: ``method`` (lsq or analytic) and overrides of the config."""
+
+    method: str = "lsq"
+    solver: Mapping = dataclasses.field(default_factory=dict)  # SolverOptions fields
+    limits: bool = True  # use the config's joint limits
+    clean: bool = True  # leave out jumps and swaps
+    lowpass_hz: float | None = None
+    calibrate: bool = False  # calibrate scales and offsets on the trial first
+
+
+METHODS = {
+    "analytic": Method("analytic", limits=False, clean=False),
+    "lsq": Method("lsq", limits=False, clean=False),
+    "robust": Method("lsq", solver={"robust": "cauchy"}),
+}
+
+
+def default_markers(skeleton: Skeleton, per_joint: int = 2, spread: float = 0.03,
+                    seed: int = 0) -> list[Marker]:  # fmt: skip
+    """``per_joint`` markers on every joint, at random offsets of ``spread`` x the figure's
+    height (a cluster-like marker set for skeletons without a preset)."""
+    rng = np.random.default_rng(seed)
+    h = skeleton.height() * spread
+    return [Marker(f"{j}_{k}", j, tuple(rng.normal(scale=h, size=3)))
+            for j in skeleton.joint_names for k in range(per_joint)]  # fmt: skip
+
+
+def synth(skeleton: Skeleton, channels: np.ndarray, markers: Sequence[Marker], *, rate: float,
+          soft_tissue_mm: float | Mapping[str, float] = 10.0, noise_mm: float = 1.0,
+          gaps: float = 0.03, swap: tuple[str, str, int, int] | None = None,
+          misplace_mm: float = 10.0, seed: int = 0, name: str = "synthetic") -> Trial:  # fmt: skip
+    """A synthetic trial from a motion: markers in mm, BVH axes (Y up); the trial's config holds
+    the *misplaced* nominal offsets (what a user would have), its truth the motion."""
+    from ._synth_artifacts import (
+        drop_gaps,
+        misplace_offsets,
+        soft_tissue_artifact,
+        swap_markers,
+        white_noise,
+    )
+    from .solvers._least_squares import model_markers_batch
+
+    mm = unit_scale(skeleton.unit, "mm")
+    q = np.asarray(channels, dtype=float)
+    markers = list(markers)
+    p = model_markers_batch(MarkerModel.build(skeleton, markers), q)
+    if soft_tissue_mm:
+        p = p + soft_tissue_artifact(skeleton, q, markers, amplitude_mm=soft_tissue_mm,
+                                     mm_per_unit=mm, seed=seed)  # fmt: skip
+    p = white_noise(p, noise_mm, mm_per_unit=mm, seed=seed)
+    if gaps:
+        p = drop_gaps(p, gaps, seed=seed)
+    names = [m.name for m in markers]
+    if swap is not None:
+        a, b, start, stop = swap
+        p = swap_markers(p, names.index(a), names.index(b), start, stop)
+    nominal = (
+        misplace_offsets(markers, misplace_mm, mm_per_unit=mm, seed=seed)
+        if misplace_mm
+        else markers
+    )
+    data = MarkerData(tuple(names), p * mm, rate, unit="mm", up="y", source=name,
+                      meta={"synthetic": True, "seed": seed})  # fmt: skip
+    return Trial(name, data, Config(skeleton=skeleton, markers=tuple(nominal)), truth=q)
+
+
+def _configured(trial: Trial, m: Method) -> Config:
+    cfg = trial.config
+    solver = dataclasses.replace(cfg.solver, **dict(m.solver))
+    return cfg.replace(solver=solver, method=m.method, limits=cfg.limits if m.limits else {},
+                       input_clean=m.clean, input_lowpass_hz=m.lowpass_hz)  # fmt: skip
+
+
+def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None) -> list[dict]:
+    """Every trial fitted with every method: one row per (method, trial)."""
+    from ._metrics import abnormal_rotations, find_legs, joint_positions, leg_intersections
+    from ._pipeline import fit_prepared, prepare
+
+    methods = dict(METHODS if methods is None else methods)
+    rows = []
+    for trial in trials:
+        for name, m in methods.items():
+            cfg = _configured(trial, m)
+            prep = prepare(trial.data, cfg)
+            if m.calibrate:
+                from ._calibrate import calibrate
+
+                sub = calibrate(prep.model, prep.positions, options=cfg.solver, limits=cfg.limits)
+                cfg = sub.config(cfg)
+                prep = prepare(trial.data, cfg)
+            t0 = time.perf_counter()
+            try:
+                res, sk = fit_prepared(prep, cfg)
+            except IkfitError as e:
+                rows.append({"trial": trial.name, "method": name, "error": str(e)})
+                continue
+            seconds = time.perf_counter() - t0
+            row = {"trial": trial.name, "method": name, "frames": res.n_frames,
+                   "marker_rms_mm": res.rms_mm(), "marker_max_mm": res.max_mm(),
+                   "frames_per_s": res.n_frames / max(seconds - res.compile_seconds, 1e-9),
+                   "limit_hit_frames": int(res.at_limit.any(axis=1).sum())
+                   if res.at_limit is not None else 0,
+                   "not_converged": int((~res.converged).sum())}  # fmt: skip
+            try:
+                find_legs(sk)
+                row["leg_intersection_frames"] = leg_intersections(
+                    sk, res.channels
+                ).n_frames_flagged
+            except IkfitError:
+                row["leg_intersection_frames"] = None
+            row["abnormal_rotation_frames"] = abnormal_rotations(
+                sk, res.channels, limits=trial.config.limits
+            ).n_frames_flagged
+            if trial.truth is not None:
+                true_sk = trial.config.skeleton
+                est = joint_positions(sk, res.channels)
+                ref = joint_positions(true_sk, trial.truth)
+                row["joint_centre_error_mm"] = float(
+                    np.linalg.norm(est - ref, axis=2).mean() * unit_scale(true_sk.unit, "mm")
+                )
+                err = res.channels - trial.truth
+                for (j, c), e in zip(true_sk.channel_labels(), err.T, strict=True):
+                    if c.endswith("rotation") and np.any(
+                        trial.truth[:, true_sk.channel_index(j, c)]
+                    ):
+                        row[f"rmse_deg:{j}:{c}"] = float(np.sqrt(np.mean(e**2)))
+            rows.append(row)
+    return rows
+
+
+def rows_to_markdown(rows: Sequence[dict], columns: Sequence[str] | None = None) -> str:
+    cols = list(columns or [c for c in rows[0] if not c.startswith("rmse_deg:")])
+    out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        out.append("| " + " | ".join(_cell(r.get(c)) for c in cols) + " |")
+    return "\n".join(out)
+
+
+def rows_to_csv(rows: Sequence[dict], path) -> None:
+    from ._atomic import atomic_write
+
+    cols = list(dict.fromkeys(c for r in rows for c in r))
+    with atomic_write(path) as f:
+        f.write(",".join(cols) + "\n")
+        for r in rows:
+            f.write(",".join(_cell(r.get(c)).replace(",", ";") for c in cols) + "\n")
+
+
+def _cell(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.3f}"
+    return "" if v is None else str(v)
