@@ -113,6 +113,38 @@ def gait2354():
               f"{np.nanmax(res.residual_mm[sel]):.1f} | {hits} |")  # fmt: skip
 
 
+def opensim_reference():
+    """ikfit's hip, knee and ankle flexion on the gait2354 walk (preset calibrated on the static
+    trial) against OpenSim's own IK result ``subject01_walk1_ik.mot`` over its 0.4-1.6 s."""
+    from ikfit.io._angles import read_angles
+
+    folder = DATA / "opensim-gait2354"
+    cfg = ikfit.preset_config("gait2354")
+    static = prepare(read_input(folder / "subject01_static.trc", cfg), cfg)
+    sub = calibrate(static.model, static.positions, options=cfg.solver, limits=cfg.limits)
+    c = sub.config(cfg)
+    prep = prepare(read_input(folder / "subject01_walk1.trc", c), c)
+    res = fit(prep.model, prep.positions, weights=prep.weights, options=c.solver, limits=c.limits)
+    labels, t_ref, ref = read_angles(folder / "subject01_walk1_ik.mot")
+    t = np.arange(res.n_frames) / prep.rate
+    sk = c.skeleton
+    pairs = [("hip_flexion_r", "femur_r", 1.0), ("knee_angle_r", "tibia_r", 1.0),
+             ("ankle_angle_r", "talus_r", 1.0), ("hip_flexion_l", "femur_l", 1.0),
+             ("knee_angle_l", "tibia_l", 1.0), ("ankle_angle_l", "talus_l", 1.0)]  # fmt: skip
+    print("\n(3) gait2354 walk vs OpenSim's reference IK (subject01_walk1_ik.mot), 0.4-1.6 s")
+    print(
+        "| OpenSim coordinate | ikfit channel | correlation | RMS difference deg | mean offset deg |"
+    )
+    print("|---|---|---|---|---|")
+    for name, joint, sign in pairs:
+        ours = np.interp(t_ref, t, sign * res.channels[:, sk.channel_index(joint, "Zrotation")])
+        theirs = ref[:, labels.index(name)]
+        r = np.corrcoef(ours, theirs)[0, 1]
+        d = ours - theirs
+        print(f"| {name} | {joint} Zrotation | {r:.3f} | {np.sqrt(np.mean(d**2)):.1f} | "
+              f"{d.mean():+.1f} |")  # fmt: skip
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=600)
@@ -121,6 +153,7 @@ def main():
         sys.exit(f"real data not found at {DATA}")
     synthetic(args.frames)
     gait2354()
+    opensim_reference()
 
 
 if __name__ == "__main__":
