@@ -56,7 +56,12 @@ def test_output_names_never_collide(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     ins = [a / "walk.trc", b / "walk.trc", a / "walk.c3d", a / "run.trc"]
     outs = output_paths(ins, tmp_path / "o")
-    assert [p.name for p in outs] == ["a-walk.trc.bvh", "b-walk.trc.bvh", "a-walk.c3d.bvh", "run.bvh"]
+    assert [p.name for p in outs] == [
+        "a-walk.trc.bvh",
+        "b-walk.trc.bvh",
+        "a-walk.c3d.bvh",
+        "run.bvh",
+    ]
 
 
 def test_batch_converts_good_trials_and_reports_the_bad_one(in_process, trials):

@@ -121,7 +121,6 @@ def test_markers_the_file_lacks_are_a_warning_and_left_out(demo, tmp_path, capsy
     _, folder, _ = demo
     cfg = tmp_path / "more.toml"
     cfg.write_text(
-        (folder.parent / "x").as_posix() and
         '[skeleton]\npreset = "paper"\n[markers]\n'
         + "".join(f'{n} = {{ joint = "{j}" }}\n' for n, j in [
             ("LTHI", "Left Thigh"), ("RTHI", "Right Thigh"), ("LKNE", "Left Shin"),

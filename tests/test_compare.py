@@ -65,7 +65,11 @@ def test_synth_cli_writes_a_trial_that_runs(tmp_path, data_dir, capsys):
     )
     assert trc.exists() and trc.with_suffix(".toml").exists()
     data = ikfit.read_markers(trc)
-    assert data.n_markers == 62 and data.rate == pytest.approx(120.0, abs=0.01) and data.n_frames == 994
+    assert (
+        data.n_markers == 62
+        and data.rate == pytest.approx(120.0, abs=0.01)
+        and data.n_frames == 994
+    )
     assert (
         main(["run", str(trc), "-c", str(trc.with_suffix(".toml")), "-o", str(tmp_path / "o.bvh")])
         == 0

@@ -301,7 +301,6 @@ def test_marker_jacobian_matches_jacfwd_with_six_channel_joints(synthetic):
         np.testing.assert_allclose(j, auto, rtol=0, atol=1e-10)
 
 
-
 def test_marker_jacobian_jits_with_the_model_as_an_argument(cmu, cmu_markers):
     @jax.jit
     def analytic(model, q):

@@ -317,4 +317,3 @@ def test_fit_real_file_with_detected_preset(data_dir, rel, preset, up, bound):
     assert np.isfinite(result.channels).all()
     root_y = result.channels[:, sk.channel_index(sk.names[0], "Yposition")]
     assert (root_y > 700).all()
-

@@ -142,8 +142,7 @@ def calibrate(
     ]
     pick = np.unique(pick)
     meas = positions[pick]
-    markers = [Marker(n, sk0.names[j], tuple(o)) for n, j, o in
-               zip(model.names, model.joints, np.asarray(model.offsets), strict=True)]  # fmt: skip
+    markers = model.markers()
     nominal = np.array([m.offset for m in markers], dtype=float)
     stiff = np.array([(stiffness or {}).get(m.name, 1.0) for m in markers], dtype=float)
     stiff = np.sqrt(stiff * len(pick) / 10.0)  # stiffness 1: the prior weighs like 10 frames

@@ -35,7 +35,7 @@ from ._markers import Marker
 from ._presets import PRESETS, preset_skeleton
 from ._skeleton import Skeleton
 from ._units import normalize_unit
-from .solvers._least_squares import SOLVERS, SolverOptions
+from .solvers._least_squares import SolverOptions
 
 METHODS = ("lsq", "analytic")
 _SECTIONS = {
@@ -162,8 +162,6 @@ def config_from_dict(doc: dict, *, path: Path | None = None) -> Config:
             raise IkfitError(
                 f"[solver] {item!r}: joint {joint!r} has no channel {chan!r}", path=where
             )
-    if options.solver not in SOLVERS:  # pragma: no cover - SolverOptions checks it
-        raise IkfitError(f"[solver] solver: {options.solver!r}", path=where)
     return Config(
         skeleton=skeleton,
         markers=markers,

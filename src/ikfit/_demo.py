@@ -3,10 +3,9 @@
 10 markers (the paper's set, at joint centres), 60 frames/s, 300 frames (5 s), 5.6 km/h, made from
 the ``paper`` skeleton with gait angle curves shaped like normative adult walking (Winter's
 sagittal hip, knee and ankle curves; pelvic rotation and obliquity; arm swing; trunk
-counter-rotation), the stance foot kept on the floor. The markers are returned in millimetres in a
-Z-up lab frame (X to the subject's left, Y forward... as a lab system would write them; the
-subject faces lab +Y), with a little measurement noise, so the demo exercises the unit and axis
-conversion of a real run. Limb twists, the Abdomen, the Collars and the Hip's tilt are zero, so
+counter-rotation), the stance foot kept on the floor. The markers are returned as a lab system
+would write them: millimetres, Z up, the subject facing lab +Y, with 0.5 mm of measurement noise
+per coordinate, so the demo exercises the unit and axis conversion of a real run. Limb twists, the Abdomen, the Collars and the Hip's tilt are zero, so
 the paper's analytic solver can represent the motion exactly (up to the noise).
 """
 

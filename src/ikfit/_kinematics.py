@@ -176,6 +176,12 @@ class MarkerModel(eqx.Module):
             names=tuple(m.name for m in markers),
         )
 
+    def markers(self) -> list[Marker]:
+        """The markers back as ``Marker`` rows (weights are not kept here: 1.0)."""
+        names = self.skeleton.names
+        return [Marker(n, names[j], tuple(float(v) for v in o))
+                for n, j, o in zip(self.names, self.joints, np.asarray(self.offsets), strict=True)]  # fmt: skip
+
     def channel_mask(self) -> np.ndarray:
         """(markers, channels) True where the channel can move the marker (static, numpy).
 

@@ -56,6 +56,8 @@ class RunResult:
     output: Path | None
     seconds: float
     chosen: object = None  # the PresetMatch when the config was chosen automatically
+    legs: object = None  # LegReport of the written motion (None: no recognisable legs)
+    rotations: object = None  # RotationReport of the written motion
 
     @property
     def rate(self) -> float:
@@ -217,7 +219,7 @@ def fit_prepared(
         t0 = time.perf_counter()
         res = solve_analytic(model.skeleton, model.names, prepared.positions)
         channels = _fill_gaps(res.frames)
-        scaled = MarkerModel.build(res.skeleton, _markers_of(model))
+        scaled = MarkerModel.build(res.skeleton, model.markers())
         p = model_markers_batch(scaled, channels)
         dist = np.linalg.norm(p - prepared.positions, axis=2) * unit_scale(
             model.skeleton.unit, "mm"
@@ -255,16 +257,6 @@ def fit_prepared(
         progress=progress,
     )
     return result, model.skeleton
-
-
-def _markers_of(model: MarkerModel):
-    from ._markers import Marker
-
-    sk = model.skeleton
-    return [
-        Marker(n, sk.names[j], tuple(o))
-        for n, j, o in zip(model.names, model.joints, np.asarray(model.offsets), strict=True)
-    ]
 
 
 def _fill_gaps(frames: np.ndarray) -> np.ndarray:
@@ -349,12 +341,7 @@ def write_result_bvh(
 ) -> None:
     from .io._bvh import write_bvh
 
-    channels = result.channels
-    if not np.isfinite(channels).all():
-        raise IkfitError(
-            "internal: non-finite channel values would be written; nothing written", path=path
-        )
-    write_bvh(path, skeleton, channels, 1.0 / rate, protect=protect)
+    write_bvh(path, skeleton, result.channels, 1.0 / rate, protect=protect)  # refuses NaN/Inf
 
 
 def calibrate_file(static_path, *, config=None, output=None, rate=None, up=None, progress=None):
@@ -432,8 +419,11 @@ def run(
         warnings.warn(message, IkfitWarning, stacklevel=2)
     if out is not None:
         write_result_bvh(out, skeleton, result, prepared.rate, protect=(inp,))
+    legs, rotations = measure_problems(skeleton, result.channels, cfg.limits)
     return RunResult(
         chosen=chosen,
+        legs=legs,
+        rotations=rotations,
         fit=result,
         skeleton=skeleton,
         data=data,
@@ -497,22 +487,23 @@ def format_summary(r: RunResult) -> str:
     return "\n".join(lines)
 
 
-def quality_lines(r: RunResult) -> list[str]:
-    """The seed paper's two problems, measured on the written motion: legs intersecting and
-    abnormal rotations (jumps > 30 degrees between frames)."""
+def measure_problems(skeleton: Skeleton, channels: np.ndarray, limits: dict):
+    """The seed paper's two problems on a motion: (LegReport or None where the skeleton has no
+    recognisable legs, RotationReport: jumps > 30 degrees between frames, limits left)."""
     from ._metrics import abnormal_rotations, find_legs, leg_intersections
 
-    out = []
     try:
-        find_legs(r.skeleton)
-        out.append("legs       " + leg_intersections(r.skeleton, r.fit.channels).describe())
+        find_legs(skeleton)
+        legs = leg_intersections(skeleton, channels)
     except IkfitError:
-        pass  # no recognisable legs in this skeleton
-    out.append(
-        "rotations  "
-        + abnormal_rotations(r.skeleton, r.fit.channels, limits=r.config.limits).describe()
-    )
-    return out
+        legs = None
+    return legs, abnormal_rotations(skeleton, channels, limits=limits)
+
+
+def quality_lines(r: RunResult) -> list[str]:
+    """The summary's lines for the two problems (measured once, in ``run``)."""
+    out = [] if r.legs is None else ["legs       " + r.legs.describe()]
+    return out + ["rotations  " + r.rotations.describe()]
 
 
 def write_extras(r: RunResult, *, angles=None, markers_out=None) -> list[Path]:

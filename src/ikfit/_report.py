@@ -26,8 +26,6 @@ def _frames(mask) -> list[int]:
 
 def result_numbers(r: RunResult) -> dict:
     """Summary, per-marker table, worst frames and flagged frames of a run, as plain data."""
-    from ._metrics import abnormal_rotations, find_legs, leg_intersections
-
     f = r.fit
     res = f.residual_mm
     per_marker = []
@@ -50,14 +48,10 @@ def result_numbers(r: RunResult) -> dict:
     if p.jumps is not None:
         flags["jump"] = _frames(p.jumps.any(axis=1))
     flags["swap"] = sorted({int(i) for s in p.swaps for i in range(s.start, s.stop)})
-    try:
-        find_legs(r.skeleton)
-        legs = leg_intersections(r.skeleton, f.channels)
-        flags["leg_intersection"] = _frames(legs.flagged)
-        legs_text = legs.describe()
-    except Exception:  # noqa: BLE001 - a skeleton without recognisable legs
-        legs_text = "no legs found in the skeleton"
-    rot = abnormal_rotations(r.skeleton, f.channels, limits=r.config.limits)
+    if r.legs is not None:
+        flags["leg_intersection"] = _frames(r.legs.flagged)
+    legs_text = "no legs found in the skeleton" if r.legs is None else r.legs.describe()
+    rot = r.rotations
     flags["abnormal_rotation"] = _frames(rot.flagged)
     return {
         "input": str(r.input or r.data.source),
