@@ -25,11 +25,13 @@ def run(tmp_path_factory):
 
 def test_mot_and_csv_hold_the_bvh_channels(run):
     bvh = read_bvh(run / "fit.bvh", unit="in")
-    for name in ("fit.mot", "fit.csv"):
+    metres = np.array([0.0254 if c.endswith("position") else 1.0
+                       for _, c in bvh.skeleton.channel_labels()])  # fmt: skip
+    for name, scale in (("fit.mot", metres), ("fit.csv", 1.0)):  # the .mot in OpenSim's metres
         labels, times, values = read_angles(run / name)
         assert len(labels) == bvh.skeleton.n_channels
         np.testing.assert_allclose(times, np.arange(300) / 60.0, atol=1e-6)
-        np.testing.assert_allclose(values, bvh.motion, atol=1e-4)
+        np.testing.assert_allclose(values, bvh.motion * scale, atol=1e-4)
     labels, _, _ = read_angles(run / "fit.mot")
     assert labels[0] == "Hip_Xposition" and "Left_Shin_Xrotation" in labels
     header = (run / "fit.mot").read_text().splitlines()[:6]

@@ -78,6 +78,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--markers-out", metavar="FILE", help="also write the fitted markers (.trc or .csv)"
     )
+    r.add_argument("--osim", metavar="FILE",
+                   help="also write the skeleton and markers as an OpenSim model (.osim); "
+                        "it loads the --angles .mot")  # fmt: skip
     r.add_argument(
         "--report",
         action="store_true",
@@ -250,7 +253,8 @@ def _run(args) -> int:
     if not args.input:
         raise IkfitError("ikfit run needs an input file (or --demo)")
     for opt, value, allowed in (("--angles", args.angles, (".csv", ".mot")),
-                                ("--markers-out", args.markers_out, (".trc", ".csv"))):  # fmt: skip
+                                ("--markers-out", args.markers_out, (".trc", ".csv")),
+                                ("--osim", args.osim, (".osim",))):  # fmt: skip
         if value is not None and Path(value).suffix.lower() not in allowed:
             raise IkfitError(f"{opt} {value}: expected a {' or '.join(allowed)} file")
     config = args.subject or args.config
@@ -284,7 +288,8 @@ def _run(args) -> int:
     print(format_summary(result))
     from ._pipeline import write_extras
 
-    for extra in write_extras(result, angles=args.angles, markers_out=args.markers_out):
+    for extra in write_extras(result, angles=args.angles, markers_out=args.markers_out,
+                              osim=args.osim):  # fmt: skip
         print(f"wrote      {extra}")
     if args.report:
         from ._report import write_report

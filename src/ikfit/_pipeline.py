@@ -506,10 +506,11 @@ def quality_lines(r: RunResult) -> list[str]:
     return out + ["rotations  " + r.rotations.describe()]
 
 
-def write_extras(r: RunResult, *, angles=None, markers_out=None) -> list[Path]:
+def write_extras(r: RunResult, *, angles=None, markers_out=None, osim=None) -> list[Path]:
     """The other outputs labs open: the channel values as a joint-angle table (``.csv`` or
-    OpenSim ``.mot``) and the fitted model markers (``.trc`` or ``.csv``, mm, in the capture's
-    axes as read, so they overlay the input)."""
+    OpenSim ``.mot``), the fitted model markers (``.trc`` or ``.csv``, mm, in the capture's
+    axes as read, so they overlay the input) and the skeleton with its markers as an OpenSim
+    model (``.osim``: the ``.mot``'s coordinates, the fit's held channels locked, its limits)."""
     from .io._angles import write_angles_csv, write_mot
 
     written = []
@@ -531,6 +532,19 @@ def write_extras(r: RunResult, *, angles=None, markers_out=None) -> list[Path]:
                           source=str(m))  # fmt: skip
         (write_trc if m.suffix.lower() == ".trc" else write_csv)(m, data, protect=protect)
         written.append(m)
+    if osim is not None:
+        from ._opensim import write_osim
+        from .solvers._least_squares import free_channels
+
+        o = Path(osim)
+        model = MarkerModel.build(r.skeleton, r.prepared.model.markers())
+        markers = [dataclasses.replace(mk, weight=float(w))
+                   for mk, w in zip(model.markers(), r.prepared.weights, strict=True)]  # fmt: skip
+        held = np.setdiff1d(np.arange(r.skeleton.n_channels),
+                            free_channels(model, r.config.solver))  # fmt: skip
+        write_osim(o, r.skeleton, markers, held=held, limits=r.config.limits,
+                   name=Path(r.output or o).stem, protect=protect)  # fmt: skip
+        written.append(o)
     return written
 
 

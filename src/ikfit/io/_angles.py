@@ -1,9 +1,11 @@
 """Joint-angle tables: the fitted channel values as a CSV and as an OpenSim-style ``.mot``.
 
 Both hold one row per frame: the time in seconds, then every channel of the skeleton in BVH order
-(degrees for rotations, the skeleton's unit for positions), named ``Joint:Channel`` in the CSV
-and ``Joint_Channel`` (spaces as underscores) in the ``.mot``, whose header is OpenSim's Storage
-layout (``name``, ``version=1``, ``nRows``, ``nColumns``, ``inDegrees=yes``, ``endheader``).
+(degrees for rotations), named ``Joint:Channel`` in the CSV and ``Joint_Channel`` (spaces as
+underscores) in the ``.mot``, whose header is OpenSim's Storage layout (``name``, ``version=1``,
+``nRows``, ``nColumns``, ``inDegrees=yes``, ``endheader``). Positions are in the skeleton's unit
+in the CSV and in metres in the ``.mot`` (OpenSim's unit): its columns are the coordinates of the
+OpenSim model ``ikfit run --osim`` writes (``ikfit._opensim``), so the pair loads in OpenSim.
 The readers return ``(labels, times, values)`` so tables round-trip.
 """
 
@@ -15,7 +17,8 @@ import numpy as np
 
 from .._atomic import atomic_write
 from .._errors import IkfitError
-from .._skeleton import Skeleton
+from .._skeleton import Skeleton, is_rotation
+from .._units import unit_scale
 
 
 def _check(skeleton: Skeleton, channels: np.ndarray, rate: float, path) -> np.ndarray:
@@ -49,8 +52,11 @@ def write_angles_csv(path, skeleton: Skeleton, channels, rate: float, *, precisi
 
 def write_mot(path, skeleton: Skeleton, channels, rate: float, *, precision: int = 6,
               protect=()) -> None:  # fmt: skip
-    """OpenSim Storage (``.mot``): header, ``endheader``, then ``time`` and every channel."""
-    q = _check(skeleton, channels, rate, path)
+    """OpenSim Storage (``.mot``): header, ``endheader``, then ``time`` and every channel
+    (rotations in degrees, positions in metres)."""
+    q = _check(skeleton, channels, rate, path).copy()
+    pos = [k for k, (_, c) in enumerate(skeleton.channel_labels()) if not is_rotation(c)]
+    q[:, pos] *= unit_scale(skeleton.unit, "m")
     labels = [f"{j}_{c}".replace(" ", "_") for j, c in skeleton.channel_labels()]
     with atomic_write(path, protect=protect) as f:
         f.write(f"{Path(path).stem}\nversion=1\nnRows={q.shape[0]}\nnColumns={q.shape[1] + 1}\n")

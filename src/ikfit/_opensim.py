@@ -1,0 +1,261 @@
+"""OpenSim interop: the ikfit skeleton and marker set as an OpenSim model, and OpenSim's IK on it.
+
+``osim_model_text`` writes an OpenSim 4 model (``.osim`` XML, no ``opensim`` package needed) that
+is the same kinematic model as ikfit's, so both tools can solve identical work:
+
+- one ``Body`` per BVH joint (and per End Site that carries a marker), mass 1 kg (IK ignores it);
+- one ``CustomJoint`` per joint with rotation channels: its parent frame sits at the joint's BVH
+  OFFSET in the parent body, and its ``SpatialTransform`` rotations are the BVH rotation channels
+  in file order (``rotation1`` is the first listed: intrinsic, the first listed outermost, exactly
+  ikfit's ``R = R1 @ R2 @ R3``; unused rotation slots get the remaining axes with a constant 0);
+- position channels become translation coordinates along the parent's axes (they replace the
+  OFFSET's components, as in ikfit), so ``T = T(t) @ R`` as in BVH;
+- joints without channels are ``WeldJoint``s;
+- coordinates are named ``Joint_Channel`` (spaces as underscores, as ikfit's ``.mot`` writer
+  names its columns); rotations in radians, lengths in metres (OpenSim's units); channels the fit
+  holds (locked, or moving no marker) are ``locked`` at 0; joint limits become clamped ranges;
+- markers sit on their joint's body at their offsets (metres), axes unchanged (Y up).
+
+``run_opensim_ik`` runs OpenSim's ``InverseKinematicsTool`` (needs the ``opensim`` package, 4.6
+from PyPI) on a TRC file with per-marker weights, and ``channels_from_mot`` reads its ``.mot``
+result back into BVH channel values on the skeleton (degrees, skeleton units).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from xml.sax.saxutils import escape
+
+import numpy as np
+
+from ._errors import IkfitError
+from ._markers import Marker
+from ._skeleton import Skeleton, channel_axis, is_rotation
+from ._units import unit_scale
+
+_AXES = ((1, 0, 0), (0, 1, 0), (0, 0, 1))
+
+
+def osim_name(name: str) -> str:
+    """An OpenSim-safe component name (OpenSim refuses slashes, spaces and a few others)."""
+    return re.sub(r"[^A-Za-z0-9_.\-]", "_", name.replace(" ", "_"))
+
+
+def coordinate_names(skeleton: Skeleton) -> list[str]:
+    """The OpenSim coordinate name of every channel, in BVH order (``Joint_Channel``)."""
+    return [osim_name(f"{j}_{c}") for j, c in skeleton.channel_labels()]
+
+
+def _vec(v) -> str:
+    return " ".join(repr(float(x)) for x in v)
+
+
+def _offset_frame(name: str, parent_path: str, translation) -> str:
+    return (f'<PhysicalOffsetFrame name="{name}"><socket_parent>{parent_path}</socket_parent>'
+            f"<translation>{_vec(translation)}</translation><orientation>0 0 0</orientation>"
+            "</PhysicalOffsetFrame>")  # fmt: skip
+
+
+def _axis(name: str, coord: str | None, axis) -> str:
+    fn = ('<LinearFunction name="function"><coefficients>1 0</coefficients></LinearFunction>'
+          if coord else '<Constant name="function"><value>0</value></Constant>')  # fmt: skip
+    return (f'<TransformAxis name="{name}"><coordinates>{coord or ""}</coordinates>'
+            f"<axis>{_vec(axis)}</axis>{fn}</TransformAxis>")  # fmt: skip
+
+
+def osim_model_text(skeleton: Skeleton, markers: Sequence[Marker], *, held: Sequence[int] = (),
+                    limits: Mapping | None = None, name: str = "ikfit") -> str:  # fmt: skip
+    """The OpenSim 4 model (XML text) of ``skeleton`` with ``markers``; see the module docstring.
+
+    ``held``: channel indices to lock at 0 (what ikfit's fit holds: ``locked_channels`` and the
+    channels no marker moves). ``limits``: ``{joint: {channel: (lo_deg, hi_deg)}}``, clamped.
+    """
+    m_per_unit = unit_scale(skeleton.unit, "m")
+    coords = coordinate_names(skeleton)
+    held = set(int(i) for i in held)
+    limits = limits or {}
+    hosting = {m.joint for m in markers}
+    bodies, joints = [], []
+    body_path = {}
+    for i, node in enumerate(skeleton.names):
+        if skeleton.end_site[i] and node not in hosting:
+            continue
+        parent = skeleton.parents[i]
+        if parent >= 0 and skeleton.names[parent] not in body_path:
+            continue
+        body = osim_name(node)
+        body_path[node] = f"/bodyset/{body}"
+        bodies.append(f'<Body name="{body}"><mass>1</mass><mass_center>0 0 0</mass_center>'
+                      "<inertia>0.01 0.01 0.01 0 0 0</inertia></Body>")  # fmt: skip
+        parent_path = "/ground" if parent < 0 else body_path[skeleton.names[parent]]
+        chans = skeleton.channels[i]
+        start = int(skeleton.channel_start[i])
+        location = np.asarray(skeleton.offsets[i], dtype=float) * m_per_unit
+        for c in chans:
+            if not is_rotation(c):
+                location[channel_axis(c)] = 0.0  # the position channel replaces it
+        jname = osim_name(f"{node}_joint")
+        frames = (f"<frames>{_offset_frame(f'{body}_in_parent', parent_path, location)}"
+                  f"{_offset_frame(f'{body}_origin', body_path[node], (0, 0, 0))}</frames>")  # fmt: skip
+        sockets = (f"<socket_parent_frame>{body}_in_parent</socket_parent_frame>"
+                   f"<socket_child_frame>{body}_origin</socket_child_frame>")  # fmt: skip
+        if not chans:
+            joints.append(f'<WeldJoint name="{jname}">{sockets}{frames}</WeldJoint>')
+            continue
+        coord_xml, rot, trans = [], [], {}
+        for k, c in enumerate(chans):
+            cn = coords[start + k]
+            lo, hi = limits.get(node, {}).get(c, (None, None))
+            rotation = is_rotation(c)
+            if lo is None:
+                lo, hi, clamped = (
+                    (-4 * np.pi, 4 * np.pi, "false") if rotation else (-1e3, 1e3, "false")
+                )
+            else:
+                lo, hi, clamped = np.radians(lo), np.radians(hi), "true"
+            locked = "true" if start + k in held else "false"
+            coord_xml.append(f'<Coordinate name="{cn}"><default_value>0</default_value>'
+                             f"<range>{_vec((lo, hi))}</range><clamped>{clamped}</clamped>"
+                             f"<locked>{locked}</locked></Coordinate>")  # fmt: skip
+            if rotation:
+                rot.append((cn, channel_axis(c)))
+            else:
+                trans[channel_axis(c)] = cn
+        used = [a for _, a in rot]
+        spare = [a for a in (0, 1, 2) if a not in used]
+        slots = rot + [(None, a) for a in spare[: 3 - len(rot)]]
+        axes = [_axis(f"rotation{k + 1}", cn, _AXES[a]) for k, (cn, a) in enumerate(slots)]
+        axes += [_axis(f"translation{a + 1}", trans.get(a), _AXES[a]) for a in (0, 1, 2)]
+        joints.append(f'<CustomJoint name="{jname}">{sockets}<coordinates>{"".join(coord_xml)}'
+                      f"</coordinates>{frames}<SpatialTransform>{''.join(axes)}"
+                      "</SpatialTransform></CustomJoint>")  # fmt: skip
+    marker_xml = []
+    for mk in markers:
+        if mk.joint not in body_path:
+            raise IkfitError(f"marker {mk.name!r}: joint {mk.joint!r} is not in the skeleton")
+        loc = np.asarray(mk.offset, dtype=float) * m_per_unit
+        marker_xml.append(f'<Marker name="{escape(osim_name(mk.name))}"><socket_parent_frame>'
+                          f"{body_path[mk.joint]}</socket_parent_frame><location>{_vec(loc)}"
+                          "</location><fixed>false</fixed></Marker>")  # fmt: skip
+    return ('<?xml version="1.0" encoding="UTF-8" ?>\n<OpenSimDocument Version="40000">'
+            f'<Model name="{escape(osim_name(name))}"><gravity>0 -9.80665 0</gravity>'
+            "<length_units>meters</length_units><force_units>N</force_units>"
+            f'<BodySet name="bodyset"><objects>{"".join(bodies)}</objects></BodySet>'
+            f'<JointSet name="jointset"><objects>{"".join(joints)}</objects></JointSet>'
+            f'<MarkerSet name="markerset"><objects>{"".join(marker_xml)}</objects></MarkerSet>'
+            "</Model></OpenSimDocument>\n")  # fmt: skip
+
+
+def write_osim(path, skeleton: Skeleton, markers: Sequence[Marker], *, protect=(),
+               **kwargs) -> None:  # fmt: skip
+    """``osim_model_text(skeleton, markers, **kwargs)`` to ``path`` (atomically; never over a
+    path in ``protect``)."""
+    from ._atomic import atomic_write
+
+    with atomic_write(path, protect=protect) as f:
+        f.write(osim_model_text(skeleton, markers, **kwargs))
+
+
+def to_opensim_values(skeleton: Skeleton, channels: np.ndarray) -> np.ndarray:
+    """BVH channel values (degrees, skeleton units) -> OpenSim coordinate values (rad, m)."""
+    q = np.array(channels, dtype=float)
+    rot = np.array([is_rotation(c) for _, c in skeleton.channel_labels()], dtype=bool)
+    q[..., rot] = np.radians(q[..., rot])
+    q[..., ~rot] *= unit_scale(skeleton.unit, "m")
+    return q
+
+
+def channels_from_mot(skeleton: Skeleton, labels: Sequence[str], values: np.ndarray,
+                      in_degrees: bool = True) -> np.ndarray:  # fmt: skip
+    """OpenSim's IK ``.mot`` columns (rotations in degrees when ``in_degrees``, translations in
+    metres) back to BVH channel values on ``skeleton``; coordinates it lacks read 0."""
+    index = {n: k for k, n in enumerate(labels)}
+    values = np.asarray(values, dtype=float)
+    out = np.zeros((values.shape[0], skeleton.n_channels))
+    to_unit = unit_scale("m", skeleton.unit)
+    for c, ((_, chan), name) in enumerate(
+        zip(skeleton.channel_labels(), coordinate_names(skeleton), strict=True)
+    ):
+        if name in index:
+            v = values[:, index[name]]
+            if is_rotation(chan):
+                out[:, c] = v if in_degrees else np.degrees(v)
+            else:
+                out[:, c] = v * to_unit
+    return out
+
+
+def import_opensim():
+    """The ``opensim`` module, quiet (errors only, no ``opensim.log`` in the working folder)."""
+    try:
+        import opensim
+    except ImportError:
+        raise IkfitError(
+            "the opensim package is not installed (pip install opensim==4.6)"
+        ) from None
+    opensim.Logger.removeFileSink()
+    opensim.Logger.setLevelString("error")
+    return opensim
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def run_opensim_ik(osim_path, trc_path, out_dir, *, weights: Mapping[str, float],
+                   time_range: tuple[float, float] | None = None,
+                   accuracy: float = 1e-5) -> tuple[Path, float]:  # fmt: skip
+    """OpenSim's ``InverseKinematicsTool`` on ``trc_path`` with ``weights`` per marker (markers
+    left out get no task); returns ``(mot path, seconds of tool.run())``. Marker errors are
+    reported next to the ``.mot`` (``*_ik_marker_errors.sto``)."""
+    osim = import_opensim()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    model = osim.Model(str(osim_path))
+    model.initSystem()
+    tool = osim.InverseKinematicsTool()
+    tool.setName(osim_name(Path(trc_path).stem))
+    tool.setModel(model)
+    tool.setMarkerDataFileName(str(trc_path))
+    tasks = tool.getIKTaskSet()
+    for name, w in weights.items():
+        task = osim.IKMarkerTask()
+        task.setName(osim_name(name))
+        task.setWeight(float(w))
+        task.setApply(True)
+        tasks.cloneAndAppend(task)
+    if time_range is not None:
+        tool.setStartTime(float(time_range[0]))
+        tool.setEndTime(float(time_range[1]))
+    else:
+        table = osim.TimeSeriesTableVec3(str(trc_path))
+        times = table.getIndependentColumn()
+        tool.setStartTime(float(times[0]))
+        tool.setEndTime(float(times[-1]))
+    tool.set_accuracy(accuracy)
+    mot = out_dir / f"{osim_name(Path(trc_path).stem)}_ik.mot"
+    tool.setOutputMotionFileName(str(mot))
+    tool.setResultsDir(str(out_dir))
+    tool.set_report_errors(True)
+    with _quiet_stdout():  # the tool prints the model's summary on C++'s stdout
+        t0 = time.perf_counter()
+        ok = tool.run()
+        seconds = time.perf_counter() - t0
+    if not ok or not mot.is_file():
+        raise IkfitError("OpenSim's InverseKinematicsTool failed", path=trc_path)
+    return mot, seconds

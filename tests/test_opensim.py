@@ -1,0 +1,184 @@
+"""OpenSim interop: ikfit's skeleton as an OpenSim model, checked against OpenSim itself.
+
+The model text is checked without OpenSim; where the ``opensim`` package (4.6, PyPI) is
+installed, OpenSim's own kinematics of the written model must put every marker where ikfit's
+forward kinematics does, OpenSim's IK on a trial must reach ikfit's marker RMS, and an
+``ikfit run --angles x.mot --osim x.osim`` pair must load in OpenSim and reproduce ikfit's
+fitted markers.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+import ikfit
+from ikfit._cli import main
+from ikfit._kinematics import MarkerModel
+from ikfit._opensim import (
+    channels_from_mot,
+    coordinate_names,
+    import_opensim,
+    osim_model_text,
+    osim_name,
+    run_opensim_ik,
+    to_opensim_values,
+    write_osim,
+)
+from ikfit._units import unit_scale
+from ikfit.io._angles import read_angles
+from ikfit.io._trc import write_trc
+from ikfit.solvers._least_squares import fit, free_channels, model_markers_batch
+
+
+def _cmu(data_dir):
+    bvh = ikfit.read_bvh(data_dir / "bvh" / "cmu_131_01.bvh", unit="cm")
+    return bvh.skeleton, ikfit._compare.default_markers(bvh.skeleton, seed=1)
+
+
+def test_model_text_has_a_body_per_joint_a_coordinate_per_channel_and_every_marker():
+    cfg = ikfit.preset_config("paper")
+    sk = cfg.skeleton
+    held = [3, 4]
+    root = ET.fromstring(osim_model_text(sk, cfg.markers, held=held, limits=cfg.limits))
+    model = root.find("Model")
+    joints = [n for n, e in zip(sk.names, sk.end_site, strict=True) if not e]
+    bodies = [b.get("name") for b in model.iter("Body")]
+    assert bodies == [osim_name(n) for n in joints]
+    coords = model.findall(".//Coordinate")
+    assert [c.get("name") for c in coords] == coordinate_names(sk)
+    locked = [c.get("name") for c in coords if c.findtext("locked") == "true"]
+    assert locked == [coordinate_names(sk)[i] for i in held]
+    # a limit becomes a clamped range in radians
+    ((joint, chans),) = [(j, c) for j, c in cfg.limits.items() if c][:1]
+    chan, (lo, hi) = next(iter(chans.items()))
+    c = next(c for c in coords if c.get("name") == osim_name(f"{joint}_{chan}"))
+    assert c.findtext("clamped") == "true"
+    np.testing.assert_allclose([float(x) for x in c.findtext("range").split()],
+                               np.radians([lo, hi]))  # fmt: skip
+    markers = model.findall(".//Marker")
+    assert [m.get("name") for m in markers] == [osim_name(m.name) for m in cfg.markers]
+    m0 = cfg.markers[0]
+    np.testing.assert_allclose([float(x) for x in markers[0].findtext("location").split()],
+                               np.asarray(m0.offset) * unit_scale(sk.unit, "m"))  # fmt: skip
+    # each CustomJoint's rotation axes are the BVH channel order, first listed = rotation1
+    hip = sk.index(joints[1])
+    cj = model.find(f".//CustomJoint[@name='{osim_name(joints[1] + '_joint')}']")
+    axes = [ta.findtext("axis") for ta in cj.iter("TransformAxis")][:3]
+    rot = [c for c in sk.channels[hip] if c.endswith("rotation")]
+    assert axes[: len(rot)] == [" ".join("1.0" if a == c[0] else "0.0" for a in "XYZ")
+                                for c in rot]  # fmt: skip
+
+
+def test_mot_values_round_trip_through_opensim_units():
+    sk = ikfit.preset_config("gait2354").skeleton
+    q = np.random.default_rng(0).uniform(-60, 60, size=(4, sk.n_channels))
+    v = to_opensim_values(sk, q)
+    pos = [k for k, (_, c) in enumerate(sk.channel_labels()) if c.endswith("position")]
+    np.testing.assert_allclose(v[:, pos], q[:, pos] / 1000.0)  # mm -> m
+    back = channels_from_mot(sk, coordinate_names(sk), v, in_degrees=False)
+    np.testing.assert_allclose(back, q, atol=1e-12)
+
+
+def test_a_marker_on_a_missing_joint_is_refused():
+    sk = ikfit.preset_config("paper").skeleton
+    with pytest.raises(ikfit.IkfitError, match="Nowhere"):
+        osim_model_text(sk, [ikfit.Marker("m", "Nowhere")])
+
+
+# -- against OpenSim itself --------------------------------------------------------------------
+
+
+def _opensim_markers(osim, path, skeleton, markers, q):
+    """Every marker's ground position (m) in OpenSim for each frame of BVH values ``q``."""
+    model = osim.Model(str(path))
+    state = model.initSystem()
+    coords = model.getCoordinateSet()
+    out = np.zeros((len(q), len(markers), 3))
+    for f, values in enumerate(to_opensim_values(skeleton, q)):
+        for name, v in zip(coordinate_names(skeleton), values, strict=True):
+            coords.get(name).setValue(state, float(v), False)
+        model.realizePosition(state)
+        for k, mk in enumerate(markers):
+            p = model.getMarkerSet().get(osim_name(mk.name)).getLocationInGround(state)
+            out[f, k] = [p.get(i) for i in range(3)]
+    return out
+
+
+@pytest.mark.parametrize("which", ["paper", "gait2354", "cmu"])
+def test_opensim_puts_every_marker_where_ikfit_does(which, tmp_path, data_dir):
+    pytest.importorskip("opensim")
+    osim = import_opensim()
+    if which == "cmu":
+        sk, markers = _cmu(data_dir)
+    else:
+        cfg = ikfit.preset_config(which)
+        sk, markers = cfg.skeleton, list(cfg.markers)
+    path = tmp_path / "m.osim"
+    write_osim(path, sk, markers)
+    q = np.random.default_rng(5).uniform(-70, 70, size=(3, sk.n_channels))
+    ours = model_markers_batch(MarkerModel.build(sk, markers), q) * unit_scale(sk.unit, "m")
+    theirs = _opensim_markers(osim, path, sk, markers, q)
+    assert ours.dtype == np.float64
+    assert np.abs(ours - theirs).max() < 1e-9  # metres
+
+
+def test_opensim_ik_and_ikfit_reach_the_same_optimum_on_the_same_trc(tmp_path):
+    """Same TRC, same model, same weights, same limits (without them both flip the feet 180
+    degrees, differently: another minimum)."""
+    pytest.importorskip("opensim")
+    cfg = ikfit.preset_config("paper")
+    data, _ = ikfit.demo_markers(n_frames=40)
+    prep = ikfit.prepare(data, cfg, clean=False)
+    mm = unit_scale(cfg.skeleton.unit, "mm")
+    trc = tmp_path / "demo.trc"
+    write_trc(trc, ikfit.MarkerData(prep.model.names, prep.positions * mm, prep.rate,
+                                    unit="mm", up="y"))  # fmt: skip
+    again = ikfit.prepare(ikfit.read_trc(trc), cfg, clean=False)
+    res = fit(again.model, again.positions, weights=again.weights, options=cfg.solver,
+              limits=cfg.limits)  # fmt: skip
+    free = free_channels(again.model, cfg.solver)
+    held = np.setdiff1d(np.arange(cfg.skeleton.n_channels), free)
+    osim_path = tmp_path / "demo.osim"
+    write_osim(osim_path, cfg.skeleton, cfg.markers, held=held, limits=cfg.limits)
+    mot, seconds = run_opensim_ik(osim_path, trc, tmp_path / "out",
+                                  weights={m.name: m.weight for m in cfg.markers},
+                                  accuracy=1e-8)  # fmt: skip
+    assert seconds > 0
+    labels, times, values = read_angles(mot)
+    assert len(times) == 40
+    q_os = channels_from_mot(cfg.skeleton, labels, values)
+
+    def rms(q):
+        p = model_markers_batch(again.model, q)
+        return np.sqrt(np.nanmean(np.sum((p - again.positions) ** 2, axis=2))) * mm
+
+    # Converged tightly (OpenSim's default accuracy 1e-5 stops ~0.06 mm short here), both find
+    # the same pose: ikfit's default tolerances are this close to OpenSim's optimum.
+    assert abs(rms(q_os) - rms(res.channels)) < 1e-3  # mm, of ~0.5 mm of noise
+    assert np.abs(q_os[:, free] - res.channels[:, free]).max() < 0.05  # degrees
+    np.testing.assert_array_equal(q_os[:, held], 0.0)  # locked in OpenSim as ikfit holds them
+
+
+def test_ikfit_run_mot_and_osim_load_in_opensim_and_give_the_fitted_markers(tmp_path):
+    pytest.importorskip("opensim")
+    osim = import_opensim()
+    assert main(["run", "--demo", "-o", str(tmp_path / "demo.bvh")]) == 0
+    code = main(["run", str(tmp_path / "demo.csv"), "-c", "paper", "-o", str(tmp_path / "f.bvh"),
+                 "--angles", str(tmp_path / "f.mot"), "--osim", str(tmp_path / "f.osim"),
+                 "--markers-out", str(tmp_path / "f.trc")])  # fmt: skip
+    assert code == 0
+    bvh = ikfit.read_bvh(tmp_path / "f.bvh", unit="in")
+    labels, _, values = read_angles(tmp_path / "f.mot")
+    q = channels_from_mot(bvh.skeleton, labels, values)
+    np.testing.assert_allclose(q, bvh.motion, atol=1e-4)
+    fitted = ikfit.read_trc(tmp_path / "f.trc")  # mm, the capture's axes (the demo's: Z up)
+    cfg = ikfit.preset_config("paper")
+    rows = [0, 150, 299]
+    p = _opensim_markers(osim, tmp_path / "f.osim", bvh.skeleton, cfg.markers, q[rows]) * 1000
+    from ikfit._units import up_rotation
+
+    p = p @ up_rotation("z")  # OpenSim's Y up -> the capture's axes
+    np.testing.assert_allclose(p, fitted.positions[rows], atol=0.05)  # mm
