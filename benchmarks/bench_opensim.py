@@ -2,12 +2,13 @@
 
     python benchmarks/bench_opensim.py [--cmu-frames 600]
 
-For each trial, the markers ikfit fits (its prepared positions: the config's markers, mm, Y up)
-are written to one TRC file; the ikfit skeleton and marker set are written as an OpenSim model
-(``ikfit._opensim``: one body per joint, CustomJoints with the BVH rotation order, markers at the
-same offsets, the channels ikfit holds locked, ikfit's joint limits as clamped ranges); then
-OpenSim 4.6's ``InverseKinematicsTool`` and ikfit's fitter solve that TRC with the same marker
-weights. Printed: frames/s of both (ikfit after compilation, and its first call with the
+For each trial, ikfit fits its prepared marker positions (the config's markers, skeleton units,
+Y up) and ``ikfit._opensim.fit_opensim`` hands OpenSim 4.6's ``InverseKinematicsTool`` the same
+problem: those positions as a TRC file, the ikfit skeleton and marker set as an OpenSim model
+(one body per joint, CustomJoints with the BVH rotation order, markers at the same offsets, the
+channels ikfit holds locked, ikfit's joint limits as clamped ranges), the same marker weights,
+OpenSim's default accuracy (1e-5, as in the gait2354 setup). OpenSim's time is its tool's
+``run()`` (reading the TRC and writing the .mot included, a small part). Printed: frames/s of both (ikfit after compilation, and its first call with the
 compilation), their ratio, and the marker RMS of both, computed the same way for both (ikfit's
 forward kinematics of each tool's angles against the TRC, mean over frames of the per-frame RMS
 over present markers, mm; the two models agree to 1e-7 m, tests/test_opensim.py). OpenSim's
@@ -34,11 +35,10 @@ import numpy as np
 
 import ikfit
 from ikfit._kinematics import MarkerModel
-from ikfit._opensim import channels_from_mot, run_opensim_ik, write_osim
+from ikfit._opensim import fit_opensim
 from ikfit._pipeline import prepare, read_input
 from ikfit._units import unit_scale
 from ikfit.io._angles import read_angles
-from ikfit.io._trc import write_trc
 from ikfit.solvers._least_squares import fit, free_channels, model_markers_batch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,47 +76,34 @@ def one_trial(name, cfg, data, weights, tmp: Path, time_range=None, have_opensim
         ikfit.Marker(m.name, m.joint, m.offset, weights.get(m.name, 0.0)) for m in cfg.markers
         if weights.get(m.name, 0.0) > 0))  # fmt: skip
     prep = prepare(data, cfg, clean=False)
-    mm = unit_scale(cfg.skeleton.unit, "mm")
     t = np.arange(prep.positions.shape[0]) / prep.rate
+    sel = np.ones(t.shape, bool)
     if time_range is not None:
         sel = (t >= time_range[0] - 1e-9) & (t <= time_range[1] + 1e-9)
-    else:
-        sel = np.ones(t.shape, bool)
     positions = prep.positions[sel]
-    slug = re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")
-    trc = tmp / f"{slug}.trc"
-    write_trc(trc, ikfit.MarkerData(prep.model.names, positions * mm, prep.rate, unit="mm",
-                                    up="y", first_frame=1))  # fmt: skip
-    # ikfit on the TRC both tools read
-    again = prepare(read_input(trc, cfg), cfg, clean=False)
-    kw = dict(weights=again.weights, options=cfg.solver, limits=cfg.limits)
+    model = prep.model
+    kw = dict(weights=prep.weights, options=cfg.solver, limits=cfg.limits)
     t0 = time.perf_counter()
-    first = fit(again.model, again.positions, **kw)
+    fit(model, positions, **kw)
     first_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = fit(again.model, again.positions, **kw)
+    res = fit(model, positions, **kw)
     fit_s = time.perf_counter() - t0
     n = res.n_frames
-    row = {"trial": name, "frames": n, "markers": len(cfg.markers),
-           "free": len(free_channels(again.model, cfg.solver)),
+    free = free_channels(model, cfg.solver)
+    row = {"trial": name, "frames": n, "markers": len(cfg.markers), "free": len(free),
            "ikfit_fps": n / fit_s, "ikfit_first_fps": n / first_s,
-           "ikfit_rms": float(np.mean(frame_rms_mm(again.model, res.channels, again.positions))),
-           "ikfit_at_limit": int(res.at_limit.any(axis=1).sum()) if res.at_limit is not None else 0}  # fmt: skip
-    del first
+           "ikfit_rms": float(np.nanmean(frame_rms_mm(model, res.channels, positions))),
+           "ikfit_at_limit": int(res.at_limit.any(axis=1).sum())}  # fmt: skip
     if not have_opensim:
         return row
-    held = np.setdiff1d(np.arange(cfg.skeleton.n_channels), free_channels(again.model, cfg.solver))
-    osim_path = tmp / f"{slug}.osim"
-    write_osim(osim_path, cfg.skeleton, cfg.markers, held=held, limits=cfg.limits, name=name)
-    out = tmp / f"{slug}_opensim"
-    t_trc = np.arange(n) / prep.rate
-    mot, seconds = run_opensim_ik(osim_path, trc, out, weights=weights,
-                                  time_range=(t_trc[0], t_trc[-1]))  # fmt: skip
-    labels, _, values = read_angles(mot)
-    q_os = channels_from_mot(cfg.skeleton, labels, values)
-    row.update(opensim_fps=n / seconds, opensim_frames=len(q_os),
-               opensim_rms=float(np.mean(frame_rms_mm(again.model, q_os, again.positions))),
-               opensim_reported_rms=opensim_reported_rms_mm(out))  # fmt: skip
+    held = np.setdiff1d(np.arange(cfg.skeleton.n_channels), free)
+    folder = tmp / re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")
+    q_os, seconds = fit_opensim(model, positions, prep.rate, weights=prep.weights, held=held,
+                                limits=cfg.limits, folder=folder)  # fmt: skip
+    row.update(opensim_fps=n / seconds,
+               opensim_rms=float(np.nanmean(frame_rms_mm(model, q_os, positions))),
+               opensim_reported_rms=opensim_reported_rms_mm(folder))  # fmt: skip
     return row
 
 

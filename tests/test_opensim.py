@@ -182,3 +182,39 @@ def test_ikfit_run_mot_and_osim_load_in_opensim_and_give_the_fitted_markers(tmp_
 
     p = p @ up_rotation("z")  # OpenSim's Y up -> the capture's axes
     np.testing.assert_allclose(p, fitted.positions[rows], atol=0.05)  # mm
+
+
+def test_opensim_is_a_method_of_run_and_compare():
+    pytest.importorskip("opensim")
+    cfg = ikfit.preset_config("paper")
+    data, truth = ikfit.demo_markers(n_frames=30)
+    r = ikfit.run(data=data, config=cfg, method="opensim")
+    assert r.fit.method == "opensim" and r.fit.n_frames == 30
+    lsq = ikfit.run(data=data, config=cfg)
+    assert abs(r.fit.rms_mm() - lsq.fit.rms_mm()) < 0.15  # OpenSim's accuracy 1e-5: ~0.06 mm more
+    assert r.fit.at_limit.shape == r.fit.channels.shape
+    trial = ikfit.Trial("demo", data, cfg, truth=truth)
+    rows = ikfit.compare([trial], {"lsq": ikfit.Method("lsq"), "opensim": ikfit.Method("opensim")})
+    by = {row["method"]: row for row in rows}
+    assert by["opensim"]["frames"] == 30 and by["opensim"]["frames_per_s"] > 0
+    assert abs(by["opensim"]["joint_centre_error_mm"] - by["lsq"]["joint_centre_error_mm"]) < 0.5
+
+
+def test_run_method_opensim_without_opensim_is_one_clear_error(monkeypatch, tmp_path, capsys):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_opensim(name, *args, **kwargs):
+        if name == "opensim":
+            raise ImportError("no opensim here")
+        return real_import(name, *args, **kwargs)
+
+    assert main(["run", "--demo", "-o", str(tmp_path / "demo.bvh")]) == 0
+    capsys.readouterr()
+    monkeypatch.setattr(builtins, "__import__", no_opensim)
+    code = main(["run", str(tmp_path / "demo.csv"), "-c", "paper", "--method", "opensim",
+                 "-o", str(tmp_path / "o.bvh")])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "pip install opensim" in err[0]
+    assert not (tmp_path / "o.bvh").exists()

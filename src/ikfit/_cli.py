@@ -64,7 +64,8 @@ def _parser() -> argparse.ArgumentParser:
         help="config TOML or preset name (default: the preset whose markers match the file best)",
     )
     r.add_argument("-o", "--output", help="output BVH (default: INPUT with .bvh)")
-    r.add_argument("--method", choices=("lsq", "analytic"), help="override [solver] method")
+    r.add_argument("--method", choices=("lsq", "analytic", "opensim"),
+                   help="override [solver] method (opensim: OpenSim's IK, if installed)")  # fmt: skip
     r.add_argument("--rate", type=float, help="frame rate in Hz where the file has none")
     r.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
     r.add_argument("--subject", help="a subject calibration from `ikfit calibrate` (replaces -c)")

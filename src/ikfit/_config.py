@@ -15,7 +15,7 @@ The contract (users and later features rely on it)::
     [markers]
     LKNE = { joint = "LeftKnee", offset = [4.5, 0.0, 0.0], weight = 1.0 }
     [solver]
-    method = "lsq"            # or "analytic"
+    method = "lsq"            # or "analytic" (the paper's solver) or "opensim" (OpenSim's IK)
     solver = "lm"             # lm (default), optx-lm, gn, dogleg
     lock = ["Hip:Xrotation"]  # channels held at rest: "Joint" or "Joint:Channel"
     # also: max_steps, first_max_steps, rtol, atol, prior, dtype, free_positions, chunk
@@ -37,7 +37,7 @@ from ._skeleton import Skeleton
 from ._units import normalize_unit
 from .solvers._least_squares import SolverOptions
 
-METHODS = ("lsq", "analytic")
+METHODS = ("lsq", "analytic", "opensim")
 _SECTIONS = {
     "skeleton": {"bvh", "preset", "unit"},
     "input": {"up", "unit", "rate", "clean", "lowpass_hz"},

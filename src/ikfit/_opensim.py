@@ -18,7 +18,9 @@ is the same kinematic model as ikfit's, so both tools can solve identical work:
 
 ``run_opensim_ik`` runs OpenSim's ``InverseKinematicsTool`` (needs the ``opensim`` package, 4.6
 from PyPI) on a TRC file with per-marker weights, and ``channels_from_mot`` reads its ``.mot``
-result back into BVH channel values on the skeleton (degrees, skeleton units).
+result back into BVH channel values on the skeleton (degrees, skeleton units). ``fit_opensim``
+does all three on ikfit's own problem (a ``MarkerModel`` and an array of marker positions), so
+OpenSim is one more fitting method (``ikfit run --method opensim``, ``ikfit.Method("opensim")``).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from ._errors import IkfitError
+from ._kinematics import MarkerModel
 from ._markers import Marker
 from ._skeleton import Skeleton, channel_axis, is_rotation
 from ._units import unit_scale
@@ -202,6 +205,40 @@ def import_opensim():
     opensim.Logger.removeFileSink()
     opensim.Logger.setLevelString("error")
     return opensim
+
+
+def fit_opensim(model: MarkerModel, positions: np.ndarray, rate: float, *, weights,
+                held: Sequence[int] = (), limits: Mapping | None = None, accuracy: float = 1e-5,
+                folder=None) -> tuple[np.ndarray, float]:  # fmt: skip
+    """OpenSim's IK on ikfit's problem: ``positions`` (frames, markers, 3; skeleton units, Y up,
+    NaN gaps) go to a TRC (mm), the model to an ``.osim`` with ``held`` channels locked and
+    ``limits`` clamped, markers weighted by ``weights``; returns (channels (frames, C) as BVH
+    values, seconds of the tool's run). The files go to a temporary folder, or stay in
+    ``folder`` (``trial.trc``, ``model.osim``, ``trial_ik.mot``, the marker errors)."""
+    import tempfile
+
+    from ._markers import MarkerData
+    from .io._angles import read_angles
+    from .io._trc import write_trc
+
+    sk = model.skeleton
+    positions = np.asarray(positions, dtype=float)
+    with contextlib.ExitStack() as stack:
+        if folder is None:
+            folder = stack.enter_context(tempfile.TemporaryDirectory(prefix="ikfit-opensim-"))
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        trc = folder / "trial.trc"
+        mm = unit_scale(sk.unit, "mm")
+        write_trc(trc, MarkerData(model.names, positions * mm, rate, unit="mm", up="y"))
+        osim_path = folder / "model.osim"
+        write_osim(osim_path, sk, model.markers(), held=held, limits=limits)
+        w = {n: float(x) for n, x in zip(model.names, np.asarray(weights), strict=True) if x > 0}
+        mot, seconds = run_opensim_ik(osim_path, trc, folder, weights=w, accuracy=accuracy)
+        labels, _, values = read_angles(mot)
+    if len(values) != len(positions):
+        raise IkfitError(f"OpenSim's IK returned {len(values)} frames of {len(positions)}")
+    return channels_from_mot(sk, labels, values), seconds
 
 
 @contextlib.contextmanager

@@ -22,7 +22,13 @@ from ._markers import MarkerData
 from ._skeleton import Skeleton
 from ._units import METRES_PER_UNIT, unit_scale
 from .solvers._analytic import PAPER_MARKERS, solve_analytic
-from .solvers._least_squares import FitResult, fit, model_markers_batch
+from .solvers._least_squares import (
+    FitResult,
+    channel_limits,
+    fit,
+    free_channels,
+    model_markers_batch,
+)
 
 DEFAULT_UP = "z"
 
@@ -41,6 +47,7 @@ class Prepared:
     jumps: np.ndarray | None = None  # (frames, markers) samples left out as jumps
     swaps: tuple = ()  # Swap(a, b, start, stop): label swaps left out while they last
     lowpass_hz: float | None = None
+    slack_mm: np.ndarray | None = None  # (markers,) soft-tissue slack of each marker, mm
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -172,6 +179,7 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
         model=MarkerModel.build(config.skeleton, present),
         positions=conv.positions,
         weights=np.array([m.weight for m in present]),
+        slack_mm=np.array([m.slack_mm for m in present]),
         missing=missing,
         unused=unused,
         rate=data.rate,
@@ -218,30 +226,31 @@ def fit_prepared(
             )
         t0 = time.perf_counter()
         res = solve_analytic(model.skeleton, model.names, prepared.positions)
-        channels = _fill_gaps(res.frames)
-        scaled = MarkerModel.build(res.skeleton, model.markers())
-        p = model_markers_batch(scaled, channels)
-        dist = np.linalg.norm(p - prepared.positions, axis=2) * unit_scale(
-            model.skeleton.unit, "mm"
-        )
-        dist = np.where(np.isfinite(prepared.positions).all(axis=2), dist, np.nan)
-        ok = np.isfinite(res.frames).all(axis=1)
-        result = FitResult(
-            model=scaled,
-            channels=channels,
-            model_markers=p,
-            residual_mm=dist,
-            converged=ok,
-            steps=np.zeros(len(channels), dtype=int),
-            free=np.flatnonzero(res.determined),
-            method="analytic",
-            seconds=time.perf_counter() - t0,
-        )
+        result = _result_from_channels(
+            MarkerModel.build(res.skeleton, model.markers()), _fill_gaps(res.frames), prepared,
+            method, time.perf_counter() - t0, converged=np.isfinite(res.frames).all(axis=1),
+            free=np.flatnonzero(res.determined))  # fmt: skip
         if progress:
-            progress(len(channels), len(channels))
+            progress(result.n_frames, result.n_frames)
         return result, res.skeleton
+    if method == "opensim":
+        from ._opensim import fit_opensim
+
+        free = free_channels(model, config.solver)
+        held = np.setdiff1d(np.arange(model.skeleton.n_channels), free)
+        channels, seconds = fit_opensim(model, prepared.positions, prepared.rate,
+                                        weights=prepared.weights, held=held,
+                                        limits=config.limits)  # fmt: skip
+        lo, hi = channel_limits(model.skeleton, config.limits)
+        at_limit = (channels >= hi - 1e-3) | (channels <= lo + 1e-3)
+        result = _result_from_channels(model, channels, prepared, method, seconds,
+                                       converged=np.ones(len(channels), bool), free=free,
+                                       at_limit=at_limit)  # fmt: skip
+        if progress:
+            progress(result.n_frames, result.n_frames)
+        return result, model.skeleton
     if method != "lsq":
-        raise IkfitError(f"unknown method {method!r}; expected lsq or analytic")
+        raise IkfitError(f"unknown method {method!r}; expected lsq, analytic or opensim")
     q_init = None
     if analytic_applies(prepared):
         first = solve_analytic(model.skeleton, model.names, prepared.positions[:1]).frames[0]
@@ -255,8 +264,22 @@ def fit_prepared(
         options=config.solver,
         limits=config.limits,
         progress=progress,
+        slack_mm=prepared.slack_mm,
     )
     return result, model.skeleton
+
+
+def _result_from_channels(model: MarkerModel, channels, prepared: Prepared, method: str,
+                          seconds: float, *, converged, free, at_limit=None) -> FitResult:  # fmt: skip
+    """A FitResult for channel values found by another solver (the paper's, OpenSim's): model
+    markers and residuals measured the way ikfit's fitter measures its own."""
+    p = model_markers_batch(model, channels)
+    dist = np.linalg.norm(p - prepared.positions, axis=2) * unit_scale(model.skeleton.unit, "mm")
+    dist = np.where(np.isfinite(prepared.positions).all(axis=2), dist, np.nan)
+    return FitResult(model=model, channels=channels, model_markers=p, residual_mm=dist,
+                     converged=np.asarray(converged), steps=np.zeros(len(channels), dtype=int),
+                     free=np.asarray(free), method=method, seconds=seconds,
+                     at_limit=at_limit)  # fmt: skip
 
 
 def _fill_gaps(frames: np.ndarray) -> np.ndarray:
@@ -357,7 +380,8 @@ def calibrate_file(static_path, *, config=None, output=None, rate=None, up=None,
 
         cfg = preset_config(choose_preset(data).preset)
     prepared = prepare(data, cfg, up=up)
-    subject = calibrate(prepared.model, prepared.positions, options=cfg.solver, limits=cfg.limits)
+    subject = calibrate(prepared.model, prepared.positions, options=cfg.solver, limits=cfg.limits,
+                        markers=cfg.markers)  # fmt: skip
     if output is not None:
         out = Path(output)
         bvh = out.with_suffix(".bvh")
@@ -410,7 +434,7 @@ def run(
         from ._calibrate import calibrate
 
         subject = calibrate(prepared.model, prepared.positions, options=cfg.solver,
-                            limits=cfg.limits)  # fmt: skip
+                            limits=cfg.limits, markers=cfg.markers)  # fmt: skip
         cfg = subject.config(cfg)
         prepared = prepare(data, cfg, up=prepared.up)
     result, skeleton = fit_prepared(prepared, cfg, method=method, progress=progress)
