@@ -14,6 +14,9 @@ The contract (users and later features rely on it)::
     lowpass_hz = 6.0          # zero-lag Butterworth of the markers before the fit (default: off)
     [markers]
     LKNE = { joint = "LeftKnee", offset = [4.5, 0.0, 0.0], weight = 1.0 }
+    # also per marker: stiffness = 5.0 (calibration's pull toward this offset, default 1:
+    # anatomical landmarks stiffer, cluster markers softer), slack_mm = 10.0 (skin sliding
+    # around the offset at little cost during the trial, default 0: see ikfit._soft_tissue)
     [solver]
     method = "lsq"            # or "analytic" (the paper's solver) or "opensim" (OpenSim's IK)
     solver = "lm"             # lm (default), optx-lm, gn, dogleg
@@ -45,7 +48,7 @@ _SECTIONS = {
     "limits": None,  # free keys: joint names
     "solver": {"method"} | {f.name for f in dataclasses.fields(SolverOptions)},
 }
-_MARKER_KEYS = {"joint", "offset", "weight"}
+_MARKER_KEYS = {"joint", "offset", "weight", "stiffness", "slack_mm"}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -218,7 +221,8 @@ def _markers(sec: dict, skeleton: Skeleton, where) -> tuple[Marker, ...]:
         bad = set(spec) - _MARKER_KEYS
         if bad:
             raise IkfitError(
-                f"[markers] {name}: unknown key {sorted(bad)[0]!r}; expected joint, offset, weight",
+                f"[markers] {name}: unknown key {sorted(bad)[0]!r}; expected "
+                f"{', '.join(sorted(_MARKER_KEYS))}",
                 path=where,
             )
         joint = spec["joint"]
@@ -234,8 +238,23 @@ def _markers(sec: dict, skeleton: Skeleton, where) -> tuple[Marker, ...]:
         weight = spec.get("weight", 1.0)
         if not isinstance(weight, int | float) or weight < 0:
             raise IkfitError(f"[markers] {name}: weight must be a number >= 0", path=where)
-        out.append(Marker(name, joint, tuple(float(v) for v in offset), float(weight)))
+        stiffness = spec.get("stiffness", 1.0)
+        if not _number(stiffness) or not 0 < stiffness < float("inf"):
+            raise IkfitError(
+                f"[markers] {name}: stiffness must be a number > 0, got {stiffness!r}", path=where
+            )
+        slack = spec.get("slack_mm", 0.0)
+        if not _number(slack) or not 0 <= slack < float("inf"):
+            raise IkfitError(
+                f"[markers] {name}: slack_mm must be a number >= 0 (mm), got {slack!r}", path=where
+            )
+        out.append(Marker(name, joint, tuple(float(v) for v in offset), float(weight),
+                          float(stiffness), float(slack)))  # fmt: skip
     return tuple(out)
+
+
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
 
 
 def _limits(sec: dict, skeleton: Skeleton, where) -> dict:

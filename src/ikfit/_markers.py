@@ -95,9 +95,17 @@ class MarkerData:
 
 @dataclasses.dataclass(frozen=True)
 class Marker:
-    """Where one marker sits: on ``joint``, at ``offset`` in that joint's frame (skeleton units)."""
+    """Where one marker sits: on ``joint``, at ``offset`` in that joint's frame (skeleton units).
+
+    ``weight`` scales the marker's residual in the fit. ``stiffness`` is how firmly calibration
+    holds the offset at this nominal placement (1: the prior weighs like a tenth of the
+    calibration frames; anatomical landmarks stiffer, tracking and cluster markers softer).
+    ``slack_mm`` is how far the skin under the marker may slide around its offset during the
+    trial at little cost (0: none; see ``ikfit._soft_tissue``)."""
 
     name: str
     joint: str
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     weight: float = 1.0
+    stiffness: float = 1.0
+    slack_mm: float = 0.0

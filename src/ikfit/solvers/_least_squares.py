@@ -33,6 +33,7 @@ from .._errors import IkfitError
 from .._kinematics import MarkerModel, forward_kinematics, marker_jacobian, marker_positions
 from .._rotations import matrix_to_euler_np
 from .._skeleton import channel_axis, is_rotation
+from .._soft_tissue import slack_sqrt_weights
 from .._units import unit_scale
 from ._normal_lm import NormalLevenbergMarquardt
 
@@ -219,6 +220,8 @@ class _Problem(eqx.Module):
     has_limits: bool = eqx.field(static=True)
     extrapolate: float = eqx.field(static=True, default=1.0)  # warm start: y + extrapolate * v
     rotation: tuple[bool, ...] = eqx.field(static=True, default=())  # free channel is a rotation
+    slack: Array | None = None  # (markers,) soft-tissue slack, skeleton units (ikfit._soft_tissue)
+    has_slack: bool = eqx.field(static=True, default=False)
 
     def full(self, y, base):
         """The whole frame vector: the free channels from ``y``, the others from ``base``."""
@@ -295,10 +298,15 @@ def _solve_frame(solver, fn, max_steps, y0, args, center=None):
 
 def _robust_weights(kind: str, scale, problem, y, base, measured, w_sqrt):
     """IRLS weights (sqrt) per marker at pose ``y``: Huber ``min(1, c / d)``, Cauchy
-    ``1 / (1 + (d / c)^2)``, times the marker's own weight (zero for gaps)."""
+    ``1 / (1 + (d / c)^2)`` (none for ``kind == "none"``), times each marker's soft-tissue slack
+    weight (``ikfit._soft_tissue``) where the problem has slack, times the marker's own weight
+    (zero for gaps)."""
     q = problem.full(y, base)
     p = marker_positions(problem.model, forward_kinematics(problem.model.skeleton, q))
     d = jnp.sqrt(jnp.sum((p - measured) ** 2, axis=1) + 1e-12)
+    w_sqrt = w_sqrt * slack_sqrt_weights(d, problem.slack) if problem.has_slack else w_sqrt
+    if kind == "none":
+        return w_sqrt
     if kind == "huber":
         w = jnp.minimum(1.0, scale / d)
     else:
@@ -310,12 +318,13 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt,
     """One scan over a chunk of frames, warm start carried from frame to frame (``_fit_chunk``
     compiles it; ``ikfit.solvers._fit_many`` vmaps it over trials).
 
-    ``robust = (kind, rounds, scale)``: with a robust loss each frame is solved ``rounds``
-    times, reweighting the markers by their distance (iteratively reweighted least squares);
-    the first weights come from the warm start, so a marker that jumps away from where the
-    previous pose predicts it is discounted from the first step.
+    ``robust = (kind, rounds, scale)``: with a robust loss or soft-tissue slack each frame is
+    solved ``rounds`` times, reweighting the markers by their distance (iteratively reweighted
+    least squares); the first weights come from the warm start, so a marker that jumps away
+    from where the previous pose predicts it is discounted from the first step.
     """
     kind, rounds, scale = robust
+    irls = kind != "none" or problem.has_slack
 
     def body(carry, frame):
         y_prev, v_prev, seen_prev = carry
@@ -329,8 +338,8 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt,
         v = jnp.where(jnp.abs(v_prev) < 15.0, v_prev, 0.0)
         y = jnp.where(seen & seen_prev, y_prev + problem.extrapolate * v, y_prev)
         steps, ok = 0, True
-        for _ in range(rounds if kind != "none" else 1):
-            w_eff = w if kind == "none" else _robust_weights(kind, scale, problem, y, base, meas, w)
+        for _ in range(rounds if irls else 1):
+            w_eff = _robust_weights(kind, scale, problem, y, base, meas, w) if irls else w
             y, ok_r, st = _solve_frame(solver, fn, max_steps, y, (problem, base, meas, w_eff),
                                        y_prev)  # fmt: skip
             steps, ok = steps + st, ok_r
@@ -449,7 +458,7 @@ class _Setup:
         return meas, ws, frames
 
 
-def _setup(model, positions, weights, q_init, options, limits=None) -> _Setup:
+def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=None) -> _Setup:
     positions = np.asarray(positions, dtype=float)
     n_frames, n_markers = positions.shape[:2]
     if n_markers != len(model.names):
@@ -462,6 +471,9 @@ def _setup(model, positions, weights, q_init, options, limits=None) -> _Setup:
     sk = model.skeleton
     w = np.ones(n_markers) if weights is None else np.asarray(weights, dtype=float)
     valid = np.isfinite(positions).all(axis=2)
+    slack = np.zeros(n_markers) if slack_mm is None else np.asarray(slack_mm, dtype=float)
+    if slack.shape != (n_markers,) or not np.all(np.isfinite(slack) & (slack >= 0)):
+        raise IkfitError(f"fit: slack_mm must be {n_markers} numbers >= 0 (mm), one per marker")
 
     free = free_channels(model, options)
     if free.size == 0:
@@ -495,6 +507,8 @@ def _setup(model, positions, weights, q_init, options, limits=None) -> _Setup:
         bool(np.isfinite(lower).any() or np.isfinite(upper).any()),
         float(options.extrapolate),
         tuple(bool(is_rotation(sk.channel_labels()[int(c)][1])) for c in free),
+        cast(slack * unit_scale("mm", sk.unit)),
+        bool(np.any(slack > 0)),
     )
     solver, fn = _make_solver(options, channel_scale(model, free), dtype, unit_scale("mm", sk.unit))
     robust = (options.robust, options.robust_rounds,
@@ -574,15 +588,18 @@ def fit(
     options: SolverOptions = SolverOptions(),
     limits: dict[str, dict[str, tuple[float, float]]] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    slack_mm: Sequence[float] | np.ndarray | None = None,
 ) -> FitResult:
     """Fit every frame of ``positions`` ((frames, markers, 3), skeleton units, BVH axes, NaN gaps,
     columns in ``model.names`` order). ``q_init`` is frame 0's starting point (the analytic
     solution where the marker set allows it); by default a rigid alignment of the root.
+    ``slack_mm`` (one per marker, mm, 0 = none) is each marker's soft-tissue slack
+    (``ikfit._soft_tissue``): a marker beyond it pulls with a weight that falls as it slides.
 
     Memory: the inputs are read chunk by chunk (no full copy), the outputs allocated once and
     filled as each chunk finishes; ``model_markers`` is kept in the solve's dtype."""
     t0 = time.perf_counter()
-    s = _setup(model, positions, weights, q_init, options, limits)
+    s = _setup(model, positions, weights, q_init, options, limits, slack_mm)
     n_frames = s.positions.shape[0]
     cast = lambda a: jnp.asarray(a, s.dtype)  # noqa: E731
     total = s.n_rows
