@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -64,6 +65,81 @@ def scale_groups(skeleton: Skeleton, symmetric: bool = True) -> list[list[int]]:
             continue
         groups.setdefault(_twin(name) if symmetric else name, []).append(i)
     return list(groups.values())
+
+
+def gauge_axes(
+    skeleton: Skeleton, joints, lock: tuple[str, ...] = ()
+) -> dict[int, np.ndarray | None]:
+    """The rotations of each marker-carrying node's frame that marker data cannot see: ``{node:
+    unit axis}`` (rotations about that axis in the node's frame) or ``{node: None}`` (every
+    rotation); nodes whose frame the data pins are left out.
+
+    Rotating node j's frame by G (``R_j -> R_j G``) while every child turns back by G^T leaves
+    every marker in the world where it was if the offsets of j's markers turn by G^T too, as long
+    as G keeps the OFFSET of each child that carries markers below it (G c = c): a segment with
+    one such child (a thigh: the knee) can spin about its bone axis, a segment with none (a
+    hand) any way, a segment with two non-parallel ones (a thorax with neck and arms) not at
+    all. Both j and the children G acts on need three free rotation channels to take it up.
+    """
+    locked = {x.split(":", 1)[0] for x in lock}
+    carries = np.zeros(skeleton.n_nodes, dtype=bool)
+    carries[list(joints)] = True
+    below = skeleton.descendant_matrix() @ carries  # markers in each node's subtree
+
+    def three_free(i):
+        rot = [c for c in skeleton.channels[i] if is_rotation(c)]
+        return len(rot) == 3 and skeleton.names[i] not in locked
+
+    out: dict[int, np.ndarray | None] = {}
+    for j in sorted(set(int(i) for i in joints)):
+        kids = [c for c in skeleton.children(j) if below[c]]
+        if not three_free(j) or not all(three_free(c) for c in kids):
+            continue
+        dirs = np.array([skeleton.offsets[c] for c in kids if np.any(skeleton.offsets[c])])
+        dirs = dirs.reshape(-1, 3)
+        norms = np.linalg.norm(dirs, axis=1)
+        if dirs.size == 0:
+            out[j] = None
+            continue
+        d = dirs / norms[:, None]
+        if np.linalg.svd(d, compute_uv=False)[1:].max(initial=0.0) < 1e-6:  # all parallel
+            out[j] = d[0]
+    return out
+
+
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+
+
+def remove_gauge(offsets, nominal, joints, gauges, weight) -> np.ndarray:
+    """``offsets`` with the markers of each node in ``gauges`` (see :func:`gauge_axes`) turned
+    together by the unseen rotation that best brings them back to ``nominal`` (least squares,
+    weighted by ``weight``, each marker's stiffness). The poses refitted after take the rotation
+    up, so the data is explained as before, but the segment frame cannot drift."""
+    out = np.array(offsets, dtype=float)
+    joints = np.asarray(joints)
+    for node, axis in gauges.items():
+        idx = np.flatnonzero(joints == node)
+        o, n, w = out[idx], np.asarray(nominal)[idx], np.asarray(weight, dtype=float)[idx]
+        if axis is not None:
+            o_p = o - np.outer(o @ axis, axis)
+            n_p = n - np.outer(n @ axis, axis)
+            sin = np.sum(w * (np.cross(o_p, n_p) @ axis))
+            cos = np.sum(w * np.sum(o_p * n_p, axis=1))
+            rot = _rotation(axis, float(np.arctan2(sin, cos)))
+        elif np.linalg.matrix_rank(o, tol=1e-9 * max(np.abs(o).max(), 1e-12)) >= 2:
+            u, _, vt = np.linalg.svd((o * w[:, None]).T @ n)  # Kabsch about the joint
+            rot = vt.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T))]) @ u.T
+        else:  # one direction: the smallest turn onto nominal's
+            a, b = (w @ o), (w @ n)
+            cross = np.cross(a, b)
+            if np.linalg.norm(cross) < 1e-12:
+                continue
+            rot = _rotation(cross / np.linalg.norm(cross),
+                            float(np.arctan2(np.linalg.norm(cross), a @ b)))  # fmt: skip
+        out[idx] = o @ rot.T
+    return out
 
 
 def _linear_solve(model, markers, channels, measured, groups, stiffness, nominal, scale_w, base):
@@ -130,9 +206,19 @@ def calibrate(
     fit_scales: bool = True,
     fit_offsets: bool = True,
     relax: float = 1.0,
+    markers: Sequence[Marker] | None = None,
+    gauge: bool = True,
 ) -> Subject:
     """Calibrate scales and marker offsets on a spread of ``n_frames`` frames of ``positions``
-    ((frames, markers, 3), skeleton units, Y up; a static trial or the trial itself)."""
+    ((frames, markers, 3), skeleton units, Y up; a static trial or the trial itself).
+
+    ``markers``: the config's rows for the model's markers (matched by name), whose weight,
+    ``stiffness`` and ``slack_mm`` are used and kept (default: the model's, weight and stiffness
+    1). ``stiffness`` (``{name: value}``) overrides the markers' own. ``gauge`` removes, after
+    every offset update, the rotation of each segment's markers that the data cannot see
+    (:func:`gauge_axes`, :func:`remove_gauge`); without it the alternation lets a thigh's frame
+    spin about the femur, and the knee angles with it.
+    """
     sk0 = model.skeleton
     valid_frames = np.flatnonzero(np.isfinite(positions).all(axis=2).sum(axis=1) >= 3)
     if valid_frames.size == 0:
@@ -142,14 +228,21 @@ def calibrate(
     ]
     pick = np.unique(pick)
     meas = positions[pick]
-    markers = model.markers()
+    by_name = {m.name: m for m in (markers or ())}
+    markers = [dataclasses.replace(by_name.get(m.name, m), joint=m.joint, offset=m.offset)
+               for m in model.markers()]  # fmt: skip
     nominal = np.array([m.offset for m in markers], dtype=float)
-    stiff = np.array([(stiffness or {}).get(m.name, 1.0) for m in markers], dtype=float)
-    stiff = np.sqrt(stiff * len(pick) / 10.0)  # stiffness 1: the prior weighs like 10 frames
+    raw_stiff = np.array([(stiffness or {}).get(m.name, m.stiffness) for m in markers], float)
+    stiff = raw_stiff
+    stiff = np.sqrt(stiff * len(pick) / 10.0)  # stiffness 1: like a tenth of the frames
     groups = scale_groups(sk0, symmetric)
+    gauges = gauge_axes(sk0, model.joints, options.lock) if gauge else {}
     scale_w = np.sqrt(len(pick) * len(markers) / 50.0) * 0.05 * sk0.height()
     cap = cap_mm * unit_scale("mm", sk0.unit)
-    opts = dataclasses.replace(options, max_steps=max(options.max_steps, 60))
+    # The calibration frames lie far apart, so each pose fit starts from another frame's pose:
+    # a robust loss would weigh every marker by its distance from that start and discount them
+    # all. The frames' outliers are for the cleaning before (jumps, swaps) to leave out.
+    opts = dataclasses.replace(options, max_steps=max(options.max_steps, 60), robust="none")
     scales = np.ones(len(groups))
     offsets = nominal.copy()
     current = model
@@ -173,6 +266,8 @@ def calibrate(
             scales = np.ones(len(groups))
         if not fit_offsets:
             offsets = nominal.copy()
+        elif gauges:
+            offsets = remove_gauge(offsets, nominal, model.joints, gauges, raw_stiff)
         scales = np.clip(scales, *scale_range)
         delta = offsets - nominal
         norm = np.linalg.norm(delta, axis=1, keepdims=True)
@@ -206,9 +301,10 @@ def subject_toml(subject: Subject, base: Config, bvh_name: str) -> str:
              "[markers]"]  # fmt: skip
     for m in subject.markers:
         off = ", ".join(f"{v:.6g}" for v in m.offset)
-        lines.append(
-            f"{q(m.name)} = {{ joint = {q(m.joint)}, offset = [{off}], weight = {m.weight:g} }}"
-        )
+        extra = (f", stiffness = {m.stiffness:g}" if m.stiffness != 1.0 else "") + (
+            f", slack_mm = {m.slack_mm:g}" if m.slack_mm else "")  # fmt: skip
+        lines.append(f"{q(m.name)} = {{ joint = {q(m.joint)}, offset = [{off}], "
+                     f"weight = {m.weight:g}{extra} }}")  # fmt: skip
     opts = base.solver
     lines += ["", "[solver]", f"method = {q(base.method)}", f"solver = {q(opts.solver)}",
               f"robust = {q(opts.robust)}", f"robust_scale_mm = {opts.robust_scale_mm:g}",

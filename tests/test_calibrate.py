@@ -1,0 +1,117 @@
+"""Calibration without drift: the rotations of a segment's markers that data cannot see (its
+gauge) are removed toward nominal, and each marker's stiffness comes from its config row."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ikfit._calibrate import _rotation, calibrate, gauge_axes, remove_gauge
+from ikfit._config import preset_config
+from ikfit._demo import demo_channels
+from ikfit._kinematics import MarkerModel
+from ikfit._markers import Marker
+from ikfit._metrics import joint_rotations
+from ikfit.solvers._least_squares import SolverOptions, fit, model_markers_batch
+
+MM = 1 / 25.4  # the paper skeleton is in inches
+LOCK = ("Abdomen", "Left Collar", "Right Collar")
+LEGS = ["Hip", "Left Thigh", "Left Shin", "Left Foot", "Right Thigh", "Right Shin", "Right Foot"]
+
+
+@pytest.fixture(scope="module")
+def legs():
+    """The paper walk with three markers on the pelvis and each leg segment (offsets ~6 cm), and
+    nominal offsets each 10 mm off in a random direction."""
+    sk = preset_config("paper").skeleton
+    rng = np.random.default_rng(2)
+    true = [Marker(f"{j}_{k}", j, tuple(rng.normal(scale=60 * MM, size=3)))
+            for j in LEGS for k in range(3)]  # fmt: skip
+    step = rng.normal(size=(len(true), 3))
+    step *= 10 * MM / np.linalg.norm(step, axis=1, keepdims=True)
+    nominal = [dataclasses.replace(m, offset=tuple(np.add(m.offset, d)))
+               for m, d in zip(true, step, strict=True)]  # fmt: skip
+    q = demo_channels(sk, n_frames=120)
+    p = model_markers_batch(MarkerModel.build(sk, true), q)
+    return sk, true, nominal, q, p
+
+
+def test_gauge_axes_are_the_bone_axes_and_free_leaves():
+    sk = preset_config("paper").skeleton
+    names = ("Left Thigh", "Left Shin", "Left Toe", "Right Thigh", "Chest", "Hip")
+    joints = [sk.index(j) for j in names]
+    axes = gauge_axes(sk, joints)
+    thigh = axes[sk.index("Left Thigh")]
+    shin = sk.offsets[sk.index("Left Shin")]
+    np.testing.assert_allclose(np.cross(thigh, shin), 0.0, atol=1e-12)  # spins about the femur
+    assert axes[sk.index("Left Toe")] is None  # nothing below the toe carries a marker: free
+    # the hip carries the spine and both legs (non-parallel OFFSETs): the data pins it
+    assert sk.index("Hip") not in axes
+    # a locked joint cannot take the rotation up
+    assert sk.index("Left Shin") not in gauge_axes(sk, joints, lock=("Left Shin:Yrotation",))
+
+
+def test_remove_gauge_undoes_an_unseen_spin_and_nothing_else():
+    sk = preset_config("paper").skeleton
+    node = sk.index("Left Thigh")
+    axis = gauge_axes(sk, [node, sk.index("Left Shin")])[node]
+    rng = np.random.default_rng(0)
+    nominal = rng.normal(size=(3, 3))
+    spun = nominal @ _rotation(axis, 0.4).T
+    out = remove_gauge(spun, nominal, [node] * 3, {node: axis}, np.ones(3))
+    np.testing.assert_allclose(out, nominal, atol=1e-12)
+    # a change the data does see (along the bone) stays
+    moved = spun + 0.3 * axis
+    out = remove_gauge(moved, nominal, [node] * 3, {node: axis}, np.ones(3))
+    np.testing.assert_allclose(out, nominal + 0.3 * axis, atol=1e-12)
+
+
+def _thigh_error_deg(sk, q_true, q_fit):
+    i = sk.index("Left Thigh")
+    a, b = joint_rotations(sk, q_true)[:, i], joint_rotations(sk, q_fit)[:, i]
+    cos = (np.trace(np.einsum("fji,fjk->fik", a, b), axis1=1, axis2=2) - 1) / 2
+    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+def test_calibration_on_the_trial_explains_the_markers_without_drifting(legs):
+    sk, true, nominal, q, p = legs
+    opts = SolverOptions(lock=LOCK)
+    before = fit(MarkerModel.build(sk, nominal), p, options=opts)
+    sub = calibrate(MarkerModel.build(sk, nominal), p, options=opts, n_frames=30,
+                    fit_scales=False)  # fmt: skip
+    after = fit(MarkerModel.build(sk, list(sub.markers)), p, options=opts)
+    assert after.rms_mm() < 0.5 * before.rms_mm()
+    off = np.array([m.offset for m in sub.markers])
+    nom = np.array([m.offset for m in nominal])
+    tru = np.array([m.offset for m in true])
+    # the calibrated offsets hold no unseen spin left to remove: the gauge is pinned at nominal
+    model = MarkerModel.build(sk, list(sub.markers))
+    gauges = gauge_axes(sk, model.joints, LOCK)
+    np.testing.assert_allclose(remove_gauge(off, nom, model.joints, gauges, np.ones(len(off))),
+                               off, atol=1e-6)  # fmt: skip
+    # closer to the truth than nominal was, and the thigh turns as it truly does
+    assert np.linalg.norm(off - tru, axis=1).mean() < 0.7 * np.linalg.norm(nom - tru, axis=1).mean()
+    assert np.sqrt(np.mean(_thigh_error_deg(sk, q, after.channels) ** 2)) < np.sqrt(
+        np.mean(_thigh_error_deg(sk, q, before.channels) ** 2)
+    )
+
+
+def test_stiffness_comes_from_the_markers_and_the_argument_overrides_it(legs):
+    sk, _, nominal, _, p = legs
+    stiff = [dataclasses.replace(m, stiffness=1e6 if m.name == "Left Shin_0" else 0.1)
+             for m in nominal]  # fmt: skip
+    opts = SolverOptions(lock=LOCK)
+    model = MarkerModel.build(sk, nominal)
+    kw = dict(options=opts, n_frames=12, iterations=6, fit_scales=False, gauge=False)
+    sub = calibrate(model, p, markers=stiff, **kw)
+    k = [m.name for m in nominal].index("Left Shin_0")
+    moved = np.linalg.norm(np.subtract([m.offset for m in sub.markers],
+                                       [m.offset for m in nominal]), axis=1) / MM  # fmt: skip
+    assert moved[k] < 0.05  # held at its nominal placement
+    assert np.median(moved) > 2.0  # the soft ones move toward the data
+    assert sub.markers[k].stiffness == 1e6  # kept for the subject's config
+    sub = calibrate(model, p, markers=stiff, stiffness={"Left Shin_0": 0.1}, **kw)
+    moved_k = np.linalg.norm(np.subtract(sub.markers[k].offset, nominal[k].offset)) / MM
+    assert moved_k > 1.0
