@@ -20,21 +20,21 @@ from ikfit.solvers._least_squares import SolverOptions, fit, model_markers_batch
 MM = 1 / 25.4  # the paper skeleton is in inches
 
 
-def test_slack_cost_is_quadratic_inside_then_logarithmic_with_a_continuous_slope():
+def test_slack_cost_is_quadratic_inside_then_linear_with_a_continuous_slope():
     s = jnp.array([10.0, 10.0, 10.0, 0.0])
     d = jnp.array([4.0, 10.0, 40.0, 40.0])
-    np.testing.assert_allclose(slack_cost(d, s), [16.0, 100.0, 100.0 * (1 + 2 * np.log(4)), 1600.0])
+    np.testing.assert_allclose(slack_cost(d, s), [16.0, 100.0, 700.0, 1600.0])
     grad = jax.vmap(jax.grad(lambda dd, ss: slack_cost(dd[None], ss[None])[0]))
     below, above = (
         grad(jnp.array([10.0 - 1e-4]), jnp.array([10.0])),
         grad(jnp.array([10.0 + 1e-4]), jnp.array([10.0])),
     )
     np.testing.assert_allclose(below, above, rtol=1e-3)  # slope 2 s on both sides
-    # the IRLS weight is rho'(d) / 2d: 1 inside, (s / d)^2 beyond, 1 without slack
+    # the IRLS weight is rho'(d) / 2d: 1 inside, s / d beyond, 1 without slack
     w = slack_sqrt_weights(d, s) ** 2
     rho_prime = grad(d, s)
     np.testing.assert_allclose(w, rho_prime / (2 * d), rtol=1e-6)
-    np.testing.assert_allclose(w, [1.0, 1.0, 1 / 16, 1.0])
+    np.testing.assert_allclose(w, [1.0, 1.0, 1 / 4, 1.0])
 
 
 def _thigh_case(slide_mm: float):
@@ -73,7 +73,8 @@ def test_one_sliding_skin_marker_drags_the_thigh_less_with_slack():
     slack = fit(model, p, options=opts, slack_mm=np.full(len(model.names), 5.0))
     e_rigid, e_slack = thigh_err_deg(rigid)[30:50], thigh_err_deg(slack)[30:50]
     assert e_rigid.max() > 2.5  # the slid marker turns the thigh without slack (3.4 deg)
-    assert e_slack.max() < 0.25 * e_rigid.max()  # with 5 mm of slack: 0.35 deg
+    # with 5 mm of slack the slid marker pulls with a constant force: about 1.2 deg
+    assert e_slack.mean() < 0.5 * e_rigid.mean() and e_slack.max() < 0.65 * e_rigid.max()
     # where nothing slides, slack changes nothing (every residual is inside it): the same pose
     # to the solver's tolerance (0.05 mm of marker motion)
     np.testing.assert_allclose(slack.model_markers[:15], rigid.model_markers[:15], atol=0.05 * MM)
