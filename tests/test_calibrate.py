@@ -115,3 +115,21 @@ def test_stiffness_comes_from_the_markers_and_the_argument_overrides_it(legs):
     sub = calibrate(model, p, markers=stiff, stiffness={"Left Shin_0": 0.1}, **kw)
     moved_k = np.linalg.norm(np.subtract(sub.markers[k].offset, nominal[k].offset)) / MM
     assert moved_k > 1.0
+
+
+def test_subject_config_round_trips_stiffness_and_slack(tmp_path):
+    from ikfit._calibrate import Subject, subject_toml
+    from ikfit._config import load_config
+    from ikfit.io._bvh import write_bvh
+
+    base = preset_config("paper")
+    sk = base.skeleton
+    markers = (Marker("LKNE", "Left Shin", (0.5, 0.0, 1.0), 1.0, 8.0, 12.5),
+               Marker("LANK", "Left Foot", (0.0, 0.0, 0.0)))  # fmt: skip
+    sub = Subject(sk, markers, {}, 0.0, np.arange(1))
+    write_bvh(tmp_path / "s.bvh", sk, sk.zero_frame()[None], 1 / 60)
+    (tmp_path / "s.toml").write_text(subject_toml(sub, base, "s.bvh"))
+    back = {m.name: m for m in load_config(tmp_path / "s.toml").markers}
+    assert (back["LKNE"].stiffness, back["LKNE"].slack_mm) == (8.0, 12.5)
+    assert (back["LANK"].stiffness, back["LANK"].slack_mm) == (1.0, 0.0)
+    assert back["LKNE"].offset == (0.5, 0.0, 1.0)
