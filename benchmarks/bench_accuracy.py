@@ -5,9 +5,11 @@
 (1) Synthetic truth from the real CMU motion (``../shared/data/bvh/cmu_131_01.bvh``, CMU's unit
     scaled to cm): 2 markers on every joint (62, offsets ~5 cm), thigh soft-tissue artefact 15 mm
     (10 mm elsewhere) following the joint motion, 1 mm noise, 3 % of samples missing in runs, and
-    the nominal offsets the fitter is given 10 mm wrong. Plain least squares, the robust fitter
-    (Cauchy loss, jump/swap cleaning) and the robust fitter after a calibration pass on the trial
-    itself: mean joint-centre error (mm, every joint) and knee-flexion RMSE (degrees).
+    the nominal offsets the fitter is given 10 mm wrong (random directions). Plain least squares,
+    the robust fitter (Cauchy loss, jump/swap cleaning, temporal prior), with and without
+    soft-tissue slack, and after a calibration pass on the trial itself (with and without the
+    gauge removal): mean joint-centre error (mm, every joint and End Site), knee-flexion RMSE
+    (degrees) and the knee error's mean (bias) and standard deviation over the frames.
 (2) The real OpenSim gait2354 walk calibrated on its static trial: marker RMS over 0.4-1.6 s
     (OpenSim 4.6's own IK reaches 21.9 mm mean RMS there with its scaled model, per the data's
     README) and limit hits.
@@ -46,10 +48,13 @@ def cmu_truth(frames: int, seed: int = 3):
                for j in sk.joint_names for k in range(2)]  # fmt: skip
     p = model_markers_batch(MarkerModel.build(sk, markers), q)
     amp = {j: (15.0 if j in ("LeftHip", "RightHip") else 10.0) for j in sk.joint_names}
-    p = p + soft_tissue_artifact(sk, q, markers, amplitude_mm=amp, mm_per_unit=10.0, seed=seed)
-    p = white_noise(p, 1.0, mm_per_unit=10.0, seed=seed)
-    p = drop_gaps(p, 0.03, seed=seed)
-    nominal = misplace_offsets(markers, 10.0, mm_per_unit=10.0, seed=seed)
+    # One seed each: with the markers' own seed, the misplacement directions would be the
+    # offsets' own (every nominal offset the true one stretched radially by 10 mm).
+    p = p + soft_tissue_artifact(sk, q, markers, amplitude_mm=amp, mm_per_unit=10.0,
+                                 seed=seed + 1)  # fmt: skip
+    p = white_noise(p, 1.0, mm_per_unit=10.0, seed=seed + 2)
+    p = drop_gaps(p, 0.03, seed=seed + 3)
+    nominal = misplace_offsets(markers, 10.0, mm_per_unit=10.0, seed=seed + 4)
     return sk, q, markers, nominal, p
 
 
@@ -58,38 +63,58 @@ def knee_flexion(sk, q):
     return q[:, cols]
 
 
+TARGET_JC_MM, TARGET_KNEE_DEG = 10.0, 2.0  # issue 3's targets for the robust fitter
+
+
 def synthetic(frames: int):
     sk, q, _, nominal, p = cmu_truth(frames)
     names = tuple(m.name for m in nominal)
     data = ikfit.MarkerData(names, p * 10.0, 120.0, unit="mm", up="y", source="cmu-synthetic")
     cfg = ikfit.Config(skeleton=sk, markers=tuple(nominal), solver=SolverOptions(max_steps=60))
+    # The robust fitter: Cauchy loss, jump/swap cleaning, and a temporal prior strong enough to
+    # hold a segment whose markers are gone near its last pose (the default 1e-6 only keeps the
+    # normal equations definite: with both shank markers in a gap the shank spins freely).
+    robust = cfg.replace(solver=dataclasses.replace(cfg.solver, robust="cauchy", prior=0.03))
+    # Soft-tissue slack as large as the skin moves: 15 mm on the thigh, 10 mm elsewhere.
+    slack = robust.replace(markers=tuple(
+        dataclasses.replace(m, slack_mm=15.0 if m.joint in ("LeftHip", "RightHip") else 10.0)
+        for m in nominal))  # fmt: skip
     truth = joint_positions(sk, q)
-    rows = []
+    # (name, config, clean, calibration keywords or None). The skeleton is the subject's own
+    # (CMU's lengths), so calibration fits the marker offsets only.
     variants = [
-        ("plain least squares", cfg, False, False),
-        ("robust (Cauchy 20 mm + cleaning)",
-         cfg.replace(solver=dataclasses.replace(cfg.solver, robust="cauchy")), True, False),
-        ("robust + calibration on the trial",
-         cfg.replace(solver=dataclasses.replace(cfg.solver, robust="cauchy")), True, True),
+        ("plain least squares", cfg, False, None),
+        ("robust (Cauchy 20 mm, cleaning, prior 0.03)", robust, True, None),
+        ("robust + slack (15 mm thigh, 10 mm elsewhere)", slack, True, None),
+        ("robust + calibration on the trial, no gauge removal", robust, True,
+         {"fit_scales": False, "gauge": False}),
+        ("robust + calibration on the trial", robust, True, {"fit_scales": False}),
+        ("robust + calibration + slack", slack, True, {"fit_scales": False}),
     ]  # fmt: skip
+    rows = []
     for name, c, clean, calib in variants:
         prep = prepare(data, c, clean=clean)
-        if calib:
-            sub = calibrate(prep.model, prep.positions, options=c.solver, n_frames=30)
+        if calib is not None:
+            sub = calibrate(prep.model, prep.positions, options=c.solver, n_frames=30,
+                            markers=c.markers, **calib)  # fmt: skip
             c = sub.config(c)
             prep = prepare(data, c, clean=clean)
         res, skel = fit_prepared(prep, c)
         est = joint_positions(skel, res.channels)
         jc = np.linalg.norm(est - truth, axis=2).mean() * 10.0
-        kf = np.sqrt(np.mean((knee_flexion(sk, res.channels) - knee_flexion(sk, q)) ** 2))
-        rows.append((name, res.rms_mm(), jc, kf, int((~res.converged).sum())))
-    print(f"(1) CMU synthetic truth, {frames} frames, {len(nominal)} markers")
-    print(
-        "| fitter | marker RMS mm | mean joint-centre error mm | knee flexion RMSE deg | not converged |"
-    )
-    print("|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r[0]} | {r[1]:.2f} | {r[2]:.2f} | {r[3]:.2f} | {r[4]} |")
+        err = knee_flexion(sk, res.channels) - knee_flexion(sk, q)  # (frames, L/R) degrees
+        kf = float(np.sqrt(np.mean(err**2)))
+        rows.append((name, res.rms_mm(), jc, kf, err.mean(axis=0), err.std(axis=0),
+                     int((~res.converged).sum())))  # fmt: skip
+    print(f"(1) CMU synthetic truth, {frames} frames, {len(nominal)} markers; targets: joint "
+          f"centres <= {TARGET_JC_MM:g} mm and knee flexion RMSE <= {TARGET_KNEE_DEG:g} deg")  # fmt: skip
+    print("| fitter | marker RMS mm | mean joint-centre error mm | knee flexion RMSE deg "
+          "| knee error mean L/R deg | knee error std L/R deg | not converged | targets |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
+    for name, rms, jc, kf, mean, std, bad in rows:
+        met = "met" if jc <= TARGET_JC_MM and kf <= TARGET_KNEE_DEG else "not met"
+        print(f"| {name} | {rms:.2f} | {jc:.2f} | {kf:.2f} | {mean[0]:+.2f} / {mean[1]:+.2f} | "
+              f"{std[0]:.2f} / {std[1]:.2f} | {bad} | {met} |")  # fmt: skip
 
 
 def gait2354():
