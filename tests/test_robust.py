@@ -153,3 +153,30 @@ def test_every_preset_has_anatomical_limits():
             j for j in cfg.limits if any(k in j.lower() for k in ("shin", "knee", "tibia", "leg"))
         ]
         assert knees, f"preset {name}: no knee limit"
+
+
+def test_a_channel_whose_markers_are_gone_is_held_not_drifted():
+    """The toe marker missing for 100 frames leaves the foot's flexion seen only by the ankle
+    marker, 10 mm off the joint (a misplaced offset): without the hold the fit follows that
+    lever's soft-tissue error to the limit and jumps back when the toe returns."""
+    import ikfit
+    from ikfit._pipeline import fit_prepared, prepare
+
+    cfg = preset_config("paper")
+    q = demo_channels(cfg.skeleton, 300, 60.0)
+    t = ikfit.synth(cfg.skeleton, q, list(cfg.markers), rate=60.0, soft_tissue_mm=15,
+                    noise_mm=1, gaps=0, misplace_mm=10, seed=1, config=cfg)  # fmt: skip
+    pos = t.data.positions.copy()
+    pos[100:200, t.data.names.index("RTOE")] = np.nan
+    data = t.data.replace(positions=pos)
+    ch = cfg.skeleton.channel_index("Right Foot", "Xrotation")
+    out = {}
+    for hold in (100.0, 0.0):
+        c = t.config.replace(solver=dataclasses.replace(t.config.solver, robust="cauchy",
+                                                        hold=hold))  # fmt: skip
+        res, _ = fit_prepared(prepare(data, c), c)
+        err = np.abs(res.channels[100:200, ch] - q[100:200, ch]).max()
+        jump = np.abs(np.diff(res.channels[95:205, ch])).max()
+        out[hold] = (err, jump)
+    assert out[100.0][1] < 5.0 < 30.0 < out[0.0][1]  # degrees per frame: no jump when it returns
+    assert out[100.0][0] < 0.5 * out[0.0][0]

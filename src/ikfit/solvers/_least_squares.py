@@ -53,6 +53,12 @@ class SolverOptions:
     # converges quadratically near the optimum, so the error left is far smaller (~0.001 mm).
     tol_mm: float = 0.05
     prior: float = 1e-6  # pull toward the warm start (holds channels no marker determines)
+    # A channel whose markers are mostly gone in a frame (gaps, jumps, swaps left out: less than
+    # `hold_below` of its marker leverage left) is held near its last pose by a prior `hold`
+    # times stronger than the damping scale, instead of following what little is left (a
+    # marker 10 mm off the joint turning a foot to its limit while the toe marker is missing).
+    hold: float = 100.0
+    hold_below: float = 0.05
     dtype: str = "float32"  # "float64" for exact-recovery checks
     lock: tuple[str, ...] = ()  # "Joint" (all its channels) or "Joint:Channel": held at rest
     free_positions: tuple[str, ...] = ()  # non-root joints whose position channels are fitted
@@ -186,6 +192,16 @@ def channel_limits(skeleton, limits: dict) -> tuple[np.ndarray, np.ndarray]:
     return lower, upper
 
 
+def channel_leverage(model: MarkerModel, q: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """(markers, free) how much each marker sees each free channel at pose ``q``: the squared
+    norm of d(marker)/d(channel) (skeleton units per degree or per unit), numpy."""
+    q = np.asarray(q, dtype=float)
+    pose = forward_kinematics(model.skeleton, jnp.asarray(q))
+    p = marker_positions(model, pose)
+    jac = np.asarray(marker_jacobian(model, pose, p, channels=free))  # (M, 3, free)
+    return np.sum(jac**2, axis=1)
+
+
 def channel_scale(model: MarkerModel, free: np.ndarray) -> np.ndarray:
     """Typical marker motion per unit of each free channel (a tenth of the figure's height per
     radian for rotations, 1 for positions): the damping and prior act evenly on all channels."""
@@ -222,6 +238,18 @@ class _Problem(eqx.Module):
     rotation: tuple[bool, ...] = eqx.field(static=True, default=())  # free channel is a rotation
     slack: Array | None = None  # (markers,) soft-tissue slack, skeleton units (ikfit._soft_tissue)
     has_slack: bool = eqx.field(static=True, default=False)
+    leverage: Array | None = None  # (markers, free) |d marker / d channel|^2 at the start pose
+    leverage_all: Array | None = None  # (free,) leverage with every marker present
+    hold: float = eqx.field(static=True, default=0.0)
+    hold_below: float = eqx.field(static=True, default=0.0)
+
+    def hold_weights(self, w_sqrt):
+        """(free,) extra prior weight on channels with less than ``hold_below`` of their marker
+        leverage left in this frame (``w_sqrt``: the frame's marker weights, zero for gaps)."""
+        if self.leverage is None or not self.hold:
+            return None
+        left = (w_sqrt**2) @ self.leverage
+        return jnp.where(left < self.hold_below * self.leverage_all, self.hold, 0.0)
 
     def full(self, y, base):
         """The whole frame vector: the free channels from ``y``, the others from ``base``."""
@@ -285,9 +313,13 @@ def _make_solver(options: SolverOptions, scale: np.ndarray, dtype, tol_unit: flo
     return optx.Dogleg(**tol, norm=optx.rms_norm), _stock_fn
 
 
-def _solve_frame(solver, fn, max_steps, y0, args, center=None):
-    options = {} if center is None or not isinstance(solver, NormalLevenbergMarquardt) else {
-        "prior_center": center}  # fmt: skip
+def _solve_frame(solver, fn, max_steps, y0, args, center=None, hold=None):
+    options = {}
+    if isinstance(solver, NormalLevenbergMarquardt):  # the stock solvers take no prior
+        if center is not None:
+            options["prior_center"] = center
+        if hold is not None:
+            options["prior_extra"] = hold
     sol = optx.least_squares(
         fn, solver, y0, args, options=options, has_aux=True, max_steps=max_steps, throw=False
     )
@@ -338,10 +370,11 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt,
         v = jnp.where(jnp.abs(v_prev) < 15.0, v_prev, 0.0)
         y = jnp.where(seen & seen_prev, y_prev + problem.extrapolate * v, y_prev)
         steps, ok = 0, True
+        hold = problem.hold_weights(w)
         for _ in range(rounds if irls else 1):
             w_eff = _robust_weights(kind, scale, problem, y, base, meas, w) if irls else w
             y, ok_r, st = _solve_frame(solver, fn, max_steps, y, (problem, base, meas, w_eff),
-                                       y_prev)  # fmt: skip
+                                       y_prev, hold)  # fmt: skip
             steps, ok = steps + st, ok_r
         # Continuity: a rotation is the same pose 360 degrees on, so take the turn nearest the
         # previous frame (no wraps in the output, and no spin carried into the next warm start).
@@ -497,6 +530,7 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
     lower, upper = channel_limits(sk, limits or {})
     lower, upper = lower[free], upper[free]
     q0[free] = np.clip(q0[free], lower, upper)
+    leverage = channel_leverage(model, q0, free)
     problem = _Problem(
         model_d,
         _Static(model.channel_mask()),
@@ -509,6 +543,10 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
         tuple(bool(is_rotation(sk.channel_labels()[int(c)][1])) for c in free),
         cast(slack * unit_scale("mm", sk.unit)),
         bool(np.any(slack > 0)),
+        cast(leverage),
+        cast(w @ leverage),
+        float(options.hold),
+        float(options.hold_below),
     )
     solver, fn = _make_solver(options, channel_scale(model, free), dtype, unit_scale("mm", sk.unit))
     robust = (options.robust, options.robust_rounds,

@@ -19,7 +19,8 @@ Jacobian is known in closed form, so this solver:
 starting point, or ``options["prior_center"]`` (ikfit passes the previous frame's pose while it
 starts from an extrapolation): it holds directions the residuals do not see (unobservable
 channels) where they were and keeps the normal matrix definite, so every frame's problem is well
-posed. It runs inside optimistix's own iteration loop, with its max_steps and RESULTS.
+posed. ``options["prior_extra"]`` (per unknown) adds to ``eps`` where a frame must hold some
+unknowns harder (ikfit: channels whose markers are gone). It runs inside optimistix's own iteration loop, with its max_steps and RESULTS.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 class _State(eqx.Module):
     y0: Array
+    prior: Array  # (n,) weight of the pull toward y0 per unknown (relative to D)
     cost: Float[Array, ""]
     normal: Float[Array, "n n"]  # J^T J at the accepted y
     grad: Float[Array, " n"]  # J^T r at the accepted y (without the prior)
@@ -66,14 +68,16 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         jac2 = jac.reshape(residual.shape[0], -1)
         return jnp.sum(residual**2), jac2.T @ jac2, jac2.T @ residual, (jac, aux)
 
-    def _cost(self, cost_markers, y, y0):
+    def _cost(self, cost_markers, y, y0, prior):
         dy = y - y0
-        return cost_markers + self.prior * jnp.sum(self._d(y) * dy * dy)
+        return cost_markers + jnp.sum(prior * self._d(y) * dy * dy)
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
         cost, normal, grad, aux = self._evaluate(fn, y, args)
         return _State(
             y0=options.get("prior_center", y),  # the prior's centre: by default the start
+            prior=self.prior
+            + jnp.asarray(options.get("prior_extra", 0.0), y.dtype) * jnp.ones_like(y),
             cost=cost,
             normal=normal,
             grad=grad,
@@ -86,15 +90,15 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
 
     def step(self, fn, y, args, options, state: _State, tags):
         d = self._d(y)
-        lhs = state.normal + jnp.diag((state.damping + self.prior) * d)
-        rhs = -(state.grad + self.prior * d * (y - state.y0))
+        lhs = state.normal + jnp.diag((state.damping + state.prior) * d)
+        rhs = -(state.grad + state.prior * d * (y - state.y0))
         operator = lx.MatrixLinearOperator(lhs, lx.positive_semidefinite_tag)
         dy = lx.linear_solve(operator, rhs, lx.Cholesky(), throw=False).value
         dy = jnp.where(jnp.isfinite(dy), dy, 0.0)
         y_try = y + dy
         cost_try, normal_try, grad_try, aux_try = self._evaluate(fn, y_try, args)
-        old = self._cost(state.cost, y, state.y0)
-        new = self._cost(cost_try, y_try, state.y0)
+        old = self._cost(state.cost, y, state.y0, state.prior)
+        new = self._cost(cost_try, y_try, state.y0, state.prior)
         accept = jnp.isfinite(new) & (new <= old)
         if self.scale is None:
             small = self.norm(dy / (self.atol + self.rtol * jnp.abs(y))) < 1.0
@@ -112,6 +116,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         y_new = pick(y_try, y)
         state = _State(
             y0=state.y0,
+            prior=state.prior,
             cost=pick(cost_try, state.cost),
             normal=pick(normal_try, state.normal),
             grad=pick(grad_try, state.grad),
