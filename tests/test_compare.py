@@ -19,8 +19,9 @@ def trials():
     for seed in (0, 1):
         t = synth(cfg.skeleton, q, list(cfg.markers), rate=60.0, soft_tissue_mm=12.0, noise_mm=1.0,
                   gaps=0.03, swap=("LKNE", "RKNE", 100, 130), misplace_mm=0.0, seed=seed,
-                  name=f"walk{seed}")  # fmt: skip
-        out.append(t.__class__(t.name, t.data, cfg.replace(markers=t.config.markers), t.truth))
+                  name=f"walk{seed}", config=cfg)  # fmt: skip
+        assert t.config.limits == cfg.limits and t.config.solver.lock == cfg.solver.lock
+        out.append(t)
     return out
 
 
@@ -55,6 +56,27 @@ def test_compare_rows_rank_the_methods(trials, tmp_path):
     assert md.count("\n") == len(rows) + 1 and "joint_centre_error_mm" in md
     rows_to_csv(rows, tmp_path / "rows.csv")
     assert (tmp_path / "rows.csv").read_text().count("\n") == len(rows) + 1
+
+
+def test_compare_keeps_each_fits_curves_and_plots_them_per_method(trials, tmp_path):
+    from PIL import Image
+
+    rows = compare(trials[:1], {"lsq": METHODS["lsq"], "robust": METHODS["robust"]})
+    assert set(rows.curves) == {("walk0", "lsq"), ("walk0", "robust")}
+    truth = trials[0].truth
+    sk = trials[0].config.skeleton
+    knee = sk.channel_index("Left Shin", "Xrotation")
+    for r in rows:
+        q = rows.curves[("walk0", r["method"])]
+        assert q.shape == truth.shape
+        rmse = np.sqrt(np.mean((q[:, knee] - truth[:, knee]) ** 2))
+        assert rmse == pytest.approx(r["rmse_deg:Left Shin:Xrotation"])
+    six = Image.open(rows.plot(tmp_path / "six.png"))  # 6 most moving channels, 3 x 2 panels
+    one = Image.open(rows.plot(tmp_path / "one.png", channels=[("Left Shin", "Xrotation")]))
+    assert six.width > 2 * one.width and six.height > 1.5 * one.height
+    with pytest.raises(ikfit.IkfitError, match="no trial named 'nope'"):
+        rows.plot(tmp_path / "x.png", trial="nope")
+    assert not (tmp_path / "x.png").exists()
 
 
 def test_synth_cli_writes_a_trial_that_runs(tmp_path, data_dir, capsys):

@@ -11,6 +11,7 @@ from ._batch import TrialRow as TrialRow
 from ._batch import batch as batch
 from ._cache import enable_compilation_cache as enable_compilation_cache
 from ._compare import METHODS as METHODS
+from ._compare import Comparison as Comparison
 from ._compare import Method as Method
 from ._compare import Trial as Trial
 from ._compare import compare as compare
@@ -39,6 +40,7 @@ from ._pipeline import format_summary as format_summary
 from ._pipeline import prepare as prepare
 from ._pipeline import run as run
 from ._presets import preset_skeleton as preset_skeleton
+from ._render import plot_methods as plot_methods
 from ._skeleton import Skeleton as Skeleton
 from ._skeleton import make_skeleton as make_skeleton
 from .io._bvh import Bvh as Bvh

@@ -348,6 +348,7 @@ def _synth(args) -> int:
     if out.suffix.lower() != ".trc":
         raise IkfitError(f"synth output {out}: expected a .trc file")
     bvh = read_bvh(args.motion, unit=args.unit)
+    cfg = None
     if args.config:
         cfg = resolve_config(args.config)
         if cfg.skeleton.names != bvh.skeleton.names:
@@ -357,7 +358,7 @@ def _synth(args) -> int:
         markers = default_markers(bvh.skeleton, seed=args.seed)
     trial = synth(bvh.skeleton, bvh.motion, markers, rate=bvh.rate, soft_tissue_mm=args.soft_tissue,
                   noise_mm=args.noise, gaps=args.gaps, misplace_mm=args.misplace, seed=args.seed,
-                  name=out.stem)  # fmt: skip
+                  name=out.stem, config=cfg)  # fmt: skip
     write_trc(out, trial.data, protect=(args.motion,))
     toml = out.with_suffix(".toml")
     lines = ["# ikfit synth: nominal (misplaced) marker offsets for " + out.name, "",

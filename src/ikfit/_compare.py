@@ -3,8 +3,11 @@
 ``synth(...)`` makes a trial from any BVH motion and marker set (soft-tissue artefact following
 the joint motion, noise, gaps in runs, a swapped pair, misplaced nominal offsets; reproducible by
 seed). ``compare(trials, methods)`` fits every trial with every named method and returns tidy
-rows (one per method x trial) with marker RMS/max, joint-centre error and per-channel angle
-RMSE against the truth where a trial has it, the paper's two problems, limit hits and frames/s.
+rows (one per method x trial) with marker RMS/max, joint-centre error (mean over frames and over
+the joints the markers observe) and per-channel angle RMSE against the truth where a trial has it, the paper's two problems, limit hits and frames/s;
+the rows also keep each fit's joint-angle curves, which ``Comparison.plot`` draws per method.
+Methods: ``analytic`` (the paper's eqs. 10-17), ``lsq`` (ikfit's fitter, with or without the
+robust terms) and ``opensim`` (OpenSim's IK on the same model, when the package is installed).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from ._config import Config
 from ._errors import IkfitError
 from ._kinematics import MarkerModel
 from ._markers import Marker, MarkerData
+from ._rotations import wrap180
 from ._skeleton import Skeleton
 from ._units import unit_scale
 
@@ -65,9 +69,12 @@ def default_markers(skeleton: Skeleton, per_joint: int = 2, spread: float = 0.03
 def synth(skeleton: Skeleton, channels: np.ndarray, markers: Sequence[Marker], *, rate: float,
           soft_tissue_mm: float | Mapping[str, float] = 10.0, noise_mm: float = 1.0,
           gaps: float = 0.03, swap: tuple[str, str, int, int] | None = None,
-          misplace_mm: float = 10.0, seed: int = 0, name: str = "synthetic") -> Trial:  # fmt: skip
+          misplace_mm: float = 10.0, seed: int = 0, name: str = "synthetic",
+          config: Config | None = None) -> Trial:  # fmt: skip
     """A synthetic trial from a motion: markers in mm, BVH axes (Y up); the trial's config holds
-    the *misplaced* nominal offsets (what a user would have), its truth the motion."""
+    the *misplaced* nominal offsets (what a user would have), its truth the motion. ``config``:
+    the config whose solver options (locked channels), limits and input settings the trial
+    carries, e.g. the preset the markers come from (default: none of them)."""
     from ._synth_artifacts import (
         drop_gaps,
         misplace_offsets,
@@ -98,7 +105,15 @@ def synth(skeleton: Skeleton, channels: np.ndarray, markers: Sequence[Marker], *
     )
     data = MarkerData(tuple(names), p * mm, rate, unit="mm", up="y", source=name,
                       meta={"synthetic": True, "seed": seed})  # fmt: skip
-    return Trial(name, data, Config(skeleton=skeleton, markers=tuple(nominal)), truth=q)
+    base = config if config is not None else Config(skeleton=skeleton, markers=())
+    return Trial(name, data, base.replace(skeleton=skeleton, markers=tuple(nominal)), truth=q)
+
+
+def observed_joints(skeleton: Skeleton, markers: Sequence[Marker]) -> np.ndarray:
+    """Node indices the marker set observes: those with a marker on them or below them (an arm
+    without markers has no measurable elbow, so it is left out of the joint-centre error)."""
+    nodes = [skeleton.index(m.joint) for m in markers]
+    return np.flatnonzero(skeleton.descendant_matrix()[:, nodes].any(axis=1))
 
 
 def _configured(trial: Trial, m: Method) -> Config:
@@ -108,13 +123,51 @@ def _configured(trial: Trial, m: Method) -> Config:
                        input_clean=m.clean, input_lowpass_hz=m.lowpass_hz)  # fmt: skip
 
 
-def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None) -> list[dict]:
-    """Every trial fitted with every method: one row per (method, trial)."""
+class Comparison(list):
+    """The rows of ``compare`` (a list of dicts, one per method x trial), with each fit's
+    channel values kept in ``curves[(trial name, method name)]`` for plotting."""
+
+    def __init__(self, rows=(), curves=None, trials=()):
+        super().__init__(rows)
+        self.curves: dict[tuple[str, str], np.ndarray] = dict(curves or {})
+        self.trials: dict[str, Trial] = {t.name: t for t in trials}
+
+    def plot(self, out_png, trial: str | None = None, channels: Sequence | None = None,
+             n: int = 6):  # fmt: skip
+        """Joint-angle curves of every method on one trial (default: the first), truth dashed.
+        ``channels``: ``(joint, channel)`` pairs; default the ``n`` rotation channels that move
+        most in the truth (or in the first method's curves)."""
+        from ._render import plot_methods
+
+        if not self.trials:
+            raise IkfitError("nothing compared: no curves to plot")
+        name = trial if trial is not None else next(iter(self.trials))
+        if name not in self.trials:
+            raise IkfitError(f"no trial named {name!r}; compared: {', '.join(self.trials)}")
+        t = self.trials[name]
+        curves = {m: q for (tn, m), q in self.curves.items() if tn == name}
+        sk = t.config.skeleton
+        labels = sk.channel_labels()
+        if channels is None:
+            ref = t.truth if t.truth is not None else next(iter(curves.values()))
+            rot = [k for k, (_, c) in enumerate(labels) if c.endswith("rotation")]
+            spread = np.nanstd(ref[:, rot], axis=0)
+            cols = [rot[k] for k in np.argsort(-spread)[:n]]
+        else:
+            cols = [sk.channel_index(j, c) for j, c in channels]
+        truth = t.truth[:, cols] if t.truth is not None else None
+        return plot_methods({m: q[:, cols] for m, q in curves.items()},
+                            [labels[c] for c in cols], out_png, rate=t.data.rate,
+                            truth=truth)  # fmt: skip
+
+
+def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None) -> Comparison:
+    """Every trial fitted with every method: one row per (method, trial); see ``Comparison``."""
     from ._metrics import abnormal_rotations, find_legs, joint_positions, leg_intersections
     from ._pipeline import fit_prepared, prepare
 
     methods = dict(METHODS if methods is None else methods)
-    rows = []
+    rows = Comparison(trials=trials)
     for trial in trials:
         for name, m in methods.items():
             cfg = _configured(trial, m)
@@ -132,6 +185,7 @@ def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None
                 rows.append({"trial": trial.name, "method": name, "error": str(e)})
                 continue
             seconds = time.perf_counter() - t0
+            rows.curves[(trial.name, name)] = res.channels
             row = {"trial": trial.name, "method": name, "frames": res.n_frames,
                    "marker_rms_mm": res.rms_mm(), "marker_max_mm": res.max_mm(),
                    "frames_per_s": res.n_frames / max(seconds - res.compile_seconds, 1e-9),
@@ -150,12 +204,13 @@ def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None
             ).n_frames_flagged
             if trial.truth is not None:
                 true_sk = trial.config.skeleton
-                est = joint_positions(sk, res.channels)
-                ref = joint_positions(true_sk, trial.truth)
+                seen = observed_joints(true_sk, trial.config.markers)
+                est = joint_positions(sk, res.channels)[:, seen]
+                ref = joint_positions(true_sk, trial.truth)[:, seen]
                 row["joint_centre_error_mm"] = float(
                     np.linalg.norm(est - ref, axis=2).mean() * unit_scale(true_sk.unit, "mm")
                 )
-                err = res.channels - trial.truth
+                err = wrap180(res.channels - trial.truth)  # an angle 360 degrees on is the same
                 for (j, c), e in zip(true_sk.channel_labels(), err.T, strict=True):
                     if c.endswith("rotation") and np.any(
                         trial.truth[:, true_sk.channel_index(j, c)]

@@ -125,3 +125,31 @@ def demo_markers(
         meta={"description": "ikfit demo: synthetic treadmill walk, 5.6 km/h"},
     )
     return data, q
+
+
+def demo_trial(n_frames: int = FRAMES, rate: float = RATE, noise_mm: float = 0.5,
+               seed: int = 2003):  # fmt: skip
+    """The demo as an ``ikfit.compare`` trial (paper preset). Its truth is the demo's motion
+    turned by the half turn its markers were turned, so truth and fit share the frame ikfit fits
+    in (Y up, the subject facing -Z): the root's rotation is pre-multiplied by that turn and its
+    position channels turned with it."""
+    from ._compare import Trial
+    from ._config import preset_config
+    from ._rotations import euler_to_matrix_np, matrix_to_euler_np, nearest_equivalent
+
+    data, q = demo_markers(n_frames, rate, noise_mm, seed)
+    cfg = preset_config("paper")
+    sk = cfg.skeleton
+    half_turn = np.diag([-1.0, 1.0, -1.0])
+    chans = sk.channels[0]
+    start = int(sk.channel_start[0])
+    rot = [start + k for k, c in enumerate(chans) if c.endswith("rotation")]
+    pos = {c[0]: start + k for k, c in enumerate(chans) if c.endswith("position")}
+    order = "".join(chans[k - start][0] for k in rot)
+    turned = q.copy()
+    first, _ = matrix_to_euler_np(half_turn @ euler_to_matrix_np(q[:, rot], order), order)
+    turned[:, rot] = nearest_equivalent(first, q[:, rot])
+    for axis, sign in zip("XYZ", np.diag(half_turn), strict=True):
+        if axis in pos:
+            turned[:, pos[axis]] = sign * q[:, pos[axis]]
+    return Trial("demo", data, cfg, truth=turned)

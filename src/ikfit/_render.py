@@ -34,7 +34,7 @@ import math
 import os
 import shutil
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -655,6 +655,62 @@ def plot_angles(
             handles.append(Patch(color="#888888", alpha=0.3, label="limits"))
         fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / (2.3 * nrows)))
         fig.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=8,
+                   frameon=False)  # fmt: skip
+        _save_png(fig, out_png)
+    finally:
+        plt.close(fig)
+    return Path(out_png)
+
+
+def plot_methods(
+    curves: Mapping[str, np.ndarray],
+    labels: Sequence,
+    out_png,
+    *,
+    rate: float,
+    truth=None,
+    columns: int = 3,
+    dpi: int = 110,
+) -> Path:
+    """The same channels fitted by several methods: one panel per channel, one curve per method
+    (``curves``: method name -> (frames, k) values, degrees for rotations), the truth dashed
+    black when given ((frames, k)). ``labels`` as for ``plot_angles``."""
+    labels = [_label(x) for x in labels]
+    rate = _check_rate(rate)
+    arrays = {name: np.asarray(v, dtype=float) for name, v in curves.items()}
+    if truth is not None:
+        truth = np.asarray(truth, dtype=float)
+    for name, v in [*arrays.items(), *([("truth", truth)] if truth is not None else [])]:
+        if v.ndim != 2 or v.shape[1] != len(labels):
+            raise IkfitError(
+                f"{name}: curves must be (frames, {len(labels)} labels), got {v.shape}"
+            )
+    if not arrays:
+        raise IkfitError("no method curves to plot")
+    plt = _pyplot()
+    cols = max(1, min(int(columns), len(labels)))
+    nrows = math.ceil(len(labels) / cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(3.6 * cols, 2.4 * nrows), dpi=dpi,
+                             squeeze=False)  # fmt: skip
+    palette = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    try:
+        for k, (a, (joint, chan)) in enumerate(zip(axes.flat, labels, strict=False)):
+            for i, (name, v) in enumerate(arrays.items()):
+                t = np.arange(v.shape[0]) / rate
+                a.plot(t, v[:, k], color=palette[i % len(palette)], linewidth=1.1, label=name)
+            if truth is not None:
+                a.plot(np.arange(truth.shape[0]) / rate, truth[:, k], color="black",
+                       linewidth=1.0, linestyle="--", label="truth")  # fmt: skip
+            a.set_title(f"{joint} {chan}", fontsize=9)
+            a.set_ylabel("degrees" if is_rotation(chan) else "position", fontsize=8)
+            a.set_xlabel("time (s)", fontsize=8)
+            a.tick_params(labelsize=7)
+            a.grid(True, linewidth=0.3, alpha=0.5)
+        for a in axes.flat[len(labels) :]:
+            a.set_axis_off()
+        handles, names = axes.flat[0].get_legend_handles_labels()
+        fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / (2.4 * nrows)))
+        fig.legend(handles, names, loc="upper center", ncol=len(names), fontsize=8,
                    frameon=False)  # fmt: skip
         _save_png(fig, out_png)
     finally:
