@@ -317,3 +317,29 @@ def test_fit_real_file_with_detected_preset(data_dir, rel, preset, up, bound):
     assert np.isfinite(result.channels).all()
     root_y = result.channels[:, sk.channel_index(sk.names[0], "Yposition")]
     assert (root_y > 700).all()
+
+
+@pytest.mark.parametrize("name", ["paper", "gait2354", "plug-in-gait"])
+def test_config_toml_reads_back_to_the_same_config(name, tmp_path):
+    import dataclasses
+
+    from ikfit._config import config_toml, load_config, preset_config
+    from ikfit.io._bvh import write_bvh
+
+    cfg = preset_config(name)
+    markers = list(cfg.markers)
+    markers[0] = dataclasses.replace(markers[0], weight=2.5, stiffness=4.0, slack_mm=7.5)
+    cfg = cfg.replace(markers=tuple(markers), input_up="y", input_lowpass_hz=6.0,
+                      solver=dataclasses.replace(cfg.solver, robust="huber", prior=0.01))  # fmt: skip
+    write_bvh(tmp_path / "s.bvh", cfg.skeleton, np.zeros((1, cfg.skeleton.n_channels)), 1 / 60)
+    (tmp_path / "s.toml").write_text(config_toml(cfg, "s.bvh", header=["a test"]))
+    again = load_config(tmp_path / "s.toml")
+    assert again.skeleton.names == cfg.skeleton.names
+    np.testing.assert_allclose(again.skeleton.offsets, cfg.skeleton.offsets, atol=1e-3)
+    assert [(m.name, m.joint, m.weight, m.stiffness, m.slack_mm) for m in again.markers] == [
+        (m.name, m.joint, m.weight, m.stiffness, m.slack_mm) for m in cfg.markers]  # fmt: skip
+    np.testing.assert_allclose([m.offset for m in again.markers], [m.offset for m in cfg.markers],
+                               rtol=1e-5, atol=1e-6)  # fmt: skip
+    assert again.solver == cfg.solver and again.method == cfg.method
+    assert again.limits == cfg.limits
+    assert (again.input_up, again.input_lowpass_hz, again.input_clean) == ("y", 6.0, True)

@@ -288,30 +288,11 @@ def calibrate(
 
 def subject_toml(subject: Subject, base: Config, bvh_name: str) -> str:
     """A complete config for the subject: its skeleton BVH (written beside), calibrated markers,
-    and the base config's [solver] and [limits]."""
+    and the base config's [input], [solver] and [limits]."""
+    from ._config import config_toml
 
-    def q(s):
-        return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-    lines = ["# ikfit subject calibration: use with  ikfit run TRIAL --subject THIS.toml",
-             f"# from config {base.name or base.path}; marker RMS on the calibration frames "
-             f"{subject.rms_mm:.2f} mm", "# segment scale factors: " + ", ".join(
-                 f"{k} {v:.3f}" for k, v in subject.scales.items()), "",
-             "[skeleton]", f"bvh = {q(bvh_name)}", f"unit = {q(subject.skeleton.unit)}", "",
-             "[markers]"]  # fmt: skip
-    for m in subject.markers:
-        off = ", ".join(f"{v:.6g}" for v in m.offset)
-        extra = (f", stiffness = {m.stiffness:g}" if m.stiffness != 1.0 else "") + (
-            f", slack_mm = {m.slack_mm:g}" if m.slack_mm else "")  # fmt: skip
-        lines.append(f"{q(m.name)} = {{ joint = {q(m.joint)}, offset = [{off}], "
-                     f"weight = {m.weight:g}{extra} }}")  # fmt: skip
-    opts = base.solver
-    lines += ["", "[solver]", f"method = {q(base.method)}", f"solver = {q(opts.solver)}",
-              f"robust = {q(opts.robust)}", f"robust_scale_mm = {opts.robust_scale_mm:g}",
-              f"max_steps = {opts.max_steps}", "lock = [" + ", ".join(q(x) for x in opts.lock) + "]"]  # fmt: skip
-    if base.limits:
-        lines += ["", "[limits]"]
-        for joint, chans in base.limits.items():
-            inner = ", ".join(f"{c} = [{lo:g}, {hi:g}]" for c, (lo, hi) in chans.items())
-            lines.append(f"{q(joint)} = {{ {inner} }}")
-    return "\n".join(lines) + "\n"
+    header = ["ikfit subject calibration: use with  ikfit run TRIAL --subject THIS.toml",
+              f"from config {base.name or base.path}; marker RMS on the calibration frames "
+              f"{subject.rms_mm:.2f} mm", "segment scale factors: " + ", ".join(
+                  f"{k} {v:.3f}" for k, v in subject.scales.items())]  # fmt: skip
+    return config_toml(subject.config(base), bvh_name, header=header)

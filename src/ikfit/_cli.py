@@ -361,24 +361,17 @@ def _synth(args) -> int:
                   name=out.stem, config=cfg)  # fmt: skip
     write_trc(out, trial.data, protect=(args.motion,))
     toml = out.with_suffix(".toml")
-    lines = ["# ikfit synth: nominal (misplaced) marker offsets for " + out.name, "",
-             "[skeleton]", f"bvh = {_q(str(Path(args.motion).resolve()))}",
-             f"unit = {_q(bvh.skeleton.unit)}", "", "[input]", 'up = "y"', "", "[markers]"]  # fmt: skip
-    for m in trial.config.markers:
-        off = ", ".join(f"{v:.6g}" for v in m.offset)
-        lines.append(f"{_q(m.name)} = {{ joint = {_q(m.joint)}, offset = [{off}] }}")
+    from ._config import config_toml
     from ._pipeline import write_text
 
-    write_text(toml, "\n".join(lines) + "\n", protect=(args.motion,))
+    text = config_toml(trial.config.replace(input_up="y"), str(Path(args.motion).resolve()),
+                       header=["ikfit synth: nominal (misplaced) marker offsets for " + out.name])  # fmt: skip
+    write_text(toml, text, protect=(args.motion,))
     print(f"synthetic trial: {trial.data.n_frames} frames at {trial.data.rate:g} Hz, "
           f"{trial.data.n_markers} markers (soft tissue {args.soft_tissue:g} mm, noise "
           f"{args.noise:g} mm, gaps {100 * args.gaps:g} %, offsets off by {args.misplace:g} mm)")  # fmt: skip
     print(f"wrote      {out} and {toml}  (truth: {args.motion})")
     return 0
-
-
-def _q(s: str) -> str:
-    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 def _inspect(args) -> int:

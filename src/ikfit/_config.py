@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
 
 from ._errors import IkfitError
@@ -288,3 +289,54 @@ def _lowpass(value, where) -> float | None:
             f"[input] lowpass_hz: {value!r} must be a positive number (Hz)", path=where
         )
     return float(value)
+
+
+def _toml_str(s: str) -> str:
+    return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return _toml_str(v)
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return f"{v:.10g}" if isinstance(v, float) else str(v)
+
+
+def config_toml(config: Config, bvh: str, *, header: Sequence[str] = ()) -> str:
+    """``config`` as TOML that ``load_config`` reads back to the same config: ``[skeleton]``
+    naming ``bvh`` (the skeleton's file, written by the caller), ``[input]``, every marker with
+    its offset, weight, stiffness and slack, the ``[solver]`` options that differ from the
+    defaults, and ``[limits]``. ``header``: comment lines (without ``#``) to open with."""
+    lines = [f"# {h}" if h else "#" for h in header]
+    lines += ["" if header else None, "[skeleton]", f"bvh = {_toml_str(bvh)}",
+              f"unit = {_toml_str(config.skeleton.unit)}"]  # fmt: skip
+    inp = {"up": config.input_up, "unit": config.input_unit, "rate": config.input_rate,
+           "clean": None if config.input_clean else False,
+           "lowpass_hz": config.input_lowpass_hz}  # fmt: skip
+    inp = {k: v for k, v in inp.items() if v is not None}
+    if inp:
+        lines += ["", "[input]"] + [f"{k} = {_toml_value(v)}" for k, v in inp.items()]
+    lines += ["", "[markers]"]
+    for m in config.markers:
+        cells = [f"joint = {_toml_str(m.joint)}",
+                 "offset = [" + ", ".join(f"{v:.6g}" for v in m.offset) + "]"]  # fmt: skip
+        default = Marker(m.name, m.joint)
+        for key in ("weight", "stiffness", "slack_mm"):
+            if getattr(m, key) != getattr(default, key):
+                cells.append(f"{key} = {getattr(m, key):g}")
+        lines.append(f"{_toml_str(m.name)} = {{ {', '.join(cells)} }}")
+    lines += ["", "[solver]", f"method = {_toml_str(config.method)}"]
+    defaults = SolverOptions()
+    for f in dataclasses.fields(SolverOptions):
+        value = getattr(config.solver, f.name)
+        if value != getattr(defaults, f.name):
+            lines.append(f"{f.name} = {_toml_value(value)}")
+    if config.limits:
+        lines += ["", "[limits]"]
+        for joint, chans in config.limits.items():
+            inner = ", ".join(f"{c} = [{lo:g}, {hi:g}]" for c, (lo, hi) in chans.items())
+            lines.append(f"{_toml_str(joint)} = {{ {inner} }}")
+    return "\n".join(x for x in lines if x is not None) + "\n"
