@@ -84,6 +84,8 @@ def synthetic(frames: int):
     # (CMU's lengths), so calibration fits the marker offsets only.
     variants = [
         ("plain least squares", cfg, False, None),
+        ("robust (Cauchy 20 mm, cleaning, default prior + hold)",
+         cfg.replace(solver=dataclasses.replace(cfg.solver, robust="cauchy")), True, None),
         ("robust (Cauchy 20 mm, cleaning, prior 0.03)", robust, True, None),
         ("robust + slack (15 mm thigh, 10 mm elsewhere)", slack, True, None),
         ("robust + calibration on the trial, no gauge removal", robust, True,
@@ -161,13 +163,22 @@ def opensim_reference():
         "| OpenSim coordinate | ikfit channel | correlation | RMS difference deg | mean offset deg |"
     )
     print("|---|---|---|---|---|")
-    for name, joint, sign in pairs:
-        ours = np.interp(t_ref, t, sign * res.channels[:, sk.channel_index(joint, "Zrotation")])
-        theirs = ref[:, labels.index(name)]
-        r = np.corrcoef(ours, theirs)[0, 1]
-        d = ours - theirs
-        print(f"| {name} | {joint} Zrotation | {r:.3f} | {np.sqrt(np.mean(d**2)):.1f} | "
-              f"{d.mean():+.1f} |")  # fmt: skip
+    def ours(joint):
+        return np.interp(t_ref, t, res.channels[:, sk.channel_index(joint, "Zrotation")])
+
+    def row(name, label, a, b):
+        d = a - b
+        print(f"| {name} | {label} | {np.corrcoef(a, b)[0, 1]:.3f} | "
+              f"{np.sqrt(np.mean(d**2)):.1f} | {d.mean():+.1f} |")  # fmt: skip
+
+    for name, joint, sign in pairs + [("pelvis_tilt", "pelvis", 1.0)]:
+        row(name, f"{joint} Zrotation", sign * ours(joint), ref[:, labels.index(name)])
+    # The hip flexion offset is the pelvis tilt's, opposite: the thigh's own sagittal angle in
+    # the room (pelvis tilt + hip flexion) agrees between the two models.
+    for side in ("r", "l"):
+        row(f"pelvis_tilt + hip_flexion_{side} (thigh in the room)",
+            f"pelvis + femur_{side} Zrotation", ours("pelvis") + ours(f"femur_{side}"),
+            ref[:, labels.index("pelvis_tilt")] + ref[:, labels.index(f"hip_flexion_{side}")])  # fmt: skip
 
 
 def main():

@@ -140,3 +140,28 @@ def test_inspect_prints_the_table(demo, capsys):
     assert main(["inspect", str(folder / "walk.csv")]) == 0
     out = capsys.readouterr().out
     assert "LTHI" in out and "300" in out and "60" in out
+
+
+def test_robust_and_prior_flags_reach_the_fit(tmp_path, capsys, monkeypatch):
+    import ikfit._pipeline as pipeline
+
+    assert main(["run", "--demo", "-o", str(tmp_path / "demo.bvh")]) == 0
+    seen = []
+    real_run = pipeline.run
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["config"].solver)
+        return real_run(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "run", spy)
+    csv = str(tmp_path / "demo.csv")
+    assert (
+        main(["run", csv, "-c", "paper", "--robust", "cauchy", "-o", str(tmp_path / "a.bvh")]) == 0
+    )
+    assert main(["run", csv, "-c", "paper", "--prior", "0.5", "-o", str(tmp_path / "b.bvh")]) == 0
+    assert [(s.robust, s.prior) for s in seen] == [("cauchy", 0.03), ("none", 0.5)]
+    capsys.readouterr()
+    assert main(["run", csv, "-c", "paper", "--prior", "-1", "-o", str(tmp_path / "c.bvh")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--prior -1.0: expected a weight >= 0" in err and "\n" not in err
+    assert not (tmp_path / "c.bvh").exists()

@@ -73,6 +73,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="calibrate scales and marker offsets on the trial itself first")  # fmt: skip
     r.add_argument("--robust", choices=("none", "huber", "cauchy"), help="robust marker loss")
     r.add_argument("--lowpass", type=float, metavar="HZ", help="low-pass the markers first")
+    r.add_argument("--prior", type=float, metavar="W",
+                   help="velocity prior toward the previous frame ([solver] prior; with "
+                        "--robust the default is 0.03)")  # fmt: skip
     r.add_argument(
         "--angles", metavar="FILE", help="also write the joint angles (.csv or OpenSim .mot)"
     )
@@ -261,16 +264,26 @@ def _run(args) -> int:
     config = args.subject or args.config
     if args.subject and args.config:
         raise IkfitError("--subject already holds a config; give one of -c and --subject")
-    if args.robust or args.lowpass is not None:
+    if args.robust or args.lowpass is not None or args.prior is not None:
         import dataclasses
 
+        from ._compare import ROBUST_PRIOR
         from ._pipeline import resolve_config
+        from .solvers._least_squares import SolverOptions
 
         if config is None:
-            raise IkfitError("--robust and --lowpass need -c CONFIG or --subject")
+            raise IkfitError("--robust, --lowpass and --prior need -c CONFIG or --subject")
         cfg = resolve_config(config)
         if args.robust:
             cfg = cfg.replace(solver=dataclasses.replace(cfg.solver, robust=args.robust))
+        prior = args.prior
+        if prior is None and args.robust not in (None, "none"):
+            # the robust fitter's velocity prior, unless the config sets its own
+            prior = ROBUST_PRIOR if cfg.solver.prior == SolverOptions().prior else None
+        if prior is not None:
+            if not prior >= 0:
+                raise IkfitError(f"--prior {args.prior}: expected a weight >= 0")
+            cfg = cfg.replace(solver=dataclasses.replace(cfg.solver, prior=prior))
         if args.lowpass is not None:
             if args.lowpass < 0:
                 raise IkfitError(f"--lowpass {args.lowpass}: expected a cutoff in Hz > 0")

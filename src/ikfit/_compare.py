@@ -49,10 +49,14 @@ class Method:
     calibrate: bool = False  # calibrate scales and offsets on the trial first
 
 
+ROBUST_PRIOR = 0.03
+
 METHODS = {
     "analytic": Method("analytic", limits=False, clean=False),
     "lsq": Method("lsq", limits=False, clean=False),
-    "robust": Method("lsq", solver={"robust": "cauchy"}),
+    # the robust fitter: Cauchy loss, jump/swap cleaning, joint limits and a velocity prior
+    # toward the previous frame (prior 0.03: holds what a frame's markers barely determine)
+    "robust": Method("lsq", solver={"robust": "cauchy", "prior": ROBUST_PRIOR}),
 }
 
 

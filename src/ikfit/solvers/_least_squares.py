@@ -52,7 +52,11 @@ class SolverOptions:
     # ikfit's solver stops when a step moves the markers less than this (mm). Gauss-Newton
     # converges quadratically near the optimum, so the error left is far smaller (~0.001 mm).
     tol_mm: float = 0.05
-    prior: float = 1e-6  # pull toward the warm start (holds channels no marker determines)
+    # Velocity prior: pull toward the previous frame's pose, relative to the damping scale (a
+    # tenth of the figure per radian). 1e-6 only keeps the normal equations definite (holds
+    # channels no marker determines); 0.03 (the robust fitter's) also steadies channels a
+    # frame's markers barely determine, at ~0.04 mm of marker RMS on the demo.
+    prior: float = 1e-6
     # A channel whose markers are mostly gone in a frame (gaps, jumps, swaps left out: less than
     # `hold_below` of its marker leverage left) is held near its last pose by a prior `hold`
     # times stronger than the damping scale, instead of following what little is left (a
