@@ -30,7 +30,8 @@ from .._errors import IkfitError
 from .._markers import MarkerData
 from .._units import normalize_unit
 from ._labels import classify_non_markers, select_markers, strip_prefixes
-from ._text import gaps_to_nan, is_number, parse_rate, parse_row, read_text_lines, split_cells
+from ._tabular import read_lines
+from ._text import gaps_to_nan, is_number, parse_rate, parse_row, split_cells
 
 _WHAT = "an OptiTrack Motive CSV export (Format Version metadata row, Type/Name/ID rows, data)"
 _ROW_LABELS = ("Type", "Name", "ID", "Parent")
@@ -44,7 +45,7 @@ def read_motive_csv(
     up: str | None = "y",
 ) -> MarkerData:
     """Read the labelled marker positions of a Motive CSV export (see the module docstring)."""
-    lines = read_text_lines(path, what=_WHAT)
+    lines = read_lines(path, what=_WHAT)
     first = split_cells(lines[0], ",")
     if first[0] != "Format Version":
         raise IkfitError(f"first cell is {first[0][:30]!r}; expected {_WHAT}", path=path, line=1)

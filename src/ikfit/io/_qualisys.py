@@ -33,7 +33,8 @@ import numpy as np
 from .._errors import IkfitError
 from .._markers import MarkerData
 from ._labels import classify_non_markers, select_markers
-from ._text import gaps_to_nan, is_number, parse_rate, parse_row, read_text_lines, split_cells
+from ._tabular import read_lines
+from ._text import gaps_to_nan, is_number, parse_rate, parse_row, split_cells
 
 _WHAT = "a QTM 3D TSV export (NO_OF_FRAMES, FREQUENCY, MARKER_NAMES ... then data)"
 _KEY = re.compile(r"^[A-Z][A-Z0-9_]*$")
@@ -43,7 +44,7 @@ def read_qtm_tsv(
     path: str | Path, *, keep_non_markers: bool = False, up: str | None = None
 ) -> MarkerData:
     """Read the 3D trajectories of a QTM TSV export (see the module docstring)."""
-    lines = read_text_lines(path, what=_WHAT)
+    lines = read_lines(path, what=_WHAT)
     header: dict[str, list[str]] = {}
     key_line: dict[str, int] = {}
     events: list[tuple[str, float]] = []

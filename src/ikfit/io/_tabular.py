@@ -20,19 +20,30 @@ from .._errors import IkfitError, IkfitWarning
 UP_AXES = ("x", "y", "z")
 
 
-def read_lines(path) -> list[str]:
-    """The file's lines (``\\n``, ``\\r\\n`` or ``\\r`` endings; a UTF-8 BOM dropped)."""
+def read_lines(path, *, what: str | None = None) -> list[str]:
+    """The file's lines (``\\n``, ``\\r\\n`` or ``\\r`` endings; a UTF-8 BOM dropped; bytes
+    that are not UTF-8 read as Windows' code page, as QTM and Motive may write names).
+
+    ``what`` names the expected format (``"a Vicon CSV export"``): then an empty or binary
+    file is refused here too, and the messages say what was expected.
+    """
     path = Path(path)
+    expected = f"; expected {what}" if what else ""
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
-        raise IkfitError("file not found", path=path) from None
+        raise IkfitError(f"file not found{expected}", path=path) from None
     except OSError as e:
-        raise IkfitError(f"cannot read: {e.strerror}", path=path) from None
+        raise IkfitError(f"cannot read: {e.strerror}{expected}", path=path) from None
+    if what is not None:
+        if not raw.strip():
+            raise IkfitError(f"file is empty{expected}", path=path)
+        if b"\x00" in raw[:65536]:
+            raise IkfitError(f"binary content (NUL bytes){expected} as text", path=path)
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
-        text = raw.decode("latin-1")  # Windows exports; marker names are almost always ASCII
+        text = raw.decode("cp1252", errors="replace")
     lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
     if lines and lines[-1] == "":
         lines.pop()

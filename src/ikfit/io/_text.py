@@ -1,4 +1,5 @@
-"""Text-file plumbing the CSV/TSV readers share: decoding, cells, numbers, gap rules.
+"""Cell plumbing the vendor CSV/TSV readers share: cells, numbers, gap rules (their files are
+read by ``._tabular.read_lines``, as the TRC and plain-CSV readers' are).
 
 Every error is an IkfitError naming the file, the 1-based line and, for a cell, the column.
 """
@@ -6,33 +7,10 @@ Every error is an IkfitError naming the file, the 1-based line and, for a cell, 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
 from .._errors import IkfitError
-
-
-def read_text_lines(path: str | Path, *, what: str) -> list[str]:
-    """The file's lines without line endings; a UTF-8 BOM and CRLF/CR endings are accepted.
-
-    ``what`` names the expected format for the messages (``"a Vicon CSV export"``). Raises for a
-    missing, empty or binary file.
-    """
-    try:
-        raw = Path(path).read_bytes()
-    except OSError as e:
-        raise IkfitError(f"cannot read file ({e.strerror}); expected {what}", path=path) from None
-    if not raw.strip():
-        raise IkfitError(f"file is empty; expected {what}", path=path)
-    if b"\x00" in raw[:65536]:
-        raise IkfitError(f"binary content (NUL bytes); expected {what} as text", path=path)
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        # Windows exports (QTM, Motive) may use the ANSI code page for non-ASCII names.
-        text = raw.decode("cp1252", errors="replace")
-    return text.splitlines()
 
 
 def split_cells(line: str, sep: str) -> list[str]:

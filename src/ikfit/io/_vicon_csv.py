@@ -34,7 +34,8 @@ from .._errors import IkfitError
 from .._markers import MarkerData
 from .._units import normalize_unit
 from ._labels import classify_non_markers, select_markers, strip_prefixes
-from ._text import gaps_to_nan, is_number, parse_rate, parse_row, read_text_lines, split_cells
+from ._tabular import read_lines
+from ._text import gaps_to_nan, is_number, parse_rate, parse_row, split_cells
 
 _WHAT = "a Vicon CSV export with a Trajectories block"
 
@@ -47,7 +48,7 @@ def read_vicon_csv(
     up: str | None = "z",
 ) -> MarkerData:
     """Read the Trajectories block of a Vicon CSV export (see the module docstring)."""
-    lines = read_text_lines(path, what=_WHAT)
+    lines = read_lines(path, what=_WHAT)
     start = next(
         (i for i, ln in enumerate(lines) if split_cells(ln, ",")[0].lower() == "trajectories"),
         None,
