@@ -31,7 +31,12 @@ from ikfit._kinematics import MarkerModel
 from ikfit._metrics import joint_positions
 from ikfit._pipeline import fit_prepared, prepare, read_input
 from ikfit._synth_artifacts import drop_gaps, misplace_offsets, soft_tissue_artifact, white_noise
-from ikfit.solvers._least_squares import SolverOptions, fit, model_markers_batch
+from ikfit.solvers._least_squares import (
+    SolverOptions,
+    channel_limits,
+    fit,
+    model_markers_batch,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("IKFIT_SHARED_DATA", ROOT.parent / "shared" / "data"))
@@ -125,8 +130,9 @@ def gait2354():
     static = prepare(read_input(folder / "subject01_static.trc", cfg), cfg)
     sub = calibrate(static.model, static.positions, options=cfg.solver, limits=cfg.limits)
     print("\n(2) OpenSim gait2354 walk, 0.4-1.6 s (OpenSim 4.6 IK: 21.9 mm mean RMS)")
-    print("| config | mean frame RMS mm (0.4-1.6 s) | max mm | frames at a limit |")
-    print("|---|---|---|---|")
+    print("| config | mean frame RMS mm (0.4-1.6 s) | max mm | frames held at a limit "
+          "| samples outside a limit |")  # fmt: skip
+    print("|---|---|---|---|---|")
     walk = read_input(folder / "subject01_walk1.trc", cfg)
     for name, c in (("gait2354 preset", cfg), ("calibrated on the static trial", sub.config(cfg))):
         prep = prepare(walk, c)
@@ -136,8 +142,11 @@ def gait2354():
         t = np.arange(res.n_frames) / prep.rate
         sel = (t >= 0.4 - 1e-9) & (t <= 1.6 + 1e-9)
         hits = int(res.at_limit[sel].any(axis=1).sum())
+        lo, hi = channel_limits(c.skeleton, c.limits)
+        q = res.channels[sel]
+        outside = int(((q < lo - 1e-6) | (q > hi + 1e-6)).sum())
         print(f"| {name} | {np.nanmean(res.frame_rms_mm()[sel]):.2f} | "
-              f"{np.nanmax(res.residual_mm[sel]):.1f} | {hits} |")  # fmt: skip
+              f"{np.nanmax(res.residual_mm[sel]):.1f} | {hits} | {outside} |")  # fmt: skip
 
 
 def opensim_reference():
@@ -163,6 +172,7 @@ def opensim_reference():
         "| OpenSim coordinate | ikfit channel | correlation | RMS difference deg | mean offset deg |"
     )
     print("|---|---|---|---|---|")
+
     def ours(joint):
         return np.interp(t_ref, t, res.channels[:, sk.channel_index(joint, "Zrotation")])
 
