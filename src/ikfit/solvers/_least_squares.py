@@ -199,11 +199,16 @@ def channel_limits(skeleton, limits: dict) -> tuple[np.ndarray, np.ndarray]:
 def channel_leverage(model: MarkerModel, q: np.ndarray, free: np.ndarray) -> np.ndarray:
     """(markers, free) how much each marker sees each free channel at pose ``q``: the squared
     norm of d(marker)/d(channel) (skeleton units per degree or per unit), numpy."""
-    q = np.asarray(q, dtype=float)
-    pose = forward_kinematics(model.skeleton, jnp.asarray(q))
+    q = jnp.asarray(np.asarray(q, dtype=float))
+    return np.asarray(_leverage(model, q, tuple(int(c) for c in free)))
+
+
+@eqx.filter_jit
+def _leverage(model: MarkerModel, q, free: tuple[int, ...]):
+    pose = forward_kinematics(model.skeleton, q)
     p = marker_positions(model, pose)
-    jac = np.asarray(marker_jacobian(model, pose, p, channels=free))  # (M, 3, free)
-    return np.sum(jac**2, axis=1)
+    jac = marker_jacobian(model, pose, p, mask=model.channel_mask(), channels=np.asarray(free))
+    return jnp.sum(jac**2, axis=1)  # (M, free)
 
 
 def channel_scale(model: MarkerModel, free: np.ndarray) -> np.ndarray:
