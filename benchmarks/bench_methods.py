@@ -7,9 +7,9 @@ Trials (``ikfit.compare``, one row per method x trial):
 - ``paper noisy``: the demo's motion through ``ikfit.synth``: soft-tissue artefact 15 mm following
   the joint motion, 1 mm noise, 3 % gaps in runs, LKNE/RKNE swapped for half a second, nominal
   offsets 10 mm wrong (the seed paper's situation, made worse).
-- ``CMU synthetic``: the real CMU motion ``../shared/data/bvh/cmu_131_01.bvh`` (31 joints), 2
-  markers per joint (62), thigh soft tissue 15 mm (10 mm elsewhere), 1 mm noise, 3 % gaps,
-  offsets 10 mm wrong.
+- ``CMU synthetic``: ``bench_accuracy.py``'s trial from the real CMU motion
+  ``../shared/data/bvh/cmu_131_01.bvh`` (31 joints): 2 markers per joint (62), thigh soft tissue
+  15 mm (10 mm elsewhere), 1 mm noise, 3 % gaps, offsets 10 mm wrong.
 - ``gait2354 walk``: the real OpenSim example walk with ikfit's gait2354 preset (no truth).
 Methods: the paper's analytic solver (where its 10 markers exist), plain least squares,
 the robust fitter (Cauchy loss, jump/swap cleaning, limits), and OpenSim's IK on the same model
@@ -31,7 +31,6 @@ from pathlib import Path
 import numpy as np
 
 import ikfit
-from ikfit._compare import default_markers
 from ikfit._pipeline import read_input
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,17 +49,16 @@ def trials(cmu_frames: int) -> list[ikfit.Trial]:
                            soft_tissue_mm=15.0, noise_mm=1.0, gaps=0.03,
                            swap=("LKNE", "RKNE", 100, 130), misplace_mm=10.0, seed=1,
                            name="paper noisy", config=paper))  # fmt: skip
-    cmu = DATA / "bvh" / "cmu_131_01.bvh"
-    if cmu.is_file():
-        bvh = ikfit.read_bvh(cmu, unit="cm")
-        sk = bvh.skeleton.with_offsets(bvh.skeleton.offsets * 5.64)  # CMU unit -> cm
-        q = bvh.motion[:cmu_frames].copy()
-        pos = [i for i, (_, c) in enumerate(sk.channel_labels()) if c.endswith("position")]
-        q[:, pos] *= 5.64
-        amp = {j: (15.0 if j in ("LeftHip", "RightHip") else 10.0) for j in sk.joint_names}
-        out.append(ikfit.synth(sk, q, default_markers(sk, spread=0.03, seed=3), rate=bvh.rate,
-                               soft_tissue_mm=amp, noise_mm=1.0, gaps=0.03, misplace_mm=10.0,
-                               seed=3, name="CMU synthetic"))  # fmt: skip
+    if (DATA / "bvh" / "cmu_131_01.bvh").is_file():
+        sys.path.insert(0, str(Path(__file__).parent))
+        from bench_accuracy import cmu_truth  # the accuracy benchmark's trial, the same seeds
+
+        sk, q, _, nominal, p = cmu_truth(cmu_frames)
+        data = ikfit.MarkerData(tuple(m.name for m in nominal), p * 10.0, 120.0, unit="mm",
+                                up="y", source="cmu-synthetic")  # fmt: skip
+        cfg = ikfit.Config(skeleton=sk, markers=tuple(nominal),
+                           solver=ikfit.SolverOptions(max_steps=60))  # fmt: skip
+        out.append(ikfit.Trial("CMU synthetic", data, cfg, truth=q))
     walk = DATA / "opensim-gait2354" / "subject01_walk1.trc"
     if walk.is_file():
         g = ikfit.preset_config("gait2354")

@@ -12,6 +12,7 @@ robust terms) and ``opensim`` (OpenSim's IK on the same model, when the package 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from collections.abc import Mapping, Sequence
@@ -139,8 +140,9 @@ class Comparison(list):
     def plot(self, out_png, trial: str | None = None, channels: Sequence | None = None,
              n: int = 6):  # fmt: skip
         """Joint-angle curves of every method on one trial (default: the first), truth dashed.
-        ``channels``: ``(joint, channel)`` pairs; default the ``n`` rotation channels that move
-        most in the truth (or in the first method's curves)."""
+        ``channels``: ``(joint, channel)`` pairs; default the ``n`` fitted rotation channels
+        (those the markers move, less locked ones) that move most in the truth (or in the first
+        method's curves)."""
         from ._render import plot_methods
 
         if not self.trials:
@@ -153,8 +155,12 @@ class Comparison(list):
         sk = t.config.skeleton
         labels = sk.channel_labels()
         if channels is None:
+            from .solvers._least_squares import free_channels
+
             ref = t.truth if t.truth is not None else next(iter(curves.values()))
-            rot = [k for k, (_, c) in enumerate(labels) if c.endswith("rotation")]
+            fitted = set(free_channels(MarkerModel.build(sk, list(t.config.markers)),
+                                       t.config.solver).tolist())  # fmt: skip
+            rot = [k for k, (_, c) in enumerate(labels) if c.endswith("rotation") and k in fitted]
             spread = np.nanstd(ref[:, rot], axis=0)
             cols = [rot[k] for k in np.argsort(-spread)[:n]]
         else:
@@ -182,6 +188,9 @@ def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None
                 sub = calibrate(prep.model, prep.positions, options=cfg.solver, limits=cfg.limits)
                 cfg = sub.config(cfg)
                 prep = prepare(trial.data, cfg)
+            if m.method == "lsq":  # warm up the one-time work (jit of the setup's helpers)
+                with contextlib.suppress(IkfitError):
+                    fit_prepared(dataclasses.replace(prep, positions=prep.positions[:4]), cfg)
             t0 = time.perf_counter()
             try:
                 res, sk = fit_prepared(prep, cfg)
@@ -192,6 +201,7 @@ def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None
             rows.curves[(trial.name, name)] = res.channels
             row = {"trial": trial.name, "method": name, "frames": res.n_frames,
                    "marker_rms_mm": res.rms_mm(), "marker_max_mm": res.max_mm(),
+                   # after compilation (the first chunk's compile is timed by the fit itself)
                    "frames_per_s": res.n_frames / max(seconds - res.compile_seconds, 1e-9),
                    "limit_hit_frames": int(res.at_limit.any(axis=1).sum())
                    if res.at_limit is not None else 0,
