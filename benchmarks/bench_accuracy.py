@@ -128,7 +128,9 @@ def gait2354():
     folder = DATA / "opensim-gait2354"
     cfg = ikfit.preset_config("gait2354")
     static = prepare(read_input(folder / "subject01_static.trc", cfg), cfg)
-    sub = calibrate(static.model, static.positions, options=cfg.solver, limits=cfg.limits)
+    sub = calibrate(
+        static.model, static.positions, options=cfg.solver, limits=cfg.limits, markers=cfg.markers
+    )
     print("\n(2) OpenSim gait2354 walk, 0.4-1.6 s (OpenSim 4.6 IK: 21.9 mm mean RMS)")
     print("| config | mean frame RMS mm (0.4-1.6 s) | max mm | frames held at a limit "
           "| samples outside a limit |")  # fmt: skip
@@ -157,7 +159,9 @@ def opensim_reference():
     folder = DATA / "opensim-gait2354"
     cfg = ikfit.preset_config("gait2354")
     static = prepare(read_input(folder / "subject01_static.trc", cfg), cfg)
-    sub = calibrate(static.model, static.positions, options=cfg.solver, limits=cfg.limits)
+    sub = calibrate(
+        static.model, static.positions, options=cfg.solver, limits=cfg.limits, markers=cfg.markers
+    )
     c = sub.config(cfg)
     prep = prepare(read_input(folder / "subject01_walk1.trc", c), c)
     res = fit(prep.model, prep.positions, weights=prep.weights, options=c.solver, limits=c.limits)

@@ -185,12 +185,19 @@ def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None
             if m.calibrate:
                 from ._calibrate import calibrate
 
-                sub = calibrate(prep.model, prep.positions, options=cfg.solver, limits=cfg.limits)
+                sub = calibrate(
+                    prep.model,
+                    prep.positions,
+                    options=cfg.solver,
+                    limits=cfg.limits,
+                    markers=cfg.markers,
+                )
                 cfg = sub.config(cfg)
                 prep = prepare(trial.data, cfg)
-            if m.method == "lsq":  # warm up the one-time work (jit of the setup's helpers)
+            if m.method == "lsq":
+                # a first fit compiles (the scan, the helpers of this shape): time a second one
                 with contextlib.suppress(IkfitError):
-                    fit_prepared(dataclasses.replace(prep, positions=prep.positions[:4]), cfg)
+                    fit_prepared(prep, cfg)
             t0 = time.perf_counter()
             try:
                 res, sk = fit_prepared(prep, cfg)
@@ -201,7 +208,6 @@ def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None
             rows.curves[(trial.name, name)] = res.channels
             row = {"trial": trial.name, "method": name, "frames": res.n_frames,
                    "marker_rms_mm": res.rms_mm(), "marker_max_mm": res.max_mm(),
-                   # after compilation (the first chunk's compile is timed by the fit itself)
                    "frames_per_s": res.n_frames / max(seconds - res.compile_seconds, 1e-9),
                    "limit_hit_frames": int(res.at_limit.any(axis=1).sum())
                    if res.at_limit is not None else 0,
