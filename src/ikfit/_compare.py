@@ -208,7 +208,9 @@ def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None
             rows.curves[(trial.name, name)] = res.channels
             row = {"trial": trial.name, "method": name, "frames": res.n_frames,
                    "marker_rms_mm": res.rms_mm(), "marker_max_mm": res.max_mm(),
-                   "frames_per_s": res.n_frames / max(seconds - res.compile_seconds, 1e-9),
+                   # the whole fit of an already compiled method (a first chunk's time cannot
+                   # be split into compiling and running: the chunk may be the whole trial)
+                   "frames_per_s": res.n_frames / max(seconds, 1e-9),
                    "limit_hit_frames": int(res.at_limit.any(axis=1).sum())
                    if res.at_limit is not None else 0,
                    "not_converged": int((~res.converged).sum())}  # fmt: skip
