@@ -150,3 +150,12 @@ def test_frames_that_do_not_converge_are_retried_from_a_fresh_start(paper):
     assert len(retried) == 5 and list(retried) == list(np.flatnonzero(~first.converged)[:5])
     assert again.converged[retried].all()
     assert np.all(again.frame_rms_mm()[retried] <= first.frame_rms_mm()[retried] + 1e-9)
+
+
+def test_frames_per_second_after_compilation_only_where_later_chunks_ran(paper):
+    cfg, sk, model, q, p = paper
+    one = fit(model, p, options=SolverOptions(lock=cfg.solver.lock))  # 60 frames: one chunk
+    assert one.steady_fps is None and one.compile_seconds > 0
+    many = fit(model, p, options=SolverOptions(lock=cfg.solver.lock, chunk=16))
+    assert many.steady_fps is not None and many.steady_fps > 0
+    np.testing.assert_allclose(many.channels, one.channels, atol=1e-3)  # chunking changes nothing

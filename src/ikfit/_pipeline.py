@@ -503,12 +503,12 @@ def format_summary(r: RunResult) -> str:
         lines.append(f"missing    {', '.join(r.prepared.missing)} (left out of the fit)")
     if r.output is not None:
         lines.append(f"wrote      {r.output}")
-    # "compile" is the first chunk's call (compiling, then running it): for a trial of one
-    # chunk that is the whole scan, so frames/s are given over the whole fit
-    fps = f.n_frames / max(f.seconds, 1e-9)
+    # "compile" is the first chunk's call (compiling, then running it); frames/s after it only
+    # where later chunks ran (a trial of one chunk compiles and runs it in one call)
+    steady = "" if f.steady_fps is None else f"; {f.steady_fps:,.0f} frames/s after compilation"
     lines.append(
         f"wall time  {r.seconds:.2f} s (fit {f.seconds:.2f} s, of which compile "
-        f"{f.compile_seconds:.2f} s; {fps:,.0f} frames/s overall)"
+        f"{f.compile_seconds:.2f} s{steady})"
     )
     return "\n".join(lines)
 

@@ -103,6 +103,9 @@ class FitResult:
     retried: np.ndarray | None = None  # frames solved again from a fresh start (not converged)
     seconds: float = 0.0  # wall time of the fit, compilation included
     compile_seconds: float = 0.0
+    # frames/s of the chunks after the first (compiled; None for a trial of one chunk, whose
+    # first call compiles and runs the whole scan, inseparably)
+    steady_fps: float | None = None
 
     @property
     def marker_names(self) -> tuple[str, ...]:
@@ -608,7 +611,7 @@ class _Outputs:
         dist = np.linalg.norm(p_np - self.s.positions[at], axis=2) * self.to_mm
         self.residual_mm[at] = np.where(self.s.valid[at], dist, np.nan)
 
-    def result(self, model, options, seconds, compile_seconds) -> FitResult:
+    def result(self, model, options, seconds, compile_seconds, steady_fps=None) -> FitResult:
         return FitResult(
             model=model,
             channels=self.channels,
@@ -623,6 +626,7 @@ class _Outputs:
             retried=np.array(self.retried, dtype=int),
             seconds=seconds,
             compile_seconds=compile_seconds,
+            steady_fps=steady_fps,
         )
 
 
@@ -655,6 +659,7 @@ def fit(
     base = cast(s.base)
     y_last = s.start(cast)
     compile_s = 0.0
+    steady_s, steady_frames = 0.0, 0
     done = 0
     while done < total:
         n = min(chunk, total - done)
@@ -664,9 +669,12 @@ def fit(
             s.solver, s.fn, options.max_steps, s.problem, base, y_last, cast(meas), cast(ws),
             s.robust,
         )  # fmt: skip
+        jax.block_until_ready(q)
         if done == 0:
-            jax.block_until_ready(q)
             compile_s = time.perf_counter() - t_c  # the first call compiles (unless cached)
+        else:
+            steady_s += time.perf_counter() - t_c
+            steady_frames += n
         # the warm start for the next chunk is the last real frame, not the padding
         if n == chunk:
             y_last = y_next
@@ -682,7 +690,8 @@ def fit(
         if progress:
             progress(max(done - (s.repeat - 1), 0), n_frames)
     _retry(s, out, options, base, chunk, cast, model)
-    return out.result(model, options, time.perf_counter() - t0, compile_s)
+    steady = steady_frames / steady_s if steady_frames and steady_s > 0 else None
+    return out.result(model, options, time.perf_counter() - t0, compile_s, steady)
 
 
 def _retry(s: _Setup, out: _Outputs, options: SolverOptions, base, chunk: int, cast, model) -> None:
