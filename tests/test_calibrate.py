@@ -133,3 +133,26 @@ def test_subject_config_round_trips_stiffness_and_slack(tmp_path):
     assert (back["LKNE"].stiffness, back["LKNE"].slack_mm) == (8.0, 12.5)
     assert (back["LANK"].stiffness, back["LANK"].slack_mm) == (1.0, 0.0)
     assert back["LKNE"].offset == (0.5, 0.0, 1.0)
+
+
+def test_calibration_on_the_trial_through_run_and_compare(legs):
+    """``run(self_calibrate=True)`` (``ikfit run --calibrate``) and ``Method(calibrate=True)``
+    share one path: both fit the calibrated subject, with the config's weights kept."""
+    import ikfit
+
+    sk, true, nominal, q, p = legs
+    weighted = [dataclasses.replace(m, weight=2.0 if k % 3 == 0 else 1.0)
+                for k, m in enumerate(nominal)]  # fmt: skip
+    cfg = ikfit.Config(skeleton=sk, markers=tuple(weighted), solver=SolverOptions(lock=LOCK))
+    data = ikfit.MarkerData(tuple(m.name for m in true), p * 25.4, 60.0, unit="mm", up="y")
+    plain = ikfit.run(data=data, config=cfg)
+    calibrated = ikfit.run(data=data, config=cfg, self_calibrate=True)
+    assert calibrated.fit.rms_mm() < 0.5 * plain.fit.rms_mm()
+    assert [m.weight for m in calibrated.config.markers] == [m.weight for m in weighted]
+    trial = ikfit.Trial("legs", data, cfg, truth=q)
+    rows = ikfit.compare([trial], {"lsq": ikfit.Method("lsq", limits=False, clean=False),
+                                   "calibrated": ikfit.Method("lsq", limits=False, clean=False,
+                                                              calibrate=True)})  # fmt: skip
+    by = {r["method"]: r for r in rows}
+    assert by["calibrated"]["marker_rms_mm"] == pytest.approx(calibrated.fit.rms_mm(), rel=0.05)
+    assert by["calibrated"]["marker_rms_mm"] < 0.5 * by["lsq"]["marker_rms_mm"]

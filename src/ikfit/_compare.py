@@ -174,7 +174,7 @@ class Comparison(list):
 def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None) -> Comparison:
     """Every trial fitted with every method: one row per (method, trial); see ``Comparison``."""
     from ._metrics import abnormal_rotations, find_legs, joint_positions, leg_intersections
-    from ._pipeline import fit_prepared, prepare
+    from ._pipeline import fit_prepared, prepare, self_calibrated
 
     methods = dict(METHODS if methods is None else methods)
     rows = Comparison(trials=trials)
@@ -183,17 +183,7 @@ def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None
             cfg = _configured(trial, m)
             prep = prepare(trial.data, cfg)
             if m.calibrate:
-                from ._calibrate import calibrate
-
-                sub = calibrate(
-                    prep.model,
-                    prep.positions,
-                    options=cfg.solver,
-                    limits=cfg.limits,
-                    markers=cfg.markers,
-                )
-                cfg = sub.config(cfg)
-                prep = prepare(trial.data, cfg)
+                cfg, prep = self_calibrated(trial.data, prep, cfg)
             if m.method == "lsq":
                 # a first fit compiles (the scan, the helpers of this shape): time a second one
                 with contextlib.suppress(IkfitError):

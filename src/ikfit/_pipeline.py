@@ -208,6 +208,18 @@ def analytic_applies(prepared: Prepared) -> bool:
     return all((m.name, m.joint) in have for m in PAPER_MARKERS)
 
 
+def self_calibrated(data: MarkerData, prepared: Prepared, config: Config
+                    ) -> tuple[Config, Prepared]:  # fmt: skip
+    """Calibrate scales and marker offsets on the trial itself: the config with the subject's
+    skeleton and markers (weights, stiffness and slack kept), and the data prepared for it."""
+    from ._calibrate import calibrate
+
+    subject = calibrate(prepared.model, prepared.positions, options=config.solver,
+                        limits=config.limits, markers=config.markers)  # fmt: skip
+    config = subject.config(config)
+    return config, prepare(data, config, up=prepared.up)
+
+
 def fit_prepared(
     prepared: Prepared,
     config: Config,
@@ -431,12 +443,7 @@ def run(
         raise IkfitError(f"output folder {out.parent} {what}", path=out)
     prepared = prepare(data, cfg, up=up)
     if self_calibrate:
-        from ._calibrate import calibrate
-
-        subject = calibrate(prepared.model, prepared.positions, options=cfg.solver,
-                            limits=cfg.limits, markers=cfg.markers)  # fmt: skip
-        cfg = subject.config(cfg)
-        prepared = prepare(data, cfg, up=prepared.up)
+        cfg, prepared = self_calibrated(data, prepared, cfg)
     result, skeleton = fit_prepared(prepared, cfg, method=method, progress=progress)
     message = plausibility_warning(prepared, result, data)
     if message:
