@@ -11,12 +11,13 @@ OpenSim's default accuracy (1e-5, as in the gait2354 setup). OpenSim's time is i
 ``run()`` (reading the TRC and writing the .mot included, a small part). Printed: frames/s of both (ikfit after compilation, and its first call with the
 compilation), their ratio, and the marker RMS of both, computed the same way for both (ikfit's
 forward kinematics of each tool's angles against the TRC, mean over frames of the per-frame RMS
-over present markers, mm; the two models agree to 1e-7 m, tests/test_opensim.py). OpenSim's
+over present markers, mm; the two models agree to 1e-9 m, tests/test_opensim.py). OpenSim's
 own reported RMS (its ``_ik_marker_errors.sto``) is printed as a check of that.
 
 Trials: the demo (paper skeleton, 10 markers, 300 frames); the real gait2354 walk over OpenSim's
-setup time range 0.4-1.6 s with the weights of its ``subject01_Setup_IK.xml``, ikfit's gait2354
-preset; a full-body synthetic trial from the CMU motion (31 joints, 62 markers).
+setup time range 0.4-1.6 s with ikfit's gait2354 preset (which carries the weights of
+``subject01_Setup_IK.xml``); a full-body synthetic trial from the CMU motion (31 joints, 62
+markers).
 Without the ``opensim`` package the script says so and prints ikfit's figures alone.
 """
 
@@ -39,21 +40,10 @@ from ikfit._opensim import fit_opensim
 from ikfit._pipeline import prepare, read_input
 from ikfit._units import unit_scale
 from ikfit.io._angles import read_angles
-from ikfit.solvers._least_squares import fit, free_channels, model_markers_batch
+from ikfit.solvers._least_squares import fit, free_channels, held_channels, model_markers_batch
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("IKFIT_SHARED_DATA", ROOT.parent / "shared" / "data"))
-
-
-def setup_weights(path: Path) -> dict[str, float]:
-    """Marker weights of an OpenSim IK setup file (applied IKMarkerTasks)."""
-    text = path.read_text()
-    tasks = re.findall(r'<IKMarkerTask name="([^"]+)">(.*?)</IKMarkerTask>', text, re.S)
-    out = {}
-    for name, body in tasks:
-        if re.search(r"<apply>\s*true", body):
-            out[name] = float(re.search(r"<weight>\s*([^<\s]+)", body).group(1))
-    return out
 
 
 def frame_rms_mm(model: MarkerModel, channels: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -71,10 +61,7 @@ def opensim_reported_rms_mm(out_dir: Path) -> float | None:
     return float(np.mean(values[:, labels.index("marker_error_RMS")]) * 1000.0)
 
 
-def one_trial(name, cfg, data, weights, tmp: Path, time_range=None, have_opensim=True) -> dict:
-    cfg = cfg.replace(markers=tuple(
-        ikfit.Marker(m.name, m.joint, m.offset, weights.get(m.name, 0.0)) for m in cfg.markers
-        if weights.get(m.name, 0.0) > 0))  # fmt: skip
+def one_trial(name, cfg, data, tmp: Path, time_range=None, have_opensim=True) -> dict:
     prep = prepare(data, cfg, clean=False)
     t = np.arange(prep.positions.shape[0]) / prep.rate
     sel = np.ones(t.shape, bool)
@@ -91,16 +78,16 @@ def one_trial(name, cfg, data, weights, tmp: Path, time_range=None, have_opensim
     fit_s = time.perf_counter() - t0
     n = res.n_frames
     free = free_channels(model, cfg.solver)
-    row = {"trial": name, "frames": n, "markers": len(cfg.markers), "free": len(free),
+    row = {"trial": name, "frames": n, "markers": len(model.names), "free": len(free),
            "ikfit_fps": n / fit_s, "ikfit_first_fps": n / first_s,
            "ikfit_rms": float(np.nanmean(frame_rms_mm(model, res.channels, positions))),
            "ikfit_at_limit": int(res.at_limit.any(axis=1).sum())}  # fmt: skip
     if not have_opensim:
         return row
-    held = np.setdiff1d(np.arange(cfg.skeleton.n_channels), free)
     folder = tmp / re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")
-    q_os, seconds = fit_opensim(model, positions, prep.rate, weights=prep.weights, held=held,
-                                limits=cfg.limits, folder=folder)  # fmt: skip
+    q_os, seconds = fit_opensim(model, positions, prep.rate, weights=prep.weights,
+                                held=held_channels(model, cfg.solver), limits=cfg.limits,
+                                folder=folder)  # fmt: skip
     row.update(opensim_fps=n / seconds,
                opensim_rms=float(np.nanmean(frame_rms_mm(model, q_os, positions))),
                opensim_reported_rms=opensim_reported_rms_mm(folder))  # fmt: skip
@@ -136,22 +123,20 @@ def main():
     trials = []
     demo_cfg = ikfit.preset_config("paper")
     demo = ikfit.demo_markers()[0]
-    trials.append(("demo (paper, 10 markers)", demo_cfg, demo,
-                   {m.name: m.weight for m in demo_cfg.markers}, None))  # fmt: skip
+    trials.append(("demo (paper, 10 markers)", demo_cfg, demo, None))
     folder = DATA / "opensim-gait2354"
     if folder.is_dir():
         g = ikfit.preset_config("gait2354")
-        trials.append(("gait2354 walk 0.4-1.6 s", g,
-                       read_input(folder / "subject01_walk1.trc", g),
-                       setup_weights(folder / "subject01_Setup_IK.xml"), (0.4, 1.6)))  # fmt: skip
+        walk = read_input(folder / "subject01_walk1.trc", g)
+        trials.append(("gait2354 walk 0.4-1.6 s", g, walk, (0.4, 1.6)))
     if (DATA / "bvh" / "cmu_131_01.bvh").is_file():
         sys.path.insert(0, str(Path(__file__).parent))
         c, d = cmu_trial(args.cmu_frames)
-        trials.append(("CMU full body synthetic", c, d, {m.name: 1.0 for m in c.markers}, None))
+        trials.append(("CMU full body synthetic", c, d, None))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for name, cfg, data, weights, tr in trials:
-            rows.append(one_trial(name, cfg, data, weights, Path(tmp), tr, have))
+        for name, cfg, data, tr in trials:
+            rows.append(one_trial(name, cfg, data, Path(tmp), tr, have))
     head = ("| trial | frames | markers | free channels | ikfit frames/s | ikfit 1st call frames/s"
             " | OpenSim frames/s | ratio | ratio (1st call) | ikfit RMS mm | OpenSim RMS mm"
             " | OpenSim's own RMS mm | >= 20x at <= RMS |")  # fmt: skip

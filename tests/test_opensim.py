@@ -30,7 +30,7 @@ from ikfit._opensim import (
 from ikfit._units import unit_scale
 from ikfit.io._angles import read_angles
 from ikfit.io._trc import write_trc
-from ikfit.solvers._least_squares import fit, free_channels, model_markers_batch
+from ikfit.solvers._least_squares import fit, free_channels, held_channels, model_markers_batch
 
 
 def _cmu(data_dir):
@@ -140,7 +140,7 @@ def test_opensim_ik_and_ikfit_reach_the_same_optimum_on_the_same_trc(tmp_path):
     res = fit(again.model, again.positions, weights=again.weights, options=cfg.solver,
               limits=cfg.limits)  # fmt: skip
     free = free_channels(again.model, cfg.solver)
-    held = np.setdiff1d(np.arange(cfg.skeleton.n_channels), free)
+    held = held_channels(again.model, cfg.solver)
     osim_path = tmp_path / "demo.osim"
     write_osim(osim_path, cfg.skeleton, cfg.markers, held=held, limits=cfg.limits)
     mot, seconds = run_opensim_ik(osim_path, trc, tmp_path / "out",

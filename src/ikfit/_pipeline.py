@@ -27,6 +27,7 @@ from .solvers._least_squares import (
     channel_limits,
     fit,
     free_channels,
+    held_channels,
     model_markers_batch,
 )
 
@@ -248,15 +249,15 @@ def fit_prepared(
     if method == "opensim":
         from ._opensim import fit_opensim
 
-        free = free_channels(model, config.solver)
-        held = np.setdiff1d(np.arange(model.skeleton.n_channels), free)
         channels, seconds = fit_opensim(model, prepared.positions, prepared.rate,
-                                        weights=prepared.weights, held=held,
+                                        weights=prepared.weights,
+                                        held=held_channels(model, config.solver),
                                         limits=config.limits)  # fmt: skip
         lo, hi = channel_limits(model.skeleton, config.limits)
         at_limit = (channels >= hi - 1e-3) | (channels <= lo + 1e-3)
         result = _result_from_channels(model, channels, prepared, method, seconds,
-                                       converged=np.ones(len(channels), bool), free=free,
+                                       converged=np.ones(len(channels), bool),
+                                       free=free_channels(model, config.solver),
                                        at_limit=at_limit)  # fmt: skip
         if progress:
             progress(result.n_frames, result.n_frames)
@@ -567,14 +568,12 @@ def write_extras(r: RunResult, *, angles=None, markers_out=None, osim=None) -> l
         written.append(m)
     if osim is not None:
         from ._opensim import write_osim
-        from .solvers._least_squares import free_channels
 
         o = Path(osim)
         model = MarkerModel.build(r.skeleton, r.prepared.model.markers())
         markers = [dataclasses.replace(mk, weight=float(w))
                    for mk, w in zip(model.markers(), r.prepared.weights, strict=True)]  # fmt: skip
-        held = np.setdiff1d(np.arange(r.skeleton.n_channels),
-                            free_channels(model, r.config.solver))  # fmt: skip
+        held = held_channels(model, r.config.solver)
         write_osim(o, r.skeleton, markers, held=held, limits=r.config.limits,
                    name=Path(r.output or o).stem, protect=protect)  # fmt: skip
         written.append(o)

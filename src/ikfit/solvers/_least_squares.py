@@ -172,6 +172,11 @@ def free_channels(model: MarkerModel, options: SolverOptions = SolverOptions()) 
     return np.array(keep, dtype=np.int64)
 
 
+def held_channels(model: MarkerModel, options: SolverOptions = SolverOptions()) -> np.ndarray:
+    """Indices of the channels the fit does not vary (all but ``free_channels``)."""
+    return np.setdiff1d(np.arange(model.skeleton.n_channels), free_channels(model, options))
+
+
 def locked_channels(model: MarkerModel, options: SolverOptions) -> np.ndarray:
     """Indices held at rest: locked channels and position channels of non-root joints."""
     sk = model.skeleton
