@@ -62,21 +62,32 @@ def matrix_to_euler_np(rot, order: str) -> tuple[np.ndarray, np.ndarray]:
     ``(a + 180, 180 - b, c + 180)``. At gimbal lock (|middle| = 90) the first angle takes all of
     the combined rotation and the third is zero. Returns ``(first, second)``, each (..., 3).
     """
-    r = np.asarray(rot, dtype=float)
+    first, second = _matrix_to_euler(np, np.asarray(rot, dtype=float), order)
+    return wrap180(first), wrap180(second)
+
+
+def matrix_to_euler(rot, order: str):
+    """JAX twin of :func:`matrix_to_euler_np`: the first triple only, degrees in (-180, 180],
+    trace-safe (used inside the fit to realign a pose)."""
+    first, _ = _matrix_to_euler(jnp, rot, order)
+    return 180.0 - jnp.mod(180.0 - first, 360.0)
+
+
+def _matrix_to_euler(xp, r, order: str):
     i, j, k = ("XYZ".index(a) for a in order)
     s = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
-    sb = np.clip(s * r[..., i, k], -1.0, 1.0)
-    b = np.arcsin(sb)
-    a = np.arctan2(-s * r[..., j, k], r[..., k, k])
-    c = np.arctan2(-s * r[..., i, j], r[..., i, i])
-    lock = np.abs(sb) > 1.0 - 1e-12
+    sb = xp.clip(s * r[..., i, k], -1.0, 1.0)
+    b = xp.arcsin(sb)
+    a = xp.arctan2(-s * r[..., j, k], r[..., k, k])
+    c = xp.arctan2(-s * r[..., i, j], r[..., i, i])
+    lock = xp.abs(sb) > 1.0 - 1e-12
     # Gimbal lock: only a +/- c is determined; put it all in a (read from the j-th column).
-    a_lock = np.arctan2(s * r[..., k, j], r[..., j, j])
-    a = np.where(lock, a_lock, a)
-    c = np.where(lock, 0.0, c)
-    first = np.stack([a, b, c], axis=-1) / DEG
-    second = np.stack([a + np.pi, np.pi - b, c + np.pi], axis=-1) / DEG
-    return wrap180(first), wrap180(second)
+    a_lock = xp.arctan2(s * r[..., k, j], r[..., j, j])
+    a = xp.where(lock, a_lock, a)
+    c = xp.where(lock, 0.0, c)
+    first = xp.stack([a, b, c], axis=-1) / DEG
+    second = xp.stack([a + np.pi, np.pi - b, c + np.pi], axis=-1) / DEG
+    return first, second
 
 
 def wrap180(angles_deg):

@@ -10,17 +10,28 @@ Jacobian is known in closed form, so this solver:
 - takes ``fn(y, args) -> (residual, (jacobian, aux))`` (use ``optx.least_squares(..., has_aux=True)``),
 - forms the normal equations ``(J^T J + (mu + eps) D) dy = -(J^T r + eps D (y - y0))`` and solves
   them with lineax's Cholesky on a positive-definite operator,
-- accepts a step only if it lowers the cost (else raises the damping ``mu`` tenfold), lowering
-  ``mu`` after a success: the classical Levenberg-Marquardt control, with no search object;
-- stops when the step is small: with a ``scale``, when the step moves the markers by less than
-  ``atol`` (``rms(dy * scale) < atol``, skeleton units); without, ``rms(dy / (atol + rtol |y|)) < 1``.
+- accepts a step only if it lowers the cost, else raises the damping ``mu`` tenfold and tries
+  again; a step the Cholesky cannot give (a float32 matrix that is not numerically definite:
+  NaN) is a rejected step, never a zero one;
+- after every accepted step (and at the start) solves for the Gauss-Newton step at the initial
+  damping ``damping0``, ``(J^T J + (eps + damping0) D) dy = -g`` (the prior's gradient
+  included), and **stops when that step would move the markers by less than** ``atol`` (RMS per
+  marker, ``sqrt(dy^T (J^T J + eps D) dy / n)``, in the residuals' unit, the prior's stiffness
+  counted as marker motion): a test of optimality, of the gradient in marker units, at the
+  point it holds -- not of the last step taken (a rejected or heavily damped step is small far
+  from the optimum too). Otherwise that very step is the next one tried (one Cholesky an
+  accepted step, none wasted): the damping returns to ``damping0`` after every success;
+- stops, not optimal, once the damping passes ``1e12`` (no step lowers the cost: stalled) or at
+  ``max_steps``. ``postprocess`` reports ``optimal`` and the final step's motion
+  (``gn_motion``) in the stats, and adds that last, sub-tolerance step to an optimal answer.
 
 ``D`` is a fixed diagonal scaling (``scale**2``) and ``eps`` a small prior toward ``y0``: the
 starting point, or ``options["prior_center"]`` (ikfit passes the previous frame's pose while it
 starts from an extrapolation): it holds directions the residuals do not see (unobservable
 channels) where they were and keeps the normal matrix definite, so every frame's problem is well
 posed. ``options["prior_extra"]`` (per unknown) adds to ``eps`` where a frame must hold some
-unknowns harder (ikfit: channels whose markers are gone). It runs inside optimistix's own iteration loop, with its max_steps and RESULTS.
+unknowns harder (ikfit: channels whose markers are gone). It runs inside optimistix's own
+iteration loop, with its max_steps and RESULTS.
 """
 
 from __future__ import annotations
@@ -35,6 +46,8 @@ import lineax as lx
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
+STALLED_DAMPING = 1e12
+
 
 class _State(eqx.Module):
     y0: Array
@@ -44,13 +57,18 @@ class _State(eqx.Module):
     grad: Float[Array, " n"]  # J^T r at the accepted y (without the prior)
     damping: Float[Array, ""]
     aux: Any
+    gn_step: Float[Array, " n"]  # the step at damping0 from the accepted y (zeros if unsolvable)
+    gn_motion: Float[Array, ""]  # its marker motion (inf if unsolvable)
     terminate: Bool[Array, ""]
     num_accepted: Int[Array, ""]
     n_residuals: int = eqx.field(static=True, default=1)
 
 
 class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
-    """Levenberg-Marquardt on the normal equations with an exact Jacobian from ``fn``'s aux."""
+    """Levenberg-Marquardt on the normal equations with an exact Jacobian from ``fn``'s aux.
+
+    ``atol``: the optimality tolerance, in marker motion (the residuals' unit); ``rtol`` is kept
+    for optimistix's solver signature and not used."""
 
     rtol: float = 1e-4
     atol: float = 1e-4
@@ -72,67 +90,101 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         dy = y - y0
         return cost_markers + jnp.sum(prior * self._d(y) * dy * dy)
 
+    def _step(self, y, y0, prior, normal, grad, damping):
+        """The damped step from ``y`` (NaN where the Cholesky fails)."""
+        d = self._d(y)
+        lhs = normal + jnp.diag((damping + prior) * d)
+        rhs = -(grad + prior * d * (y - y0))
+        operator = lx.MatrixLinearOperator(lhs, lx.positive_semidefinite_tag)
+        return lx.linear_solve(operator, rhs, lx.Cholesky(), throw=False).value
+
+    def _gauss_newton(self, y, y0, prior, normal, grad, n_residuals: int):
+        """The step at ``damping0`` from ``y`` and its motion, ``sqrt(dy^T (J^T J + eps D) dy /
+        n)`` (inf, and a zero step, where the Cholesky fails): ~0 at an optimum."""
+        dy = self._step(y, y0, prior, normal, grad, jnp.asarray(self.damping0, y.dtype))
+        stiff = normal + jnp.diag(prior * self._d(y))
+        motion = jnp.sqrt(jnp.maximum(dy @ (stiff @ dy), 0.0) / n_residuals)
+        ok = jnp.all(jnp.isfinite(dy)) & jnp.isfinite(motion)
+        return jnp.where(ok, dy, 0.0), jnp.where(ok, motion, jnp.inf)
+
+    def gauss_newton_motion(self, fn, y, args, options=None):
+        """The optimality test's figure at ``y`` (the prior centred on
+        ``options["prior_center"]``, default ``y``), for judging an answer from elsewhere."""
+        options = options or {}
+        _, normal, grad, aux = self._evaluate(fn, y, args)
+        n_res = max(int(aux[0].shape[0]) // 3, 1)
+        prior = self.prior * jnp.ones_like(y)
+        return self._gauss_newton(y, options.get("prior_center", y), prior, normal, grad, n_res)[1]
+
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
         cost, normal, grad, aux = self._evaluate(fn, y, args)
+        y0 = options.get("prior_center", y)  # the prior's centre: by default the start
+        prior = self.prior + jnp.asarray(options.get("prior_extra", 0.0), y.dtype) * jnp.ones_like(y)
+        n_res = max(int(aux[0].shape[0]) // 3, 1)  # ~ markers (3 rows each)
+        gn_step, gn = self._gauss_newton(y, y0, prior, normal, grad, n_res)
         return _State(
-            y0=options.get("prior_center", y),  # the prior's centre: by default the start
-            prior=self.prior
-            + jnp.asarray(options.get("prior_extra", 0.0), y.dtype) * jnp.ones_like(y),
+            y0=y0,
+            prior=prior,
             cost=cost,
             normal=normal,
             grad=grad,
             damping=jnp.asarray(self.damping0, y.dtype),
             aux=aux,
-            terminate=jnp.array(False),
+            gn_step=gn_step,
+            gn_motion=gn,
+            terminate=gn < self.atol,  # the start may be optimal already: no step at all
             num_accepted=jnp.array(0),
-            n_residuals=max(int(aux[0].shape[0]) // 3, 1),  # ~ markers (3 rows each)
+            n_residuals=n_res,
         )
 
     def step(self, fn, y, args, options, state: _State, tags):
-        d = self._d(y)
-        lhs = state.normal + jnp.diag((state.damping + state.prior) * d)
-        rhs = -(state.grad + state.prior * d * (y - state.y0))
-        operator = lx.MatrixLinearOperator(lhs, lx.positive_semidefinite_tag)
-        dy = lx.linear_solve(operator, rhs, lx.Cholesky(), throw=False).value
-        dy = jnp.where(jnp.isfinite(dy), dy, 0.0)
+        # After a success (or at the start) the step at damping0 is known already.
+        dy = jax.lax.cond(
+            state.damping <= self.damping0,
+            lambda: state.gn_step,
+            lambda: self._step(y, state.y0, state.prior, state.normal, state.grad, state.damping),
+        )
+        solved = jnp.all(jnp.isfinite(dy)) & jnp.isfinite(state.gn_motion)
+        dy = jnp.where(solved, dy, 0.0)
         y_try = y + dy
         cost_try, normal_try, grad_try, aux_try = self._evaluate(fn, y_try, args)
         old = self._cost(state.cost, y, state.y0, state.prior)
         new = self._cost(cost_try, y_try, state.y0, state.prior)
-        accept = jnp.isfinite(new) & (new <= old)
-        if self.scale is None:
-            small = self.norm(dy / (self.atol + self.rtol * jnp.abs(y))) < 1.0
-        else:
-            # In marker motion: how far the step moves the residuals, |J dy| (RMS over the
-            # residual entries), from the normal matrix: a tolerance that means the same for
-            # degrees and lengths, for a hip and for a finger.
-            n_res = jnp.asarray(state.n_residuals, y.dtype)
-            moved = jnp.sqrt(jnp.maximum(dy @ (state.normal @ dy), 0.0) / n_res)
-            small = moved < self.atol
+        accept = solved & jnp.isfinite(new) & (new <= old)
+        gn_step, gn = self._gauss_newton(y_try, state.y0, state.prior, normal_try, grad_try,
+                                         state.n_residuals)  # fmt: skip
+        damping = jnp.where(accept, jnp.asarray(self.damping0, y.dtype), state.damping * 10.0)
 
         def pick(a, b):
             return jnp.where(accept, a, b)
 
-        y_new = pick(y_try, y)
+        gn = pick(gn, state.gn_motion)
         state = _State(
             y0=state.y0,
             prior=state.prior,
             cost=pick(cost_try, state.cost),
             normal=pick(normal_try, state.normal),
             grad=pick(grad_try, state.grad),
-            damping=jnp.where(accept, jnp.maximum(state.damping * 0.3, 1e-7), state.damping * 10.0),
+            damping=damping,
             aux=_tree_pick(accept, aux_try, state.aux),
-            terminate=small,
+            gn_step=pick(gn_step, state.gn_step),
+            gn_motion=gn,
+            terminate=(gn < self.atol) | (damping > STALLED_DAMPING),
             num_accepted=state.num_accepted + accept.astype(state.num_accepted.dtype),
             n_residuals=state.n_residuals,
         )
-        return y_new, state, state.aux
+        return pick(y_try, y), state, state.aux
 
     def terminate(self, fn, y, args, options, state: _State, tags):
         return state.terminate, optx.RESULTS.successful
 
     def postprocess(self, fn, y, aux, args, options, state: _State, tags, result):
-        return y, aux, {"num_accepted": state.num_accepted, "cost": state.cost}
+        optimal = state.gn_motion < self.atol
+        stats = {"num_accepted": state.num_accepted, "cost": state.cost,
+                 "gn_motion": state.gn_motion, "optimal": optimal}  # fmt: skip
+        # At an optimum the pending step is below the tolerance: take it (known already, and
+        # near the optimum it shrinks the error quadratically).
+        return jnp.where(optimal, y + state.gn_step, y), aux, stats
 
 
 def _tree_pick(pred, a, b):
