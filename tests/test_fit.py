@@ -20,7 +20,11 @@ from ikfit.solvers._least_squares import (
     model_markers_batch,
 )
 
-TIGHT = dict(dtype="float64", rtol=1e-12, atol=1e-9, tol_mm=1e-9, max_steps=40)
+# Plain least squares (no robust loss, the least velocity prior): the problem the analytic
+# solver and optimistix's stock solvers solve, so their optima can be compared.
+PLAIN = dict(robust="none", prior=1e-6)
+# ... converged tightly in float64 (exact-recovery checks)
+TIGHT = dict(dtype="float64", rtol=1e-12, atol=1e-9, tol_mm=1e-9, max_steps=40, **PLAIN)
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +79,7 @@ def test_with_2mm_noise_lsq_rms_is_at_most_the_analytic_rms_on_every_frame(paper
         model,
         noisy,
         q_init=ana.frames[0],
-        options=SolverOptions(lock=cfg.solver.lock, dtype="float64"),
+        options=SolverOptions(lock=cfg.solver.lock, dtype="float64", **PLAIN),
     )
     lsq_rms = res.frame_rms_mm()
     assert res.converged.all()
@@ -88,11 +92,12 @@ def test_stock_optimistix_solvers_reach_the_same_optimum(paper, solver):
     cfg, sk, model, q, p = paper
     rng = np.random.default_rng(3)
     noisy = p[:20] + rng.normal(scale=0.05, size=p[:20].shape)
-    ours = fit(model, noisy, options=SolverOptions(lock=cfg.solver.lock, dtype="float64"))
+    ours = fit(model, noisy, options=SolverOptions(lock=cfg.solver.lock, dtype="float64", **PLAIN))
     ref = fit(
         model,
         noisy,
-        options=SolverOptions(lock=cfg.solver.lock, dtype="float64", solver=solver, max_steps=200),
+        options=SolverOptions(lock=cfg.solver.lock, dtype="float64", solver=solver, max_steps=200,
+                              **PLAIN),
     )
     assert ref.converged.all()
     np.testing.assert_allclose(ours.model_markers, ref.model_markers, atol=1e-3)
@@ -105,7 +110,7 @@ def test_missing_markers_are_zero_weights_and_the_rest_still_fit(paper):
     gappy = p.copy()
     gappy[10:20, 2] = np.nan  # LTHI gone for 10 frames
     gappy[30, :] = np.nan  # a frame with nothing at all
-    res = fit(model, gappy, options=SolverOptions(lock=cfg.solver.lock, dtype="float64"))
+    res = fit(model, gappy, options=SolverOptions(lock=cfg.solver.lock, dtype="float64", **PLAIN))
     assert np.isfinite(res.channels).all()
     assert np.isnan(res.residual_mm[10:20, 2]).all() and np.isnan(res.residual_mm[30]).all()
     ok = np.isfinite(res.residual_mm)
@@ -116,9 +121,15 @@ def test_missing_markers_are_zero_weights_and_the_rest_still_fit(paper):
 
 def test_float32_default_is_accurate_to_well_under_a_millimetre(paper):
     cfg, sk, model, q, p = paper
-    res = fit(model, p, options=SolverOptions(lock=cfg.solver.lock))
+    res = fit(model, p, options=SolverOptions(lock=cfg.solver.lock, **PLAIN))
     assert res.channels.dtype == np.float64  # results come back as float64 arrays
     assert res.max_mm() < 0.01
+    # The default (robust loss, velocity prior 0.03 toward the previous frame) lags fast
+    # channels a little on clean data (the pull grows with the motion between frames): its cost
+    # in marker RMS stays a small fraction of the millimetre or more of noise real markers have.
+    default = fit(model, p, options=SolverOptions(lock=cfg.solver.lock))
+    assert default.converged.all()
+    assert default.rms_mm() < 0.25 and default.max_mm() < 1.0  # 0.16 and 0.58 mm when written
 
 
 def test_analytic_applies_only_to_the_paper_marker_set(paper):
@@ -142,7 +153,8 @@ def test_frames_that_do_not_converge_are_retried_from_a_fresh_start(paper):
     cfg, sk, model, q, p = paper
     rng = np.random.default_rng(11)
     noisy = p + rng.normal(scale=0.05, size=p.shape)
-    starved = SolverOptions(lock=cfg.solver.lock, max_steps=1, first_max_steps=60, retries=0)
+    starved = SolverOptions(lock=cfg.solver.lock, max_steps=1, first_max_steps=60, retries=0,
+                            **PLAIN)
     first = fit(model, noisy, options=starved)
     assert (~first.converged).sum() > 10  # one step a frame is not enough to meet the tolerance
     again = fit(model, noisy, options=dataclasses.replace(starved, retries=5))

@@ -178,5 +178,7 @@ def test_a_channel_whose_markers_are_gone_is_held_not_drifted():
         err = np.abs(res.channels[100:200, ch] - q[100:200, ch]).max()
         jump = np.abs(np.diff(res.channels[95:205, ch])).max()
         out[hold] = (err, jump)
-    assert out[100.0][1] < 5.0 < 30.0 < out[0.0][1]  # degrees per frame: no jump when it returns
+    # degrees per frame: no jump when it returns (without the hold, the velocity prior alone
+    # still lets it jump ~26 degrees)
+    assert out[100.0][1] < 5.0 < 15.0 < out[0.0][1]
     assert out[100.0][0] < 0.5 * out[0.0][0]

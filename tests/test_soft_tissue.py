@@ -60,7 +60,9 @@ def _thigh_case(slide_mm: float):
 def test_one_sliding_skin_marker_drags_the_thigh_less_with_slack():
     cfg, model, q, p = _thigh_case(30.0)
     sk = cfg.skeleton
-    opts = SolverOptions(dtype="float64", lock=("Abdomen", "Left Collar", "Right Collar"))
+    # the squared loss (no robust loss, the least prior): slack against a rigid marker alone
+    opts = SolverOptions(dtype="float64", lock=("Abdomen", "Left Collar", "Right Collar"),
+                         robust="none", prior=1e-6)
     thigh = sk.index("Left Thigh")
     truth = joint_rotations(sk, q)[:, thigh]
 

@@ -31,13 +31,14 @@ from jaxtyping import Array
 
 from .._errors import IkfitError
 from .._kinematics import MarkerModel, forward_kinematics, marker_jacobian, marker_positions
-from .._rotations import matrix_to_euler_np
+from .._rotations import matrix_to_euler
 from .._skeleton import channel_axis, is_rotation
 from .._soft_tissue import slack_sqrt_weights
 from .._units import unit_scale
 from ._normal_lm import NormalLevenbergMarquardt
 
 SOLVERS = ("lm", "optx-lm", "gn", "dogleg")
+PLAIN_PRIOR = 1e-6  # plain least squares' velocity prior: only keeps every frame well posed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,14 +50,14 @@ class SolverOptions:
     first_max_steps: int = 300  # frame 0, from the analytic solution or a rigid alignment
     rtol: float = 1e-3  # optimistix's stock solvers: relative step tolerance
     atol: float = 1e-3  # ... and absolute (degrees, skeleton units)
-    # ikfit's solver stops when a step moves the markers less than this (mm). Gauss-Newton
-    # converges quadratically near the optimum, so the error left is far smaller (~0.001 mm).
+    # ikfit's solver stops, converged, when a Gauss-Newton step from its answer would move the
+    # markers less than this (mm, RMS per marker): an optimality test, see _normal_lm.
     tol_mm: float = 0.05
     # Velocity prior: pull toward the previous frame's pose, relative to the damping scale (a
-    # tenth of the figure per radian). 1e-6 only keeps the normal equations definite (holds
-    # channels no marker determines); 0.03 (the robust fitter's) also steadies channels a
-    # frame's markers barely determine, at ~0.04 mm of marker RMS on the demo.
-    prior: float = 1e-6
+    # tenth of the figure per radian). 0.03 steadies channels a frame's markers barely determine
+    # (a wrist's twist between two hand markers), at ~0.04 mm of marker RMS on the demo;
+    # PLAIN_PRIOR (plain least squares, ``plain()``) only keeps the normal equations definite.
+    prior: float = 0.03
     # A channel whose markers are mostly gone in a frame (gaps, jumps, swaps left out: less than
     # `hold_below` of its marker leverage left) is held near its last pose by a prior `hold`
     # times stronger than the damping scale, instead of following what little is left (a
@@ -67,12 +68,20 @@ class SolverOptions:
     lock: tuple[str, ...] = ()  # "Joint" (all its channels) or "Joint:Channel": held at rest
     free_positions: tuple[str, ...] = ()  # non-root joints whose position channels are fitted
     chunk: int = 2048  # frames per compiled scan (padded; the last chunk too)
-    robust: str = "none"  # "none", "huber" or "cauchy": loss on each marker's distance
-    robust_scale_mm: float = 20.0  # distance at which the robust loss starts to discount
+    robust: str = "cauchy"  # "none", "huber" or "cauchy": loss on each marker's distance
+    # Where the robust loss starts to discount: robust_adapt x the frame's median marker distance
+    # (the residuals this model has on this capture), never below robust_scale_mm; 0 for a
+    # fixed robust_scale_mm.
+    robust_scale_mm: float = 20.0
+    robust_adapt: float = 2.0
     robust_rounds: int = 2  # reweighting rounds per frame (the first from the warm start)
     limit_stiffness: float = 0.1  # penalty per degree beyond a limit, in figure heights
     extrapolate: float = 1.0  # warm start: previous pose + this x the last frame's change
     retries: int = 50  # frames that did not converge, solved again from a fresh start
+
+    def plain(self) -> SolverOptions:
+        """These options as plain least squares: no robust loss, the least prior."""
+        return dataclasses.replace(self, robust="none", prior=PLAIN_PRIOR)
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -83,6 +92,8 @@ class SolverOptions:
             raise IkfitError(f"[solver] robust: {self.robust!r} is not none, huber or cauchy")
         if self.robust_scale_mm <= 0 or self.robust_rounds < 1 or self.limit_stiffness <= 0:
             raise IkfitError("[solver] robust_scale_mm, robust_rounds, limit_stiffness must be > 0")
+        if not self.robust_adapt >= 0 or not self.prior >= 0:
+            raise IkfitError("[solver] robust_adapt and prior must be >= 0")
         if self.max_steps < 1 or self.first_max_steps < 1 or self.chunk < 1:
             raise IkfitError("[solver] max_steps, first_max_steps and chunk must be positive")
 
@@ -98,7 +109,7 @@ class FitResult:
     converged: np.ndarray  # (frames,) bool: optimistix reported success within max_steps
     steps: np.ndarray  # (frames,) solver steps taken
     free: np.ndarray  # indices of the fitted channels
-    method: str = "lsq"
+    method: str = "lm"  # how it was solved: "lm+cauchy"; run() prefixes the method, "robust/..."
     at_limit: np.ndarray | None = None  # (frames, channels) bool: held at a joint limit
     retried: np.ndarray | None = None  # frames solved again from a fresh start (not converged)
     seconds: float = 0.0  # wall time of the fit, compilation included
@@ -106,6 +117,8 @@ class FitResult:
     # frames/s of the chunks after the first (compiled; None for a trial of one chunk, whose
     # first call compiles and runs the whole scan, inseparably)
     steady_fps: float | None = None
+    # (frames,) bool: fewer than MIN_MARKERS markers, the pose held (not fitted, not converged)
+    sparse: np.ndarray | None = None
 
     @property
     def marker_names(self) -> tuple[str, ...]:
@@ -153,23 +166,89 @@ class FitResult:
         return sorted(items, key=lambda kv: -kv[1])[:n]
 
 
-def free_channels(model: MarkerModel, options: SolverOptions = SolverOptions()) -> np.ndarray:
-    """Indices of the channels the fit varies: those that move some marker, less locked ones and
-    the position channels of non-root joints (kept at their OFFSET unless ``free_positions``)."""
+def body_root(model: MarkerModel) -> int:
+    """The node whose channels carry the body's rigid motion (``rigid_root_guess`` aligns it).
+
+    Usually the skeleton's root. Vendor exports often put a static dummy root at the origin
+    (``joint_Root``, six channels, zero in every frame) above the pelvis, whose position
+    channels then carry the motion: fitting the dummy's rotation and the pelvis's together is
+    redundant (a turn about a pivot metres away is a turn of the pelvis plus a translation), and
+    that ill-posed direction stalls a solver. So, from the root of the markers' tree, walk down
+    while the node carries no marker itself and exactly one of its children has markers below
+    it; the node reached (which carries a marker, or where the body branches) is the body root.
+    """
     sk = model.skeleton
-    moves = model.channel_mask().any(axis=0)
-    keep = []
+    if not model.joints:
+        return 0
+    carries = np.zeros(sk.n_nodes, dtype=bool)
+    carries[list(model.joints)] = True
+    below = sk.descendant_matrix().astype(int) @ carries.astype(int)  # markers in each subtree
+    node = sk.ancestors(int(model.joints[0]))[-1]
+    while not carries[node]:
+        kids = [c for c in sk.children(node) if below[c]]
+        if len(kids) != 1:
+            break
+        node = kids[0]
+    return int(node)
+
+
+def _rigid_roles(model: MarkerModel) -> tuple[int, set[int], set[int]]:
+    """(body root, channels held at rest because the body root takes their motion over,
+    non-root position channels fitted because they are the body root's).
+
+    Above a body root with three rotation channels, the chain's rotations are held at rest;
+    when the body root has three position channels they carry the translation and the chain's
+    positions are held at rest too (its OFFSET or position channels at their rest values);
+    else the root's position channels keep it."""
+    sk = model.skeleton
+    e = body_root(model)
+    held: set[int] = set()
+    freed: set[int] = set()
+    chain = sk.ancestors(e)[1:]
+    if not chain:
+        return e, held, freed
+    start = sk.channel_start
+    own = list(sk.channels[e])
+    has_rot = sum(is_rotation(c) for c in own) == 3
+    has_pos = sum(not is_rotation(c) for c in own) == 3
+    for node in chain:
+        for k, c in enumerate(sk.channels[node]):
+            if (is_rotation(c) and has_rot) or (not is_rotation(c) and has_pos):
+                held.add(int(start[node]) + k)
+    if has_pos:
+        freed.update(int(start[e]) + k for k, c in enumerate(own) if not is_rotation(c))
+    return e, held, freed
+
+
+def _held_at_rest(model: MarkerModel, options: SolverOptions) -> np.ndarray:
+    """(channels,) bool: held at rest by the fit, whatever the markers see: locked channels
+    ("Joint" or "Joint:Channel"), position channels of non-root joints (kept at their OFFSET
+    unless ``free_positions`` names the joint, or the joint is the body root), and what the body
+    root takes over from a chain above it (see ``body_root``)."""
+    sk = model.skeleton
     locks = {tuple(x.split(":", 1)) if ":" in x else (x, None) for x in options.lock}
     for joint, _ in locks:
         sk.index(joint)  # unknown joints are an error, named
+    _, taken, freed = _rigid_roles(model)
+    held = np.zeros(sk.n_channels, dtype=bool)
     for idx, (joint, chan) in enumerate(sk.channel_labels()):
-        if not moves[idx] or (joint, None) in locks or (joint, chan) in locks:
-            continue
         node = sk.index(joint)
-        if not is_rotation(chan) and sk.parents[node] >= 0 and joint not in options.free_positions:
-            continue
-        keep.append(idx)
-    return np.array(keep, dtype=np.int64)
+        fixed_position = (
+            not is_rotation(chan)
+            and sk.parents[node] >= 0
+            and joint not in options.free_positions
+            and idx not in freed
+        )
+        held[idx] = (joint, None) in locks or (joint, chan) in locks or fixed_position
+        held[idx] |= idx in taken
+    return held
+
+
+def free_channels(model: MarkerModel, options: SolverOptions = SolverOptions()) -> np.ndarray:
+    """Indices of the channels the fit varies: those that move some marker, less those held at
+    rest (``_held_at_rest``: locked ones, non-root positions, a dummy root's)."""
+    moves = model.channel_mask().any(axis=0)
+    return np.flatnonzero(moves & ~_held_at_rest(model, options)).astype(np.int64)
 
 
 def held_channels(model: MarkerModel, options: SolverOptions = SolverOptions()) -> np.ndarray:
@@ -178,18 +257,8 @@ def held_channels(model: MarkerModel, options: SolverOptions = SolverOptions()) 
 
 
 def locked_channels(model: MarkerModel, options: SolverOptions) -> np.ndarray:
-    """Indices held at rest: locked channels and position channels of non-root joints."""
-    sk = model.skeleton
-    locks = {tuple(x.split(":", 1)) if ":" in x else (x, None) for x in options.lock}
-    out = []
-    for idx, (joint, chan) in enumerate(sk.channel_labels()):
-        node = sk.index(joint)
-        fixed_position = (
-            not is_rotation(chan) and sk.parents[node] >= 0 and joint not in options.free_positions
-        )
-        if (joint, None) in locks or (joint, chan) in locks or fixed_position:
-            out.append(idx)
-    return np.array(out, dtype=np.int64)
+    """Indices held at rest (``_held_at_rest``), whether or not a marker sees them."""
+    return np.flatnonzero(_held_at_rest(model, options)).astype(np.int64)
 
 
 def channel_limits(skeleton, limits: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -241,6 +310,36 @@ class _Static:
         return isinstance(other, _Static) and np.array_equal(self.a, other.a)
 
 
+@dataclasses.dataclass(frozen=True)
+class _Align:
+    """Static layout of a rigid realignment (``_realign``): the body root and where its channels
+    sit in the vector of free channels (-1: not fitted)."""
+
+    node: int  # the body root
+    parent: int  # its parent (-1: a root)
+    order: str  # its rotation channels' order ("ZYX" ...), "" when it has not three
+    rot: tuple[int, ...]  # free-vector index of each of those rotation channels, in order
+    pos_node: int  # the node whose position channels carry the translation
+    pos_parent: int
+    pos: tuple[int, int, int]  # free-vector index of its X, Y, Z position channel
+
+
+def _align_layout(model: MarkerModel, free: np.ndarray) -> _Align:
+    sk = model.skeleton
+    e = body_root(model)
+    where = {int(c): k for k, c in enumerate(free)}
+    start = sk.channel_start
+    rot_chans = [(k, c) for k, c in enumerate(sk.channels[e]) if is_rotation(c)]
+    order = "".join(c[0] for _, c in rot_chans) if len(rot_chans) == 3 else ""
+    rot = tuple(where.get(int(start[e]) + k, -1) for k, _ in rot_chans) if order else ()
+    node = e if sum(not is_rotation(c) for c in sk.channels[e]) == 3 else sk.ancestors(e)[-1]
+    pos = [-1, -1, -1]
+    for k, c in enumerate(sk.channels[node]):
+        if not is_rotation(c):
+            pos[channel_axis(c)] = where.get(int(start[node]) + k, -1)
+    return _Align(e, sk.parents[e], order, rot, node, sk.parents[node], tuple(pos))
+
+
 class _Problem(eqx.Module):
     """Everything one frame's solve needs that is not per frame (static structure + arrays)."""
 
@@ -259,6 +358,7 @@ class _Problem(eqx.Module):
     leverage_all: Array | None = None  # (free,) leverage with every marker present
     hold: float = eqx.field(static=True, default=0.0)
     hold_below: float = eqx.field(static=True, default=0.0)
+    align: _Align | None = eqx.field(static=True, default=None)
 
     def hold_weights(self, w_sqrt):
         """(free,) extra prior weight on channels with less than ``hold_below`` of their marker
@@ -272,6 +372,11 @@ class _Problem(eqx.Module):
         """The whole frame vector: the free channels from ``y``, the others from ``base``."""
         where = {c: k for k, c in enumerate(self.free)}
         return jnp.stack([y[where[c]] if c in where else base[c] for c in range(base.shape[0])])
+
+    def markers(self, y, base):
+        """Model marker positions (markers, 3) at the free-channel vector ``y``."""
+        q = self.full(y, base)
+        return marker_positions(self.model, forward_kinematics(self.model.skeleton, q))
 
 
 def _residual_and_jacobian(y, args):
@@ -290,7 +395,8 @@ def _residual_and_jacobian(y, args):
         over = jnp.maximum(y - problem.upper, 0.0)
         under = jnp.maximum(problem.lower - y, 0.0)
         r = jnp.concatenate([r, problem.limit_k * (over - under)])
-        active = ((y > problem.upper) | (y < problem.lower)).astype(y.dtype)
+        # at the limit counts as beyond it: a frame that starts there (clipped) sees the limit
+        active = ((y >= problem.upper) | (y <= problem.lower)).astype(y.dtype)
         jac = jnp.concatenate([jac, jnp.diag(problem.limit_k * active)])
     return r, (jac, None)
 
@@ -340,22 +446,45 @@ def _solve_frame(solver, fn, max_steps, y0, args, center=None, hold=None):
     sol = optx.least_squares(
         fn, solver, y0, args, options=options, has_aux=True, max_steps=max_steps, throw=False
     )
-    ok = sol.result == optx.RESULTS.successful
-    y = jnp.where(jnp.all(jnp.isfinite(sol.value)), sol.value, y0)
-    return y, ok & jnp.all(jnp.isfinite(sol.value)), sol.stats["num_steps"]
+    # Converged: ikfit's solver's optimality test (a Gauss-Newton step from the answer would
+    # move the markers less than the tolerance); the stock solvers' own termination.
+    ok = sol.stats.get("optimal", sol.result == optx.RESULTS.successful)
+    finite = jnp.all(jnp.isfinite(sol.value))
+    y = jnp.where(finite, sol.value, y0)
+    return y, ok & finite, sol.stats["num_steps"]
 
 
-def _robust_weights(kind: str, scale, problem, y, base, measured, w_sqrt):
+def _median_present(d, present):
+    """Median of ``d`` over the entries where ``present`` (inf-padded sort; 0 if none)."""
+    n = jnp.sum(present)
+    srt = jnp.sort(jnp.where(present, d, jnp.inf))
+    lo = srt[jnp.maximum((n - 1) // 2, 0)]
+    hi = srt[jnp.maximum(n // 2, 0)]
+    return jnp.where(n > 0, 0.5 * (lo + hi), 0.0)
+
+
+def _robust_weights(robust: tuple, problem, y, base, measured, w_sqrt):
     """IRLS weights (sqrt) per marker at pose ``y``: Huber ``min(1, c / d)``, Cauchy
     ``1 / (1 + (d / c)^2)`` (none for ``kind == "none"``), times each marker's soft-tissue slack
     weight (``ikfit._soft_tissue``) where the problem has slack, times the marker's own weight
-    (zero for gaps)."""
-    q = problem.full(y, base)
-    p = marker_positions(problem.model, forward_kinematics(problem.model.skeleton, q))
+    (zero for gaps).
+
+    ``robust = (kind, rounds, floor, adapt)``: the scale ``c`` is ``max(floor, adapt x the
+    median distance of the frame's markers at y)``, so it follows the residuals this model
+    actually has -- a nominal skeleton that misses every marker by 40 mm is not discounted
+    whole, while a marker far beyond what the others leave still is -- and it is large where
+    ``y`` predicts the frame badly (the first frame, one after a gap), where the loss then acts
+    as plain least squares until the pose is found (graduated non-convexity, frame by frame).
+    """
+    kind, _, floor, adapt = robust
+    p = problem.markers(y, base)
     d = jnp.sqrt(jnp.sum((p - measured) ** 2, axis=1) + 1e-12)
     w_sqrt = w_sqrt * slack_sqrt_weights(d, problem.slack) if problem.has_slack else w_sqrt
     if kind == "none":
         return w_sqrt
+    scale = floor
+    if adapt:
+        scale = jnp.maximum(floor, adapt * _median_present(d, w_sqrt > 0))
     if kind == "huber":
         w = jnp.minimum(1.0, scale / d)
     else:
@@ -363,21 +492,74 @@ def _robust_weights(kind: str, scale, problem, y, base, measured, w_sqrt):
     return w_sqrt * jnp.sqrt(w)
 
 
-def _scan_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt, robust):
-    """One scan over a chunk of frames, warm start carried from frame to frame (``_fit_chunk``
+def _kabsch(a, b, w):
+    """Rotation R and centroids (ca, cb) that best map points ``a`` onto ``b`` (weights ``w``,
+    (n,)): ``b ~ R (a - ca) + cb``. R is the identity with fewer than three points or points on a
+    line (the turn about it is not seen)."""
+    n = jnp.sum(w)
+    ca = (w @ a) / jnp.maximum(n, 1e-12)
+    cb = (w @ b) / jnp.maximum(n, 1e-12)
+    h = ((a - ca) * w[:, None]).T @ (b - cb)
+    u, sv, vt = jnp.linalg.svd(h)
+    d = jnp.sign(jnp.linalg.det(vt.T @ u.T))
+    rot = vt.T @ jnp.diag(jnp.stack([1.0, 1.0, d]).astype(a.dtype)) @ u.T
+    seen = (jnp.sum(w > 0) >= 3) & (sv[1] > 1e-6 * jnp.maximum(sv[0], 1e-30))
+    return jnp.where(seen, rot, jnp.eye(3, dtype=a.dtype)), ca, cb
+
+
+def _realign(problem: _Problem, y, base, measured, w_sqrt):
+    """``y`` with the body root turned and moved as one rigid body onto the frame's markers (a
+    Kabsch alignment of the pose's own model markers, about the body root's origin): how a frame
+    that starts afresh -- the first, or the first after markers were gone -- begins, keeping the
+    limbs as they were. Channels outside the fit stay."""
+    a = problem.align
+    if a is None:
+        return y
+    pose = forward_kinematics(problem.model.skeleton, problem.full(y, base))
+    p = marker_positions(problem.model, pose)
+    present = (w_sqrt > 0).astype(y.dtype)
+    rot, ca, cb = _kabsch(p, measured, present)
+    eye = jnp.eye(3, dtype=y.dtype)
+    r_parent = pose.rotations[a.parent] if a.parent >= 0 else eye
+    if a.order and any(k >= 0 for k in a.rot):
+        angles = matrix_to_euler(r_parent.T @ rot @ pose.rotations[a.node], a.order)
+        for k, idx in enumerate(a.rot):
+            if idx >= 0:
+                y = y.at[idx].set(angles[k])
+    origin = rot @ (pose.positions[a.node] - ca) + cb  # the body root's new origin, world
+    new_pos = pose.positions[a.pos_node] + (origin - pose.positions[a.node])
+    if a.pos_parent >= 0:  # position channels are in the parent's frame
+        new_pos = pose.rotations[a.pos_parent].T @ (new_pos - pose.positions[a.pos_parent])
+    for axis, idx in enumerate(a.pos):
+        if idx >= 0:
+            y = y.at[idx].set(new_pos[axis])
+    return y  # with no marker present: unchanged (the centroids and the turn are trivial)
+
+
+def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
+    """One scan over a chunk of scan rows, warm start carried from row to row (``_fit_chunk``
     compiles it; ``ikfit.solvers._fit_many`` vmaps it over trials).
 
-    ``robust = (kind, rounds, scale)``: with a robust loss or soft-tissue slack each frame is
-    solved ``rounds`` times, reweighting the markers by their distance (iteratively reweighted
-    least squares); the first weights come from the warm start, so a marker that jumps away
-    from where the previous pose predicts it is discounted from the first step.
+    ``rows = (measured, w_sqrt, fresh, again)`` per row: the frame's markers and weights (zero
+    for gaps and padding); ``fresh``: the frame starts afresh (the first frame, the first after
+    a run of frames with fewer than three markers): the held pose is first realigned rigidly
+    onto its markers (``_realign``); ``again``: another pass over the previous row's frame (a
+    fresh frame gets several, see ``_plan``), started from that row's answer.
+
+    ``robust = (kind, rounds, floor, adapt)``: with a robust loss or soft-tissue slack each
+    frame is solved ``rounds`` times, reweighting the markers by their distance (iteratively
+    reweighted least squares, ``_robust_weights``); the first weights come from the warm start,
+    so a marker that jumps away from where the previous pose predicts it is discounted from the
+    first step. A frame has converged when the last round's solve is optimal.
     """
-    kind, rounds, scale = robust
+    kind, rounds, _, _ = robust
     irls = kind != "none" or problem.has_slack
 
-    def body(carry, frame):
+    def body(carry, row):
         y_prev, v_prev, seen_prev = carry
-        meas, w = frame
+        meas, w, fresh, again = row
+        y_prev = jax.lax.cond(fresh, lambda y: _realign(problem, y, base, meas, w),
+                              lambda y: y, y_prev)  # fmt: skip
         # Warm start: constant-velocity extrapolation while this frame and the last two saw
         # every marker (fewer steps per frame); otherwise the previous pose itself, so a segment
         # whose markers are gone is held where it was, not carried on.
@@ -385,25 +567,38 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, measured, w_sqrt,
         # ... and only for channels moving less than 15 degrees (or units) a frame: a jump in the
         # data must not be carried on
         v = jnp.where(jnp.abs(v_prev) < 15.0, v_prev, 0.0)
-        y = jnp.where(seen & seen_prev, y_prev + problem.extrapolate * v, y_prev)
-        steps, ok = 0, True
+        y = jnp.where(seen & seen_prev & ~fresh & ~again, y_prev + problem.extrapolate * v,
+                      y_prev)  # fmt: skip
         hold = problem.hold_weights(w)
-        for _ in range(rounds if irls else 1):
-            w_eff = _robust_weights(kind, scale, problem, y, base, meas, w) if irls else w
-            y, ok_r, st = _solve_frame(solver, fn, max_steps, y, (problem, base, meas, w_eff),
-                                       y_prev, hold)  # fmt: skip
-            steps, ok = steps + st, ok_r
+
+        def solve(y, w_eff):
+            return _solve_frame(solver, fn, max_steps, y, (problem, base, meas, w_eff), y_prev,
+                                hold)  # fmt: skip
+
+        if irls:
+            # one compiled solve inside a loop over the rounds (compile time grows with every
+            # copy of the solver's loop in the graph)
+            def round_(_, c):
+                y, _ok, steps = c
+                y, ok, st = solve(y, _robust_weights(robust, problem, y, base, meas, w))
+                return y, ok, steps + st
+
+            y, ok, steps = jax.lax.fori_loop(0, rounds, round_,
+                                             (y, jnp.array(False), jnp.array(0)))  # fmt: skip
+        else:
+            y, ok, steps = solve(y, w)
         # Continuity: a rotation is the same pose 360 degrees on, so take the turn nearest the
         # previous frame (no wraps in the output, and no spin carried into the next warm start).
         rot = np.asarray(problem.rotation, dtype=bool) if problem.rotation else False
         y = jnp.where(rot, y - 360.0 * jnp.round((y - y_prev) / 360.0), y)
         at_limit = (y >= problem.upper - 1e-3) | (y <= problem.lower + 1e-3)
         y = jnp.clip(y, problem.lower, problem.upper)
-        return (y, y - y_prev, seen), (y, ok, steps, at_limit)
+        v_new = jnp.where(fresh | again, 0.0, y - y_prev)
+        return (y, v_new, seen), (y, ok, steps, at_limit)
 
     y0, v0, seen0 = y_start
     (y_last, v_last, seen_last), (ys, ok, steps, at_limit) = jax.lax.scan(
-        body, (y0, v0, seen0), (measured, w_sqrt)
+        body, (y0, v0, seen0), rows
     )
     q = jax.vmap(problem.full, in_axes=(0, None))(ys, base)
     p = jax.vmap(
@@ -425,48 +620,77 @@ def model_markers_batch(model: MarkerModel, channels: np.ndarray) -> np.ndarray:
     return np.asarray(_markers_batch(model, jnp.asarray(channels)), dtype=float)
 
 
-def rigid_root_guess(model: MarkerModel, measured: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """A frame vector with every channel at rest except the root's: its rotation and position
-    from a rigid (Kabsch) alignment of the rest-pose markers to one frame of measured markers.
+@eqx.filter_jit
+def _realigned(problem, y, base, measured, w):
+    return _realign(problem, y, base, measured, w)
+
+
+def rigid_root_guess(model: MarkerModel, measured: np.ndarray, valid: np.ndarray,
+                     options: SolverOptions | None = None) -> np.ndarray:  # fmt: skip
+    """A frame vector with every channel at rest except the body root's (``body_root``: the
+    skeleton's root, or the pelvis below a static dummy root): its rotation and position from a
+    rigid (Kabsch) alignment of the rest-pose markers to one frame of measured markers
+    ((markers, 3), skeleton units, BVH axes; ``valid`` (markers,) bool), turning about the body
+    root's own origin (``_realign``, the same alignment a fresh frame of the fit starts from).
     With fewer than 3 markers only the position is aligned (centroids)."""
+    options = options or SolverOptions()
     sk = model.skeleton
     q = sk.zero_frame()
-    root = 0
-    chans = sk.channels[root]
-    start = int(sk.channel_start[root])
-    # Rest pose with the root at the origin: rotations are identities, so positions are sums of
-    # OFFSETs (numpy, no compilation).
-    nodes = sk.rest_positions() - sk.offsets[root]
-    rest = nodes[list(model.joints)] + np.asarray(model.offsets)
-    below_root = np.array([0 in sk.ancestors(j) for j in model.joints])
-    use = valid & below_root
-    if not use.any():
-        return sk.zero_frame()
-    a, b = rest[use], measured[use]
-    rot = np.eye(3)
-    if use.sum() >= 3:
-        ca, cb = a.mean(0), b.mean(0)
-        h = (a - ca).T @ (b - cb)
-        u, _, vt = np.linalg.svd(h)
-        d = np.sign(np.linalg.det(vt.T @ u.T))
-        rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-        if np.linalg.matrix_rank(a - ca, tol=1e-9 * max(sk.height(), 1.0)) < 2:
-            rot = np.eye(3)
-    t = b.mean(0) - rot @ a.mean(0)
-    rot_chans = [c for c in chans if is_rotation(c)]
-    if len(rot_chans) == 3:
-        order = "".join(c[0] for c in rot_chans)
-        first, _ = matrix_to_euler_np(rot, order)
-        it = iter(first)
-        for k, c in enumerate(chans):
-            if is_rotation(c):
-                q[start + k] = next(it)
-    else:
-        t = b.mean(0) - a.mean(0)
-    for k, c in enumerate(chans):
-        if not is_rotation(c):
-            q[start + k] = t[channel_axis(c)]
+    free = free_channels(model, options)
+    if free.size == 0:
+        return q
+    problem = _Problem(model, _Static(model.channel_mask()), tuple(int(c) for c in free),
+                       jnp.zeros(free.size), jnp.zeros(free.size), jnp.asarray(0.0), False,
+                       align=_align_layout(model, free))  # fmt: skip
+    valid = np.asarray(valid, dtype=bool)
+    meas = np.where(valid[:, None], np.asarray(measured, dtype=float), 0.0)
+    y = _realigned(problem, jnp.asarray(q[free]), jnp.asarray(q), jnp.asarray(meas),
+                   jnp.asarray(valid.astype(float)))  # fmt: skip
+    q[free] = np.asarray(y, dtype=float)
     return q
+
+
+MIN_MARKERS = 3  # fewer markers than this in a frame: the pose is held, not fitted
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Plan:
+    """The scan rows of a trial: which frame each row solves and how it starts.
+
+    A frame starts afresh (``fresh``) where it is the first with at least ``MIN_MARKERS``
+    markers, or the first after frames with fewer (their pose was only held): the held pose is
+    realigned rigidly onto it, and the frame is solved ``repeat`` times, each pass from the
+    last (``again``), so that it gets many steps without a second compiled solver."""
+
+    frame: np.ndarray  # (rows,) frame index of each row
+    fresh: np.ndarray  # (rows,) bool
+    again: np.ndarray  # (rows,) bool
+    last: np.ndarray  # (rows,) bool: the row whose answer is the frame's
+
+    @staticmethod
+    def build(valid: np.ndarray, repeat: int, first_fresh: bool = True) -> _Plan:
+        enough = valid.sum(axis=1) >= MIN_MARKERS
+        starts = enough & ~np.concatenate([[False], enough[:-1]])
+        if not first_fresh:  # frame 0 starts from a given pose (the analytic solution)
+            starts[0] = False
+        counts = np.where(starts, repeat, 1)
+        counts[0] = repeat  # frame 0 always gets its passes
+        frame = np.repeat(np.arange(valid.shape[0]), counts)
+        first_row = np.concatenate([[True], frame[1:] != frame[:-1]])
+        last = np.concatenate([frame[1:] != frame[:-1], [True]])
+        fresh = first_row & starts[frame]
+        return _Plan(frame, fresh, ~first_row, last)
+
+    @property
+    def n_rows(self) -> int:
+        return self.frame.size
+
+    @staticmethod
+    def single(frame: int, repeat: int) -> _Plan:
+        """One frame solved afresh (a retry)."""
+        idx = np.full(repeat, frame)
+        rows = np.arange(repeat)
+        return _Plan(idx, rows == 0, rows > 0, rows == repeat - 1)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -479,33 +703,40 @@ class _Setup:
     dtype: object
     free: np.ndarray
     base: np.ndarray  # (channels,) the frame vector outside the fitted channels
-    y0: np.ndarray  # (free,) frame 0's starting point
+    y0: np.ndarray  # (free,) the pose the first row starts from (before a fresh realignment)
+    rest: np.ndarray  # (free,) the rest pose (within the limits): where a retry starts from
     positions: np.ndarray  # (frames, markers, 3) as given (NaN gaps), not copied
     valid: np.ndarray  # (frames, markers) bool
     w_sqrt: np.ndarray  # (markers,) square roots of the marker weights
-    repeat: int  # frame 0 is fed to the scan this many times (see fit)
-    robust: tuple  # (kind, rounds, scale in skeleton units): static for the scan
+    repeat: int  # passes over a fresh frame (see _Plan)
+    plan: _Plan
+    robust: tuple  # (kind, rounds, floor scale in skeleton units, adapt): static for the scan
 
     def start(self, cast):
-        """The scan's initial carry: frame 0's start, zero velocity, nothing seen yet."""
+        """The scan's initial carry: the first row's start, zero velocity, nothing seen yet."""
         return (cast(self.y0), cast(np.zeros(self.free.size)), jnp.asarray(False))
 
     @property
     def n_rows(self) -> int:
-        """Scan rows: the frames plus frame 0's extra copies."""
-        return self.positions.shape[0] + self.repeat - 1
+        return self.plan.n_rows
 
-    def chunk_inputs(self, start: int, length: int, n: int):
-        """Measured markers (zeros at gaps) and weights for scan rows ``start:start+n``, padded
-        with zero weights to ``length`` rows; and the frame index of each of the ``n`` rows."""
-        frames = np.maximum(np.arange(start, start + n) - (self.repeat - 1), 0)
+    def chunk_inputs(self, start: int, length: int, n: int, plan: _Plan | None = None):
+        """Scan rows ``start:start+n`` of ``plan`` (default: the trial's), padded with
+        zero-weight rows to ``length``: ``(measured (zeros at gaps), weights, fresh, again)``,
+        and the frame index of each of the ``n`` rows."""
+        plan = plan or self.plan
+        frames = plan.frame[start : start + n]
         n_markers = self.positions.shape[1]
         v = self.valid[frames]
         meas = np.zeros((length, n_markers, 3))
         meas[:n] = np.where(v[..., None], self.positions[frames], 0.0)
         ws = np.zeros((length, n_markers))
         ws[:n] = self.w_sqrt[None, :] * v
-        return meas, ws, frames
+        fresh = np.zeros(length, dtype=bool)
+        fresh[:n] = plan.fresh[start : start + n]
+        again = np.zeros(length, dtype=bool)
+        again[:n] = plan.again[start : start + n]
+        return (meas, ws, fresh, again), frames
 
 
 def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=None) -> _Setup:
@@ -528,10 +759,9 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
     free = free_channels(model, options)
     if free.size == 0:
         raise IkfitError("fit: no channel moves any marker; check the markers' joints")
-    if q_init is None:
-        q0 = rigid_root_guess(model, np.where(valid[0][:, None], positions[0], 0.0), valid[0])
-    else:
-        q0 = np.asarray(q_init, float)
+    # Without a given start, the first row realigns the rest pose onto the first frame with
+    # markers (a fresh frame); the rest pose is also where the leverage of each marker is read.
+    q0 = sk.zero_frame() if q_init is None else np.asarray(q_init, float)
     q0 = np.where(np.isfinite(q0), q0, sk.zero_frame())
     # Channels outside the fit: locked ones and non-root positions at rest, the rest (channels no
     # marker moves) as the initial guess has them.
@@ -547,6 +777,7 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
     lower, upper = channel_limits(sk, limits or {})
     lower, upper = lower[free], upper[free]
     q0[free] = np.clip(q0[free], lower, upper)
+    rest = np.clip(sk.zero_frame()[free], lower, upper)
     leverage = channel_leverage(model, q0, free)
     problem = _Problem(
         model_d,
@@ -564,16 +795,19 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
         cast(w @ leverage),
         float(options.hold),
         float(options.hold_below),
+        _align_layout(model, free),
     )
     solver, fn = _make_solver(options, channel_scale(model, free), dtype, unit_scale("mm", sk.unit))
     robust = (options.robust, options.robust_rounds,
-              options.robust_scale_mm * unit_scale("mm", sk.unit))  # fmt: skip
-    # Frame 0 needs many steps (from the analytic solution or a rigid alignment); rather than
-    # compile a second solver for it, the scan sees it `repeat` times, each copy warm-started
-    # from the last, so one compiled chunk serves the whole trial.
+              options.robust_scale_mm * unit_scale("mm", sk.unit),
+              float(options.robust_adapt))  # fmt: skip
+    # A fresh frame needs many steps (from a rigid alignment or the analytic solution); rather
+    # than compile a second solver for it, the scan sees it `repeat` times, each pass
+    # warm-started from the last, so one compiled chunk serves the whole trial.
     repeat = max(1, int(np.ceil(options.first_max_steps / options.max_steps)))
-    return _Setup(problem, solver, fn, dtype, free, base, q0[free], positions, valid,
-                  np.sqrt(w), repeat, robust)  # fmt: skip
+    plan = _Plan.build(valid, repeat, first_fresh=q_init is None)
+    return _Setup(problem, solver, fn, dtype, free, base, q0[free], rest, positions, valid,
+                  np.sqrt(w), repeat, plan, robust)  # fmt: skip
 
 
 def chunk_length(rows: int, options: SolverOptions) -> int:
@@ -593,28 +827,41 @@ class _Outputs:
         self.channels = np.empty((n_frames, n_channels))
         self.model_markers = np.empty((n_frames, n_markers, 3), dtype=out_dtype)
         self.residual_mm = np.empty((n_frames, n_markers))
-        self.converged = np.empty(n_frames, dtype=bool)
+        self.converged = np.zeros(n_frames, dtype=bool)
         self.steps = np.zeros(n_frames, dtype=np.int64)
         self.at_limit = np.zeros((n_frames, n_channels), dtype=bool)
         self.retried: list[int] = []
         self.to_mm = unit_scale(s.problem.model.skeleton.unit, "mm")
+        self.sparse = s.valid.sum(axis=1) < MIN_MARKERS  # held, not fitted
 
-    def put(self, start: int, frames: np.ndarray, q, p, ok, steps, at_limit) -> None:
-        """Scan rows ``start:start+len(frames)`` (device arrays, at least that long) into place;
-        frame 0's copies add their steps to frame 0, its last copy gives its values."""
+    def put(self, start: int, frames: np.ndarray, q, p, ok, steps, at_limit,
+            plan: _Plan | None = None) -> None:  # fmt: skip
+        """Scan rows ``start:start+len(frames)`` of ``plan`` (device arrays, at least that long)
+        into place: every row adds its steps to its frame, a frame's last row gives its values."""
+        plan = plan or self.s.plan
         n = frames.size
-        keep = np.arange(start, start + n) >= self.s.repeat - 1
+        keep = plan.last[start : start + n]
         at = frames[keep]
         p_np = np.asarray(p)[:n][keep]
         self.channels[at] = np.asarray(q)[:n][keep]
         self.model_markers[at] = p_np
-        self.converged[at] = np.asarray(ok)[:n][keep]
+        self.converged[at] = np.asarray(ok)[:n][keep] & ~self.sparse[at]
         np.add.at(self.steps, frames, np.asarray(steps)[:n].astype(np.int64))
         lim = np.zeros((at.size, self.channels.shape[1]), dtype=bool)
         lim[:, self.s.free] = np.asarray(at_limit)[:n][keep]
         self.at_limit[at] = lim
-        dist = np.linalg.norm(p_np - self.s.positions[at], axis=2) * self.to_mm
+        dist = np.linalg.norm(p_np - self.s.positions[at], axis=-1) * self.to_mm
         self.residual_mm[at] = np.where(self.s.valid[at], dist, np.nan)
+
+    def finish(self) -> None:
+        """Frames before the first with enough markers hold that frame's pose (the rows before
+        it had nothing to start from: a T-pose at the origin is no pose of this trial)."""
+        fitted = np.flatnonzero(~self.sparse)
+        if fitted.size and fitted[0] > 0:
+            f = fitted[0]
+            self.channels[:f] = self.channels[f]
+            self.model_markers[:f] = self.model_markers[f]
+            self.at_limit[:f] = False
 
     def result(self, model, options, seconds, compile_seconds, steady_fps=None) -> FitResult:
         return FitResult(
@@ -625,13 +872,13 @@ class _Outputs:
             converged=self.converged,
             steps=self.steps,
             free=self.s.free,
-            method=f"lsq/{options.solver}"
-            + ("" if options.robust == "none" else f"+{options.robust}"),
+            method=options.solver + ("" if options.robust == "none" else f"+{options.robust}"),
             at_limit=self.at_limit,
             retried=np.array(self.retried, dtype=int),
             seconds=seconds,
             compile_seconds=compile_seconds,
             steady_fps=steady_fps,
+            sparse=self.sparse,
         )
 
 
@@ -648,82 +895,117 @@ def fit(
 ) -> FitResult:
     """Fit every frame of ``positions`` ((frames, markers, 3), skeleton units, BVH axes, NaN gaps,
     columns in ``model.names`` order). ``q_init`` is frame 0's starting point (the analytic
-    solution where the marker set allows it); by default a rigid alignment of the root.
+    solution where the marker set allows it); by default a rigid alignment of the body root.
     ``slack_mm`` (one per marker, mm, 0 = none) is each marker's soft-tissue slack
     (``ikfit._soft_tissue``): a marker beyond it pulls with a weight that falls as it slides.
+
+    A frame has converged when its solve ends at an optimum (``NormalLevenbergMarquardt``'s
+    test); frames with fewer than ``MIN_MARKERS`` markers (``FitResult.sparse``) are held, not
+    fitted, and never count as converged. Frames that did not converge are solved again from a
+    fresh start (``_retry``).
 
     Memory: the inputs are read chunk by chunk (no full copy), the outputs allocated once and
     filled as each chunk finishes; ``model_markers`` is kept in the solve's dtype."""
     t0 = time.perf_counter()
     s = _setup(model, positions, weights, q_init, options, limits, slack_mm)
-    n_frames = s.positions.shape[0]
-    cast = lambda a: jnp.asarray(a, s.dtype)  # noqa: E731
-    total = s.n_rows
-    chunk = chunk_length(total, options)
-    out = _Outputs(s, model.skeleton.n_channels)
-    base = cast(s.base)
-    y_last = s.start(cast)
-    compile_s = 0.0
-    steady_s, steady_frames = 0.0, 0
-    done = 0
-    while done < total:
-        n = min(chunk, total - done)
-        meas, ws, frames = s.chunk_inputs(done, chunk, n)
-        t_c = time.perf_counter()
-        y_next, q, p, ok, st, lim = _fit_chunk(
-            s.solver, s.fn, options.max_steps, s.problem, base, y_last, cast(meas), cast(ws),
-            s.robust,
-        )  # fmt: skip
-        jax.block_until_ready(q)
-        if done == 0:
-            compile_s = time.perf_counter() - t_c  # the first call compiles (unless cached)
-        else:
-            steady_s += time.perf_counter() - t_c
-            steady_frames += n
-        # the warm start for the next chunk is the last real frame, not the padding
-        if n == chunk:
-            y_last = y_next
-        else:  # padding frames have no markers: carry the last real frame, at rest
-            y_last = (
-                jnp.asarray(q[n - 1])[s.free],
-                cast(np.zeros(s.free.size)),
-                jnp.asarray(False),
-            )
-        out.put(done, frames, q, p, ok, st, lim)
-        del q, p, ok, st, lim
-        done += n
-        if progress:
-            progress(max(done - (s.repeat - 1), 0), n_frames)
-    _retry(s, out, options, base, chunk, cast, model)
-    steady = steady_frames / steady_s if steady_frames and steady_s > 0 else None
+    (out,), compile_s, steady = drive([s], options, progress=progress)
     return out.result(model, options, time.perf_counter() - t0, compile_s, steady)
 
 
-def _retry(s: _Setup, out: _Outputs, options: SolverOptions, base, chunk: int, cast, model) -> None:
-    """Frames that did not converge are solved again from a fresh start (a rigid alignment of
-    the root), fed to the same compiled scan (no new compilation), and the new solution kept
-    when it converged and fits the markers at least as well. At most ``options.retries``."""
-    bad = np.flatnonzero(~out.converged)[: options.retries]
-    n_markers = s.positions.shape[1]
+def _device_rows(rows, cast):
+    return tuple(jnp.asarray(r) if r.dtype == bool else cast(r) for r in rows)
+
+
+@eqx.filter_jit
+def _fit_chunks(solver, fn, max_steps, problem, base, y_start, rows, robust):
+    """``_scan_chunk`` over a leading trials axis of ``base``, ``y_start`` and ``rows``; the
+    solver and the problem are shared (``fit_many``)."""
+    return jax.vmap(
+        lambda b, y, r: _scan_chunk(solver, fn, max_steps, problem, b, y, r, robust)
+    )(base, y_start, rows)
+
+
+def drive(setups: Sequence[_Setup], options: SolverOptions, *, progress=None):
+    """The chunk loop every fit runs: each trial's scan rows (``_Plan``) fed chunk by chunk to
+    one compiled scan, the warm start carried from chunk to chunk, outputs filled in place;
+    then each trial's retries and its leading held frames. One setup: ``_fit_chunk``; several
+    (``fit_many``: one model, trials side by side): ``_fit_chunks``, vmapped over the trials,
+    each padded with zero-weight rows to the longest. Returns (outputs per trial, compile
+    seconds: the first chunk's call, frames/s of the chunks after the first or None)."""
+    s0 = setups[0]
+    cast = lambda a: jnp.asarray(a, s0.dtype)  # noqa: E731
+    total = max(s.n_rows for s in setups)
+    chunk = chunk_length(total, options)
+    outs = [_Outputs(s, s.problem.model.skeleton.n_channels) for s in setups]
+    bases = [cast(s.base) for s in setups]
+    carry = [s.start(cast) for s in setups]
+    compile_s, steady_s, steady_frames = 0.0, 0.0, 0
+    done = 0
+    while done < total:
+        parts = [s.chunk_inputs(done, chunk, max(min(chunk, s.n_rows - done), 0)) for s in setups]
+        rows = [_device_rows(r, cast) for r, _ in parts]
+        t_c = time.perf_counter()
+        if len(setups) == 1:
+            answers = [_fit_chunk(s0.solver, s0.fn, options.max_steps, s0.problem, bases[0],
+                                  carry[0], rows[0], s0.robust)]  # fmt: skip
+        else:
+            stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
+            both = _fit_chunks(s0.solver, s0.fn, options.max_steps, s0.problem, stack(bases),
+                               stack(carry), stack(rows), s0.robust)  # fmt: skip
+            both = jax.tree_util.tree_map(np.asarray, both)
+            answers = [jax.tree_util.tree_map(lambda a, k=k: a[k], both)
+                       for k in range(len(setups))]  # fmt: skip
+        jax.block_until_ready(answers[0][1])
+        seconds = time.perf_counter() - t_c
+        n_rows = sum(frames.size for _, frames in parts)
+        if done == 0:
+            compile_s = seconds  # the first call compiles (unless cached)
+        else:
+            steady_s += seconds
+            steady_frames += n_rows
+        for k, (s, out, (_, frames), answer) in enumerate(
+            zip(setups, outs, parts, answers, strict=True)
+        ):
+            y_next, q, p, ok, st, lim = answer
+            n = frames.size
+            if n == 0:
+                continue  # this trial ended in an earlier chunk
+            # the warm start for the next chunk is the last real row, not the padding (padding
+            # rows have no markers: carry the last real row, at rest)
+            carry[k] = y_next if n == chunk else (
+                cast(np.asarray(q[n - 1])[s.free]), cast(np.zeros(s.free.size)),
+                jnp.asarray(False))  # fmt: skip
+            out.put(done, frames, q, p, ok, st, lim)
+        del answers
+        done += chunk
+        if progress:
+            progress(sum(int(s.plan.last[:done].sum()) for s in setups),
+                     sum(s.positions.shape[0] for s in setups))  # fmt: skip
+    for s, out, base in zip(setups, outs, bases, strict=True):
+        _retry(s, out, options, base, chunk, cast)
+        out.finish()
+    steady = steady_frames / steady_s if steady_frames and steady_s > 0 else None
+    return outs, compile_s, steady
+
+
+def _retry(s: _Setup, out: _Outputs, options: SolverOptions, base, chunk: int, cast) -> None:
+    """Frames (with markers) that did not converge are solved again from a fresh start (the rest
+    pose realigned rigidly onto the frame, ``repeat`` passes), fed to the same compiled scan (no
+    new compilation), and the new solution kept when it converged and fits the markers at least
+    as well. At most ``options.retries``."""
+    bad = np.flatnonzero(~out.converged & ~out.sparse)[: options.retries]
+    y_rest = cast(s.rest)
     for f in bad:
-        v = s.valid[f]
-        if not v.any():
-            continue
-        meas_f = np.where(v[:, None], s.positions[f], 0.0)
-        q0 = rigid_root_guess(model, meas_f, v)
-        q0[~np.isin(np.arange(q0.size), s.free)] = s.base[~np.isin(np.arange(q0.size), s.free)]
-        n = min(s.repeat, chunk)
-        meas = np.zeros((chunk, n_markers, 3))
-        ws = np.zeros((chunk, n_markers))
-        meas[:n], ws[:n] = meas_f, s.w_sqrt * v
-        start = (cast(q0[s.free]), cast(np.zeros(s.free.size)), jnp.asarray(False))
-        _, q, p, ok, st, lim = _fit_chunk(
-            s.solver, s.fn, options.max_steps, s.problem, base, start, cast(meas), cast(ws),
-            s.robust,
-        )  # fmt: skip
+        plan = _Plan.single(int(f), min(s.repeat, chunk))
+        n = plan.n_rows
+        rows, frames = s.chunk_inputs(0, chunk, n, plan)
+        start = (y_rest, cast(np.zeros(s.free.size)), jnp.asarray(False))
+        _, q, p, ok, st, lim = _fit_chunk(s.solver, s.fn, options.max_steps, s.problem, base,
+                                          start, _device_rows(rows, cast), s.robust)  # fmt: skip
         k = n - 1
         p_k = np.asarray(p[k], dtype=float)
-        dist = np.linalg.norm(p_k - s.positions[f], axis=2 if p_k.ndim == 3 else 1) * out.to_mm
+        v = s.valid[f]
+        dist = np.linalg.norm(p_k - s.positions[f], axis=-1) * out.to_mm
         new_rms = np.sqrt(np.mean(dist[v] ** 2))
         old_rms = np.sqrt(np.nanmean(out.residual_mm[f] ** 2))
         out.steps[f] += int(np.asarray(st)[:n].sum())
@@ -736,3 +1018,31 @@ def _retry(s: _Setup, out: _Outputs, options: SolverOptions, base, chunk: int, c
             lim_row[s.free] = np.asarray(lim[k])
             out.at_limit[f] = lim_row
         out.retried.append(int(f))
+
+
+@eqx.filter_jit
+def _optimality(solver, fn, problem, base, ys, measured, w_sqrt):
+    def one(y, meas, w):
+        return solver.gauss_newton_motion(fn, y, (problem, base, meas, w))
+
+    return jax.vmap(one)(ys, measured, w_sqrt)
+
+
+def optimality_mm(model: MarkerModel, positions: np.ndarray, channels: np.ndarray, *,
+                  weights=None, options: SolverOptions = SolverOptions(),
+                  limits=None) -> np.ndarray:  # fmt: skip
+    """(frames,) how far each frame of ``channels`` is from an optimum of plain weighted least
+    squares on ``positions`` (with the joint limits as the fit has them): the RMS marker motion,
+    mm, of a Gauss-Newton step from it (``NormalLevenbergMarquardt``'s optimality test); NaN for
+    frames with fewer than ``MIN_MARKERS`` markers. Judges the answers of other solvers
+    (OpenSim's) by the test ikfit's own frames must pass."""
+    opts = dataclasses.replace(options.plain(), solver="lm")
+    s = _setup(model, positions, weights, None, opts, limits)
+    cast = lambda a: jnp.asarray(a, s.dtype)  # noqa: E731
+    meas = np.where(s.valid[..., None], s.positions, 0.0)
+    ws = s.w_sqrt[None, :] * s.valid
+    ys = np.asarray(channels, dtype=float)[:, s.free]
+    motion = np.asarray(_optimality(s.solver, s.fn, s.problem, cast(s.base), cast(ys), cast(meas),
+                                    cast(ws)), dtype=float)  # fmt: skip
+    motion *= unit_scale(model.skeleton.unit, "mm")
+    return np.where(s.valid.sum(axis=1) >= MIN_MARKERS, motion, np.nan)

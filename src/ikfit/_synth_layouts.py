@@ -1,0 +1,87 @@
+"""The same motion in the skeleton layouts real BVH files have, for tests and benchmarks (numpy).
+
+A fitter that is right on one layout must be right on all of these, since each describes the very
+same poses:
+
+- :func:`with_dummy_root`: the hierarchy under a static root at the origin (six channels, zero
+  in every frame), its old root given a rest OFFSET far away (vendor exports: ``joint_Root`` with
+  the pelvis metres from it). The old root's position channels still carry the motion: they
+  replace its OFFSET (ikfit's and Blender's reading), so the poses are unchanged.
+- :func:`with_position_channels`: six channels on every joint, the new position channels at the
+  joint's OFFSET in every frame (the poses are unchanged).
+- :func:`in_unit`: offsets and position channels in another length unit.
+- :func:`resample`: the motion at another frame rate (each channel interpolated linearly in
+  time; for a synthetic truth, the resampled channels *are* the truth).
+
+Each returns ``(skeleton, channels)``; channels are BVH values (degrees, skeleton units).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ._errors import IkfitError
+from ._skeleton import POSITION_CHANNELS, Skeleton, is_rotation
+from ._units import unit_scale
+
+SIX = ("Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation")
+
+
+def with_dummy_root(skeleton: Skeleton, channels: np.ndarray, offset: Sequence[float], *,
+                    name: str = "joint_Root") -> tuple[Skeleton, np.ndarray]:  # fmt: skip
+    """A static six-channel root ``name`` at the origin above the (single-rooted) hierarchy,
+    whose old root gets the rest OFFSET ``offset`` (skeleton units)."""
+    if name in skeleton.names:
+        raise IkfitError(f"with_dummy_root: the skeleton already has a joint {name!r}")
+    roots = [i for i, p in enumerate(skeleton.parents) if p < 0]
+    if len(roots) != 1:
+        raise IkfitError(f"with_dummy_root: expected one root, the skeleton has {len(roots)}")
+    offsets = np.vstack([np.zeros((1, 3)), skeleton.offsets])
+    offsets[1 + roots[0]] = np.asarray(offset, dtype=float)
+    sk = Skeleton((name,) + skeleton.names, (-1,) + tuple(p + 1 for p in skeleton.parents),
+                  (SIX,) + skeleton.channels, (False,) + skeleton.end_site, offsets,
+                  skeleton.unit)  # fmt: skip
+    q = np.asarray(channels, dtype=float)
+    return sk, np.hstack([np.zeros((len(q), 6)), q])
+
+
+def with_position_channels(skeleton: Skeleton, channels: np.ndarray) -> tuple[Skeleton, np.ndarray]:
+    """Every joint without position channels gets ``Xposition Yposition Zposition`` before its
+    rotations, holding its OFFSET in every frame."""
+    q = np.asarray(channels, dtype=float)
+    start = skeleton.channel_start
+    chans, cols = [], []
+    for i, own in enumerate(skeleton.channels):
+        block = q[:, start[i] : start[i] + len(own)]
+        if skeleton.end_site[i] or any(not is_rotation(c) for c in own):
+            chans.append(own)
+            cols.append(block)
+            continue
+        chans.append(POSITION_CHANNELS + own)
+        cols += [np.tile(skeleton.offsets[i], (len(q), 1)), block]
+    sk = Skeleton(skeleton.names, skeleton.parents, tuple(chans), skeleton.end_site,
+                  skeleton.offsets, skeleton.unit)  # fmt: skip
+    return sk, np.hstack(cols) if cols else np.zeros((len(q), 0))
+
+
+def in_unit(skeleton: Skeleton, channels: np.ndarray, unit: str) -> tuple[Skeleton, np.ndarray]:
+    """Offsets and position channels converted to ``unit`` (mm, cm, m or in)."""
+    s = unit_scale(skeleton.unit, unit)
+    q = np.asarray(channels, dtype=float).copy()
+    pos = [k for k, (_, c) in enumerate(skeleton.channel_labels()) if not is_rotation(c)]
+    q[:, pos] *= s
+    sk = Skeleton(skeleton.names, skeleton.parents, skeleton.channels, skeleton.end_site,
+                  skeleton.offsets * s, unit)  # fmt: skip
+    return sk, q
+
+
+def resample(channels: np.ndarray, rate: float, new_rate: float) -> np.ndarray:
+    """``channels`` (frames, C) at ``rate`` resampled to ``new_rate`` over the same duration."""
+    q = np.asarray(channels, dtype=float)
+    if not (rate > 0 and new_rate > 0):
+        raise IkfitError("resample: rates must be positive")
+    t = np.arange(len(q)) / rate
+    t_new = np.arange(0.0, t[-1] + 1e-9, 1.0 / new_rate)
+    return np.stack([np.interp(t_new, t, q[:, c]) for c in range(q.shape[1])], axis=1)
