@@ -280,7 +280,7 @@ def _toml(header: str, bvh: str, markers, lock: list[str], lock_note: str, limit
         lines.append(f'{key:<{width}} = {{ joint = "{joint}", offset = [{vals}]{weight} }}')
     # A nominal skeleton leaves residuals of tens of mm, and LM then needs more than the default
     # 30 steps a frame to meet its tolerance on some frames (measured on the real files).
-    lines += ["", "[solver]", 'method = "lsq"', "max_steps = 100"]
+    lines += ["", "[solver]", 'method = "robust"', "max_steps = 100"]
     lines += [f"# {ln}" for ln in lock_note.strip().splitlines()]
     lines.append("lock = [")
     lines += [f'  "{x}",' for x in lock]

@@ -39,7 +39,8 @@ def test_demo_fit_is_within_the_noise(tmp_path, capsys):
     code = main(["run", "--demo", "-o", str(tmp_path / "d.bvh")])
     text = capsys.readouterr().out
     assert code == 0
-    for word in ("frames     300 at 60 Hz", "marker RMS", "worst", "not converged  0 frames"):
+    for word in ("frames     300 at 60 Hz", "marker RMS", "worst",
+                 "not converged  0 of 300 fitted frames", "verdict    ok"):
         assert word in text
     rms = float(text.split("marker RMS")[1].split("mm")[0])
     assert 0.3 < rms < 0.8  # the demo adds 0.5 mm of noise per coordinate
@@ -142,26 +143,32 @@ def test_inspect_prints_the_table(demo, capsys):
     assert "LTHI" in out and "300" in out and "60" in out
 
 
-def test_robust_and_prior_flags_reach_the_fit(tmp_path, capsys, monkeypatch):
+def test_robust_prior_lowpass_and_method_flags_reach_the_fit_with_any_config(tmp_path, capsys,
+                                                                          monkeypatch):  # fmt: skip
     import ikfit._pipeline as pipeline
 
     assert main(["run", "--demo", "-o", str(tmp_path / "demo.bvh")]) == 0
     seen = []
-    real_run = pipeline.run
+    real = pipeline.fit_prepared
 
-    def spy(*args, **kwargs):
-        seen.append(kwargs["config"].solver)
-        return real_run(*args, **kwargs)
+    def spy(prepared, config, **kwargs):
+        seen.append(config)
+        return real(prepared, config, **kwargs)
 
-    monkeypatch.setattr(pipeline, "run", spy)
+    monkeypatch.setattr(pipeline, "fit_prepared", spy)
     csv = str(tmp_path / "demo.csv")
-    assert (
-        main(["run", csv, "-c", "paper", "--robust", "cauchy", "-o", str(tmp_path / "a.bvh")]) == 0
-    )
-    assert main(["run", csv, "-c", "paper", "--prior", "0.5", "-o", str(tmp_path / "b.bvh")]) == 0
-    assert [(s.robust, s.prior) for s in seen] == [("cauchy", 0.03), ("none", 0.5)]
+    out = str(tmp_path / "a.bvh")
+    assert main(["run", csv, "-c", "paper", "--robust", "huber", "-o", out]) == 0
+    # no -c: the options apply to the preset chosen automatically
+    assert main(["run", csv, "--prior", "0.5", "--lowpass", "6", "-o", out]) == 0
+    assert main(["run", csv, "--method", "lsq", "-o", out]) == 0
+    assert [(c.solver.robust, c.solver.prior) for c in seen] == [
+        ("huber", 0.03), ("cauchy", 0.5), ("none", 1e-6)]  # fmt: skip
+    assert seen[1].name == "paper" and seen[1].input_lowpass_hz == 6.0
+    assert seen[0].limits and seen[0].input_clean  # the robust default: limits and cleaning
+    assert seen[2].limits == {} and not seen[2].input_clean  # plain least squares: neither
     capsys.readouterr()
     assert main(["run", csv, "-c", "paper", "--prior", "-1", "-o", str(tmp_path / "c.bvh")]) == 2
     err = capsys.readouterr().err.strip()
-    assert "--prior -1.0: expected a weight >= 0" in err and "\n" not in err
+    assert "prior -1.0: expected a weight >= 0" in err and "\n" not in err
     assert not (tmp_path / "c.bvh").exists()

@@ -207,7 +207,7 @@ def test_clean_demo_has_no_abnormal_rotation(paper):
     rep = abnormal_rotations(sk, q)
     assert rep.n_frames_flagged == 0 and rep.n_jumps == 0
     assert rep.orientation_step_deg.max() < 10.0
-    assert "0/300 frames flagged" in rep.describe()
+    assert "0/300 frames with a jump" in rep.describe()
 
 
 def test_a_360_wrap_is_a_jump_and_a_wrap(paper):
@@ -221,7 +221,8 @@ def test_a_360_wrap_is_a_jump_and_a_wrap(paper):
     assert rep.n_jumps == 1 and rep.n_wraps == 1
     assert rep.wraps[50, col] and rep.representation[50, col]
     assert np.isclose(rep.step_deg[50, col], 360.0 + q[50, k] - 360.0 - q[49, k])
-    assert rep.frames().tolist() == [50]
+    assert rep.frames().tolist() == []  # a pure 360-degree wrap is not an abnormal rotation
+    assert rep.n_real_jumps == 0
 
 
 def test_an_equivalent_euler_triple_is_a_jump_with_no_turn(paper):
@@ -267,7 +268,7 @@ def test_limits(paper):
     col = rep.labels.index(("Left Shin", "Xrotation"))
     assert np.array_equal(rep.out_of_limits[:, col], (knee < 0) | (knee > 50))
     assert rep.n_out_of_limits == int(((knee < 0) | (knee > 50)).sum()) > 0
-    assert rep.n_frames_flagged == rep.n_out_of_limits
+    assert rep.n_frames_flagged == 0  # leaving a limit is reported, not an abnormal rotation
     assert rep.per_channel() == {
         ("Left Shin", "Xrotation"): {
             "jumps": 0, "wraps": 0, "representation": 0, "out_of_limits": rep.n_out_of_limits

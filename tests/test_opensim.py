@@ -30,7 +30,13 @@ from ikfit._opensim import (
 from ikfit._units import unit_scale
 from ikfit.io._angles import read_angles
 from ikfit.io._trc import write_trc
-from ikfit.solvers._least_squares import fit, free_channels, held_channels, model_markers_batch
+from ikfit.solvers._least_squares import (
+    fit,
+    free_channels,
+    held_channels,
+    model_markers_batch,
+    optimality_mm,
+)
 
 
 def _cmu(data_dir):
@@ -137,7 +143,8 @@ def test_opensim_ik_and_ikfit_reach_the_same_optimum_on_the_same_trc(tmp_path):
     write_trc(trc, ikfit.MarkerData(prep.model.names, prep.positions * mm, prep.rate,
                                     unit="mm", up="y"))  # fmt: skip
     again = ikfit.prepare(ikfit.read_trc(trc), cfg, clean=False)
-    res = fit(again.model, again.positions, weights=again.weights, options=cfg.solver,
+    # plain weighted least squares, the problem OpenSim's IK solves
+    res = fit(again.model, again.positions, weights=again.weights, options=cfg.solver.plain(),
               limits=cfg.limits)  # fmt: skip
     free = free_channels(again.model, cfg.solver)
     held = held_channels(again.model, cfg.solver)
@@ -160,6 +167,15 @@ def test_opensim_ik_and_ikfit_reach_the_same_optimum_on_the_same_trc(tmp_path):
     assert abs(rms(q_os) - rms(res.channels)) < 1e-3  # mm, of ~0.5 mm of noise
     assert np.abs(q_os[:, free] - res.channels[:, free]).max() < 0.05  # degrees
     np.testing.assert_array_equal(q_os[:, held], 0.0)  # locked in OpenSim as ikfit holds them
+    # ikfit's optimality test, on an optimum another solver found: it passes (and 3 degrees off
+    # one channel, it does not)
+    gn = optimality_mm(again.model, again.positions, q_os, weights=again.weights,
+                       options=cfg.solver, limits=cfg.limits)  # fmt: skip
+    assert np.all(gn < cfg.solver.tol_mm), gn.max()
+    off = q_os.copy()
+    off[:, cfg.skeleton.channel_index("Left Thigh", "Xrotation")] += 3.0
+    assert np.all(optimality_mm(again.model, again.positions, off, weights=again.weights,
+                                options=cfg.solver, limits=cfg.limits) > cfg.solver.tol_mm)  # fmt: skip
 
 
 def test_ikfit_run_mot_and_osim_load_in_opensim_and_give_the_fitted_markers(tmp_path):

@@ -19,7 +19,8 @@ def test_readme_python_examples_run(tmp_path, monkeypatch, capsys):
     scope: dict = {}
     exec(compile(blocks[0], "README.md", "exec"), scope)
     out = capsys.readouterr().out.splitlines()
-    assert [ln.split()[0] for ln in out] == ["analytic", "lsq", "lsq"]
+    assert [ln.split()[0] for ln in out] == ["analytic", "lsq", "robust"]
+    assert all(ln.rstrip().endswith("ok") for ln in out)  # every verdict: plausible
     rms = [float(ln.split()[2]) for ln in out]
     assert rms[1] <= rms[0]  # least squares fits the markers at least as well as the paper's solver
     # the research example: methods side by side on synthetic truth, a table, a CSV, a plot
@@ -30,6 +31,7 @@ def test_readme_python_examples_run(tmp_path, monkeypatch, capsys):
     for t in ("walk0", "walk1"):
         assert by[(t, "robust")]["leg_intersection_frames"] == 0
         assert by[(t, "robust")]["abnormal_rotation_frames"] == 0
+        assert by[(t, "robust")]["rotation_jumps"] <= by[(t, "robust")]["truth_rotation_jumps"]
         assert by[(t, "robust")]["joint_centre_error_mm"] < by[(t, "lsq")]["joint_centre_error_mm"]
     assert (tmp_path / "rows.csv").read_text().count("\n") == 9
     assert (tmp_path / "methods.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -711,7 +711,8 @@ def _warnings(err: str) -> list[str]:
 def test_wrong_unit_warns_with_the_unit_that_fits(demo, tmp_path, capsys):
     path = tmp_path / "metres.trc"  # millimetre numbers declared as metres
     path.write_bytes(trc_value(demo["trc"], 4, b"m"))
-    assert main(["run", str(path), "-c", "paper", "-o", str(tmp_path / "o.bvh")]) == 0
+    # an implausible fit: written, but exit status 3 (EXIT_IMPLAUSIBLE), and the reason said
+    assert main(["run", str(path), "-c", "paper", "-o", str(tmp_path / "o.bvh")]) == 3
     warned = [w for w in _warnings(capsys.readouterr().err) if "skeleton's size" in w]
     assert len(warned) == 1
     assert "look like mm, not m as the file says" in warned[0] and str(path) in warned[0]
@@ -721,7 +722,7 @@ def test_markers_on_the_wrong_joints_warn(walk, tmp_path, capsys):
     swapped = {**PAPER_JOINTS, "LKNE": "Left Foot", "LANK": "Left Shin"}
     cfg = tmp_path / "swapped.toml"
     cfg.write_text(paper_toml(swapped))
-    assert main(["run", str(walk), "-c", str(cfg), "-o", str(tmp_path / "o.bvh")]) == 0
+    assert main(["run", str(walk), "-c", str(cfg), "-o", str(tmp_path / "o.bvh")]) == 3
     warned = [w for w in _warnings(capsys.readouterr().err) if "implausible" in w]
     assert len(warned) == 1 and "wrong joints" in warned[0] and "LANK" in warned[0]
 

@@ -34,6 +34,8 @@ import warnings
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
+import numpy as np
+
 from ._atomic import atomic_write
 from ._errors import IkfitError, IkfitWarning
 
@@ -48,7 +50,7 @@ class TrialRow:
 
     input: str
     output: str
-    status: str  # "ok", "skipped" (output up to date) or "failed"
+    status: str  # "ok", "skipped" (output up to date) or "failed" (an error, or an implausible fit)
     preset: str = ""
     frames: int = 0
     rms_mm: float = math.nan
@@ -175,15 +177,19 @@ def run_trial(inp: str, out: str, config=None, cache: str | bool | None = None) 
             )  # fmt: skip
         caught = _messages(seen)
     f = r.fit
+    sparse = np.zeros(f.n_frames, bool) if f.sparse is None else f.sparse
     return TrialRow(
         input=str(inp),
         output=str(out),
-        status="ok",
+        # an implausible fit is written (for inspection) but is no success
+        status="ok" if r.ok else "failed",
+        error="" if r.ok else "implausible fit: " + "; ".join(" ".join(p.split())
+                                                              for p in r.problems),
         preset=r.chosen.preset if r.chosen is not None else (r.config.name or str(r.config.path)),
         frames=f.n_frames,
         rms_mm=f.rms_mm(),
         max_mm=f.max_mm(),
-        not_converged=int((~f.converged).sum()),
+        not_converged=int((~f.converged & ~sparse).sum()),
         seconds=time.perf_counter() - t0,
         compile_seconds=f.compile_seconds,
         warnings=caught,

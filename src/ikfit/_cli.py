@@ -1,8 +1,11 @@
 """``ikfit run | inspect | view | batch``: argument parsing over the pipeline, nothing more.
 
-Bad input prints one line (``ikfit: error: ...``) and exits with code 2; nothing is written.
-``ikfit batch`` exits 0 when every trial converted or was up to date, 1 when some trials failed
-(each reported in the table), 2 on bad arguments. ``run`` and ``batch`` turn on JAX's persistent
+Exit status: 0 when the fit is plausible; ``EXIT_IMPLAUSIBLE`` (3) when ``ikfit run`` fitted and
+wrote its outputs but the fit cannot be trusted (non-converged frames beyond a threshold, an
+implausible marker RMS, a unit mismatch: ``ikfit._pipeline.fit_problems``; each said on one
+line); 2 for bad input (one line, ``ikfit: error: ...``; nothing is written); 130 when
+interrupted. ``ikfit batch`` exits 0 when every trial converted or was up to date, 1 when some
+trials failed or were implausible (each reported in the table), 2 on bad arguments. ``run`` and ``batch`` turn on JAX's persistent
 compilation cache (``ikfit._cache``; ``IKFIT_CACHE_DIR`` moves it).
 """
 
@@ -18,6 +21,7 @@ from pathlib import Path
 from ._errors import IkfitError, IkfitWarning
 
 PROGRESS_MIN_FRAMES = 2000
+EXIT_IMPLAUSIBLE = 3  # outputs written, but the fit is implausible (see the module docstring)
 
 
 class _Progress:
@@ -64,18 +68,21 @@ def _parser() -> argparse.ArgumentParser:
         help="config TOML or preset name (default: the preset whose markers match the file best)",
     )
     r.add_argument("-o", "--output", help="output BVH (default: INPUT with .bvh)")
-    r.add_argument("--method", choices=("lsq", "analytic", "opensim"),
-                   help="override [solver] method (opensim: OpenSim's IK, if installed)")  # fmt: skip
+    r.add_argument("--method", choices=("robust", "lsq", "analytic", "opensim"),
+                   help="override [solver] method: robust (default), lsq (plain least squares: "
+                        "no robust loss, cleaning or limits), analytic (the paper's), opensim "
+                        "(OpenSim's IK, if installed)")  # fmt: skip
     r.add_argument("--rate", type=float, help="frame rate in Hz where the file has none")
     r.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
     r.add_argument("--subject", help="a subject calibration from `ikfit calibrate` (replaces -c)")
     r.add_argument("--calibrate", action="store_true",
                    help="calibrate scales and marker offsets on the trial itself first")  # fmt: skip
-    r.add_argument("--robust", choices=("none", "huber", "cauchy"), help="robust marker loss")
-    r.add_argument("--lowpass", type=float, metavar="HZ", help="low-pass the markers first")
+    r.add_argument("--robust", choices=("none", "huber", "cauchy"),
+                   help="robust marker loss (default: the config's, cauchy)")  # fmt: skip
+    r.add_argument("--lowpass", type=float, metavar="HZ",
+                   help="low-pass the markers first (0: off)")  # fmt: skip
     r.add_argument("--prior", type=float, metavar="W",
-                   help="velocity prior toward the previous frame ([solver] prior; with "
-                        "--robust the default is 0.03)")  # fmt: skip
+                   help="velocity prior toward the previous frame ([solver] prior, default 0.03)")
     r.add_argument(
         "--angles", metavar="FILE", help="also write the joint angles (.csv or OpenSim .mot)"
     )
@@ -264,31 +271,6 @@ def _run(args) -> int:
     config = args.subject or args.config
     if args.subject and args.config:
         raise IkfitError("--subject already holds a config; give one of -c and --subject")
-    if args.robust or args.lowpass is not None or args.prior is not None:
-        import dataclasses
-
-        from ._compare import ROBUST_PRIOR
-        from ._pipeline import resolve_config
-        from .solvers._least_squares import SolverOptions
-
-        if config is None:
-            raise IkfitError("--robust, --lowpass and --prior need -c CONFIG or --subject")
-        cfg = resolve_config(config)
-        if args.robust:
-            cfg = cfg.replace(solver=dataclasses.replace(cfg.solver, robust=args.robust))
-        prior = args.prior
-        if prior is None and args.robust not in (None, "none"):
-            # the robust fitter's velocity prior, unless the config sets its own
-            prior = ROBUST_PRIOR if cfg.solver.prior == SolverOptions().prior else None
-        if prior is not None:
-            if not prior >= 0:
-                raise IkfitError(f"--prior {args.prior}: expected a weight >= 0")
-            cfg = cfg.replace(solver=dataclasses.replace(cfg.solver, prior=prior))
-        if args.lowpass is not None:
-            if args.lowpass < 0:
-                raise IkfitError(f"--lowpass {args.lowpass}: expected a cutoff in Hz > 0")
-            cfg = cfg.replace(input_lowpass_hz=args.lowpass or None)
-        config = cfg
     result = run(
         args.input,
         self_calibrate=args.calibrate,
@@ -298,6 +280,9 @@ def _run(args) -> int:
         rate=args.rate,
         up=args.up,
         progress=_Progress(),
+        robust=args.robust,
+        prior=args.prior,
+        lowpass_hz=args.lowpass,
     )
     print(format_summary(result))
     from ._pipeline import write_extras
@@ -310,7 +295,18 @@ def _run(args) -> int:
 
         for path in write_report(result, result.output.with_suffix(".html")):
             print(f"wrote      {path}")
-    return 0
+    return _verdict(result)
+
+
+def _verdict(result) -> int:
+    """0 for a plausible fit; else EXIT_IMPLAUSIBLE, with one closing line (each problem was
+    warned about on its own line as the run found it)."""
+    if result.ok:
+        return 0
+    print(f"ikfit: implausible fit: {len(result.problems)} problem(s) above; the outputs are "
+          f"written for inspection but cannot be trusted (exit status {EXIT_IMPLAUSIBLE})",
+          file=sys.stderr)  # fmt: skip
+    return EXIT_IMPLAUSIBLE
 
 
 def _demo(args) -> int:
@@ -334,9 +330,12 @@ def _demo(args) -> int:
         method=args.method,
         rate=60.0,
         progress=_Progress(),
+        robust=args.robust,
+        prior=args.prior,
+        lowpass_hz=args.lowpass,
     )
     print(format_summary(result))
-    return 0
+    return _verdict(result)
 
 
 def _calibrate(args) -> int:

@@ -19,7 +19,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from ._config import Config
+from ._config import Config, method_config
 from ._errors import IkfitError
 from ._kinematics import MarkerModel
 from ._markers import Marker, MarkerData
@@ -40,24 +40,24 @@ class Trial:
 
 @dataclasses.dataclass(frozen=True)
 class Method:
-    """A named way of fitting: ``method`` (lsq or analytic) and overrides of the config."""
+    """A named way of fitting: ``method`` (one of ``ikfit._config.METHODS``: robust, lsq,
+    analytic, opensim) and overrides of the config the method makes (``method_config``)."""
 
-    method: str = "lsq"
+    method: str = "robust"
     solver: Mapping = dataclasses.field(default_factory=dict)  # SolverOptions fields
-    limits: bool = True  # use the config's joint limits
-    clean: bool = True  # leave out jumps and swaps
+    limits: bool | None = None  # the config's joint limits on/off (None: as the method has it)
+    clean: bool | None = None  # leave out jumps and swaps (None: as the method has it)
     lowpass_hz: float | None = None
     calibrate: bool = False  # calibrate scales and offsets on the trial first
 
 
-ROBUST_PRIOR = 0.03
-
 METHODS = {
-    "analytic": Method("analytic", limits=False, clean=False),
-    "lsq": Method("lsq", limits=False, clean=False),
-    # the robust fitter: Cauchy loss, jump/swap cleaning, joint limits and a velocity prior
-    # toward the previous frame (prior 0.03: holds what a frame's markers barely determine)
-    "robust": Method("lsq", solver={"robust": "cauchy", "prior": ROBUST_PRIOR}),
+    "analytic": Method("analytic"),
+    # plain least squares: no robust loss, the least prior, no cleaning, no limits
+    "lsq": Method("lsq"),
+    # the default: Cauchy loss with an adaptive scale, jump/swap cleaning, joint limits, the
+    # velocity prior and hold (SolverOptions' defaults)
+    "robust": Method("robust"),
 }
 
 
@@ -122,10 +122,14 @@ def observed_joints(skeleton: Skeleton, markers: Sequence[Marker]) -> np.ndarray
 
 
 def _configured(trial: Trial, m: Method) -> Config:
-    cfg = trial.config
-    solver = dataclasses.replace(cfg.solver, **dict(m.solver))
-    return cfg.replace(solver=solver, method=m.method, limits=cfg.limits if m.limits else {},
-                       input_clean=m.clean, input_lowpass_hz=m.lowpass_hz)  # fmt: skip
+    cfg = method_config(trial.config, m.method)
+    cfg = cfg.replace(solver=dataclasses.replace(cfg.solver, **dict(m.solver)),
+                      input_lowpass_hz=m.lowpass_hz)  # fmt: skip
+    if m.limits is not None:
+        cfg = cfg.replace(limits=trial.config.limits if m.limits else {})
+    if m.clean is not None:
+        cfg = cfg.replace(input_clean=m.clean)
+    return cfg
 
 
 class Comparison(list):
@@ -184,7 +188,7 @@ def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None
             prep = prepare(trial.data, cfg)
             if m.calibrate:
                 cfg, prep = self_calibrated(trial.data, prep, cfg)
-            if m.method == "lsq":
+            if m.method in ("robust", "lsq"):
                 # a first fit compiles (the scan, the helpers of this shape): time a second one
                 with contextlib.suppress(IkfitError):
                     fit_prepared(prep, cfg)
@@ -211,11 +215,14 @@ def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None
                 ).n_frames_flagged
             except IkfitError:
                 row["leg_intersection_frames"] = None
-            row["abnormal_rotation_frames"] = abnormal_rotations(
-                sk, res.channels, limits=trial.config.limits
-            ).n_frames_flagged
+            rot = abnormal_rotations(sk, res.channels, limits=trial.config.limits)
+            row["abnormal_rotation_frames"] = rot.n_frames_flagged
+            row["rotation_jumps"] = rot.n_real_jumps  # > 30 deg between frames, wraps aside
+            row["outside_limit_samples"] = rot.n_out_of_limits
             if trial.truth is not None:
                 true_sk = trial.config.skeleton
+                # what the motion itself does: its own jumps are no fault of a fit
+                row["truth_rotation_jumps"] = abnormal_rotations(true_sk, trial.truth).n_real_jumps
                 seen = observed_joints(true_sk, trial.config.markers)
                 est = joint_positions(sk, res.channels)[:, seen]
                 ref = joint_positions(true_sk, trial.truth)[:, seen]

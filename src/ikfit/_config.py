@@ -18,7 +18,7 @@ The contract (users and later features rely on it)::
     # anatomical landmarks stiffer, cluster markers softer), slack_mm = 10.0 (skin sliding
     # around the offset at little cost during the trial, default 0: see ikfit._soft_tissue)
     [solver]
-    method = "lsq"            # or "analytic" (the paper's solver) or "opensim" (OpenSim's IK)
+    method = "robust"         # (default) or "lsq", "analytic", "opensim": see METHODS
     solver = "lm"             # lm (default), optx-lm, gn, dogleg
     lock = ["Hip:Xrotation"]  # channels held at rest: "Joint" or "Joint:Channel"
     # also: max_steps, first_max_steps, rtol, atol, prior, dtype, free_positions, chunk
@@ -41,7 +41,18 @@ from ._skeleton import Skeleton
 from ._units import normalize_unit
 from .solvers._least_squares import SolverOptions
 
-METHODS = ("lsq", "analytic", "opensim")
+METHODS = ("robust", "lsq", "analytic", "opensim")
+"""How a capture is fitted (``[solver] method``, ``ikfit run --method``, ``ikfit.Method``):
+
+- ``robust`` (default): ikfit's least-squares fitter with the config's solver options, whose
+  defaults are the robust pipeline: a Cauchy loss on each marker's distance with a scale that
+  adapts to the residuals, the velocity prior and hold, jump/swap cleaning, joint limits.
+- ``lsq``: plain least squares, the research baseline: the same fitter with no robust loss, the
+  least prior (``SolverOptions.plain``), no cleaning and no joint limits.
+- ``analytic``: the seed paper's closed-form solver (its 10 markers on its skeleton), no cleaning.
+- ``opensim``: OpenSim's InverseKinematicsTool on the same model, markers, weights and limits.
+"""
+DEFAULT_METHOD = "robust"
 _SECTIONS = {
     "skeleton": {"bvh", "preset", "unit"},
     "input": {"up", "unit", "rate", "clean", "lowpass_hz"},
@@ -58,7 +69,7 @@ class Config:
 
     skeleton: Skeleton
     markers: tuple[Marker, ...]
-    method: str = "lsq"
+    method: str = DEFAULT_METHOD
     solver: SolverOptions = SolverOptions()
     input_up: str | None = None
     input_unit: str | None = None
@@ -71,6 +82,37 @@ class Config:
 
     def replace(self, **changes) -> Config:
         return dataclasses.replace(self, **changes)
+
+
+def method_config(config: Config, method: str | None = None) -> Config:
+    """``config`` as the fitting ``method`` (default: its own) uses it, see ``METHODS``."""
+    method = method or config.method
+    if method not in METHODS:
+        raise IkfitError(f"unknown method {method!r}; expected {', '.join(METHODS)}")
+    if method == "lsq":
+        return config.replace(method=method, solver=config.solver.plain(), limits={},
+                              input_clean=False)  # fmt: skip
+    if method == "analytic":
+        return config.replace(method=method, input_clean=False)
+    return config.replace(method=method)
+
+
+def with_overrides(config: Config, *, robust: str | None = None, prior: float | None = None,
+                   lowpass_hz: float | None = None) -> Config:  # fmt: skip
+    """``config`` with the command line's solver and input overrides (None: the config's)."""
+    solver = config.solver
+    if robust is not None:
+        solver = dataclasses.replace(solver, robust=robust)
+    if prior is not None:
+        if not prior >= 0:
+            raise IkfitError(f"prior {prior}: expected a weight >= 0")
+        solver = dataclasses.replace(solver, prior=float(prior))
+    config = config.replace(solver=solver)
+    if lowpass_hz is not None:
+        if not lowpass_hz >= 0:
+            raise IkfitError(f"lowpass {lowpass_hz}: expected a cutoff in Hz > 0 (0: off)")
+        config = config.replace(input_lowpass_hz=float(lowpass_hz) or None)
+    return config
 
 
 def configs_dir() -> Path:
@@ -144,7 +186,7 @@ def config_from_dict(doc: dict, *, path: Path | None = None) -> Config:
         raise IkfitError(f"[input] rate: {rate!r} must be a positive number", path=where)
 
     sol = dict(doc.get("solver", {}))
-    method = sol.pop("method", "lsq")
+    method = sol.pop("method", DEFAULT_METHOD)
     if method not in METHODS:
         raise IkfitError(
             f"[solver] method: {method!r} is not one of {', '.join(METHODS)}", path=where

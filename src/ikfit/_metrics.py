@@ -9,7 +9,11 @@ rotations were abnormal". ikfit measures both on any BVH motion (frames x channe
 - :func:`abnormal_rotations`: per rotation channel, the frames where the value jumps more than
   ``jump_deg`` from the previous frame (what a viewer that interpolates channel values shows as a
   spin), which of those jumps are only a 360-degree wrap or an equivalent-Euler-triple switch (the
-  orientation itself hardly moved), and the frames outside joint limits.
+  orientation itself hardly moved), and the frames outside joint limits. A frame is *abnormal*
+  when it has a jump that is not a 360-degree wrap: a property of the motion alone, so that
+  every method is scored alike and a synthetic truth's own jumps say what the motion does.
+  Limits are reported beside it, not counted in it: a fit that enforces them (and clips onto
+  them) would be free of that part by construction.
 
 Lengths are in the skeleton's unit unless a name ends in ``_mm``; angles in degrees.
 """
@@ -308,9 +312,15 @@ class RotationReport:
     jump_deg: float
 
     @property
+    def real_jumps(self) -> np.ndarray:
+        """(frames, K) jumps that are not a 360-degree wrap."""
+        return self.jumps & ~self.wraps
+
+    @property
     def flagged(self) -> np.ndarray:
-        """(frames,) some channel jumps or leaves its limits in that frame."""
-        return (self.jumps | self.out_of_limits).any(axis=1)
+        """(frames,) some channel jumps by more than ``jump_deg`` (not a 360-degree wrap) in
+        that frame: an abnormal rotation. Limits are not part of it (see ``out_of_limits``)."""
+        return self.real_jumps.any(axis=1)
 
     @property
     def n_frames(self) -> int:
@@ -323,6 +333,10 @@ class RotationReport:
     @property
     def n_jumps(self) -> int:
         return int(self.jumps.sum())
+
+    @property
+    def n_real_jumps(self) -> int:
+        return int(self.real_jumps.sum())
 
     @property
     def n_wraps(self) -> int:
@@ -353,9 +367,9 @@ class RotationReport:
         worst = sorted(self.per_channel().items(), key=lambda kv: -kv[1]["jumps"])
         top = f"; most: {worst[0][0][0]} {worst[0][0][1]}" if worst and worst[0][1]["jumps"] else ""
         return (
-            f"rotations: {self.n_frames_flagged}/{self.n_frames} frames flagged; "
+            f"rotations: {self.n_frames_flagged}/{self.n_frames} frames with a jump; "
             f"{self.n_jumps} jumps > {self.jump_deg:g} deg ({self.n_wraps} 360-degree wraps, "
-            f"{int(self.representation.sum())} with no real turn), "
+            f"{int(self.representation.sum())} with no real turn); "
             f"{self.n_out_of_limits} samples outside limits{top}"
         )
 

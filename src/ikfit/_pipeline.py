@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_write
-from ._config import Config, load_config, preset_config
+from ._config import Config, load_config, method_config, preset_config, with_overrides
 from ._errors import IkfitError, IkfitWarning
 from ._kinematics import MarkerModel
 from ._markers import MarkerData
@@ -29,6 +29,7 @@ from .solvers._least_squares import (
     free_channels,
     held_channels,
     model_markers_batch,
+    optimality_mm,
 )
 
 DEFAULT_UP = "z"
@@ -66,10 +67,17 @@ class RunResult:
     chosen: object = None  # the PresetMatch when the config was chosen automatically
     legs: object = None  # LegReport of the written motion (None: no recognisable legs)
     rotations: object = None  # RotationReport of the written motion
+    problems: tuple[str, ...] = ()  # why the fit is implausible (fit_problems); () when fine
 
     @property
     def rate(self) -> float:
         return self.prepared.rate
+
+    @property
+    def ok(self) -> bool:
+        """The verdict: False when the fit is implausible (see ``problems``). Its outputs are
+        written all the same, for inspection; ``ikfit run`` then exits with EXIT_IMPLAUSIBLE."""
+        return not self.problems
 
 
 def resolve_config(config: Config | str | Path | None) -> Config:
@@ -228,7 +236,8 @@ def fit_prepared(
     method: str | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[FitResult, Skeleton]:
-    """Fit with the config's method (or ``method``); returns the fit and the skeleton it is for."""
+    """Fit with the config's method (or ``method``: the solver family; the config is used as
+    given, as ``method_config`` made it); returns the fit and the skeleton it is for."""
     method = method or config.method
     model = prepared.model
     if method == "analytic":
@@ -255,17 +264,22 @@ def fit_prepared(
                                         limits=config.limits)  # fmt: skip
         lo, hi = channel_limits(model.skeleton, config.limits)
         at_limit = (channels >= hi - 1e-3) | (channels <= lo + 1e-3)
+        # converged: OpenSim's answer passes the optimality test ikfit's own frames must pass
+        gn_mm = optimality_mm(model, prepared.positions, channels, weights=prepared.weights,
+                              options=config.solver, limits=config.limits)  # fmt: skip
+        sparse = np.isnan(gn_mm)
         result = _result_from_channels(model, channels, prepared, method, seconds,
-                                       converged=np.ones(len(channels), bool),
+                                       converged=~sparse & (np.nan_to_num(gn_mm) < OPENSIM_TOL_MM),
                                        free=free_channels(model, config.solver),
-                                       at_limit=at_limit)  # fmt: skip
+                                       at_limit=at_limit, sparse=sparse)  # fmt: skip
         if progress:
             progress(result.n_frames, result.n_frames)
         return result, model.skeleton
-    if method != "lsq":
-        raise IkfitError(f"unknown method {method!r}; expected lsq, analytic or opensim")
+    if method not in ("robust", "lsq"):
+        raise IkfitError(f"unknown method {method!r}; expected robust, lsq, analytic or opensim")
     q_init = None
-    if analytic_applies(prepared):
+    if analytic_applies(prepared) and np.isfinite(prepared.positions[0]).all():
+        # frame 0 from the paper's solution where it sees every marker; else a fresh start
         first = solve_analytic(model.skeleton, model.names, prepared.positions[:1]).frames[0]
         if np.isfinite(first).all():
             q_init = first
@@ -279,11 +293,19 @@ def fit_prepared(
         progress=progress,
         slack_mm=prepared.slack_mm,
     )
-    return result, model.skeleton
+    return dataclasses.replace(result, method=f"{method}/{result.method}"), model.skeleton
+
+
+# OpenSim's IK answers, judged by ikfit's optimality test (mm of marker motion a Gauss-Newton step
+# from the answer would still make). At its default accuracy (1e-5) OpenSim stops short of the
+# optimum by up to ~1 mm of it (gait2354 walk: median 0.42, 99th percentile 1.07 mm; the demo:
+# 0.18 / 0.38 mm): a frame further than this did not converge.
+OPENSIM_TOL_MM = 2.0
 
 
 def _result_from_channels(model: MarkerModel, channels, prepared: Prepared, method: str,
-                          seconds: float, *, converged, free, at_limit=None) -> FitResult:  # fmt: skip
+                          seconds: float, *, converged, free, at_limit=None,
+                          sparse=None) -> FitResult:  # fmt: skip
     """A FitResult for channel values found by another solver (the paper's, OpenSim's): model
     markers and residuals measured the way ikfit's fitter measures its own."""
     p = model_markers_batch(model, channels)
@@ -292,7 +314,7 @@ def _result_from_channels(model: MarkerModel, channels, prepared: Prepared, meth
     return FitResult(model=model, channels=channels, model_markers=p, residual_mm=dist,
                      converged=np.asarray(converged), steps=np.zeros(len(channels), dtype=int),
                      free=np.asarray(free), method=method, seconds=seconds,
-                     at_limit=at_limit)  # fmt: skip
+                     at_limit=at_limit, sparse=sparse)  # fmt: skip
 
 
 def _fill_gaps(frames: np.ndarray) -> np.ndarray:
@@ -372,6 +394,39 @@ def plausibility_warning(prepared: Prepared, result: FitResult, data: MarkerData
     return None
 
 
+NOT_CONVERGED_MAX = 0.05  # a fit with more of its fitted frames not converged is implausible
+IMPLAUSIBLE_FRAMES_MAX = 0.05  # ... or with more frames whose RMS is beyond IMPLAUSIBLE_RMS_MM
+
+
+def fit_problems(prepared: Prepared, result: FitResult, data: MarkerData) -> tuple[str, ...]:
+    """Why a fit cannot be trusted, one line each (empty: plausible): the markers' size against
+    the skeleton's (a unit error), an RMS no matching marker set leaves, more than
+    ``NOT_CONVERGED_MAX`` of the fitted frames not converged (after their retries), more than
+    ``IMPLAUSIBLE_FRAMES_MAX`` of them fitting worse than ``IMPLAUSIBLE_RMS_MM``, or no frame
+    with the markers a pose needs."""
+    out = []
+    message = plausibility_warning(prepared, result, data)
+    if message:
+        out.append(message)
+    where = f"{data.source}: " if data.source else ""
+    fitted = np.ones(result.n_frames, bool) if result.sparse is None else ~result.sparse
+    n_fit = int(fitted.sum())
+    if n_fit == 0:
+        out.append(f"{where}no frame has the 3 markers a pose needs; nothing was fitted")
+        return tuple(out)
+    bad = np.flatnonzero(fitted & ~result.converged)
+    if bad.size > NOT_CONVERGED_MAX * n_fit:
+        out.append(f"{where}{bad.size} of {n_fit} fitted frames did not converge (first: "
+                   f"{_few(bad.tolist(), 6)}), after retries from a fresh start")  # fmt: skip
+    fr = result.frame_rms_mm()
+    high = np.flatnonzero(fitted & (np.nan_to_num(fr) > IMPLAUSIBLE_RMS_MM))
+    if high.size > IMPLAUSIBLE_FRAMES_MAX * n_fit:
+        k = high[np.argmax(fr[high])]
+        out.append(f"{where}{high.size} of {n_fit} fitted frames are over "
+                   f"{IMPLAUSIBLE_RMS_MM:.0f} mm RMS (worst {fr[k]:.0f} mm, frame {k})")  # fmt: skip
+    return tuple(out)
+
+
 def write_result_bvh(
     path, skeleton: Skeleton, result: FitResult, rate: float, *, protect=()
 ) -> None:
@@ -415,9 +470,18 @@ def run(
     data: MarkerData | None = None,
     self_calibrate: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    robust: str | None = None,
+    prior: float | None = None,
+    lowpass_hz: float | None = None,
 ) -> RunResult:
     """Convert one capture: read ``input_path`` (or use ``data``), fit, write ``output`` (BVH;
-    default: the input with ``.bvh``; ``None`` with ``data`` writes nothing)."""
+    default: the input with ``.bvh``; ``None`` with ``data`` writes nothing).
+
+    ``config``: a Config, preset name or TOML path; default: the preset whose marker names match
+    best. ``method`` (default: the config's, ``robust``) is one of ``ikfit._config.METHODS``;
+    ``robust``, ``prior`` and ``lowpass_hz`` override the config's (chosen or given). The
+    result's ``ok`` / ``problems`` say whether the fit is plausible; an implausible fit is still
+    written (for inspection) and warned about."""
     t0 = time.perf_counter()
     chosen = None
     if config is None:  # pick the preset whose marker names match best, and say why
@@ -442,16 +506,19 @@ def run(
     if out is not None and not out.parent.resolve().is_dir():
         what = "is a file, not a folder" if out.parent.exists() else "does not exist"
         raise IkfitError(f"output folder {out.parent} {what}", path=out)
+    cfg = with_overrides(cfg, robust=robust, prior=prior, lowpass_hz=lowpass_hz)
+    anatomical = cfg.limits  # what the result is scored against, whatever the method enforces
+    cfg = method_config(cfg, method)
     prepared = prepare(data, cfg, up=up)
     if self_calibrate:
         cfg, prepared = self_calibrated(data, prepared, cfg)
-    result, skeleton = fit_prepared(prepared, cfg, method=method, progress=progress)
-    message = plausibility_warning(prepared, result, data)
-    if message:
+    result, skeleton = fit_prepared(prepared, cfg, progress=progress)
+    problems = fit_problems(prepared, result, data)
+    for message in problems:
         warnings.warn(message, IkfitWarning, stacklevel=2)
     if out is not None:
         write_result_bvh(out, skeleton, result, prepared.rate, protect=(inp,))
-    legs, rotations = measure_problems(skeleton, result.channels, cfg.limits)
+    legs, rotations = measure_problems(skeleton, result.channels, anatomical)
     return RunResult(
         chosen=chosen,
         legs=legs,
@@ -464,6 +531,7 @@ def run(
         input=inp,
         output=out,
         seconds=time.perf_counter() - t0,
+        problems=problems,
     )
 
 
@@ -482,9 +550,10 @@ def format_summary(r: RunResult) -> str:
         f"marker RMS {f.rms_mm():.2f} mm   max {f.max_mm():.2f} mm",
         "worst      " + ", ".join(f"{n} {v:.2f} mm" for n, v in f.worst_markers(3)),
     ]
-    bad = np.flatnonzero(~f.converged)
+    sparse = np.zeros(f.n_frames, bool) if f.sparse is None else f.sparse
+    bad = np.flatnonzero(~f.converged & ~sparse)
     lines.append(
-        f"not converged  {bad.size} frames"
+        f"not converged  {bad.size} of {f.n_frames - int(sparse.sum())} fitted frames"
         + (f" (first: {_few(bad.tolist(), 8)})" if bad.size else "")
         + (
             f"; {len(f.retried)} retried from a fresh start"
@@ -492,6 +561,9 @@ def format_summary(r: RunResult) -> str:
             else ""
         )  # fmt: skip
     )
+    if sparse.any():
+        lines.append(f"held       {int(sparse.sum())} frames with fewer than 3 markers (first: "
+                     f"{_few(np.flatnonzero(sparse).tolist(), 4)}): the pose held, not fitted")  # fmt: skip
     p = r.prepared
     if p.jumps is not None:
         lines.append(f"left out  {int(p.jumps.sum())} jump samples"
@@ -511,6 +583,7 @@ def format_summary(r: RunResult) -> str:
         lines.append(f"missing    {', '.join(r.prepared.missing)} (left out of the fit)")
     if r.output is not None:
         lines.append(f"wrote      {r.output}")
+    lines.append("verdict    " + ("ok" if r.ok else "IMPLAUSIBLE: " + "; ".join(r.problems)))
     # "compile" is the first chunk's call (compiling, then running it); frames/s after it only
     # where later chunks ran (a trial of one chunk compiles and runs it in one call)
     steady = "" if f.steady_fps is None else f"; {f.steady_fps:,.0f} frames/s after compilation"

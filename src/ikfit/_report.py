@@ -39,10 +39,12 @@ def result_numbers(r: RunResult) -> dict:
             "valid_percent": float(100.0 * ok.mean()),
         })  # fmt: skip
     frame_rms = f.frame_rms_mm()
+    sparse = np.zeros(f.n_frames, bool) if f.sparse is None else f.sparse
     order = np.argsort(np.where(np.isfinite(frame_rms), -frame_rms, np.inf))[:10]
     flags = {
         "limit": _frames(f.at_limit.any(axis=1)) if f.at_limit is not None else [],
-        "not_converged": _frames(~f.converged),
+        "not_converged": _frames(~f.converged & ~sparse),
+        "held_few_markers": _frames(sparse),  # fewer than 3 markers: the pose held, not fitted
     }
     p = r.prepared
     if p.jumps is not None:
@@ -76,6 +78,8 @@ def result_numbers(r: RunResult) -> dict:
         "legs": legs_text,
         "rotations": rot.describe(),
         "flags": flags,
+        "verdict": "ok" if r.ok else "implausible",
+        "problems": list(r.problems),
         "seconds": r.seconds,
     }
 
@@ -105,7 +109,8 @@ def report_html(r: RunResult, numbers: dict) -> str:
                           source=numbers["input"])  # fmt: skip
     viewer = viewer_html(
         _bvh(r), markers=measured, model_markers=np.asarray(f.model_markers, dtype=float),
-        flags={k: v for k, v in numbers["flags"].items() if k != "not_converged"},
+        flags={k: v for k, v in numbers["flags"].items()
+               if k not in ("not_converged", "held_few_markers")},  # fmt: skip
         unit=sk.unit, title=Path(numbers["input"]).name,
     )  # fmt: skip
     e = html.escape
@@ -123,6 +128,8 @@ def report_html(r: RunResult, numbers: dict) -> str:
         ("frames", f"{numbers['frames']} at {numbers['rate_hz']:g} Hz"),
         ("marker RMS / max", f"{numbers['marker_rms_mm']:.2f} mm / {numbers['marker_max_mm']:.2f} mm"),
         ("legs", numbers["legs"]), ("rotations", numbers["rotations"]),
+        ("verdict", "ok" if not numbers["problems"]
+         else "IMPLAUSIBLE: " + "; ".join(numbers["problems"])),
     ]  # fmt: skip
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>ikfit report: {e(Path(numbers["input"]).name)}</title>
