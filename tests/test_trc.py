@@ -125,6 +125,116 @@ def test_writer_layout_is_opensims(data_dir, tmp_path):
         assert abs(float(a[1]) - float(b[1])) <= 0.0005
 
 
+# --- the header variants OpenSim reads ---------------------------------------------------------
+
+# Three markers, three frames at 100 Hz in mm, and the cells as the variants below lay them out.
+VARIANT_NAMES = ("Top.Head", "R.Heel", "L.Toe Tip")
+VARIANT_XYZ = np.array([[[k * 100.0 + f + a / 10 for a in range(3)] for k in range(3)]
+                        for f in range(3)])  # fmt: skip
+VALUES = ["100.0", "100.0", "3", "3", "mm", "100.0", "1", "3"]
+
+
+def variant_text(*, keys="\t", values="\t", pad="", trail="", row_trail="", cell_pad="",
+                 blank_lines=1, first=1, time0=0.0, drop=None, eol="\n"):  # fmt: skip
+    """A TRC laid out as OpenSim's example files and other writers lay it out: ``keys`` and
+    ``values`` join the keys and values rows, ``pad`` pads each value on the left, ``trail``
+    ends every header line and ``row_trail`` every data row, ``cell_pad`` pads the data cells,
+    ``drop`` leaves a key out."""
+    names = [k for k in KEYS.split("\t") if k != drop]
+    vals = [v for k, v in zip(KEYS.split("\t"), VALUES, strict=True) if k != drop]
+    if first != 1:
+        vals[names.index("OrigDataStartFrame")] = str(first)
+    header = [
+        "PathFileType\t4\t(X/Y/Z)\tvariant.trc",
+        keys.join(names),
+        values.join(pad + v for v in vals),
+        "Frame#\tTime\t" + "".join(f"{n}\t\t\t" for n in VARIANT_NAMES),
+        "\t\t" + "\t".join(f"{a}{i}" for i in range(1, 4) for a in "XYZ"),
+    ]
+    lines = [line + trail for line in header] + [""] * blank_lines
+    for f in range(3):
+        cells = [f"{cell_pad}{v:.6f}" for v in VARIANT_XYZ[f].ravel()]
+        row = [str(first + f), f"{cell_pad}{time0 + f / 100:.6f}", *cells]
+        lines.append("\t".join(row) + row_trail)
+    return eol.join(lines) + eol
+
+
+# id, layout, OpenSim 4.6 reads it too (it refuses header rows without tabs and fewer than its 8
+# keys: "Incorrect number of keys. Expected = 8"; ikfit reads those as well).
+VARIANTS = [
+    ("tabs", {}, True),
+    ("runs-of-tabs-and-space-padding", {"values": "\t\t", "pad": "  "}, True),  # the issue's
+    ("padded-keys-and-values", {"keys": "\t\t", "values": "\t \t", "pad": "     "}, True),
+    ("trailing-tabs", {"trail": "\t\t\t", "row_trail": "\t"}, True),  # Hamner's running trial
+    ("space-padded-cells", {"cell_pad": "  "}, True),  # Rajagopal's run ("23\t  0.230000\t...")
+    ("crlf-and-padding", {"values": "\t\t", "pad": " ", "eol": "\r\n"}, True),
+    ("no-blank-line", {"blank_lines": 0}, True),
+    ("two-blank-lines", {"blank_lines": 2}, True),
+    ("frames-from-23", {"first": 23, "time0": 0.23}, True),  # Rajagopal's run
+    ("negative-start-time", {"time0": -0.033333}, True),  # Leg39's swing
+    ("header-rows-space-separated", {"keys": "  ", "values": "   "}, False),
+    ("no-OrigDataStartFrame", {"drop": "OrigDataStartFrame"}, False),
+]
+
+
+@pytest.mark.parametrize(("layout", "opensim_reads"), [v[1:] for v in VARIANTS],
+                         ids=[v[0] for v in VARIANTS])  # fmt: skip
+def test_header_variants_read_as_opensim_reads_them(tmp_path, layout, opensim_reads):
+    path = write(tmp_path, variant_text(**layout), name="variant.trc")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing in these files deserves a warning
+        d = read_trc(path)
+    assert d.names == VARIANT_NAMES
+    assert (d.rate, d.n_frames, d.unit, d.first_frame) == (100.0, 3, "mm", layout.get("first", 1))
+    assert d.meta["header"]["NumMarkers"] == "3" and d.meta["header"]["Units"] == "mm"
+    np.testing.assert_array_equal(d.positions, VARIANT_XYZ)
+    assert d.meta["start_time"] == pytest.approx(layout.get("time0", 0.0))
+    if opensim_reads:
+        osim = pytest.importorskip("opensim")
+        table = osim.TimeSeriesTableVec3(str(path))  # OpenSim's own reader, the reference
+        assert tuple(table.getColumnLabels()) == d.names
+        times = np.array(table.getIndependentColumn())
+        np.testing.assert_allclose(times, layout.get("time0", 0.0) + np.arange(3) / 100)
+        row = table.getRowAtIndex
+        theirs = np.array([[[row(f)[k][a] for a in range(3)] for k in range(3)] for f in range(3)])
+        np.testing.assert_array_equal(theirs, d.positions)
+
+
+def test_the_issue_header_goes_through_inspect(tmp_path, capsys):
+    """The header that stopped ``ikfit inspect`` ("no value for NumMarkers in the TRC values
+    row") is read whole."""
+    from ikfit._cli import main
+
+    path = write(tmp_path, variant_text(values="\t\t", pad="  "), name="variant.trc")
+    assert main(["inspect", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "frames          3 (first frame 1)" in out and "Top.Head" in out
+
+
+@pytest.mark.parametrize(
+    ("layout", "line", "match"),
+    [
+        ({"values": "\t\t\t"}, None, None),  # more padding is still fine
+        ({"drop": "NumFrames"}, 2, "key row has no NumFrames"),
+    ],
+)
+def test_header_padding_is_free_but_keys_are_not(tmp_path, layout, line, match):
+    path = write(tmp_path, variant_text(**layout))
+    if match is None:
+        assert read_trc(path).n_frames == 3
+        return
+    with pytest.raises(IkfitError, match=match) as e:
+        read_trc(path)
+    assert e.value.line == line
+
+
+def test_values_row_with_a_value_missing_is_an_error(tmp_path):
+    text = variant_text().replace("100.0\t100.0\t3\t3", "100.0\t100.0\t3\t", 1)
+    with pytest.raises(IkfitError, match="7 values for the 8 keys") as e:
+        read_trc(write(tmp_path, text))
+    assert e.value.line == 3
+
+
 # --- small fixtures ---------------------------------------------------------------------------
 
 

@@ -10,6 +10,15 @@
     (an optional blank line)
     1  0.000000  617.24762  1055.27502  170.78198  ...
 
+The header rows are read as OpenSim 4 reads them. The keys and values rows (lines 2 and 3) are
+paired by position after splitting on runs of whitespace, so the padding real files carry (runs of
+tabs, values padded with spaces: ``  100.0\t\t  100.0\t\t    238\t\t     41\t\t mm``, trailing
+tabs) does not matter; the two rows must hold as many values as keys, and ``DataRate``,
+``NumFrames``, ``NumMarkers`` and ``Units`` must be among the keys (``OrigDataStartFrame`` and the
+other keys may be absent, where OpenSim 4.6 wants all eight). The names row is split on tabs and its
+empty cells dropped (names may contain spaces). Blank lines before the data and frame numbers that
+do not start at 1 are read as they are.
+
 Cells are tab separated; a file with no tab in its names row may use commas, or runs of spaces
 when no marker name contains a space and no cell is empty (gaps then must be written ``NaN``).
 
@@ -65,6 +74,14 @@ def _splitter(names_line: str):
     return lambda s: s.split(), "whitespace"
 
 
+def _header_cells(line: str, delimiter: str) -> list[str]:
+    """The non-empty cells of a keys or values row: split on commas in a comma-separated file,
+    else on runs of whitespace (OpenSim splits on tabs and drops the empty cells)."""
+    if delimiter == "comma":
+        return [c.strip() for c in line.split(",") if c.strip()]
+    return line.split()
+
+
 def read_trc(path, *, up: str | None = None) -> MarkerData:
     """Read a TRC file; ``up`` defaults to ``"y"`` (OpenSim's convention for TRC)."""
     path = Path(path)
@@ -87,17 +104,22 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
         )
     split, delimiter = _splitter(lines[3])
 
-    # Lines 2-3: keys and values.
-    keys = [k.strip() for k in _splitter(lines[1])[0](lines[1])]
-    values = [v.strip() for v in _splitter(lines[2])[0](lines[2])]
-    header = {k: (values[i] if i < len(values) else "") for i, k in enumerate(keys) if k}
+    # Lines 2-3: keys and values, paired by position (see the module docstring).
+    keys = _header_cells(lines[1], delimiter)
+    values = _header_cells(lines[2], delimiter)
     for key in ("DataRate", "NumFrames", "NumMarkers", "Units"):
-        if key not in header:
+        if key not in keys:
             raise IkfitError(
                 f"TRC key row has no {key}; expected {' '.join(_KEYS)}", path=path, line=2
             )
-        if not header[key]:
-            raise IkfitError(f"no value for {key} in the TRC values row", path=path, line=3)
+    if len(values) != len(keys):
+        raise IkfitError(
+            f"TRC values row has {len(values)} values for the {len(keys)} keys of the key row "
+            f"({' '.join(keys)}); expected one value under each key",
+            path=path,
+            line=3,
+        )
+    header = dict(zip(keys, values, strict=True))
     rate = check_rate(header["DataRate"], path, line=3, what="DataRate")
     try:
         unit = normalize_unit(header["Units"])
