@@ -583,17 +583,43 @@ def _writers(demo):
     motion = np.zeros((5, sk.n_channels))
     from ikfit import Bvh
 
+    def picture(kind):
+        def draw(p):
+            pytest.importorskip("matplotlib")
+            if kind == "mp4":
+                pytest.importorskip("imageio_ffmpeg", reason="MP4 needs imageio-ffmpeg")
+            from ikfit._render import render_animation, render_strip
+
+            bvh = Bvh(sk, motion, 1 / 60)
+            if kind == "png":
+                return render_strip(bvh, p, n=2)
+            return render_animation(bvh, p, size_px=96)
+
+        return draw
+
     return {
         "write_bvh": lambda p: write_bvh(p, sk, motion, 1 / 60),
         "write_trc": lambda p: write_trc(p, data),
         "write_csv": lambda p: write_csv(p, data),
         "write_viewer": lambda p: write_viewer(Bvh(sk, motion, 1 / 60), p, unit="in"),
         "write_text": lambda p: write_text(p, "result\n"),
+        "render_mp4": picture("mp4"),
+        "render_gif": picture("gif"),
+        "render_png": picture("png"),
     }
 
 
-@pytest.mark.parametrize("writer", ["write_bvh", "write_trc", "write_csv", "write_viewer",
-                                    "write_text"])  # fmt: skip
+WRITERS = ["write_bvh", "write_trc", "write_csv", "write_viewer", "write_text", "render_mp4",
+           "render_gif", "render_png"]  # fmt: skip
+
+
+def _target(tmp_path, writer):
+    return tmp_path / (
+        "out." + (writer[len("render_") :] if writer.startswith("render_") else "file")
+    )
+
+
+@pytest.mark.parametrize("writer", WRITERS)
 def test_every_writer_is_atomic(writer, demo, tmp_path, monkeypatch):
     """A disk that fails at the last moment (fsync: ENOSPC) leaves the old file whole, no
     temporary file, and an IkfitError: only a write through atomic_write behaves so."""
@@ -601,7 +627,7 @@ def test_every_writer_is_atomic(writer, demo, tmp_path, monkeypatch):
 
     import ikfit._atomic as atomic
 
-    target = tmp_path / "out.file"
+    target = _target(tmp_path, writer)
     target.write_bytes(b"the old bytes\n")
 
     def full(fd):
@@ -611,11 +637,38 @@ def test_every_writer_is_atomic(writer, demo, tmp_path, monkeypatch):
     with pytest.raises(IkfitError, match="No space left on device"):
         _writers(demo)[writer](target)
     assert target.read_bytes() == b"the old bytes\n"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.file"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [target.name]
     monkeypatch.undo()
     _writers(demo)[writer](target)  # and with a working disk it writes
     assert target.read_bytes() != b"the old bytes\n"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.file"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [target.name]
+
+
+@pytest.mark.parametrize("writer", WRITERS)
+def test_every_output_gets_the_permissions_a_plain_write_gives(writer, demo, tmp_path):
+    """Not the temporary file's 0600: a new output gets what ``open(path, "w")`` gives under the
+    umask (measured here on a plain file, not computed), and a replaced output keeps its mode,
+    as a plain write leaves it."""
+    import stat
+
+    def mode(p):
+        return stat.S_IMODE(os.stat(p).st_mode)
+
+    old_umask = os.umask(0o027)
+    try:
+        plain = tmp_path / "plain"
+        plain.write_text("x")  # the reference: a plain write, under the same umask
+        target = _target(tmp_path, writer)
+        _writers(demo)[writer](target)
+        assert mode(target) == mode(plain) == 0o640
+        os.chmod(target, 0o604)  # the user's own choice on existing files ...
+        os.chmod(plain, 0o604)
+        plain.write_text("y")  # ... which a plain write keeps
+        _writers(demo)[writer](target)
+        assert mode(target) == mode(plain) == 0o604
+    finally:
+        os.umask(old_umask)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["plain", target.name])
 
 
 def test_a_full_disk_during_a_run_is_one_line(walk, tmp_path, monkeypatch, capsys):

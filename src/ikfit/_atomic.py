@@ -1,10 +1,17 @@
-"""Writing files so that nothing is ever lost: a temporary file beside the target, then a rename."""
+"""Writing files so that nothing is ever lost: a temporary file beside the target, then a rename.
+
+Every output goes through ``atomic_path`` (``atomic_write`` opens the file for Python writers; a
+program that writes a file by name, ffmpeg, gets the path): the target appears whole or not at
+all, and with the permissions a plain ``open(path, "w")`` would give it: an existing target's own
+mode, else ``0o666`` less the umask (the temporary file is made ``0o600`` by ``mkstemp``).
+"""
 
 from __future__ import annotations
 
 import contextlib
 import glob
 import os
+import stat
 import tempfile
 import time
 from pathlib import Path
@@ -18,12 +25,29 @@ _STARTED = time.time()
 
 
 @contextlib.contextmanager
-def atomic_write(path, *, mode: str = "w", protect: tuple = (), newline: str | None = "\n"):
-    """Open a temporary file beside ``path`` for writing; rename it onto ``path`` on success.
+def atomic_path(path, *, protect: tuple = ()):
+    """A temporary file's path beside ``path`` to write; renamed onto ``path`` on success.
 
     On any exception (Ctrl-C included) the temporary file is removed and ``path`` keeps whatever
     it held before. ``protect`` lists input paths that must never be replaced by this output.
+    The file is flushed to disk before the rename and given ``plain_write_mode(path)``.
     """
+    with _temporary(path, protect) as (fd, tmp):
+        os.close(fd)
+        yield tmp
+
+
+@contextlib.contextmanager
+def atomic_write(path, *, mode: str = "w", protect: tuple = (), newline: str | None = "\n"):
+    """``atomic_path`` with the temporary file opened in ``mode`` (text: UTF-8, ``newline``)."""
+    kwargs = {} if "b" in mode else {"encoding": "utf-8", "newline": newline}
+    with _temporary(path, protect) as (fd, tmp), os.fdopen(fd, mode, **kwargs) as f:
+        yield f
+
+
+@contextlib.contextmanager
+def _temporary(path, protect):
+    """(file descriptor, path) of the temporary file; see ``atomic_path``."""
     path = Path(path)
     for p in protect:
         if p is not None and _same_file(path, Path(p)):
@@ -37,14 +61,13 @@ def atomic_write(path, *, mode: str = "w", protect: tuple = (), newline: str | N
     except OSError as e:
         raise IkfitError(f"cannot write in {folder}: {e.strerror}", path=path) from None
     try:
-        kwargs = {} if "b" in mode else {"encoding": "utf-8", "newline": newline}
-        with os.fdopen(fd, mode, **kwargs) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file normal permissions
+        yield fd, Path(tmp)
+        done = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(done)
+        finally:
+            os.close(done)
+        os.chmod(tmp, plain_write_mode(path))
         os.replace(tmp, path)
     except BaseException as e:
         with contextlib.suppress(OSError):
@@ -53,6 +76,18 @@ def atomic_write(path, *, mode: str = "w", protect: tuple = (), newline: str | N
             reason = e.strerror or str(e)
             raise IkfitError(f"cannot write: {reason}; nothing written", path=path) from None
         raise
+
+
+def plain_write_mode(path) -> int:
+    """The permission bits ``open(path, "w")`` would leave on ``path``: an existing regular
+    file's own, else ``0o666`` less the process's umask."""
+    with contextlib.suppress(OSError):
+        st = os.stat(path)
+        if stat.S_ISREG(st.st_mode):
+            return stat.S_IMODE(st.st_mode)
+    umask = os.umask(0)  # the only portable way to read it: set, then restore at once
+    os.umask(umask)
+    return 0o666 & ~umask
 
 
 def _same_file(a: Path, b: Path) -> bool:

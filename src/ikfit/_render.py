@@ -33,13 +33,12 @@ import contextlib
 import math
 import os
 import shutil
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from ._atomic import atomic_write
+from ._atomic import atomic_path, atomic_write
 from ._errors import IkfitError
 from ._markers import MarkerData
 from ._skeleton import Skeleton, is_rotation
@@ -342,38 +341,31 @@ def _ffmpeg() -> str:
 
 
 class _Mp4Writer:
-    """Frames piped into ffmpeg (H.264, yuv420p), written to a temporary file then renamed."""
+    """Frames piped into ffmpeg (H.264, yuv420p, MP4 container) writing ``path`` (the temporary
+    file of ``atomic_path``)."""
 
-    def __init__(self, path: Path, size: tuple[int, int], fps: float):
+    def __init__(self, path: Path, size: tuple[int, int], fps: float, target: Path):
         import subprocess
 
-        folder = path.parent if str(path.parent) else Path(".")
-        if not folder.is_dir():
-            raise IkfitError(f"output folder {folder} does not exist", path=path)
-        fd, self.tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".mp4", dir=folder)
-        os.close(fd)
-        self.path = path
+        self.target = target  # the output the messages name
         w, h = size
         cmd = [_ffmpeg(), "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
                "-s", f"{w}x{h}", "-r", f"{fps:.6g}", "-i", "-", "-an", "-vcodec", "libx264",
-               "-pix_fmt", "yuv420p", "-crf", "20", "-movflags", "+faststart",
-               self.tmp]  # fmt: skip
+               "-pix_fmt", "yuv420p", "-crf", "20", "-movflags", "+faststart", "-f", "mp4",
+               str(path)]  # fmt: skip
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
 
     def add(self, rgb: np.ndarray):
         self.proc.stdin.write(np.ascontiguousarray(rgb, dtype=np.uint8).tobytes())
 
     def close(self, ok: bool):
+        """Finish the file; with ``ok`` an ffmpeg failure is an IkfitError (the caller's
+        ``atomic_path`` then leaves nothing behind)."""
         self.proc.stdin.close()
         err = self.proc.stderr.read().decode(errors="replace").strip()
         code = self.proc.wait()
-        if ok and code == 0:
-            os.replace(self.tmp, self.path)
-            return
-        with contextlib.suppress(OSError):
-            os.unlink(self.tmp)
-        if ok:
-            raise IkfitError(f"ffmpeg failed ({code}): {err[-300:]}", path=self.path)
+        if ok and code != 0:
+            raise IkfitError(f"ffmpeg failed ({code}): {err[-300:]}", path=self.target)
 
 
 def render_animation(
@@ -449,14 +441,15 @@ def render_animation(
                 first.save(f, format="GIF", save_all=True, append_images=rest,
                            duration=delay_ms, loop=0, disposal=1, optimize=False)  # fmt: skip
         else:
-            writer = _Mp4Writer(out_path, (w_px, h_px), fps)
-            ok = False
-            try:
-                for k in range(n):
-                    writer.add(draw(k))
-                ok = True
-            finally:
-                writer.close(ok)
+            with atomic_path(out_path) as tmp:
+                writer = _Mp4Writer(tmp, (w_px, h_px), fps, out_path)
+                ok = False
+                try:
+                    for k in range(n):
+                        writer.add(draw(k))
+                    ok = True
+                finally:
+                    writer.close(ok)
     finally:
         plt.close(fig)
     return out_path
