@@ -1,13 +1,20 @@
-"""The README's Python example runs as written (in a folder holding the demo's files)."""
+"""The README's examples work as written: the Python ones run (in a folder holding the demo's
+files), the TOML ones parse and load."""
 
 from __future__ import annotations
 
 import re
+import shutil
+import tomllib
 from pathlib import Path
 
-from ikfit._cli import main
+import pytest
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+from ikfit._cli import main
+from ikfit._config import load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
 
 
 def test_readme_python_examples_run(tmp_path, monkeypatch, capsys):
@@ -33,3 +40,41 @@ def test_readme_python_examples_run(tmp_path, monkeypatch, capsys):
         assert by[(t, "robust")]["joint_centre_error_mm"] < by[(t, "lsq")]["joint_centre_error_mm"]
     assert (tmp_path / "rows.csv").read_text().count("\n") == 9
     assert (tmp_path / "methods.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+TOML_BLOCKS = re.findall(r"```toml\n(.*?)```", README.read_text(), re.S)
+
+
+def test_readme_has_its_configuration_example():
+    assert len(TOML_BLOCKS) >= 1 and "[skeleton]" in TOML_BLOCKS[0]
+
+
+@pytest.mark.parametrize("block", TOML_BLOCKS, ids=[f"toml-{i}" for i in range(len(TOML_BLOCKS))])
+def test_readme_toml_parses_and_loads_to_what_it_says(block, tmp_path):
+    """Every TOML block of the README is valid TOML (no table declared twice ...) and loads with
+    ikfit's loader into a config holding each value it writes; its ``skeleton.bvh`` stands for
+    the project's lower-body skeleton (whose joints the example names)."""
+    doc = tomllib.loads(block)
+    bvh = doc.get("skeleton", {}).get("bvh")
+    if bvh is not None:
+        shutil.copy(ROOT / "configs" / "lower-body.bvh", tmp_path / bvh)
+    (tmp_path / "example.toml").write_text(block)
+    cfg = load_config(tmp_path / "example.toml")
+    sk = doc.get("skeleton", {})
+    assert cfg.skeleton.unit == sk.get("unit", cfg.skeleton.unit)
+    inp = doc.get("input", {})
+    loaded = {"up": cfg.input_up, "unit": cfg.input_unit, "rate": cfg.input_rate,
+              "clean": cfg.input_clean, "lowpass_hz": cfg.input_lowpass_hz}  # fmt: skip
+    assert {k: loaded[k] for k in inp} == inp
+    for name, m in doc.get("markers", {}).items():
+        got = next(x for x in cfg.markers if x.name == name)
+        assert got.joint == m["joint"]
+        assert list(got.offset) == m.get("offset", [0.0, 0.0, 0.0])
+        for key in ("weight", "stiffness", "slack_mm"):
+            if key in m:
+                assert getattr(got, key) == m[key]
+    for key, value in doc.get("solver", {}).items():
+        got = cfg.method if key == "method" else getattr(cfg.solver, key)
+        assert (list(got) if isinstance(value, list) else got) == value, key
+    for joint, channels in doc.get("limits", {}).items():
+        assert {c: list(v) for c, v in cfg.limits[joint].items()} == channels

@@ -7,7 +7,7 @@ The contract (users and later features rely on it)::
     # or: preset = "paper"
     unit = "cm"               # unit of the BVH's offsets: mm, cm, m or in
     [input]
-    up = "z"                  # up axis of the marker file (x, y or z); default: from the file, else z
+    up = "z"                  # up axis of the marker file (x, y or z); default: the file's, else from the markers
     unit = "mm"               # only where the file does not say
     rate = 60.0               # frames/s, only where the file does not say (plain CSV without time)
     clean = true              # leave out jumps (acceleration gate) and swapped labels
