@@ -165,3 +165,39 @@ def test_robust_and_prior_flags_reach_the_fit(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err.strip()
     assert "--prior -1.0: expected a weight >= 0" in err and "\n" not in err
     assert not (tmp_path / "c.bvh").exists()
+
+
+def test_version_is_the_package_version(capsys):
+    import importlib.metadata
+    import os
+    import subprocess
+    import sys
+    import tomllib
+    from pathlib import Path
+
+    pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+    declared = tomllib.loads(pyproject.read_text())["project"]["version"]
+    assert declared == importlib.metadata.version("ikfit")  # the installed package is this tree
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out == f"ikfit {declared}\n"
+    done = subprocess.run([sys.executable, "-m", "ikfit._cli", "--version"], capture_output=True,
+                          text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"})  # fmt: skip
+    assert (done.returncode, done.stdout, done.stderr) == (0, f"ikfit {declared}\n", "")
+
+
+def test_demo_takes_the_options_of_a_run(tmp_path, capsys):
+    """``--demo`` is a run like any other on the CSV it writes: --report, --angles ... work."""
+    import json
+
+    out = tmp_path / "d.bvh"
+    code = main(["run", "--demo", "-o", str(out), "--report", "--angles", str(tmp_path / "d.mot")])
+    text = capsys.readouterr().out
+    assert code == 0
+    assert _listing(tmp_path) == ["d.bvh", "d.csv", "d.html", "d.json", "d.mot"]
+    assert (
+        f"wrote      {tmp_path / 'd.html'}" in text and f"wrote      {tmp_path / 'd.mot'}" in text
+    )
+    report = json.loads((tmp_path / "d.json").read_text())
+    rms = float(text.split("marker RMS")[1].split("mm")[0])
+    assert report["frames"] == 300 and abs(report["marker_rms_mm"] - rms) < 0.01
+    assert "config     paper" in text  # the demo's preset, as before

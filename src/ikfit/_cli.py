@@ -15,6 +15,7 @@ import time
 import warnings
 from pathlib import Path
 
+from . import __version__
 from ._errors import IkfitError, IkfitWarning
 
 PROGRESS_MIN_FRAMES = 2000
@@ -55,6 +56,7 @@ class _Parser(argparse.ArgumentParser):
 
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="ikfit", description="Motion-capture markers to BVH joint angles.")
+    p.add_argument("--version", action="version", version=f"ikfit {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="fit a capture and write a BVH")
     r.add_argument("input", nargs="?", help="marker file (.trc, .csv, .c3d, .tsv ...)")
@@ -158,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     except _UsageError as e:
         print(f"ikfit: error: {_one_line(str(e))}", file=sys.stderr)
         return 2
+    except SystemExit as e:  # --help and --version print and stop here
+        return int(e.code or 0)
     with warnings.catch_warnings():
         warnings.simplefilter("always", IkfitWarning)
         warnings.showwarning = _show_warning
@@ -250,11 +254,12 @@ def _batch(args) -> int:
 def _run(args) -> int:
     from ._pipeline import format_summary, run
 
-    if args.demo:
+    if args.demo:  # the built-in walk, then the same run as for a file
         if args.input:
             raise IkfitError("--demo takes no input file")
-        return _demo(args)
-    if not args.input:
+        if not (args.config or args.subject):
+            args.config = "paper"
+    elif not args.input:
         raise IkfitError("ikfit run needs an input file (or --demo)")
     for opt, value, allowed in (("--angles", args.angles, (".csv", ".mot")),
                                 ("--markers-out", args.markers_out, (".trc", ".csv")),
@@ -289,13 +294,16 @@ def _run(args) -> int:
                 raise IkfitError(f"--lowpass {args.lowpass}: expected a cutoff in Hz > 0")
             cfg = cfg.replace(input_lowpass_hz=args.lowpass or None)
         config = cfg
+    inp, rate = args.input, args.rate
+    if args.demo:
+        inp, rate = _demo_input(args.output), 60.0
     result = run(
-        args.input,
+        inp,
         self_calibrate=args.calibrate,
         config=config,
         output=args.output,
         method=args.method,
-        rate=args.rate,
+        rate=rate,
         up=args.up,
         progress=_Progress(),
     )
@@ -313,12 +321,13 @@ def _run(args) -> int:
     return 0
 
 
-def _demo(args) -> int:
+def _demo_input(output) -> Path:
+    """``--demo``: write the built-in treadmill walk as a CSV beside the BVH (default
+    ``ikfit_demo.bvh``); its path, the run's input."""
     from ._demo import demo_markers
-    from ._pipeline import format_summary, run
     from .io._csv import write_csv
 
-    out = Path(args.output or "ikfit_demo.bvh")
+    out = Path(output or "ikfit_demo.bvh")
     if out.suffix.lower() != ".bvh":
         raise IkfitError(f"demo output {out} should end in .bvh")
     csv_path = out.with_suffix(".csv")
@@ -327,16 +336,7 @@ def _demo(args) -> int:
     print(
         f"demo: synthetic treadmill walk (10 markers, 60 fps, 300 frames, 5.6 km/h) -> {csv_path}"
     )
-    result = run(
-        csv_path,
-        config=args.config or "paper",
-        output=out,
-        method=args.method,
-        rate=60.0,
-        progress=_Progress(),
-    )
-    print(format_summary(result))
-    return 0
+    return csv_path
 
 
 def _calibrate(args) -> int:
