@@ -16,17 +16,11 @@ import numpy as np
 import pytest
 
 from ikfit._config import configs_dir, preset_config, preset_names
-from ikfit._detect_preset import (
-    MIN_COVERAGE,
-    choose_preset,
-    detect_up,
-    guess_up,
-    match_presets,
-    preset_marker_names,
-)  # fmt: skip
+from ikfit._detect_preset import MIN_COVERAGE, choose_preset, match_presets, preset_marker_names
 from ikfit._errors import IkfitError
 from ikfit._kinematics import MarkerModel
 from ikfit._markers import MarkerData
+from ikfit._up_axis import detect_up, guess_up
 from ikfit.io._detect import read_markers
 from ikfit.solvers._least_squares import fit
 

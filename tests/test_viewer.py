@@ -196,9 +196,9 @@ def test_bad_flags_and_markers_raise_ikfit_errors(tmp_path):
         viewer_html(bvh, model_markers=model[..., :2])
     with pytest.raises(IkfitError, match="9 markers, but 10 names"):
         viewer_html(bvh, markers=measured, model_markers=model[:, :9])
-    unknown_up = measured.replace(up=None)
-    with pytest.raises(IkfitError, match="up axis unknown"):
-        viewer_html(bvh, markers=unknown_up)
+    untellable = measured.select(measured.names[:1]).replace(up=None)  # no axis, one marker
+    with pytest.raises(IkfitError, match="cannot tell the up axis"):
+        viewer_html(bvh, markers=untellable)
     doc = embedded(viewer_html(bvh, flags={"limit": [5, 3, 5], "swap": []}))
     assert doc["flags"] == {"limit": [3, 5], "swap": []}
 
@@ -329,6 +329,103 @@ def test_demo_page_loads_offline_without_errors_and_matches_fk(browser, tmp_path
         assert page.errors == []
     finally:
         page.close()
+
+
+C3D = ("c3d", "vicon370_gait-raw.c3d")  # Z up, mm: the README's `ikfit view ... --markers`
+
+
+@pytest.fixture(scope="module")
+def c3d_fit(tmp_path_factory, data_dir):
+    """``ikfit run`` on a Z-up millimetre C3D (it picks plug-in-gait-lower, a millimetre
+    skeleton): the BVH and the marker RMS the summary printed."""
+    import contextlib
+    import io
+
+    from ikfit._cli import main
+
+    out = tmp_path_factory.mktemp("c3d-fit") / "walk.bvh"
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text):
+        assert main(["run", str(data_dir.joinpath(*C3D)), "-o", str(out)]) == 0
+    assert "config     plug-in-gait-lower" in text.getvalue()
+    return out, float(text.getvalue().split("marker RMS")[1].split("mm")[0])
+
+
+def bone_distance(points: np.ndarray, joints: np.ndarray, parents) -> np.ndarray:
+    """(frames, markers): each point's distance to the nearest bone (parent-child segment)."""
+    best = np.full(points.shape[:2], np.inf)
+    for child, parent in enumerate(parents):
+        if parent < 0:
+            continue
+        a, b = joints[:, None, parent], joints[:, None, child]
+        ab = b - a
+        t = np.clip(((points - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+        best = np.fmin(best, np.linalg.norm(points - (a + t[..., None] * ab), axis=-1))
+    return best
+
+
+def page_markers_and_joints(page: Page, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    frames = range(n_frames)
+    measured = [page.js("n => window.ikfitViewer.markerPositions(n)", n) for n in frames]
+    joints = [page.js("n => window.ikfitViewer.jointPositions(n)", n) for n in frames]
+    return np.array(measured, dtype=float), np.array(joints, dtype=float)
+
+
+def test_view_puts_a_z_up_mm_captures_markers_on_the_figure(browser, c3d_fit, tmp_path,
+                                                           data_dir):  # fmt: skip
+    """``ikfit view walk.bvh --markers walk.c3d`` as the README writes it (no --unit, no --up):
+    the page draws the markers on the figure, where ``ikfit run`` fitted them."""
+    from ikfit._cli import main
+    from ikfit._config import preset_config
+    from ikfit.solvers._least_squares import model_markers_batch
+
+    bvh_path, run_rms = c3d_fit
+    html = tmp_path / "walk.html"
+    assert main(["view", str(bvh_path), "--markers", str(data_dir.joinpath(*C3D)),
+                 "-o", str(html)]) == 0  # fmt: skip
+    names = embedded(html.read_text())["markers"]["names"]
+    bvh = read_bvh(bvh_path, unit="mm")
+    page = Page(browser, html)
+    try:
+        assert page.js("window.ikfitViewer.unit") == "mm"  # the preset's, not the default cm
+        measured, joints = page_markers_and_joints(page, bvh.n_frames)
+        assert page.errors == []
+    finally:
+        page.close()
+    seen = np.isfinite(measured).all(axis=2)
+    assert seen.mean() > 0.5
+    # On the figure: every marker drawn lies within 20 cm of one of the figure's bones, in the
+    # page's own kinematics (skin markers sit 2-17 cm off the bone lines here; the millimetre
+    # C3D read as the default cm put them 1-2 m away, at the origin).
+    near = bone_distance(measured, joints, bvh.skeleton.parents)
+    assert np.nanmax(np.where(seen, near, np.nan)) < 200.0
+    # Where the fit saw them: the preset's model markers of the written motion against the
+    # page's markers leave the marker RMS that `ikfit run` printed.
+    cfg = preset_config("plug-in-gait-lower")
+    used = [m for m in cfg.markers if m.name in names]
+    model = model_markers_batch(MarkerModel.build(cfg.skeleton, used), bvh.motion)
+    d = np.linalg.norm(model - measured[:, [names.index(m.name) for m in used]], axis=2)
+    assert np.sqrt(np.nanmean(d**2)) == pytest.approx(run_rms, abs=0.02)
+
+
+def test_viewer_and_renderer_turn_markers_alike(tmp_path):
+    """The viewer and the renderer draw markers through one conversion: the skeleton's unit,
+    Y up by the file's axis, else the markers' (a Z-up capture without a stated axis here),
+    checked against the rotation written out by hand, (x, y, z) -> (x, z, -y)."""
+    from ikfit._render import _measured_positions
+
+    data, q = demo_markers()  # mm, Z up (walks along lab +Y)
+    unstated = data.replace(up=None)
+    sk = paper_skeleton()
+    bvh = Bvh(sk, q, 1 / data.rate)
+    p = data.positions / 25.4
+    by_hand = np.stack([p[..., 0], p[..., 2], -p[..., 1]], axis=-1)
+    page = unpack(embedded(viewer_html(bvh, markers=unstated, unit="in"))["markers"])
+    np.testing.assert_allclose(page, by_hand, atol=1e-3 / 25.4)
+    np.testing.assert_allclose(_measured_positions(unstated, "in", data.n_frames), by_hand,
+                               atol=1e-12)  # fmt: skip
+    stated_y = data.replace(up="y")  # a stated axis is taken as stated
+    np.testing.assert_allclose(_measured_positions(stated_y, "in", data.n_frames), p, atol=1e-12)
 
 
 def test_cmu_file_matches_fk(browser, tmp_path, data_dir):

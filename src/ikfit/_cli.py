@@ -54,6 +54,10 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(f"{message} (see {self.prog} --help)")
 
 
+UNIT_HELP = ("the BVH's length unit (default: its preset's when the skeleton is a built-in "
+             "preset's, in for paper and mm for the others; else cm)")  # fmt: skip
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="ikfit", description="Motion-capture markers to BVH joint angles.")
     p.add_argument("--version", action="version", version=f"ikfit {__version__}")
@@ -126,21 +130,14 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--view", choices=("3d", "front", "side", "all"), default="3d")
     d.add_argument("--fps", type=float, help="playback rate (default: the capture's)")
     d.add_argument("--step", type=int, default=1, help="draw every STEP-th frame")
-    d.add_argument(
-        "--unit",
-        default=None,
-        help="the BVH's length unit (default: in for the paper skeleton, else cm)",
-    )
+    d.add_argument("--unit", default=None, help=UNIT_HELP)
+    d.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
     v = sub.add_parser("view", help="write an offline HTML 3-D viewer of a BVH and its markers")
     v.add_argument("bvh")
     v.add_argument("--markers", help="the marker file the BVH was fitted to")
     v.add_argument("--result", help="a result JSON with flagged frames")
     v.add_argument("-o", "--output", help="viewer HTML (default: BVH with .html)")
-    v.add_argument(
-        "--unit",
-        default=None,
-        help="the BVH's length unit (default: in for the paper skeleton, else cm)",
-    )
+    v.add_argument("--unit", default=None, help=UNIT_HELP)
     v.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
     v.add_argument("--serve", action="store_true", help="serve it on localhost and open a browser")
     v.add_argument("--port", type=int, default=8000)
@@ -404,17 +401,20 @@ def _inspect(args) -> int:
 
 
 def _bvh_and_markers(args):
-    """The BVH (unit: --unit, else inches for the paper skeleton, else cm) and the markers."""
-    from ._detect_preset import detect_up
+    """The BVH in its unit (``--unit``, else the unit of the preset whose skeleton it is, else
+    cm: a BVH states none) and the markers, their up axis ``--up`` where given (else the file's,
+    else the markers' when drawn: ``ikfit._up_axis.markers_in_bvh_world``)."""
+    from ._config import preset_unit
     from .io._bvh import read_bvh
     from .io._detect import read_markers
 
     bvh = read_bvh(args.bvh, unit=args.unit or "cm")
-    if args.unit is None and "Left Collar" in bvh.skeleton.names:
-        bvh = read_bvh(args.bvh, unit="in")
+    unit = args.unit or preset_unit(bvh.skeleton) or "cm"
+    if unit != bvh.skeleton.unit:
+        bvh = read_bvh(args.bvh, unit=unit)
     markers = read_markers(args.markers) if args.markers else None
-    if markers is not None and (getattr(args, "up", None) or markers.up is None):
-        markers = markers.replace(up=getattr(args, "up", None) or detect_up(markers))
+    if markers is not None and args.up:
+        markers = markers.replace(up=args.up)
     return bvh, markers
 
 

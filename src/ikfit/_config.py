@@ -30,6 +30,7 @@ joints the skeleton lacks are errors; markers the capture lacks are warned about
 from __future__ import annotations
 
 import dataclasses
+import functools
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -93,6 +94,24 @@ def preset_config(name: str) -> Config:
     if not path.is_file():
         raise IkfitError(f"unknown preset {name!r}; known: {', '.join(preset_names())}")
     return load_config(path)
+
+
+def preset_unit(skeleton: Skeleton) -> str | None:
+    """The length unit of the built-in preset whose skeleton has ``skeleton``'s nodes (the same
+    names in the same order), else None. A BVH file states no unit; one that ikfit wrote for a
+    preset, or for a subject calibrated on one, is in that preset's unit (``paper``: in; the
+    others: mm)."""
+    return _preset_units().get(tuple(skeleton.names))
+
+
+@functools.cache
+def _preset_units() -> dict[tuple[str, ...], str | None]:
+    units: dict[tuple[str, ...], str | None] = {}
+    for name in preset_names():
+        sk = preset_config(name).skeleton
+        key = tuple(sk.names)
+        units[key] = sk.unit if units.get(key, sk.unit) == sk.unit else None  # two units: None
+    return units
 
 
 def load_config(path) -> Config:

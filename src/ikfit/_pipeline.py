@@ -124,7 +124,7 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
             path=data.source or None,
         )
     if up is None and config.input_up is None and data.up is None:
-        from ._detect_preset import detect_up
+        from ._up_axis import detect_up
 
         up = detect_up(data)  # from the markers: heads above feet
     up = (up or config.input_up or data.up or DEFAULT_UP).lower()

@@ -17,7 +17,8 @@ position along X (the BVH figure's left is +X), not by names. Measured markers a
 circles, the model's markers filled dots.
 
 Markers. ``markers`` is :class:`ikfit.MarkerData` in any unit and lab axes; it is drawn in the BVH
-world through ``MarkerData.to_y_up()`` (the frame the fitters work in). ``model_markers`` is an
+world (the frame the fitters work in) through ``ikfit._up_axis.markers_in_bvh_world``, as the
+viewer draws it: the file's up axis, else the one the markers say. ``model_markers`` is an
 array (frames, markers, 3) in the skeleton's unit, BVH world, or a :class:`ikfit.MarkerModel`
 whose markers are computed from the motion.
 
@@ -43,6 +44,7 @@ from ._errors import IkfitError
 from ._markers import MarkerData
 from ._skeleton import Skeleton, is_rotation
 from ._units import normalize_unit, unit_scale
+from ._up_axis import markers_in_bvh_world
 
 __all__ = ["plot_angles", "plot_gaps", "plot_residuals", "render_animation", "render_strip"]
 
@@ -125,8 +127,7 @@ def _measured_positions(markers, skeleton_unit: str, n_frames: int) -> np.ndarra
             f"markers have {markers.n_frames} frames, the motion {n_frames}",
             path=markers.source or None,
         )
-    y_up = markers if markers.up == "y" else markers.to_y_up()
-    return y_up.to_unit(skeleton_unit).positions
+    return markers_in_bvh_world(markers, skeleton_unit).positions
 
 
 def _facing(root_rotations: np.ndarray) -> np.ndarray:

@@ -44,6 +44,7 @@ from ._errors import IkfitError
 from ._markers import MarkerData
 from ._skeleton import is_rotation
 from ._units import unit_scale
+from ._up_axis import markers_in_bvh_world
 from .io._bvh import Bvh, read_bvh
 
 __all__ = ["read_result_flags", "viewer_html", "viewer_server", "write_viewer"]
@@ -181,9 +182,7 @@ def viewer_html(
     if markers is not None:
         if not isinstance(markers, MarkerData):
             raise IkfitError(f"write_viewer: markers must be MarkerData, got {type(markers)}")
-        if markers.up != "y":
-            markers = markers.to_y_up()
-        m = markers.to_unit(sk.unit)
+        m = markers_in_bvh_world(markers, sk.unit)
         names = m.names
         data["markers"] = {"names": list(m.names), **_pack(m.positions, marker_quantum)}
     if model_markers is not None:
@@ -222,8 +221,9 @@ def write_viewer(
     """Write the viewer for a BVH (a path, read with ``unit``, or an ikfit ``Bvh``) to
     ``out_html``, atomically; returns the path.
 
-    ``markers``: measured markers in any unit and up axis (converted here to the skeleton's unit
-    and Y up). ``model_markers``: ``(frames, markers, 3)`` in the skeleton's unit and BVH axes,
+    ``markers``: measured markers in any unit and up axis, drawn where the fit puts them: in
+    the skeleton's unit and turned Y up by their file's up axis, else the one their markers say
+    (``ikfit._up_axis.markers_in_bvh_world``, which the renderer shares). ``model_markers``: ``(frames, markers, 3)`` in the skeleton's unit and BVH axes,
     paired with the measured markers by index (residual lines are drawn where both exist; their
     names are the measured ones unless ``model_marker_names`` says). Marker frame i is drawn with
     motion frame i. ``flags``: ``{"limit": [frames], "swap": [...], "jump": [...],

@@ -88,6 +88,12 @@ _UNLABELLED = re.compile(r"^(\*\d+|Unlabell?ed\b.*)$", re.IGNORECASE)
 _AXIS_SUFFIXES = ("O", "A", "L", "P")
 
 
+def label_key(name: str) -> str:
+    """The comparison key of a marker name: no subject prefix, no surrounding space, casefolded
+    (``Sub01:LASI`` and ``lasi`` compare equal)."""
+    return name.rsplit(":", 1)[-1].strip().casefold()
+
+
 def reason_for_group(group: str) -> str:
     """Reason for a C3D POINT group parameter name (``ANGLES`` -> ``"angle"``)."""
     return _GROUP_REASON.get(group.upper(), "model output")
