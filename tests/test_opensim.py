@@ -174,13 +174,10 @@ def test_ikfit_run_mot_and_osim_load_in_opensim_and_give_the_fitted_markers(tmp_
     labels, _, values = read_angles(tmp_path / "f.mot")
     q = channels_from_mot(bvh.skeleton, labels, values)
     np.testing.assert_allclose(q, bvh.motion, atol=1e-4)
-    fitted = ikfit.read_trc(tmp_path / "f.trc")  # mm, the capture's axes (the demo's: Z up)
+    fitted = ikfit.read_trc(tmp_path / "f.trc")  # mm, Y up: TRC's convention, OpenSim's frame
     cfg = ikfit.preset_config("paper")
     rows = [0, 150, 299]
     p = _opensim_markers(osim, tmp_path / "f.osim", bvh.skeleton, cfg.markers, q[rows]) * 1000
-    from ikfit._units import up_rotation
-
-    p = p @ up_rotation("z")  # OpenSim's Y up -> the capture's axes
     np.testing.assert_allclose(p, fitted.positions[rows], atol=0.05)  # mm
 
 

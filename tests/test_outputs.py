@@ -40,10 +40,14 @@ def test_mot_and_csv_hold_the_bvh_channels(run):
 
 
 def test_fitted_markers_overlay_the_input(run):
-    measured = read_markers(run / "demo.csv")
-    model = read_markers(run / "fit.trc")
+    from ikfit._up_axis import guess_up, markers_in_bvh_world
+
+    measured = read_markers(run / "demo.csv")  # the capture's axes: Z up, which CSV does not say
+    model = read_markers(run / "fit.trc")  # turned Y up, TRC's convention
     assert model.names == measured.names and model.unit == "mm"
-    d = np.linalg.norm(model.positions - measured.positions, axis=2)
+    assert (guess_up(measured).axis, guess_up(model).axis) == ("z", "y")
+    a, b = (markers_in_bvh_world(m, "mm").positions for m in (measured, model))
+    d = np.linalg.norm(a - b, axis=2)
     assert 0.3 < np.sqrt(np.mean(d**2)) < 0.8  # the demo's 0.5 mm noise per coordinate
 
 

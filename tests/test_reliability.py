@@ -712,11 +712,19 @@ def test_writers_refuse_nan_and_inf(bad, demo, tmp_path):
             demo["data"].replace(positions=pos)
     else:
         write_trc(tmp_path / "gap.trc", demo["data"].replace(positions=pos))
-        with pytest.warns(IkfitWarning, match="only some of X/Y/Z"):  # the whole triple a gap
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # turned Y up (Z up data), the triple is a whole gap
             back = read_markers(tmp_path / "gap.trc")
         assert np.isnan(back.positions[3, 2]).all() and np.isfinite(back.positions[4]).all()
+        write_csv(tmp_path / "gap.csv", demo["data"].replace(positions=pos))  # as given
+        with pytest.warns(IkfitWarning, match="only some of X/Y/Z"):  # the whole triple a gap
+            back = read_markers(tmp_path / "gap.csv")
+        assert np.isnan(back.positions[3, 2]).all() and np.isfinite(back.positions[4]).all()
     assert target.read_bytes() == b"old\n"
-    assert sorted(p.name for p in tmp_path.iterdir()) in (["out.bvh"], ["gap.trc", "out.bvh"])
+    assert sorted(p.name for p in tmp_path.iterdir()) in (
+        ["out.bvh"],
+        ["gap.csv", "gap.trc", "out.bvh"],
+    )
 
 
 def test_stale_temporaries_of_a_dead_run_are_removed_and_nothing_else(tmp_path):

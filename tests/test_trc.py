@@ -61,7 +61,8 @@ def test_walk1_matches_its_header(data_dir):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         d = read_trc(path)
-    assert (d.rate, d.n_frames, d.n_markers, d.unit, d.up) == (60.0, 151, 41, "mm", "y")
+    assert (d.rate, d.n_frames, d.n_markers, d.unit) == (60.0, 151, 41, "mm")
+    assert (d.up, d.meta["up_convention"]) == (None, "y")  # TRC does not say; OpenSim's is Y
     assert d.n_frames == int(values["NumFrames"]) == len(rows)
     assert d.n_markers == int(values["NumMarkers"])
     assert list(d.names) == names
@@ -287,7 +288,7 @@ def test_whitespace_file_cannot_drop_cells(tmp_path):
 
 def test_header_fields(tmp_path):
     d = read_trc(write(tmp_path, trc_text(["A"], [["1", "2", "3"]] * 3, rate="120", units="m")))
-    assert (d.rate, d.unit, d.up) == (120.0, "m", "y")
+    assert (d.rate, d.unit, d.up) == (120.0, "m", None)
     assert d.meta["header"]["CameraRate"] == "120"
     assert read_trc(write(tmp_path, trc_text(["A"], [["1", "2", "3"]]))).meta["start_time"] == 0.0
     assert read_trc(tmp_path / "t.trc", up="Z").up == "z"
@@ -431,7 +432,8 @@ def test_unit_aliases(tmp_path):
 
 def _data(**kw):
     pos = np.array([[[1.0, 2.0, 3.0], [np.nan] * 3], [[4.0, 5.0, 6.0], [7.125, -8.5, 9.0]]])
-    return MarkerData(**{"names": ("R.Toe.Tip", "Left Knee"), "positions": pos, "rate": 100.0} | kw)
+    base = {"names": ("R.Toe.Tip", "Left Knee"), "positions": pos, "rate": 100.0, "up": "y"}
+    return MarkerData(**base | kw)
 
 
 def test_writer_exact_bytes(tmp_path):
@@ -454,13 +456,7 @@ def test_write_read_keeps_metadata(tmp_path):
     d = _data(unit="cm", first_frame=5, rate=59.94)
     write_trc(out, d)
     back = read_trc(out)
-    assert (back.names, back.rate, back.unit, back.first_frame, back.up) == (
-        d.names,
-        59.94,
-        "cm",
-        5,
-        "y",
-    )
+    assert (back.names, back.rate, back.unit, back.first_frame) == (d.names, 59.94, "cm", 5)
     assert np.array_equal(back.positions, d.positions, equal_nan=True)
 
 
@@ -541,7 +537,7 @@ def marker_data(draw):
         rate=rate,
         unit=draw(st.sampled_from(["mm", "m", "cm"])),
         first_frame=draw(st.integers(-5, 1000)),
-    )
+    )  # no up axis stated, no head or foot markers: written as given
 
 
 @settings(

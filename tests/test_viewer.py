@@ -408,6 +408,36 @@ def test_view_puts_a_z_up_mm_captures_markers_on_the_figure(browser, c3d_fit, tm
     assert np.sqrt(np.nanmean(d**2)) == pytest.approx(run_rms, abs=0.02)
 
 
+def test_view_takes_a_trcs_up_axis_as_run_does(c3d_fit, tmp_path, data_dir):
+    """The same trial as a TRC in its lab axes (Z up; TRC does not say): the viewer tells the
+    axis from the markers as ``ikfit run`` does and draws the markers where the C3D's are;
+    ``--up y`` is taken as said, and then they are off the figure."""
+    import warnings
+
+    from ikfit._cli import main
+    from ikfit._errors import IkfitWarning
+    from ikfit.io._detect import read_markers
+    from ikfit.io._trc import write_trc
+
+    bvh_path, _ = c3d_fit
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IkfitWarning)  # the C3D's non-marker points
+        c3d = read_markers(data_dir.joinpath(*C3D))
+    trc = tmp_path / "lab.trc"
+    write_trc(trc, c3d.replace(up="y"))  # the lab's coordinates as they are
+    pages = {}
+    for name, src, extra in (("c3d", data_dir.joinpath(*C3D), []), ("trc", trc, []),
+                             ("trc-up-y", trc, ["--up", "y"])):  # fmt: skip
+        html = tmp_path / f"{name}.html"
+        assert main(["view", str(bvh_path), "--markers", str(src), "-o", str(html), *extra]) == 0
+        pages[name] = unpack(embedded(html.read_text())["markers"])
+    np.testing.assert_allclose(pages["trc"], pages["c3d"], atol=2e-3, equal_nan=True)  # mm
+    bvh = read_bvh(bvh_path, unit="mm")
+    joints = fk_all(bvh.skeleton, bvh.motion)
+    off = bone_distance(pages["trc-up-y"], joints, bvh.skeleton.parents)
+    assert np.nanmedian(off) > 500.0  # lying on the floor beside the figure
+
+
 def test_viewer_and_renderer_turn_markers_alike(tmp_path):
     """The viewer and the renderer draw markers through one conversion: the skeleton's unit,
     Y up by the file's axis, else the markers' (a Z-up capture without a stated axis here),

@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._errors import IkfitError
 from ._markers import MarkerData
+from ._up_axis import guess_up
 
 
 def _longest_run(mask: np.ndarray) -> int:
@@ -43,6 +45,17 @@ def marker_summary(data: MarkerData) -> list[dict]:
     return out
 
 
+def _unstated_up(data: MarkerData) -> str:
+    """The up-axis line of a file that does not state one: what the fit will take."""
+    convention = data.meta.get("up_convention")
+    said = f" (the format's convention: {convention})" if convention else ""
+    try:
+        guess = guess_up(data)
+    except IkfitError:
+        return f"not stated{said}; the markers cannot tell: set [input] up"
+    return f"not stated{said}; the markers say {guess.label} ({guess.detail})"
+
+
 def format_inspection(data: MarkerData, fmt: str, *, preset_match: str | None = None) -> str:
     """A readable plain-text report of ``data`` read as ``fmt``.
 
@@ -60,7 +73,7 @@ def format_inspection(data: MarkerData, fmt: str, *, preset_match: str | None = 
         ("frames", f"{data.n_frames} (first frame {data.first_frame})"),
         ("duration", f"{duration:.3f} s (frames / rate)"),
         ("units", data.unit),
-        ("up axis", data.up or "unknown (set it in the config)"),
+        ("up axis", data.up or _unstated_up(data)),
         ("events", str(len(data.events))),
         ("markers", str(data.n_markers)),
         # filled in by the preset matcher (ikfit inspect --preset ...)

@@ -21,6 +21,7 @@ from ._kinematics import MarkerModel
 from ._markers import MarkerData
 from ._skeleton import Skeleton
 from ._units import METRES_PER_UNIT, unit_scale
+from ._up_axis import UpGuess, resolve_up
 from .solvers._analytic import PAPER_MARKERS, solve_analytic
 from .solvers._least_squares import (
     FitResult,
@@ -30,8 +31,6 @@ from .solvers._least_squares import (
     held_channels,
     model_markers_batch,
 )
-
-DEFAULT_UP = "z"
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -49,6 +48,7 @@ class Prepared:
     swaps: tuple = ()  # Swap(a, b, start, stop): label swaps left out while they last
     lowpass_hz: float | None = None
     slack_mm: np.ndarray | None = None  # (markers,) soft-tissue slack of each marker, mm
+    up_guess: UpGuess | None = None  # the markers' guess, where they decided the up axis
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -114,20 +114,17 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
             clean: bool | None = None, lowpass_hz: float | None = None) -> Prepared:  # fmt: skip
     """Select the config's markers (missing ones warned about and left out), convert to the
     skeleton's unit and to Y up (``up``: argument, else config [input] up, else the file's,
-    else z). ``clean`` (default: config [input] clean, on) leaves out samples that jump (an
-    acceleration gate) and markers while their labels are swapped; ``lowpass_hz`` (default:
-    config [input] lowpass_hz, off) low-passes the trajectories (zero-lag Butterworth)."""
+    else the markers': ``ikfit._up_axis.resolve_up``). ``clean`` (default: config [input]
+    clean, on) leaves out samples that jump (an acceleration gate) and markers while their
+    labels are swapped; ``lowpass_hz`` (default: config [input] lowpass_hz, off) low-passes the
+    trajectories (zero-lag Butterworth)."""
     if not data.valid.any():
         raise IkfitError(
             f"every marker is missing in every frame ({data.n_frames} frames x "
             f"{data.n_markers} markers, all gaps); nothing to fit",
             path=data.source or None,
         )
-    if up is None and config.input_up is None and data.up is None:
-        from ._up_axis import detect_up
-
-        up = detect_up(data)  # from the markers: heads above feet
-    up = (up or config.input_up or data.up or DEFAULT_UP).lower()
+    up, up_guess = resolve_up(data, up or config.input_up)  # else the file's, else the markers'
     by_key = {n.lower(): n for n in data.names}  # preset names match the file's case-insensitively
     rename = {m.name: by_key[m.name.lower()] for m in config.markers if m.name.lower() in by_key}
     if any(k != v for k, v in rename.items()):
@@ -188,6 +185,7 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
         jumps=jumps,
         swaps=swaps,
         lowpass_hz=cutoff or None,
+        up_guess=up_guess,
     )
 
 
@@ -218,7 +216,8 @@ def self_calibrated(data: MarkerData, prepared: Prepared, config: Config
     subject = calibrate(prepared.model, prepared.positions, options=config.solver,
                         limits=config.limits, markers=config.markers)  # fmt: skip
     config = subject.config(config)
-    return config, prepare(data, config, up=prepared.up)
+    again = prepare(data, config, up=prepared.up)
+    return config, dataclasses.replace(again, up_guess=prepared.up_guess)
 
 
 def fit_prepared(
@@ -475,6 +474,7 @@ def format_summary(r: RunResult) -> str:
         f"  ({r.data.meta.get('format', 'data')}, {r.data.n_markers} markers, {r.data.unit}, "
         f"{r.prepared.up.upper()} up)",
         *([f"preset     chosen automatically: {r.chosen.describe()}"] if r.chosen else []),
+        *_up_lines(r),
         f"config     {r.config.name or r.config.path}  ({len(r.prepared.model.names)} markers used, "
         f"skeleton {len(r.skeleton.joint_names)} joints, {r.skeleton.unit})",
         f"frames     {f.n_frames} at {r.rate:g} Hz ({f.n_frames / r.rate:.2f} s)",
@@ -521,6 +521,18 @@ def format_summary(r: RunResult) -> str:
     return "\n".join(lines)
 
 
+def _up_lines(r: RunResult) -> list[str]:
+    """A line when the markers overruled the format's up-axis convention (a TRC is Y up by
+    convention, but a lab's Z-up export says so only through its markers)."""
+    guess, convention = r.prepared.up_guess, r.data.meta.get("up_convention")
+    if guess is None or convention is None or guess.axis == convention:
+        return []
+    fmt = str(r.data.meta.get("format", "the file")).upper()
+    return [f"up axis    {guess.axis.upper()}, from the markers ({guess.detail}), not "
+            f"{convention.upper()} as {fmt}'s convention has it; --up or [input] up to say "
+            "otherwise"]  # fmt: skip
+
+
 def measure_problems(skeleton: Skeleton, channels: np.ndarray, limits: dict):
     """The seed paper's two problems on a motion: (LegReport or None where the skeleton has no
     recognisable legs, RotationReport: jumps > 30 degrees between frames, limits left)."""
@@ -542,9 +554,10 @@ def quality_lines(r: RunResult) -> list[str]:
 
 def write_extras(r: RunResult, *, angles=None, markers_out=None, osim=None) -> list[Path]:
     """The other outputs labs open: the channel values as a joint-angle table (``.csv`` or
-    OpenSim ``.mot``), the fitted model markers (``.trc`` or ``.csv``, mm, in the capture's
-    axes as read, so they overlay the input) and the skeleton with its markers as an OpenSim
-    model (``.osim``: the ``.mot``'s coordinates, the fit's held channels locked, its limits)."""
+    OpenSim ``.mot``), the fitted model markers (``.trc`` or ``.csv``, mm, given the capture's
+    axes as read, so they overlay the input; a ``.trc`` is written turned Y up, its convention)
+    and the skeleton with its markers as an OpenSim model (``.osim``: the ``.mot``'s
+    coordinates, the fit's held channels locked, its limits)."""
     from .io._angles import write_angles_csv, write_mot
 
     written = []

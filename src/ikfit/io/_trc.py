@@ -29,8 +29,15 @@ out are gaps. A row that stops inside a marker's X/Y/Z triple is cut short, an e
 The header is authoritative: the rate is ``DataRate`` (the time column is checked against it and a
 disagreement warns), the unit ``Units``, ``first_frame`` the first row's ``Frame#``. ``NumFrames``
 one off from the rows present warns and the rows win; more than one off is an error. Marker names
-must be unique (an error names the repeats). TRC does not say which axis is up; OpenSim's
-convention is Y, the default here.
+must be unique (an error names the repeats).
+
+Axes. TRC does not say which axis is up. OpenSim's convention is Y (``UP_CONVENTION``, carried in
+``meta["up_convention"]``), but lab exports are often Z up, so the reader leaves ``up`` unstated
+(``None``) unless the caller gives it, and the pipeline tells it from the markers as for any file
+that does not say (``ikfit._up_axis``). The writer keeps the convention: it writes Y up, turning
+data whose ``up`` is another axis, and data that does not state one by the axis its head and foot
+markers say (with a warning when that is not Y); data without such markers is written as given.
+So a TRC that ikfit writes reads back, and fits, as the data it came from.
 """
 
 from __future__ import annotations
@@ -46,6 +53,7 @@ from .._atomic import atomic_write
 from .._errors import IkfitError, IkfitWarning
 from .._markers import MarkerData
 from .._units import normalize_unit
+from .._up_axis import guess_up
 from ._tabular import (
     check_grid,
     check_names_writable,
@@ -64,6 +72,7 @@ _KEYS = (
     "OrigDataRate", "OrigDataStartFrame", "OrigNumFrames",
 )  # fmt: skip
 _AXIS_LABEL = re.compile(r"([XYZ])(\d*)", re.IGNORECASE)
+UP_CONVENTION = "y"  # OpenSim's for TRC; the file itself does not say
 
 
 def _splitter(names_line: str):
@@ -83,9 +92,10 @@ def _header_cells(line: str, delimiter: str) -> list[str]:
 
 
 def read_trc(path, *, up: str | None = None) -> MarkerData:
-    """Read a TRC file; ``up`` defaults to ``"y"`` (OpenSim's convention for TRC)."""
+    """Read a TRC file; ``up`` is the caller's, else unstated (``None``): TRC does not say, and
+    its Y-up convention (``meta["up_convention"]``) is not what every lab exports."""
     path = Path(path)
-    up = check_up(up, path) or "y"
+    up = check_up(up, path)
     lines = read_lines(path)
     if not any(line.strip() for line in lines):
         raise IkfitError("empty file; expected a TRC header starting with PathFileType", path=path)
@@ -261,6 +271,7 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
         "path_file_type": lines[0].strip(),
         "start_time": times[0] if times and time_rows[0] == 0 else None,
         "zero_gaps": zero_gaps,
+        "up_convention": UP_CONVENTION,
     }
     return MarkerData(
         names=tuple(names),
@@ -296,13 +307,16 @@ def _floats(values: list[str], names, path, number: int) -> list[float]:
 
 
 def write_trc(path, data: MarkerData, *, precision: int = 5, protect=()) -> None:
-    """Write ``data`` as a TRC file in OpenSim's layout; NaN gaps as empty cells.
+    """Write ``data`` as a TRC file in OpenSim's layout, Y up; NaN gaps as empty cells.
 
-    Deterministic: the same data gives the same bytes. Times are ``(frame - 1) / rate`` with at
-    least 6 decimals; coordinates have ``precision`` decimals in ``data.unit``.
+    Y up (TRC's convention): data whose ``up`` is another axis is turned by ``to_y_up``; data
+    that does not state its axis is turned by the axis its head and foot markers say (a warning
+    says so when that is not Y), and written as given without such markers (see ``_y_up``). Deterministic: the same data gives the same bytes. Times are ``(frame - 1) /
+    rate`` with at least 6 decimals; coordinates have ``precision`` decimals in ``data.unit``.
     """
     path = Path(path)
     check_names_writable(data.names, path, forbidden="\t\n\r")
+    data = _y_up(data, path)
     n, m = data.n_frames, data.n_markers
     rate = format_rate(data.rate)
     rows = format_rows(data.first_frame, data.rate, data.positions, precision, "\t")
@@ -317,3 +331,25 @@ def write_trc(path, data: MarkerData, *, precision: int = 5, protect=()) -> None
     # Like OpenSim, every row after the key rows ends with a tab.
     with atomic_write(path, protect=protect) as f:
         f.write("\n".join(head + [row + "\t" for row in rows]) + "\n")
+
+
+def _y_up(data: MarkerData, path: Path) -> MarkerData:
+    """``data`` turned Y up for writing (see ``write_trc``). Unstated axes are taken only from
+    head and foot markers (``guess_up``'s "markers" rule), which say Y again once turned: a file
+    written, read and written again is the same file. The extent rule is not used here: on data
+    as wide as it is tall it need not come back to Y."""
+    if data.up is not None:
+        return data.to_y_up()
+    try:
+        guess = guess_up(data)
+    except IkfitError:  # too few markers to tell: as given
+        return data
+    if guess.method != "markers" or guess.sign < 0 or guess.axis == "y":
+        return data
+    warnings.warn(
+        f"{path}: the data does not say which axis is up and its markers say {guess.axis} "
+        f"({guess.detail}); written turned Y up, TRC's convention",
+        IkfitWarning,
+        stacklevel=3,
+    )
+    return data.to_y_up(guess.axis)
