@@ -61,7 +61,8 @@ def test_walk1_matches_its_header(data_dir):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         d = read_trc(path)
-    assert (d.rate, d.n_frames, d.n_markers, d.unit, d.up) == (60.0, 151, 41, "mm", "y")
+    assert (d.rate, d.n_frames, d.n_markers, d.unit) == (60.0, 151, 41, "mm")
+    assert (d.up, d.meta["up_convention"]) == (None, "y")  # TRC does not say; OpenSim's is Y
     assert d.n_frames == int(values["NumFrames"]) == len(rows)
     assert d.n_markers == int(values["NumMarkers"])
     assert list(d.names) == names
@@ -125,6 +126,116 @@ def test_writer_layout_is_opensims(data_dir, tmp_path):
         assert abs(float(a[1]) - float(b[1])) <= 0.0005
 
 
+# --- the header variants OpenSim reads ---------------------------------------------------------
+
+# Three markers, three frames at 100 Hz in mm, and the cells as the variants below lay them out.
+VARIANT_NAMES = ("Top.Head", "R.Heel", "L.Toe Tip")
+VARIANT_XYZ = np.array([[[k * 100.0 + f + a / 10 for a in range(3)] for k in range(3)]
+                        for f in range(3)])  # fmt: skip
+VALUES = ["100.0", "100.0", "3", "3", "mm", "100.0", "1", "3"]
+
+
+def variant_text(*, keys="\t", values="\t", pad="", trail="", row_trail="", cell_pad="",
+                 blank_lines=1, first=1, time0=0.0, drop=None, eol="\n"):  # fmt: skip
+    """A TRC laid out as OpenSim's example files and other writers lay it out: ``keys`` and
+    ``values`` join the keys and values rows, ``pad`` pads each value on the left, ``trail``
+    ends every header line and ``row_trail`` every data row, ``cell_pad`` pads the data cells,
+    ``drop`` leaves a key out."""
+    names = [k for k in KEYS.split("\t") if k != drop]
+    vals = [v for k, v in zip(KEYS.split("\t"), VALUES, strict=True) if k != drop]
+    if first != 1:
+        vals[names.index("OrigDataStartFrame")] = str(first)
+    header = [
+        "PathFileType\t4\t(X/Y/Z)\tvariant.trc",
+        keys.join(names),
+        values.join(pad + v for v in vals),
+        "Frame#\tTime\t" + "".join(f"{n}\t\t\t" for n in VARIANT_NAMES),
+        "\t\t" + "\t".join(f"{a}{i}" for i in range(1, 4) for a in "XYZ"),
+    ]
+    lines = [line + trail for line in header] + [""] * blank_lines
+    for f in range(3):
+        cells = [f"{cell_pad}{v:.6f}" for v in VARIANT_XYZ[f].ravel()]
+        row = [str(first + f), f"{cell_pad}{time0 + f / 100:.6f}", *cells]
+        lines.append("\t".join(row) + row_trail)
+    return eol.join(lines) + eol
+
+
+# id, layout, OpenSim 4.6 reads it too (it refuses header rows without tabs and fewer than its 8
+# keys: "Incorrect number of keys. Expected = 8"; ikfit reads those as well).
+VARIANTS = [
+    ("tabs", {}, True),
+    ("runs-of-tabs-and-space-padding", {"values": "\t\t", "pad": "  "}, True),  # the issue's
+    ("padded-keys-and-values", {"keys": "\t\t", "values": "\t \t", "pad": "     "}, True),
+    ("trailing-tabs", {"trail": "\t\t\t", "row_trail": "\t"}, True),  # Hamner's running trial
+    ("space-padded-cells", {"cell_pad": "  "}, True),  # Rajagopal's run ("23\t  0.230000\t...")
+    ("crlf-and-padding", {"values": "\t\t", "pad": " ", "eol": "\r\n"}, True),
+    ("no-blank-line", {"blank_lines": 0}, True),
+    ("two-blank-lines", {"blank_lines": 2}, True),
+    ("frames-from-23", {"first": 23, "time0": 0.23}, True),  # Rajagopal's run
+    ("negative-start-time", {"time0": -0.033333}, True),  # Leg39's swing
+    ("header-rows-space-separated", {"keys": "  ", "values": "   "}, False),
+    ("no-OrigDataStartFrame", {"drop": "OrigDataStartFrame"}, False),
+]
+
+
+@pytest.mark.parametrize(("layout", "opensim_reads"), [v[1:] for v in VARIANTS],
+                         ids=[v[0] for v in VARIANTS])  # fmt: skip
+def test_header_variants_read_as_opensim_reads_them(tmp_path, layout, opensim_reads):
+    path = write(tmp_path, variant_text(**layout), name="variant.trc")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing in these files deserves a warning
+        d = read_trc(path)
+    assert d.names == VARIANT_NAMES
+    assert (d.rate, d.n_frames, d.unit, d.first_frame) == (100.0, 3, "mm", layout.get("first", 1))
+    assert d.meta["header"]["NumMarkers"] == "3" and d.meta["header"]["Units"] == "mm"
+    np.testing.assert_array_equal(d.positions, VARIANT_XYZ)
+    assert d.meta["start_time"] == pytest.approx(layout.get("time0", 0.0))
+    if opensim_reads:
+        osim = pytest.importorskip("opensim")
+        table = osim.TimeSeriesTableVec3(str(path))  # OpenSim's own reader, the reference
+        assert tuple(table.getColumnLabels()) == d.names
+        times = np.array(table.getIndependentColumn())
+        np.testing.assert_allclose(times, layout.get("time0", 0.0) + np.arange(3) / 100)
+        row = table.getRowAtIndex
+        theirs = np.array([[[row(f)[k][a] for a in range(3)] for k in range(3)] for f in range(3)])
+        np.testing.assert_array_equal(theirs, d.positions)
+
+
+def test_the_issue_header_goes_through_inspect(tmp_path, capsys):
+    """The header that stopped ``ikfit inspect`` ("no value for NumMarkers in the TRC values
+    row") is read whole."""
+    from ikfit._cli import main
+
+    path = write(tmp_path, variant_text(values="\t\t", pad="  "), name="variant.trc")
+    assert main(["inspect", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "frames          3 (first frame 1)" in out and "Top.Head" in out
+
+
+@pytest.mark.parametrize(
+    ("layout", "line", "match"),
+    [
+        ({"values": "\t\t\t"}, None, None),  # more padding is still fine
+        ({"drop": "NumFrames"}, 2, "key row has no NumFrames"),
+    ],
+)
+def test_header_padding_is_free_but_keys_are_not(tmp_path, layout, line, match):
+    path = write(tmp_path, variant_text(**layout))
+    if match is None:
+        assert read_trc(path).n_frames == 3
+        return
+    with pytest.raises(IkfitError, match=match) as e:
+        read_trc(path)
+    assert e.value.line == line
+
+
+def test_values_row_with_a_value_missing_is_an_error(tmp_path):
+    text = variant_text().replace("100.0\t100.0\t3\t3", "100.0\t100.0\t3\t", 1)
+    with pytest.raises(IkfitError, match="7 values for the 8 keys") as e:
+        read_trc(write(tmp_path, text))
+    assert e.value.line == 3
+
+
 # --- small fixtures ---------------------------------------------------------------------------
 
 
@@ -177,7 +288,7 @@ def test_whitespace_file_cannot_drop_cells(tmp_path):
 
 def test_header_fields(tmp_path):
     d = read_trc(write(tmp_path, trc_text(["A"], [["1", "2", "3"]] * 3, rate="120", units="m")))
-    assert (d.rate, d.unit, d.up) == (120.0, "m", "y")
+    assert (d.rate, d.unit, d.up) == (120.0, "m", None)
     assert d.meta["header"]["CameraRate"] == "120"
     assert read_trc(write(tmp_path, trc_text(["A"], [["1", "2", "3"]]))).meta["start_time"] == 0.0
     assert read_trc(tmp_path / "t.trc", up="Z").up == "z"
@@ -321,7 +432,8 @@ def test_unit_aliases(tmp_path):
 
 def _data(**kw):
     pos = np.array([[[1.0, 2.0, 3.0], [np.nan] * 3], [[4.0, 5.0, 6.0], [7.125, -8.5, 9.0]]])
-    return MarkerData(**{"names": ("R.Toe.Tip", "Left Knee"), "positions": pos, "rate": 100.0} | kw)
+    base = {"names": ("R.Toe.Tip", "Left Knee"), "positions": pos, "rate": 100.0, "up": "y"}
+    return MarkerData(**base | kw)
 
 
 def test_writer_exact_bytes(tmp_path):
@@ -344,13 +456,7 @@ def test_write_read_keeps_metadata(tmp_path):
     d = _data(unit="cm", first_frame=5, rate=59.94)
     write_trc(out, d)
     back = read_trc(out)
-    assert (back.names, back.rate, back.unit, back.first_frame, back.up) == (
-        d.names,
-        59.94,
-        "cm",
-        5,
-        "y",
-    )
+    assert (back.names, back.rate, back.unit, back.first_frame) == (d.names, 59.94, "cm", 5)
     assert np.array_equal(back.positions, d.positions, equal_nan=True)
 
 
@@ -431,7 +537,7 @@ def marker_data(draw):
         rate=rate,
         unit=draw(st.sampled_from(["mm", "m", "cm"])),
         first_frame=draw(st.integers(-5, 1000)),
-    )
+    )  # no up axis stated, no head or foot markers: written as given
 
 
 @settings(

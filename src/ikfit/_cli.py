@@ -18,6 +18,7 @@ import time
 import warnings
 from pathlib import Path
 
+from . import __version__
 from ._errors import IkfitError, IkfitWarning
 
 PROGRESS_MIN_FRAMES = 2000
@@ -57,8 +58,13 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(f"{message} (see {self.prog} --help)")
 
 
+UNIT_HELP = ("the BVH's length unit (default: its preset's when the skeleton is a built-in "
+             "preset's, in for paper and mm for the others; else cm)")  # fmt: skip
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="ikfit", description="Motion-capture markers to BVH joint angles.")
+    p.add_argument("--version", action="version", version=f"ikfit {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="fit a capture and write a BVH")
     r.add_argument("input", nargs="?", help="marker file (.trc, .csv, .c3d, .tsv ...)")
@@ -131,21 +137,14 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--view", choices=("3d", "front", "side", "all"), default="3d")
     d.add_argument("--fps", type=float, help="playback rate (default: the capture's)")
     d.add_argument("--step", type=int, default=1, help="draw every STEP-th frame")
-    d.add_argument(
-        "--unit",
-        default=None,
-        help="the BVH's length unit (default: in for the paper skeleton, else cm)",
-    )
+    d.add_argument("--unit", default=None, help=UNIT_HELP)
+    d.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
     v = sub.add_parser("view", help="write an offline HTML 3-D viewer of a BVH and its markers")
     v.add_argument("bvh")
     v.add_argument("--markers", help="the marker file the BVH was fitted to")
     v.add_argument("--result", help="a result JSON with flagged frames")
     v.add_argument("-o", "--output", help="viewer HTML (default: BVH with .html)")
-    v.add_argument(
-        "--unit",
-        default=None,
-        help="the BVH's length unit (default: in for the paper skeleton, else cm)",
-    )
+    v.add_argument("--unit", default=None, help=UNIT_HELP)
     v.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
     v.add_argument("--serve", action="store_true", help="serve it on localhost and open a browser")
     v.add_argument("--port", type=int, default=8000)
@@ -165,6 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     except _UsageError as e:
         print(f"ikfit: error: {_one_line(str(e))}", file=sys.stderr)
         return 2
+    except SystemExit as e:  # --help and --version print and stop here
+        return int(e.code or 0)
     with warnings.catch_warnings():
         warnings.simplefilter("always", IkfitWarning)
         warnings.showwarning = _show_warning
@@ -257,11 +258,12 @@ def _batch(args) -> int:
 def _run(args) -> int:
     from ._pipeline import format_summary, run
 
-    if args.demo:
+    if args.demo:  # the built-in walk, then the same run as for a file
         if args.input:
             raise IkfitError("--demo takes no input file")
-        return _demo(args)
-    if not args.input:
+        if not (args.config or args.subject):
+            args.config = "paper"
+    elif not args.input:
         raise IkfitError("ikfit run needs an input file (or --demo)")
     for opt, value, allowed in (("--angles", args.angles, (".csv", ".mot")),
                                 ("--markers-out", args.markers_out, (".trc", ".csv")),
@@ -271,13 +273,16 @@ def _run(args) -> int:
     config = args.subject or args.config
     if args.subject and args.config:
         raise IkfitError("--subject already holds a config; give one of -c and --subject")
+    inp, rate = args.input, args.rate
+    if args.demo:
+        inp, rate = _demo_input(args.output), 60.0
     result = run(
-        args.input,
+        inp,
         self_calibrate=args.calibrate,
         config=config,
         output=args.output,
         method=args.method,
-        rate=args.rate,
+        rate=rate,
         up=args.up,
         progress=_Progress(),
         robust=args.robust,
@@ -309,12 +314,13 @@ def _verdict(result) -> int:
     return EXIT_IMPLAUSIBLE
 
 
-def _demo(args) -> int:
+def _demo_input(output) -> Path:
+    """``--demo``: write the built-in treadmill walk as a CSV beside the BVH (default
+    ``ikfit_demo.bvh``); its path, the run's input."""
     from ._demo import demo_markers
-    from ._pipeline import format_summary, run
     from .io._csv import write_csv
 
-    out = Path(args.output or "ikfit_demo.bvh")
+    out = Path(output or "ikfit_demo.bvh")
     if out.suffix.lower() != ".bvh":
         raise IkfitError(f"demo output {out} should end in .bvh")
     csv_path = out.with_suffix(".csv")
@@ -323,19 +329,7 @@ def _demo(args) -> int:
     print(
         f"demo: synthetic treadmill walk (10 markers, 60 fps, 300 frames, 5.6 km/h) -> {csv_path}"
     )
-    result = run(
-        csv_path,
-        config=args.config or "paper",
-        output=out,
-        method=args.method,
-        rate=60.0,
-        progress=_Progress(),
-        robust=args.robust,
-        prior=args.prior,
-        lowpass_hz=args.lowpass,
-    )
-    print(format_summary(result))
-    return _verdict(result)
+    return csv_path
 
 
 def _calibrate(args) -> int:
@@ -403,17 +397,20 @@ def _inspect(args) -> int:
 
 
 def _bvh_and_markers(args):
-    """The BVH (unit: --unit, else inches for the paper skeleton, else cm) and the markers."""
-    from ._detect_preset import detect_up
+    """The BVH in its unit (``--unit``, else the unit of the preset whose skeleton it is, else
+    cm: a BVH states none) and the markers, their up axis ``--up`` where given (else the file's,
+    else the markers' when drawn: ``ikfit._up_axis.markers_in_bvh_world``)."""
+    from ._config import preset_unit
     from .io._bvh import read_bvh
     from .io._detect import read_markers
 
     bvh = read_bvh(args.bvh, unit=args.unit or "cm")
-    if args.unit is None and "Left Collar" in bvh.skeleton.names:
-        bvh = read_bvh(args.bvh, unit="in")
+    unit = args.unit or preset_unit(bvh.skeleton) or "cm"
+    if unit != bvh.skeleton.unit:
+        bvh = read_bvh(args.bvh, unit=unit)
     markers = read_markers(args.markers) if args.markers else None
-    if markers is not None and (getattr(args, "up", None) or markers.up is None):
-        markers = markers.replace(up=getattr(args, "up", None) or detect_up(markers))
+    if markers is not None and args.up:
+        markers = markers.replace(up=args.up)
     return bvh, markers
 
 

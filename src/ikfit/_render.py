@@ -17,7 +17,8 @@ position along X (the BVH figure's left is +X), not by names. Measured markers a
 circles, the model's markers filled dots.
 
 Markers. ``markers`` is :class:`ikfit.MarkerData` in any unit and lab axes; it is drawn in the BVH
-world through ``MarkerData.to_y_up()`` (the frame the fitters work in). ``model_markers`` is an
+world (the frame the fitters work in) through ``ikfit._up_axis.markers_in_bvh_world``, as the
+viewer draws it: the file's up axis, else the one the markers say. ``model_markers`` is an
 array (frames, markers, 3) in the skeleton's unit, BVH world, or a :class:`ikfit.MarkerModel`
 whose markers are computed from the motion.
 
@@ -33,17 +34,17 @@ import contextlib
 import math
 import os
 import shutil
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from ._atomic import atomic_write
+from ._atomic import atomic_path, atomic_write
 from ._errors import IkfitError
 from ._markers import MarkerData
 from ._skeleton import Skeleton, is_rotation
 from ._units import normalize_unit, unit_scale
+from ._up_axis import markers_in_bvh_world
 
 __all__ = ["plot_angles", "plot_gaps", "plot_residuals", "render_animation", "render_strip"]
 
@@ -126,8 +127,7 @@ def _measured_positions(markers, skeleton_unit: str, n_frames: int) -> np.ndarra
             f"markers have {markers.n_frames} frames, the motion {n_frames}",
             path=markers.source or None,
         )
-    y_up = markers if markers.up == "y" else markers.to_y_up()
-    return y_up.to_unit(skeleton_unit).positions
+    return markers_in_bvh_world(markers, skeleton_unit).positions
 
 
 def _facing(root_rotations: np.ndarray) -> np.ndarray:
@@ -342,38 +342,31 @@ def _ffmpeg() -> str:
 
 
 class _Mp4Writer:
-    """Frames piped into ffmpeg (H.264, yuv420p), written to a temporary file then renamed."""
+    """Frames piped into ffmpeg (H.264, yuv420p, MP4 container) writing ``path`` (the temporary
+    file of ``atomic_path``)."""
 
-    def __init__(self, path: Path, size: tuple[int, int], fps: float):
+    def __init__(self, path: Path, size: tuple[int, int], fps: float, target: Path):
         import subprocess
 
-        folder = path.parent if str(path.parent) else Path(".")
-        if not folder.is_dir():
-            raise IkfitError(f"output folder {folder} does not exist", path=path)
-        fd, self.tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".mp4", dir=folder)
-        os.close(fd)
-        self.path = path
+        self.target = target  # the output the messages name
         w, h = size
         cmd = [_ffmpeg(), "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
                "-s", f"{w}x{h}", "-r", f"{fps:.6g}", "-i", "-", "-an", "-vcodec", "libx264",
-               "-pix_fmt", "yuv420p", "-crf", "20", "-movflags", "+faststart",
-               self.tmp]  # fmt: skip
+               "-pix_fmt", "yuv420p", "-crf", "20", "-movflags", "+faststart", "-f", "mp4",
+               str(path)]  # fmt: skip
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
 
     def add(self, rgb: np.ndarray):
         self.proc.stdin.write(np.ascontiguousarray(rgb, dtype=np.uint8).tobytes())
 
     def close(self, ok: bool):
+        """Finish the file; with ``ok`` an ffmpeg failure is an IkfitError (the caller's
+        ``atomic_path`` then leaves nothing behind)."""
         self.proc.stdin.close()
         err = self.proc.stderr.read().decode(errors="replace").strip()
         code = self.proc.wait()
-        if ok and code == 0:
-            os.replace(self.tmp, self.path)
-            return
-        with contextlib.suppress(OSError):
-            os.unlink(self.tmp)
-        if ok:
-            raise IkfitError(f"ffmpeg failed ({code}): {err[-300:]}", path=self.path)
+        if ok and code != 0:
+            raise IkfitError(f"ffmpeg failed ({code}): {err[-300:]}", path=self.target)
 
 
 def render_animation(
@@ -449,14 +442,15 @@ def render_animation(
                 first.save(f, format="GIF", save_all=True, append_images=rest,
                            duration=delay_ms, loop=0, disposal=1, optimize=False)  # fmt: skip
         else:
-            writer = _Mp4Writer(out_path, (w_px, h_px), fps)
-            ok = False
-            try:
-                for k in range(n):
-                    writer.add(draw(k))
-                ok = True
-            finally:
-                writer.close(ok)
+            with atomic_path(out_path) as tmp:
+                writer = _Mp4Writer(tmp, (w_px, h_px), fps, out_path)
+                ok = False
+                try:
+                    for k in range(n):
+                        writer.add(draw(k))
+                    ok = True
+                finally:
+                    writer.close(ok)
     finally:
         plt.close(fig)
     return out_path
