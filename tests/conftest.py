@@ -1,4 +1,10 @@
-"""Shared fixtures. Real captures live in ../shared/data beside the project root (never copied in)."""
+"""Shared fixtures. Real captures live in ../shared/data beside the project root (never copied in).
+
+Under ``CI=true`` a skipped test fails the run: a skip there means a peer CI installs (Blender's
+bpy, OpenSim, Chromium and playwright, the test extra's packages) or the real captures are
+missing, and a green run must not hide that. On a developer's machine skips stay skips, each with
+its reason.
+"""
 
 from __future__ import annotations
 
@@ -16,6 +22,27 @@ os.environ.setdefault("IKFIT_CACHE_DIR", tempfile.mkdtemp(prefix="ikfit-test-cac
 jax.config.update("jax_enable_x64", True)
 
 ROOT = Path(__file__).resolve().parents[1]
+CI = os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+
+
+def _skip_fails(report, where: str) -> None:
+    reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+    report.outcome = "failed"
+    report.longrepr = f"CI=true, so a skip fails the run ({where}): {reason}"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    report = (yield).get_result()
+    if CI and report.skipped and not hasattr(report, "wasxfail"):
+        _skip_fails(report, item.nodeid)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    report = (yield).get_result()  # a module-level importorskip skips the whole module here
+    if CI and report.skipped:
+        _skip_fails(report, collector.nodeid)
 
 
 def _shared_data() -> Path:
