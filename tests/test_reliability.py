@@ -16,6 +16,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import warnings
 from collections.abc import Callable
@@ -494,24 +495,33 @@ def test_output_folder_missing_or_a_file(walk, capsys):
     assert sorted(p.name for p in walk.parent.iterdir()) == ["walk.csv"]
 
 
+def _cannot_create_in(folder: Path) -> bool:
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder)
+    except OSError:
+        return True
+    os.close(fd)
+    os.unlink(probe)
+    return False
+
+
 def test_read_only_output_folder(walk, tmp_path, capsys):
+    """A folder the writer cannot create a file in: a 0555 folder, or where chmod does not stop
+    this user (root), sysfs, where the kernel lets nobody, root included, create a file."""
     folder = tmp_path / "ro"
     folder.mkdir()
     folder.chmod(0o555)
     try:
-        probe = folder / "probe"
-        try:
-            probe.write_bytes(b"")
-        except OSError:
-            pass
-        else:
-            probe.unlink()
-            pytest.skip("chmod 0555 does not stop this user (root) from writing: nothing to test")
+        if not _cannot_create_in(folder):  # root
+            folder = Path("/sys")
+            if not (folder.is_dir() and _cannot_create_in(folder)):
+                pytest.skip("chmod 0555 does not stop this user and there is no sysfs (Linux)")
+        before = sorted(os.listdir(folder))
         assert main(["run", str(walk), "-c", "paper", "-o", str(folder / "x.bvh")]) == 2
-        assert "cannot write" in _one_error(capsys)
-        assert list(folder.iterdir()) == []
+        assert f"cannot write in {folder}" in _one_error(capsys)
+        assert sorted(os.listdir(folder)) == before
     finally:
-        folder.chmod(0o755)
+        (tmp_path / "ro").chmod(0o755)
 
 
 def test_output_equal_to_the_input_however_spelt(walk, capsys):
