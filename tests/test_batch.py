@@ -6,27 +6,57 @@ from __future__ import annotations
 import csv
 import os
 
+import numpy as np
 import pytest
 
 from ikfit._batch import SUMMARY_NAME, batch, expand_inputs, format_table, output_paths
 from ikfit._cli import main
+from ikfit._config import preset_config
 from ikfit._demo import demo_markers
 from ikfit._errors import IkfitError
+from ikfit._kinematics import MarkerModel
+from ikfit._markers import MarkerData
 from ikfit.io._bvh import read_bvh
 from ikfit.io._csv import write_csv
+from ikfit.io._trc import write_trc
+from ikfit.solvers._least_squares import model_markers_batch
+
+# The markers of OpenSim's gait2354 walk: the preset's, less the knee and ankle markers that only
+# its static trial carries (the batch warns that those are missing).
+STATIC_ONLY = {f"{s}.{j}.{k}" for s in "RL" for j in ("Knee", "Ankle") for k in ("Lat", "Med")}
+
+
+def gait_walk(frames: int = 151, rate: float = 60.0) -> MarkerData:
+    """A walk of the gait2354 preset's model (OpenSim's axes: X forward, Y up, mm): the pelvis
+    at 1.2 m/s, hips, knees and ankles swinging at 1 Hz within their limits, 0.5 mm noise."""
+    cfg = preset_config("gait2354")
+    sk = cfg.skeleton
+    t = np.arange(frames) / rate
+    q = np.tile(sk.zero_frame(), (frames, 1))
+    q[:, sk.channel_index("pelvis", "Xposition")] += 1200.0 * t
+    for side, phase in (("r", 0.0), ("l", np.pi)):
+        swing = np.sin(2 * np.pi * t + phase)
+        q[:, sk.channel_index(f"femur_{side}", "Zrotation")] = 25.0 * swing
+        q[:, sk.channel_index(f"tibia_{side}", "Zrotation")] = -30.0 * (1.0 + swing)
+        q[:, sk.channel_index(f"talus_{side}", "Zrotation")] = 10.0 * swing
+    markers = [m for m in cfg.markers if m.name not in STATIC_ONLY]
+    p = model_markers_batch(MarkerModel.build(sk, markers), q)
+    p = p + np.random.default_rng(0).normal(scale=0.5, size=p.shape)
+    return MarkerData(tuple(m.name for m in markers), p, rate, unit="mm", up="y")
 
 
 @pytest.fixture(scope="module")
-def trials(tmp_path_factory, data_dir):
-    """Two demo walks of 300 and 250 frames (CSV, the paper preset), a real OpenSim TRC
-    (151 frames, gait2354 preset) and a file that is no marker file."""
+def trials(tmp_path_factory):
+    """Two demo walks of 300 and 250 frames (CSV, the paper preset), a gait2354 walk as a TRC
+    (151 frames, its preset detected) and a file that is no marker file."""
     folder = tmp_path_factory.mktemp("trials")
     data, _ = demo_markers()
     write_csv(folder / "walk300.csv", data)
     write_csv(folder / "walk250.csv", data.replace(positions=data.positions[:250]))
     (folder / "broken.trc").write_text("this is not a marker file\n")
-    real = data_dir / "opensim-gait2354" / "subject01_walk1.trc"
-    return folder, real
+    gait = tmp_path_factory.mktemp("gait") / "gait_walk.trc"
+    write_trc(gait, gait_walk())
+    return folder, gait
 
 
 @pytest.fixture(scope="module")
@@ -68,27 +98,29 @@ def test_batch_converts_good_trials_and_reports_the_bad_one(in_process, trials):
     rows, out, seen = in_process
     by_name = {os.path.basename(r.input): r for r in rows}
     assert [os.path.basename(r.input) for r in rows] == [
-        "broken.trc", "walk250.csv", "walk300.csv", "subject01_walk1.trc"
+        "broken.trc", "walk250.csv", "walk300.csv", "gait_walk.trc"
     ]  # fmt: skip
     bad = by_name["broken.trc"]
     assert bad.status == "failed" and "broken.trc" in bad.error and "\n" not in bad.error
     assert not (out / "broken.bvh").exists()
     for name, frames, preset in [
         ("walk250.csv", 250, "paper"), ("walk300.csv", 300, "paper"),
-        ("subject01_walk1.trc", 151, "gait2354"),
+        ("gait_walk.trc", 151, "gait2354"),
     ]:  # fmt: skip
         r = by_name[name]
         assert (r.status, r.frames, r.preset) == ("ok", frames, preset)
         assert read_bvh(r.output, unit="in").n_frames == frames
         assert r.not_converged == 0 and r.rms_mm <= r.max_mm
-    assert by_name["walk300.csv"].rms_mm < 0.8  # 0.5 mm of noise per coordinate
+    # 0.5 mm of noise per coordinate: the true pose leaves sqrt(3) * 0.5 = 0.87 mm RMS and the
+    # least-squares pose less (its channels absorb some noise)
+    assert by_name["walk300.csv"].rms_mm < 0.87 and by_name["gait_walk.trc"].rms_mm < 0.87
     assert seen == [(k, 4) for k in range(1, 5)]
     with open(out / SUMMARY_NAME, newline="") as f:
         table = list(csv.DictReader(f))
     assert [t["status"] for t in table] == [r.status for r in rows]
     assert table[3]["frames"] == "151" and "R.Knee.Lat" in table[3]["warnings"]
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        ["walk250.bvh", "walk300.bvh", "subject01_walk1.bvh", SUMMARY_NAME]
+        ["walk250.bvh", "walk300.bvh", "gait_walk.bvh", SUMMARY_NAME]
     )  # no temporary files left
 
 
