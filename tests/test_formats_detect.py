@@ -62,13 +62,11 @@ def test_read_markers_dispatches_by_content(tmp_path, data_dir):
 
 
 def test_read_markers_trc_path(data_dir):
-    pytest.importorskip("ikfit.io._trc")
     d = read_markers(data_dir / "opensim-gait2354" / "subject01_walk1.trc")
     assert d.n_markers == 41 and d.rate == 60.0 and d.n_frames == 151
 
 
 def test_read_markers_plain_csv_path(tmp_path):
-    pytest.importorskip("ikfit.io._csv")
     p = tmp_path / "plain.csv"
     p.write_text("Frame,Time,LASI_X,LASI_Y,LASI_Z\n1,0,1,2,3\n2,0.01,1,2,3\n")
     d = read_markers(p, rate=100.0, unit="mm")

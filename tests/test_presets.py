@@ -7,7 +7,6 @@ OpenSim's axes: X forward, Y up, Z to the right.
 
 from __future__ import annotations
 
-import importlib.util
 import sys
 import warnings
 from pathlib import Path
@@ -28,30 +27,16 @@ from ikfit._errors import IkfitError
 from ikfit._kinematics import MarkerModel
 from ikfit._markers import MarkerData
 from ikfit.io._detect import read_markers
+from ikfit.io._trc import read_trc
 from ikfit.solvers._least_squares import fit
 
 ROOT = Path(__file__).resolve().parents[1]
 NEW = ("plug-in-gait-lower", "plug-in-gait", "helen-hayes", "gait2354")
 
 
-def _trc(path: Path) -> MarkerData:
-    """The TRC reader where its branch is merged, else a minimal loader for these two files."""
-    if importlib.util.find_spec("ikfit.io._trc") is not None:
-        from ikfit.io._trc import read_trc
-
-        return read_trc(path)
-    lines = path.read_text().splitlines()
-    rate = float(lines[2].split()[0])
-    names = [n for n in lines[3].split("\t")[2:] if n.strip()]
-    rows = [ln.split("\t")[2 : 2 + 3 * len(names)] for ln in lines[5:] if ln.strip()]
-    xyz = np.array([[float(v) if v.strip() else np.nan for v in r] for r in rows])
-    return MarkerData(names, xyz.reshape(len(rows), len(names), 3), rate, unit="mm", up="y",
-                      source=str(path))  # fmt: skip
-
-
 def _read(path: Path) -> MarkerData:
     if path.suffix == ".trc":
-        return _trc(path)
+        return read_trc(path)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return read_markers(path)
