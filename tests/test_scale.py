@@ -4,8 +4,8 @@ processes, chunking that does not change the result, the streaming BVH writer, f
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -94,22 +94,53 @@ def test_streaming_writer_writes_format_bvh_text(data_dir, tmp_path, monkeypatch
     assert os.listdir(tmp_path) == ["s.bvh"]  # temporary file renamed
 
 
-def _compile_seconds(cache, csv, out) -> float:
+# Runs the CLI and prints, for every program XLA was asked to compile, whether the persistent
+# cache had it ("hit"), it was compiled and written to the cache ("written"), or compiled without
+# the cache ("compiled"). Every program goes to the cache (no minimum compile time), so what is
+# cached does not depend on how long compiling took on a loaded machine.
+_CACHE_REPORT = """
+import json, sys
+from jax import monitoring
+import ikfit._cache
+ikfit._cache.MIN_COMPILE_SECONDS = 0.0
+seen, programs = [], []
+monitoring.register_event_listener(lambda event, **kw: seen.append(event))
+def on_duration(event, duration, **kw):
+    if event == "/jax/core/compile/backend_compile_duration":
+        status = ("hit" if "/jax/compilation_cache/cache_hits" in seen else
+                  "written" if "/jax/compilation_cache/cache_misses" in seen else "compiled")
+        programs.append([str(kw.get("fun_name", "")), status])
+        seen.clear()
+monitoring.register_event_duration_secs_listener(on_duration)
+from ikfit._cli import main
+code = main(sys.argv[1:])
+print("PROGRAMS " + json.dumps(programs))
+sys.exit(code)
+"""
+
+
+def _compiled_programs(cache, csv, out) -> list[tuple[str, str]]:
     env = {**os.environ, "IKFIT_CACHE_DIR": str(cache), "JAX_PLATFORMS": "cpu",
            "PYTHONPATH": str(ROOT / "src")}  # fmt: skip
     r = subprocess.run(
-        [sys.executable, "-m", "ikfit._cli", "run", str(csv), "-o", str(out)],
+        [sys.executable, "-c", _CACHE_REPORT, "run", str(csv), "-o", str(out)],
         env=env, capture_output=True, text=True, timeout=600, check=True,
     )  # fmt: skip
-    return float(re.search(r"of which compile ([\d.]+) s", r.stdout).group(1))
+    line = next(ln for ln in r.stdout.splitlines() if ln.startswith("PROGRAMS "))
+    return [tuple(p) for p in json.loads(line[len("PROGRAMS ") :])]
 
 
 def test_persistent_cache_second_run_does_not_compile(tmp_path):
+    """Counted, not timed: the first run compiles the scan and writes it to the cache; the second
+    process loads every program the first one wrote and compiles none of them again."""
     data, _ = demo_markers()
     write_csv(tmp_path / "walk.csv", data)
     cache = tmp_path / "cache"
-    first = _compile_seconds(cache, tmp_path / "walk.csv", tmp_path / "a.bvh")
+    first = _compiled_programs(cache, tmp_path / "walk.csv", tmp_path / "a.bvh")
+    written = [name for name, status in first if status == "written"]
+    assert any("_scan_chunk" in name for name in written), first
     assert any(cache.iterdir())
-    second = _compile_seconds(cache, tmp_path / "walk.csv", tmp_path / "b.bvh")
-    assert second < 0.5 * first, (first, second)
+    second = _compiled_programs(cache, tmp_path / "walk.csv", tmp_path / "b.bvh")
+    assert [name for name, status in second if status != "hit"] == [], second
+    assert sorted(name for name, _ in second) == sorted(name for name, _ in first)
     assert (tmp_path / "a.bvh").read_text() == (tmp_path / "b.bvh").read_text()
