@@ -1,6 +1,7 @@
 """The browser viewer: the page's own forward kinematics against ikfit's, in a real headless
 Chromium from a file:// URL; the embedded data against its source; screenshots; a 10-minute
-capture's size and load time.
+capture's size and the work the page does to load it and to show a frame, counted by V8's own
+coverage counters (its timings are ``benchmarks/bench_viewer.py``'s).
 
 Browser tests need the Python package ``playwright`` and Debian's Chromium at /usr/bin/chromium
 (no browser download); they skip with the reason when either is missing.
@@ -12,7 +13,6 @@ import base64
 import json
 import re
 import shutil
-import time
 import zlib
 from pathlib import Path
 
@@ -43,9 +43,11 @@ ARGS = [
 ]
 VIEWPORT = {"width": 1100, "height": 800}
 
-# The 10-minute capture (72,000 frames at 120 Hz, 31 joints, 96 channels) must stay below these.
+# The 10-minute capture (72,000 frames at 120 Hz, 31 joints, 96 channels) must stay below this.
 TEN_MINUTES_MAX_MB = 30.0
-TEN_MINUTES_MAX_READY_S = 15.0
+# Optimising tiers inline small functions and their coverage counts get lost (when depends on
+# background compilation); unoptimised, V8's counts are exact whatever the machine's load.
+COUNTING_ARGS = [*ARGS, "--js-flags=--no-opt --no-maglev"]
 
 
 # -- helpers ----------------------------------------------------------------------------------
@@ -233,45 +235,79 @@ def test_read_result_flags(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def browser(tmp_path_factory):
+def playwright():
     if not CHROMIUM.exists() or shutil.which(str(CHROMIUM)) is None:
         pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install chromium)")
     sync_api = pytest.importorskip(
         "playwright.sync_api", reason="the playwright package is missing"
     )
-    profile = tmp_path_factory.mktemp("chromium-profile")
     with sync_api.sync_playwright() as p:
-        context = p.chromium.launch_persistent_context(
-            str(profile),
-            executable_path=str(CHROMIUM),
-            args=ARGS,
-            headless=True,
-            viewport=VIEWPORT,
-        )
-        yield context
-        context.close()
+        yield p
+
+
+def _launch(playwright, tmp_path_factory, args):
+    context = playwright.chromium.launch_persistent_context(
+        str(tmp_path_factory.mktemp("chromium-profile")),
+        executable_path=str(CHROMIUM),
+        args=args,
+        headless=True,
+        viewport=VIEWPORT,
+    )
+    yield context
+    context.close()
+
+
+@pytest.fixture(scope="module")
+def browser(playwright, tmp_path_factory):
+    yield from _launch(playwright, tmp_path_factory, ARGS)
+
+
+@pytest.fixture(scope="module")
+def counting_browser(playwright, tmp_path_factory):
+    """Chromium running the page's JavaScript unoptimised, for exact counts of its work."""
+    yield from _launch(playwright, tmp_path_factory, COUNTING_ARGS)
 
 
 class Page:
-    """A viewer page opened from a file:// URL, with every console error and page error."""
+    """A viewer page opened from a file:// URL, with every console error and page error.
 
-    def __init__(self, context, path: Path, timeout_s: float = 60.0):
+    ``count=True`` turns on V8's precise block coverage before the page loads; ``work()`` then
+    returns what ran since the previous call (or since loading): the number of blocks executed
+    (each loop iteration counts) and the calls of each named function."""
+
+    def __init__(self, context, path: Path, timeout_s: float = 60.0, count: bool = False):
         self.errors: list[str] = []
         self.page = context.new_page()
         self.page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
         self.page.on("pageerror", lambda e: self.errors.append(f"pageerror: {e}"))
-        t0 = time.perf_counter()
+        self.cdp = None
+        if count:
+            self.cdp = context.new_cdp_session(self.page)
+            self.cdp.send("Profiler.enable")
+            self.cdp.send("Profiler.startPreciseCoverage", {"callCount": True, "detailed": True})
         self.page.goto(path.resolve().as_uri())
         self.page.wait_for_function(
             "window.ikfitViewer && (window.ikfitViewer.isReady || window.ikfitViewer.error)",
             timeout=timeout_s * 1000,
         )
-        self.ready_s = time.perf_counter() - t0
         err = self.page.evaluate("window.ikfitViewer.error || null")
         assert err is None, err
 
     def js(self, expr: str, arg=None):
         return self.page.evaluate(expr, arg)
+
+    def work(self) -> tuple[int, dict[str, int]]:
+        """(blocks executed, {function name: calls}) in the page's own script since the last
+        call; taking the coverage resets V8's counters."""
+        blocks, calls = 0, {}
+        for script in self.cdp.send("Profiler.takePreciseCoverage")["result"]:
+            if not script["url"].startswith("file:"):
+                continue
+            for fn in script["functions"]:
+                blocks += sum(r["count"] for r in fn["ranges"])
+                name = fn["functionName"] or "(anonymous)"
+                calls[name] = calls.get(name, 0) + fn["ranges"][0]["count"]
+        return blocks, {k: v for k, v in calls.items() if v}
 
     def close(self):
         self.page.close()
@@ -421,29 +457,38 @@ def test_screenshot_is_not_blank_and_changes_between_frames(browser, tmp_path):
         page.close()
 
 
-def test_ten_minute_capture_size_and_load_time(browser, tmp_path):
+def test_ten_minute_capture_size_and_the_work_of_a_frame(counting_browser, tmp_path):
+    """Counted, not timed: the page decodes the capture once, at load, and showing a frame of
+    the 72,000 does exactly the work of showing it from a 20-frame capture (the same poses and
+    as many flags): nothing in setFrame grows with the capture's length."""
     bvh = ten_minute_bvh()
     assert bvh.n_frames == 72_000 and len(bvh.skeleton.joint_names) == 31
-    out = write_viewer(bvh, tmp_path / "ten.html", flags={"jump": list(range(0, 72_000, 997))})
-    mb = out.stat().st_size / 1e6
-    page = Page(browser, out, timeout_s=TEN_MINUTES_MAX_READY_S * 4)
-    try:
-        print(
-            f"10-minute capture: {mb:.1f} MB, ready in {page.ready_s:.2f} s "
-            f"(decode {page.js('window.ikfitViewer.loadMs'):.0f} ms)"
-        )
-        assert mb < TEN_MINUTES_MAX_MB
-        assert page.ready_s < TEN_MINUTES_MAX_READY_S
-        check_fk(page, bvh, [0, 35_999, 71_999])
-        t0 = time.perf_counter()
-        for n in range(1000, 61_000, 6000):
-            page.js("n => window.ikfitViewer.setFrame(n)", n)
-        per_frame_ms = (time.perf_counter() - t0) / 10 * 1000
-        print(f"setFrame + redraw: {per_frame_ms:.1f} ms a frame")
-        assert per_frame_ms < 100
-        assert page.errors == []
-    finally:
-        page.close()
+    visit = list(range(1000, 61_000, 6000))
+    out = write_viewer(bvh, tmp_path / "ten.html", flags={"jump": list(range(0, 72_000, 7200))})
+    assert out.stat().st_size / 1e6 < TEN_MINUTES_MAX_MB
+    # The same 10 poses (then 10 more, flagged, never shown) as a capture of 20 frames.
+    short = Bvh(bvh.skeleton, bvh.motion[visit + list(range(10))], bvh.frame_time)
+    small = write_viewer(short, tmp_path / "short.html", flags={"jump": list(range(10, 20))})
+    work = {}
+    for name, path, frames in (("long", out, visit), ("short", small, range(10))):
+        page = Page(counting_browser, path, timeout_s=600.0, count=True)  # a wait, not a bound
+        try:
+            _, at_load = page.work()
+            # one inflate and unshuffle for the motion (no markers here), one plot, one frame
+            assert {k: at_load.get(k) for k in ("inflate", "unshuffle", "renderPlot", "draw")} == {
+                "inflate": 1, "unshuffle": 1, "renderPlot": 1, "draw": 1}  # fmt: skip
+            for n in frames:
+                page.js("n => window.ikfitViewer.setFrame(n)", n)
+            work[name] = page.work()
+            if name == "long":
+                check_fk(page, bvh, [0, 35_999, 71_999])
+            assert page.errors == []
+        finally:
+            page.close()
+    blocks, calls = work["long"]
+    assert work["short"] == (blocks, calls)
+    assert calls["setFrame"] == calls["draw"] == calls["fk"] == 10
+    assert not {"unpack", "inflate", "unshuffle", "renderPlot"} & set(calls)  # no decoding again
 
 
 def test_viewer_server_serves_the_file_and_nothing_else(tmp_path):

@@ -15,11 +15,9 @@ when a difference overflows int32. The page inflates them with the browser's own
 ``DecompressionStream("deflate")`` (Chromium 80+, Firefox 113+, Safari 16.4+) and sums the
 differences in float64. Marker gaps (NaN) travel as a bit mask, stay NaN and are not drawn.
 
-Size and load time, measured on a 2-core machine in headless Chromium (tests/test_viewer.py): a
-10-minute capture (72,000 frames at 120 Hz, 31 joints, 96 channels) is a 20 MB page, ready in
-about 1 s; with 41 measured and 41 model markers added (a synthetic random walk, harder to
-compress than real trajectories) 68 MB, ready in about 4 s. Moving to a frame and redrawing
-takes a few milliseconds.
+A 10-minute capture (72,000 frames at 120 Hz, 31 joints, 96 channels) is decoded once, at load,
+and showing a frame does the same work whatever the capture's length (tests/test_viewer.py counts
+it); its page size, load time and time a frame are ``benchmarks/bench_viewer.py``'s.
 
 For tests and scripts the page exposes ``window.ikfitViewer``: ``isReady``, ``frameCount``,
 ``nodeNames``, ``unit``, ``frameTime``, ``setFrame(n)``, ``frame()``, ``jointPositions(n)``
