@@ -4,10 +4,13 @@ stock solvers."""
 from __future__ import annotations
 
 import dataclasses
+import types
 
+import jax
 import numpy as np
 import pytest
 
+import ikfit.solvers._least_squares as lsq
 from ikfit._config import preset_config
 from ikfit._demo import demo_channels
 from ikfit._kinematics import MarkerModel
@@ -105,11 +108,14 @@ def test_missing_markers_are_zero_weights_and_the_rest_still_fit(paper):
     gappy = p.copy()
     gappy[10:20, 2] = np.nan  # LTHI gone for 10 frames
     gappy[30, :] = np.nan  # a frame with nothing at all
-    res = fit(model, gappy, options=SolverOptions(lock=cfg.solver.lock, dtype="float64"))
+    # Plain least squares, float64, tolerances at 1e-9: the markers left are noise-free and
+    # reachable, so the fit meets them but for the 1e-6 velocity prior's pull (~2e-5 mm here).
+    opts = SolverOptions(lock=cfg.solver.lock, robust="none", prior=1e-6, **TIGHT)
+    res = fit(model, gappy, options=opts)
     assert np.isfinite(res.channels).all()
     assert np.isnan(res.residual_mm[10:20, 2]).all() and np.isnan(res.residual_mm[30]).all()
     ok = np.isfinite(res.residual_mm)
-    assert res.residual_mm[ok].max() < 0.5  # mm
+    assert res.residual_mm[ok].max() < 1e-4  # mm
     # the empty frame holds the previous frame's pose
     np.testing.assert_allclose(res.channels[30], res.channels[29], atol=1e-9)
 
@@ -152,10 +158,29 @@ def test_frames_that_do_not_converge_are_retried_from_a_fresh_start(paper):
     assert np.all(again.frame_rms_mm()[retried] <= first.frame_rms_mm()[retried] + 1e-9)
 
 
-def test_frames_per_second_after_compilation_only_where_later_chunks_ran(paper):
+def test_frames_per_second_after_compilation_only_where_later_chunks_ran(paper, monkeypatch):
+    """Counted, not timed: on a clock that advances one second per call of the compiled chunk
+    (and stands still otherwise), compile_seconds is the first chunk's call and steady_fps the
+    frames of the later chunks over their calls."""
     cfg, sk, model, q, p = paper
-    one = fit(model, p, options=SolverOptions(lock=cfg.solver.lock))  # 60 frames: one chunk
-    assert one.steady_fps is None and one.compile_seconds > 0
-    many = fit(model, p, options=SolverOptions(lock=cfg.solver.lock, chunk=16))
-    assert many.steady_fps is not None and many.steady_fps > 0
+    clock = [0.0]
+    chunk_call = lsq._fit_chunk
+
+    def one_second_a_chunk(*args):
+        out = jax.block_until_ready(chunk_call(*args))
+        clock[0] += 1.0
+        return out
+
+    monkeypatch.setattr(lsq, "_fit_chunk", one_second_a_chunk)
+    monkeypatch.setattr(lsq, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))
+    # Frame 0 starts at the truth, so no frame needs a retry (a retry is another chunk call).
+    opts = SolverOptions(lock=cfg.solver.lock, robust="none", prior=1e-6, max_steps=30,
+                         first_max_steps=300)  # fmt: skip
+    one = fit(model, p, q_init=q[0], options=opts)  # 60 frames: one chunk
+    assert one.steady_fps is None and one.compile_seconds == 1.0 and one.seconds == 1.0
+    many = fit(model, p, q_init=q[0], options=dataclasses.replace(opts, chunk=16))
+    # Frame 0 goes through the scan first_max_steps / max_steps = 10 times: 69 scan rows, chunks
+    # of 16, 16, 16, 16 and 5; the four after the first carry 53 of the 60 frames.
+    assert many.compile_seconds == 1.0 and many.seconds == 5.0
+    assert many.steady_fps == 53 / 4
     np.testing.assert_allclose(many.channels, one.channels, atol=1e-3)  # chunking changes nothing
