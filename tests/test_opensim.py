@@ -9,6 +9,7 @@ fitted markers.
 
 from __future__ import annotations
 
+import time
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -125,6 +126,30 @@ def test_opensim_puts_every_marker_where_ikfit_does(which, tmp_path, data_dir):
     assert np.abs(ours - theirs).max() < 1e-9  # metres
 
 
+def test_gait2354_preset_markers_are_where_opensim_puts_them_on_its_own_model(data_dir):
+    """OpenSim's own kinematics of the example's scaled model (subject01_simbody.osim, every
+    coordinate at its default: standing, pelvis 1.015 m up) against the gait2354 preset's rest
+    pose: every marker within 0.01 mm. What is left (~0.003 mm below the knee) is OpenSim's
+    SimmSpline against the natural spline make_presets.py evaluates the knee's moving centre
+    with at angle 0."""
+    pytest.importorskip("opensim")
+    osim = import_opensim()
+    model = osim.Model(str(data_dir / "opensim-gait2354" / "subject01_simbody.osim"))
+    state = model.initSystem()
+    model.realizePosition(state)
+    cfg = ikfit.preset_config("gait2354")
+    rest = cfg.skeleton.rest_positions()
+    ours = {m.name: rest[cfg.skeleton.index(m.joint)] + np.asarray(m.offset) for m in cfg.markers}
+    marker_set = model.getMarkerSet()
+    theirs = {}
+    for k in range(marker_set.getSize()):
+        p = marker_set.get(k).getLocationInGround(state)
+        theirs[marker_set.get(k).getName()] = 1000.0 * np.array([p.get(i) for i in range(3)])
+    assert set(theirs) == set(ours)
+    worst = max(np.abs(theirs[n] - ours[n]).max() for n in ours)
+    assert worst < 0.01, worst  # mm
+
+
 def test_opensim_ik_and_ikfit_reach_the_same_optimum_on_the_same_trc(tmp_path):
     """Same TRC, same model, same weights, same limits (without them both flip the feet 180
     degrees, differently: another minimum)."""
@@ -143,10 +168,14 @@ def test_opensim_ik_and_ikfit_reach_the_same_optimum_on_the_same_trc(tmp_path):
     held = held_channels(again.model, cfg.solver)
     osim_path = tmp_path / "demo.osim"
     write_osim(osim_path, cfg.skeleton, cfg.markers, held=held, limits=cfg.limits)
+    t0 = time.perf_counter()
     mot, seconds = run_opensim_ik(osim_path, trc, tmp_path / "out",
                                   weights={m.name: m.weight for m in cfg.markers},
                                   accuracy=1e-8)  # fmt: skip
-    assert seconds > 0
+    wall = time.perf_counter() - t0
+    # the tool's own run, timed inside the call: more than nothing, less than the whole call
+    # (model loading, task setup and file writing) on this test's clock
+    assert 0 < seconds < wall
     labels, times, values = read_angles(mot)
     assert len(times) == 40
     q_os = channels_from_mot(cfg.skeleton, labels, values)
@@ -194,9 +223,12 @@ def test_opensim_is_a_method_of_run_and_compare():
     assert abs(r.fit.rms_mm() - lsq.fit.rms_mm()) < 0.15  # OpenSim's accuracy 1e-5: ~0.06 mm more
     assert r.fit.at_limit.shape == r.fit.channels.shape
     trial = ikfit.Trial("demo", data, cfg, truth=truth)
+    t0 = time.perf_counter()
     rows = ikfit.compare([trial], {"lsq": ikfit.Method("lsq"), "opensim": ikfit.Method("opensim")})
+    wall = time.perf_counter() - t0
     by = {row["method"]: row for row in rows}
-    assert by["opensim"]["frames"] == 30 and by["opensim"]["frames_per_s"] > 0
+    # each method's rate is over its own fit, which took less than both fits together
+    assert by["opensim"]["frames"] == 30 and by["opensim"]["frames_per_s"] > 30 / wall
     assert abs(by["opensim"]["joint_centre_error_mm"] - by["lsq"]["joint_centre_error_mm"]) < 0.5
 
 
