@@ -9,6 +9,9 @@ import ikfit
 from ikfit._cli import main
 from ikfit._compare import METHODS, Method, compare, rows_to_csv, rows_to_markdown, synth
 from ikfit._demo import demo_channels
+from ikfit._kinematics import MarkerModel
+from ikfit._units import unit_scale
+from ikfit.solvers._least_squares import model_markers_batch
 
 
 @pytest.fixture(scope="module")
@@ -23,6 +26,30 @@ def trials():
         assert t.config.limits == cfg.limits and t.config.solver.lock == cfg.solver.lock
         out.append(t)
     return out
+
+
+def knee_error_bound_deg(trial, swapped=range(100, 130)) -> tuple[np.ndarray, float]:
+    """(frames, bound): the frames where LTHI, LKNE and LANK, the markers on the left hip, knee
+    and ankle, are all seen and not swapped, and a bound on the knee-angle error over them.
+
+    Three points off by e_h, e_k, e_a turn the thigh (hip to knee, length L_t) by at most
+    (|e_h| + |e_k|) / L_t and the shank by (|e_k| + |e_a|) / L_s radians (small angles), so the
+    angle between them is off by at most the sum; over the frames its RMS is at most the same sum
+    of the displacements' RMS (Minkowski). The displacements are measured minus true markers:
+    the trial's offsets are the true ones (misplace_mm=0)."""
+    sk = trial.config.skeleton
+    mm = 25.4  # the paper skeleton is in inches; the trial's markers are in mm
+    true = model_markers_batch(MarkerModel.build(sk, list(trial.config.markers)), trial.truth)
+    legs = [trial.data.names.index(n) for n in ("LTHI", "LKNE", "LANK")]
+    e = trial.data.positions[:, legs] - true[:, legs] * mm  # (frames, 3 markers, 3) mm
+    ok = np.isfinite(e).all(axis=(1, 2))
+    ok[list(swapped)] = False
+    frames = np.flatnonzero(ok)
+    d_hip, d_knee, d_ankle = np.sqrt(np.mean(np.sum(e[frames] ** 2, axis=2), axis=0))
+    rest = sk.rest_positions() * mm
+    hip, knee, ankle = (rest[sk.index(j)] for j in ("Left Thigh", "Left Shin", "Left Foot"))
+    thigh, shank = np.linalg.norm(knee - hip), np.linalg.norm(ankle - knee)
+    return frames, float(np.degrees((d_hip + d_knee) / thigh + (d_knee + d_ankle) / shank))
 
 
 def test_synth_is_reproducible_by_seed_and_has_what_was_asked(trials):
@@ -45,13 +72,20 @@ def test_compare_rows_rank_the_methods(trials, tmp_path):
     rows = compare(trials, methods)
     assert len(rows) == len(trials) * len(methods)
     by = {(r["trial"], r["method"]): r for r in rows}
-    for t in ("walk0", "walk1"):
+    knee = "rmse_deg:Left Shin:Xrotation"
+    for trial in trials:
+        t = trial.name
         assert by[(t, "robust")]["leg_intersection_frames"] == 0
         assert by[(t, "robust")]["abnormal_rotation_frames"] == 0
         assert by[(t, "robust")]["joint_centre_error_mm"] < by[(t, "lsq")]["joint_centre_error_mm"]
         assert by[(t, "lsq")]["marker_rms_mm"] <= by[(t, "analytic")]["marker_rms_mm"]
-        knee = by[(t, "robust")]["rmse_deg:Left Shin:Xrotation"]
-        assert 0 < knee < 10
+        assert by[(t, "robust")][knee] < by[(t, "lsq")][knee]
+        # Where the knee's markers are seen, the robust fit's knee is no further off than what
+        # the markers' own displacement (soft tissue, noise) can explain.
+        frames, bound = knee_error_bound_deg(trial)
+        q = rows.curves[(t, "robust")][frames]
+        kx = trial.config.skeleton.channel_index("Left Shin", "Xrotation")
+        assert np.sqrt(np.mean((q[:, kx] - trial.truth[frames, kx]) ** 2)) < bound
     md = rows_to_markdown(rows)
     assert md.count("\n") == len(rows) + 1 and "joint_centre_error_mm" in md
     rows_to_csv(rows, tmp_path / "rows.csv")
@@ -92,9 +126,23 @@ def test_synth_cli_writes_a_trial_that_runs(tmp_path, data_dir, capsys):
         and data.rate == pytest.approx(120.0, abs=0.01)
         and data.n_frames == 994
     )
-    assert (
-        main(["run", str(trc), "-c", str(trc.with_suffix(".toml")), "-o", str(tmp_path / "o.bvh")])
-        == 0
-    )
+    toml = trc.with_suffix(".toml")
+    out = tmp_path / "o.bvh"
+    # plain least squares (pinned: the default loss and prior may change)
+    args = ["run", str(trc), "-c", str(toml), "-o", str(out), "--robust", "none", "--prior", "1e-6"]
+    assert main(args) == 0
     rms = float(capsys.readouterr().out.split("marker RMS")[1].split("mm")[0])
-    assert rms < 15.0  # 10 mm soft tissue, 1 mm noise, 10 mm misplaced offsets
+    # The truth's own pose leaves the soft tissue (10 mm), the noise (1 mm) and the misplaced
+    # offsets (10 mm) in the residuals; least squares, free to absorb part of them, leaves less.
+    cfg = ikfit.load_config(toml)
+    prep = ikfit.prepare(data, cfg)
+    mm = unit_scale(cfg.skeleton.unit, "mm")
+
+    def marker_rms_mm(q):
+        d = model_markers_batch(prep.model, q) - prep.positions
+        return float(np.sqrt(np.nanmean(np.sum(d**2, axis=2)))) * mm
+
+    fitted = marker_rms_mm(ikfit.read_bvh(out, unit=cfg.skeleton.unit).motion)
+    truth = marker_rms_mm(ikfit.read_bvh(data_dir / "bvh" / "cmu_131_01.bvh", unit="cm").motion)
+    assert rms == pytest.approx(fitted, abs=0.01)  # the summary's RMS is the written motion's
+    assert fitted < truth, (fitted, truth)
