@@ -99,7 +99,12 @@ def test_noise_raises_the_gate(demo):
 def test_real_captures(data_dir):
     """Clean captures give nothing, except two tracking glitches in the Vicon Nexus walk that
     can be seen by eye: LTOE frame 57 (forward velocity -23, +0.3, -17 mm/frame) and RTOE frames
-    218-219 (a sideways kink of 9 mm and back)."""
+    218-219 (a sideways kink of 9 mm and back).
+
+    A regression pin: the three samples are the gate's own output at d13bd57, confirmed by eye,
+    not derived. No simpler measure separates them from the toes' fast swing (a sample's
+    distance from a local quadratic through its neighbours ranks LTOE frame 277, a clean toe-off,
+    between them)."""
     for rel in REAL:
         d = _read(data_dir / rel)
         got = [(int(f), d.names[m]) for f, m in np.argwhere(detect_jumps(d.positions, d.rate))]
@@ -191,8 +196,11 @@ def test_gap_report(demo):
     assert rep.valid_percent[1] == pytest.approx(100 * (300 - 34) / 300)
     assert rep.valid_percent[0] == 100.0
     assert rep.longest_gap_s()["RSHO"] == pytest.approx(0.5)
+    # 34 + 30 of the 10 x 300 samples gone, in 3 + 1 gaps; RSHO (marker 1) keeps 266 of 300
+    seen, least = 100 * (1 - (34 + 30) / 3000), 100 * 266 / 300
+    assert demo.names[1] == "RSHO" and (f"{seen:.1f}", f"{least:.1f}") == ("97.9", "88.7")
     assert rep.describe() == (
-        "gaps: 97.9% of samples seen, 4 gaps in 2/10 markers; least seen RSHO 88.7%"
+        f"gaps: {seen:.1f}% of samples seen, 4 gaps in 2/10 markers; least seen RSHO {least:.1f}%"
     )
 
 
