@@ -42,7 +42,10 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("IKFIT_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
 
-def cmu_truth(frames: int, seed: int = 3):
+def cmu_truth(frames: int, seed: int = 3, *, soft_tissue=True, noise=True, gaps=True,
+              misplace=True):  # fmt: skip
+    """The synthetic CMU trial with its artefacts; each can be left out (same seeds, so the rest
+    are the same samples)."""
     bvh = ikfit.read_bvh(DATA / "bvh" / "cmu_131_01.bvh", unit="cm")
     sk = bvh.skeleton.with_offsets(bvh.skeleton.offsets * 5.64)
     pos_cols = [i for i, (_, c) in enumerate(sk.channel_labels()) if c.endswith("position")]
@@ -55,11 +58,16 @@ def cmu_truth(frames: int, seed: int = 3):
     amp = {j: (15.0 if j in ("LeftHip", "RightHip") else 10.0) for j in sk.joint_names}
     # One seed each: with the markers' own seed, the misplacement directions would be the
     # offsets' own (every nominal offset the true one stretched radially by 10 mm).
-    p = p + soft_tissue_artifact(sk, q, markers, amplitude_mm=amp, mm_per_unit=10.0,
-                                 seed=seed + 1)  # fmt: skip
-    p = white_noise(p, 1.0, mm_per_unit=10.0, seed=seed + 2)
-    p = drop_gaps(p, 0.03, seed=seed + 3)
-    nominal = misplace_offsets(markers, 10.0, mm_per_unit=10.0, seed=seed + 4)
+    if soft_tissue:
+        p = p + soft_tissue_artifact(sk, q, markers, amplitude_mm=amp, mm_per_unit=10.0,
+                                     seed=seed + 1)  # fmt: skip
+    if noise:
+        p = white_noise(p, 1.0, mm_per_unit=10.0, seed=seed + 2)
+    if gaps:
+        p = drop_gaps(p, 0.03, seed=seed + 3)
+    nominal = (
+        misplace_offsets(markers, 10.0, mm_per_unit=10.0, seed=seed + 4) if misplace else markers
+    )
     return sk, q, markers, nominal, p
 
 
@@ -75,7 +83,9 @@ def synthetic(frames: int):
     sk, q, _, nominal, p = cmu_truth(frames)
     names = tuple(m.name for m in nominal)
     data = ikfit.MarkerData(names, p * 10.0, 120.0, unit="mm", up="y", source="cmu-synthetic")
-    cfg = ikfit.Config(skeleton=sk, markers=tuple(nominal), solver=SolverOptions(max_steps=60))
+    # plain least squares pinned (no robust loss, the least prior), whatever the defaults
+    cfg = ikfit.Config(skeleton=sk, markers=tuple(nominal),
+                       solver=SolverOptions(max_steps=60, robust="none", prior=1e-6))  # fmt: skip
     # The robust fitter: Cauchy loss, jump/swap cleaning, and a temporal prior strong enough to
     # hold a segment whose markers are gone near its last pose (the default 1e-6 only keeps the
     # normal equations definite: with both shank markers in a gap the shank spins freely).
@@ -89,7 +99,7 @@ def synthetic(frames: int):
     # (CMU's lengths), so calibration fits the marker offsets only.
     variants = [
         ("plain least squares", cfg, False, None),
-        ("robust (Cauchy 20 mm, cleaning, default prior + hold)",
+        ("robust (Cauchy 20 mm, cleaning, prior 1e-6 + hold)",
          cfg.replace(solver=dataclasses.replace(cfg.solver, robust="cauchy")), True, None),
         ("robust (Cauchy 20 mm, cleaning, prior 0.03)", robust, True, None),
         ("robust + slack (15 mm thigh, 10 mm elsewhere)", slack, True, None),
@@ -122,6 +132,42 @@ def synthetic(frames: int):
         met = "met" if jc <= TARGET_JC_MM and kf <= TARGET_KNEE_DEG else "not met"
         print(f"| {name} | {rms:.2f} | {jc:.2f} | {kf:.2f} | {mean[0]:+.2f} / {mean[1]:+.2f} | "
               f"{std[0]:.2f} / {std[1]:.2f} | {bad} | {met} |")  # fmt: skip
+
+
+def breakdown(frames: int):
+    """Where the knee error comes from: the synthetic CMU trial with one artefact at a time,
+    fitted by the robust fitter of table (1), and where gaps are among them by least squares with
+    the least prior too (where both shank markers are gone, the velocity prior holds the shank)."""
+    cases = [
+        ("1 mm noise alone", dict(soft_tissue=False, gaps=False, misplace=False)),
+        ("soft tissue alone (true offsets)", dict(noise=False, gaps=False, misplace=False)),
+        ("soft tissue + noise (true offsets)", dict(gaps=False, misplace=False)),
+        ("10 mm offset error alone", dict(soft_tissue=False, noise=False, gaps=False)),
+        ("3 % gaps alone", dict(soft_tissue=False, noise=False, misplace=False)),
+        ("all four (table 1)", {}),
+    ]
+    plain = SolverOptions(max_steps=60, robust="none", prior=1e-6)
+    robust = dataclasses.replace(plain, robust="cauchy", prior=0.03)
+    print(f"\n(1b) Where the knee error comes from: CMU synthetic truth, {frames} frames, one "
+          "artefact at a time")  # fmt: skip
+    print("| artefacts | fitter | knee flexion RMSE deg | knee error mean L/R deg "
+          "| knee error std L/R deg | worst knee error deg | frames off by > 10 deg |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    for name, kw in cases:
+        sk, q, _, nominal, p = cmu_truth(frames, **kw)
+        data = ikfit.MarkerData(tuple(m.name for m in nominal), p * 10.0, 120.0, unit="mm",
+                                up="y", source="cmu-synthetic")  # fmt: skip
+        fitters = [("robust, prior 0.03", robust, True)]
+        if "gaps" in name or not kw:
+            fitters.append(("least squares, prior 1e-6", plain, False))
+        for label, opts, clean in fitters:
+            cfg = ikfit.Config(skeleton=sk, markers=tuple(nominal), solver=opts)
+            res, _ = fit_prepared(prepare(data, cfg, clean=clean), cfg)
+            err = knee_flexion(sk, res.channels) - knee_flexion(sk, q)
+            print(f"| {name} | {label} | {np.sqrt(np.mean(err**2)):.2f} | "
+                  f"{err.mean(axis=0)[0]:+.2f} / {err.mean(axis=0)[1]:+.2f} | "
+                  f"{err.std(axis=0)[0]:.2f} / {err.std(axis=0)[1]:.2f} | "
+                  f"{np.abs(err).max():.1f} | {int((np.abs(err) > 10).any(axis=1).sum())} |")  # fmt: skip
 
 
 def gait2354():
@@ -198,12 +244,21 @@ def opensim_reference():
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=600)
+    ap.add_argument("--breakdown-frames", type=int, default=300,
+                    help="frames of the one-artefact-at-a-time table (1b); 0 leaves it out")  # fmt: skip
+    ap.add_argument("--only-breakdown", action="store_true")
     args = ap.parse_args()
     if not DATA.is_dir():
         sys.exit(f"real data not found at {DATA}")
-    synthetic(args.frames)
-    gait2354()
-    opensim_reference()
+    print(f"command: python benchmarks/bench_accuracy.py --frames {args.frames} "
+          f"--breakdown-frames {args.breakdown_frames}" + " --only-breakdown" * args.only_breakdown)  # fmt: skip
+    if not args.only_breakdown:
+        synthetic(args.frames)
+    if args.breakdown_frames:
+        breakdown(args.breakdown_frames)
+    if not args.only_breakdown:
+        gait2354()
+        opensim_reference()
 
 
 if __name__ == "__main__":

@@ -4,8 +4,13 @@
 
 (a) the demo: the paper skeleton, its 10 markers, 300 frames; (b) full body: the real CMU skeleton
 (31 joints, scaled from CMU's 5.64 cm unit to cm) with 2 markers per joint (62 markers, offsets
-~5 cm), driven by the real CMU motion (tiled past its 994 frames), 1 mm noise. Frames/s after compilation; compile = the first call's extra time. All in one process,
-float32 for ikfit (its default), float64 for scipy.
+~5 cm), driven by the real CMU motion (tiled past its 994 frames), 1 mm noise. Frames/s after
+compilation; compile = the first call's extra time. All in one process, float32 for ikfit (its
+default), float64 for scipy. ikfit's solver is plain least squares (no robust loss, prior 1e-6),
+as the two baselines are.
+
+The baselines fit only the first ``--baseline-frames`` frames, so every RMS column is over those
+frames, pooled the same way: the root mean square of every marker's distance over them.
 """
 
 from __future__ import annotations
@@ -57,8 +62,14 @@ def cmu_problem(frames):
     return model, p + rng.normal(scale=0.1, size=p.shape), q, ()  # 1 mm noise
 
 
+def pooled_rms(distances) -> float:
+    """Root mean square of marker distances (any shape), NaN (missing) left out."""
+    d = np.asarray(distances, dtype=float)
+    return float(np.sqrt(np.nanmean(d**2)))
+
+
 def time_ikfit(model, p, lock, solver="lm", max_steps=30):
-    opts = SolverOptions(lock=lock, solver=solver, max_steps=max_steps)
+    opts = SolverOptions(lock=lock, solver=solver, max_steps=max_steps, robust="none", prior=1e-6)
     t0 = time.perf_counter()
     fit(model, p, options=opts)
     t_first = time.perf_counter() - t0
@@ -92,7 +103,7 @@ def time_scipy(model, p, lock, frames):
     y = base[free]
     res_jac(jnp.asarray(y), jnp.asarray(base), jnp.asarray(p[0]))  # compile outside the timing
     t0 = time.perf_counter()
-    rms = []
+    dist = []
     for f in range(frames):
         meas = jnp.asarray(p[f])
 
@@ -104,8 +115,8 @@ def time_scipy(model, p, lock, frames):
 
         sol = least_squares(fun, y, jac=jac, method="lm" if f else "trf", xtol=1e-8)
         y = sol.x
-        rms.append(np.sqrt(np.mean(sol.fun.reshape(-1, 3) ** 2 * 3)))
-    return (time.perf_counter() - t0), float(np.mean(rms))
+        dist.append(np.linalg.norm(sol.fun.reshape(-1, 3), axis=1))
+    return (time.perf_counter() - t0), pooled_rms(dist)
 
 
 def main():
@@ -129,10 +140,11 @@ def main():
         stock, s_run, s_comp = time_ikfit(
             model, p[: args.baseline_frames], lock, solver="optx-lm", max_steps=256
         )
-        sp_t, sp_rms = time_scipy(model, p, lock, min(args.baseline_frames, n))
+        nb = min(args.baseline_frames, n)
+        sp_t, sp_rms = time_scipy(model, p, lock, nb)
         fps = n / t_run
-        fps_stock = min(args.baseline_frames, n) / s_run
-        fps_sp = min(args.baseline_frames, n) / sp_t
+        fps_stock = nb / s_run
+        fps_sp = nb / sp_t
         rows.append(
             (
                 name,
@@ -141,14 +153,19 @@ def main():
                 fps,
                 t_comp,
                 res.steps[1:].mean(),
-                res.rms_mm(),
+                pooled_rms(res.residual_mm[:nb]),  # the frames the baselines fit
                 fps_stock,
                 stock.steps[1:].mean(),
-                stock.rms_mm(),
+                pooled_rms(stock.residual_mm[:nb]),
                 fps_sp,
                 sp_rms * unit_mm,
             )
         )
+    print(f"command: python benchmarks/bench_fit.py --frames {args.frames} "
+          f"--baseline-frames {args.baseline_frames}")  # fmt: skip
+    print(
+        f"RMS columns: pooled over the first {args.baseline_frames} frames (the baselines' frames)"
+    )
     print()
     print(
         "| problem | frames | free channels | ikfit frames/s | compile s | steps/frame | RMS mm |"

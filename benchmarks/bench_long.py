@@ -6,12 +6,15 @@ BVH write) on a synthetic capture of the paper skeleton with 40 markers at 120 H
 Each size runs in its own subprocess (``resource.getrusage`` maxrss of that process); ``--full``
 adds the 1-hour capture (432,000 frames). The markers are made in memory (``run(data=...)``), so
 file reading is not part of the figure. The table ends with a straight-line fit of peak memory
-against frames, extrapolated to one hour.
+against frames, extrapolated to one hour. Frames/s: the frames of the chunks after the first
+over their time (``FitResult.steady_fps``); the first chunk's call (compile s) compiles and runs
+its 2,048 rows, so its frames are not counted.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -39,7 +42,10 @@ def child(frames: int, out: str) -> None:
         ikfit.Marker(f"M{k:02d}", joints[k % len(joints)], tuple(rng.normal(scale=2.0, size=3)))
         for k in range(40)
     )
-    cfg = cfg.replace(markers=markers)
+    # The preset holds the shoulders at rest because its markers sit on the joints; these 40 sit
+    # off them and see the arms the synthetic walk swings.
+    lock = tuple(c for c in cfg.solver.lock if not c.endswith("Shoulder"))
+    cfg = cfg.replace(markers=markers, solver=dataclasses.replace(cfg.solver, lock=lock))
     model = ikfit.MarkerModel.build(cfg.skeleton, list(markers))
     base = demo_channels(cfg.skeleton, n_frames=1200)  # 10 s of walking, repeated
     p = np.empty((frames, 40, 3))
@@ -55,7 +61,7 @@ def child(frames: int, out: str) -> None:
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB (Linux)
     print(json.dumps({
         "frames": frames, "wall_s": wall, "fit_s": r.fit.seconds,
-        "compile_s": r.fit.compile_seconds, "rms_mm": r.fit.rms_mm(),
+        "compile_s": r.fit.compile_seconds, "steady_fps": r.fit.steady_fps, "rms_mm": r.fit.rms_mm(),
         "not_converged": int((~r.fit.converged).sum()), "maxrss_mib": rss,
         "bvh_mib": os.path.getsize(out) / 2**20,
     }))  # fmt: skip
@@ -74,9 +80,14 @@ def main() -> None:
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT / "src")}
     print(f"# {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"load {os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d')}")  # fmt: skip
+    print(f"# command: python benchmarks/bench_long.py --frames {' '.join(map(str, a.frames))}"
+          + (" --full" if a.full else ""))  # fmt: skip
+    # frames/s after the first chunk: FitResult.steady_fps, the frames of the chunks after the
+    # first over their time (the first chunk's call, compile s, compiles and runs its 2,048 rows)
     print(
-        "| frames | capture | wall s | frames/s (after compile) | compile s | RMS mm | peak RSS MiB | BVH MiB |"
-    )  # noqa: E501
+        "| frames | capture | wall s | frames/s after the first chunk | compile s (first chunk) "
+        "| RMS mm | peak RSS MiB | BVH MiB |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     rows = []
     for n in sizes:
@@ -84,8 +95,8 @@ def main() -> None:
                            env=env, capture_output=True, text=True, check=True)  # fmt: skip
         d = json.loads(r.stdout.strip().splitlines()[-1])
         rows.append(d)
-        fps = n / max(d["fit_s"] - d["compile_s"], 1e-9)
-        print(f"| {n:,} | {n / 120 / 60:.1f} min | {d['wall_s']:.1f} | {fps:,.0f} | "
+        fps = "-" if d["steady_fps"] is None else f"{d['steady_fps']:,.0f}"  # one chunk: none
+        print(f"| {n:,} | {n / 120 / 60:.1f} min | {d['wall_s']:.1f} | {fps} | "
               f"{d['compile_s']:.1f} | {d['rms_mm']:.3f} | {d['maxrss_mib']:,.0f} | "
               f"{d['bvh_mib']:.0f} |", flush=True)  # fmt: skip
     if len(rows) >= 2:
