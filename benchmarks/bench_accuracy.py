@@ -11,8 +11,8 @@
     gauge removal): mean joint-centre error (mm, every joint and End Site), knee-flexion RMSE
     (degrees) and the knee error's mean (bias) and standard deviation over the frames.
 (2) The real OpenSim gait2354 walk calibrated on its static trial: marker RMS over 0.4-1.6 s
-    (OpenSim 4.6's own IK reaches 21.9 mm mean RMS there with its scaled model, per the data's
-    README) and limit hits.
+    and limit hits, beside OpenSim 4.6's own IK run with the example's setup file and scaled
+    model (its own reported marker errors; needs the ``opensim`` package).
 """
 
 from __future__ import annotations
@@ -170,6 +170,31 @@ def breakdown(frames: int):
                   f"{np.abs(err).max():.1f} | {int((np.abs(err) > 10).any(axis=1).sum())} |")  # fmt: skip
 
 
+def opensim_setup_rms_mm() -> float | None:
+    """OpenSim's IK as the example runs it (its setup file: weights, accuracy, 0.4-1.6 s; its
+    scaled model), and the mean over frames of the RMS marker error it reports."""
+    import tempfile
+
+    from bench_opensim import opensim_reported_rms_mm
+    from ikfit._opensim import import_opensim
+
+    try:
+        osim = import_opensim()
+    except ikfit.IkfitError:
+        return None
+    folder = DATA / "opensim-gait2354"
+    with tempfile.TemporaryDirectory() as out:
+        tool = osim.InverseKinematicsTool(str(folder / "subject01_Setup_IK.xml"))
+        tool.setModel(osim.Model(str(folder / "subject01_simbody.osim")))
+        tool.setMarkerDataFileName(str(folder / "subject01_walk1.trc"))
+        tool.setResultsDir(out)
+        tool.setOutputMotionFileName(str(Path(out) / "walk_ik.mot"))
+        tool.set_report_errors(True)
+        if not tool.run():
+            return None
+        return opensim_reported_rms_mm(Path(out))
+
+
 def gait2354():
     folder = DATA / "opensim-gait2354"
     cfg = ikfit.preset_config("gait2354")
@@ -177,7 +202,10 @@ def gait2354():
     sub = calibrate(
         static.model, static.positions, options=cfg.solver, limits=cfg.limits, markers=cfg.markers
     )
-    print("\n(2) OpenSim gait2354 walk, 0.4-1.6 s (OpenSim 4.6 IK: 21.9 mm mean RMS)")
+    theirs = opensim_setup_rms_mm()
+    print("\n(2) OpenSim gait2354 walk, 0.4-1.6 s; OpenSim's own IK (subject01_Setup_IK.xml, "
+          "its scaled model): " + ("opensim not installed" if theirs is None else
+                                   f"{theirs:.2f} mm mean frame RMS"))  # fmt: skip
     print("| config | mean frame RMS mm (0.4-1.6 s) | max mm | frames held at a limit "
           "| samples outside a limit |")  # fmt: skip
     print("|---|---|---|---|---|")

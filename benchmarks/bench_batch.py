@@ -11,6 +11,7 @@ joint of the preset's markers, random offsets). Each figure is the second of two
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import time
@@ -24,14 +25,20 @@ from ikfit.solvers._least_squares import fit, model_markers_batch
 
 
 def problem(n_markers: int):
+    """The paper preset with its 10 markers, or ``n_markers`` spread over its joints at random
+    offsets (bench_long.py's 40 too)."""
     cfg = ikfit.preset_config("paper")
     if n_markers != len(cfg.markers):
         rng = np.random.default_rng(0)
         joints = [m.joint for m in cfg.markers]
-        cfg = cfg.replace(markers=tuple(
+        markers = tuple(
             ikfit.Marker(f"M{k:02d}", joints[k % len(joints)], tuple(rng.normal(scale=2.0, size=3)))
             for k in range(n_markers)
-        ))  # fmt: skip
+        )  # fmt: skip
+        # The preset holds the shoulders at rest because its markers sit on the joints; these
+        # sit off them and see the arms the demo walk swings.
+        lock = tuple(c for c in cfg.solver.lock if not c.endswith("Shoulder"))
+        cfg = cfg.replace(markers=markers, solver=dataclasses.replace(cfg.solver, lock=lock))
     return cfg, ikfit.MarkerModel.build(cfg.skeleton, list(cfg.markers))
 
 
@@ -60,6 +67,8 @@ def main() -> None:
     a = ap.parse_args()
     print(f"# {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"load {os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d')}")  # fmt: skip
+    print(f"# command: python benchmarks/bench_batch.py --trials {' '.join(map(str, a.trials))} "
+          f"--frames {a.frames} --lengths {' '.join(map(str, a.lengths))}")  # fmt: skip
     print("\n| trials x frames | markers | fit one by one frames/s | fit_many frames/s | ratio |")
     print("|---|---|---|---|---|")
     for m in (10, 40):

@@ -14,7 +14,6 @@ its 2,048 rows, so its frames are not counted.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform
@@ -32,27 +31,18 @@ def child(frames: int, out: str) -> None:
     import numpy as np
 
     import ikfit
+    from bench_batch import problem  # the same 40 markers
     from ikfit._demo import demo_channels
     from ikfit.solvers._least_squares import model_markers_batch
 
-    cfg = ikfit.preset_config("paper")
-    rng = np.random.default_rng(0)
-    joints = [m.joint for m in cfg.markers]
-    markers = tuple(
-        ikfit.Marker(f"M{k:02d}", joints[k % len(joints)], tuple(rng.normal(scale=2.0, size=3)))
-        for k in range(40)
-    )
-    # The preset holds the shoulders at rest because its markers sit on the joints; these 40 sit
-    # off them and see the arms the synthetic walk swings.
-    lock = tuple(c for c in cfg.solver.lock if not c.endswith("Shoulder"))
-    cfg = cfg.replace(markers=markers, solver=dataclasses.replace(cfg.solver, lock=lock))
-    model = ikfit.MarkerModel.build(cfg.skeleton, list(markers))
+    cfg, model = problem(40)
+    markers = cfg.markers
     base = demo_channels(cfg.skeleton, n_frames=1200)  # 10 s of walking, repeated
     p = np.empty((frames, 40, 3))
     for s in range(0, frames, 1200):
         n = min(1200, frames - s)
         p[s : s + n] = model_markers_batch(model, base[:n])
-    p += rng.normal(scale=0.5 / 25.4, size=p.shape)
+    p += np.random.default_rng(0).normal(scale=0.5 / 25.4, size=p.shape)
     data = ikfit.MarkerData(tuple(m.name for m in markers), p, 120.0, unit="in", up="y")
     del p
     t0 = time.perf_counter()
