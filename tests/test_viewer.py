@@ -4,7 +4,8 @@ capture's size and the work the page does to load it and to show a frame, counte
 coverage counters (its timings are ``benchmarks/bench_viewer.py``'s).
 
 Browser tests need the Python package ``playwright`` and Debian's Chromium at /usr/bin/chromium
-(no browser download); they skip with the reason when either is missing.
+(no browser download); they skip with the reason when either is missing, and fail under
+``CI=true`` (tests/conftest.py).
 """
 
 from __future__ import annotations
