@@ -36,6 +36,7 @@ Two skeletons are built from adult anthropometry, one from an OpenSim model:
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -267,6 +268,12 @@ def setup_weights(path: Path) -> dict[str, float]:
             if (t.findtext("apply") or "true").strip() == "true"}  # fmt: skip
 
 
+# Wand and cluster markers, not bony landmarks: calibration lets them turn about their segment's
+# long axis (Plug-in Gait and Helen Hayes thigh/shank/arm wands, gait2354's thigh and shank
+# clusters).
+TRACKING = re.compile(r"(THI|TIB|SHA|UPA|FRM)$|\.(Thigh|Shank)\.")
+
+
 def _toml(header: str, bvh: str, markers, lock: list[str], lock_note: str, limits=(),
           weights=None) -> str:  # fmt: skip
     lines = [f"# {ln}" if ln else "#" for ln in header.strip().splitlines()]
@@ -277,7 +284,8 @@ def _toml(header: str, bvh: str, markers, lock: list[str], lock_note: str, limit
         vals = ", ".join(_num(v) for v in off)
         w = (weights or {}).get(name, 1.0)
         weight = f", weight = {w:g}" if w != 1.0 else ""
-        lines.append(f'{key:<{width}} = {{ joint = "{joint}", offset = [{vals}]{weight} }}')
+        track = ", tracking = true" if TRACKING.search(name) else ""
+        lines.append(f'{key:<{width}} = {{ joint = "{joint}", offset = [{vals}]{weight}{track} }}')
     # A nominal skeleton leaves residuals of tens of mm, and LM then needs more than the default
     # 30 steps a frame to meet its tolerance on some frames (measured on the real files).
     lines += ["", "[solver]", 'method = "robust"', "max_steps = 100"]

@@ -14,9 +14,12 @@ The contract (users and later features rely on it)::
     lowpass_hz = 6.0          # zero-lag Butterworth of the markers before the fit (default: off)
     [markers]
     LKNE = { joint = "LeftKnee", offset = [4.5, 0.0, 0.0], weight = 1.0 }
+    R_THIGH_1 = { joint = "RightHip" }   # no offset: calibration finds it (a tracking marker)
     # also per marker: stiffness = 5.0 (calibration's pull toward this offset, default 1:
     # anatomical landmarks stiffer, cluster markers softer), slack_mm = 10.0 (skin sliding
-    # around the offset at little cost during the trial, default 0: see ikfit._soft_tissue)
+    # around the offset at little cost during the trial, default 0: see ikfit._soft_tissue),
+    # tracking = true (a wand or cluster marker: free to turn about its segment's long axis in
+    # calibration; default false, a bony landmark)
     [solver]
     method = "robust"         # (default) or "lsq", "analytic", "opensim": see METHODS
     solver = "lm"             # lm (default), optx-lm, gn, dogleg
@@ -61,7 +64,7 @@ _SECTIONS = {
     "limits": None,  # free keys: joint names
     "solver": {"method"} | {f.name for f in dataclasses.fields(SolverOptions)},
 }
-_MARKER_KEYS = {"joint", "offset", "weight", "stiffness", "slack_mm"}
+_MARKER_KEYS = {"joint", "offset", "weight", "stiffness", "slack_mm", "tracking"}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -290,6 +293,7 @@ def _markers(sec: dict, skeleton: Skeleton, where) -> tuple[Marker, ...]:
         joint = spec["joint"]
         if joint not in skeleton.names:
             raise IkfitError(f"[markers] {name}: the skeleton has no joint {joint!r}", path=where)
+        estimated = "offset" not in spec  # only named: calibration finds where it sits
         offset = spec.get("offset", [0.0, 0.0, 0.0])
         if (
             not isinstance(offset, list)
@@ -310,8 +314,11 @@ def _markers(sec: dict, skeleton: Skeleton, where) -> tuple[Marker, ...]:
             raise IkfitError(
                 f"[markers] {name}: slack_mm must be a number >= 0 (mm), got {slack!r}", path=where
             )
+        tracking = spec.get("tracking", estimated)
+        if not isinstance(tracking, bool):
+            raise IkfitError(f"[markers] {name}: tracking must be true or false", path=where)
         out.append(Marker(name, joint, tuple(float(v) for v in offset), float(weight),
-                          float(stiffness), float(slack)))  # fmt: skip
+                          float(stiffness), float(slack), tracking, estimated))  # fmt: skip
     return tuple(out)
 
 
@@ -382,12 +389,15 @@ def config_toml(config: Config, bvh: str, *, header: Sequence[str] = ()) -> str:
         lines += ["", "[input]"] + [f"{k} = {_toml_value(v)}" for k, v in inp.items()]
     lines += ["", "[markers]"]
     for m in config.markers:
-        cells = [f"joint = {_toml_str(m.joint)}",
-                 "offset = [" + ", ".join(f"{v:.6g}" for v in m.offset) + "]"]  # fmt: skip
+        cells = [f"joint = {_toml_str(m.joint)}"]
+        if not m.estimated:
+            cells.append("offset = [" + ", ".join(f"{v:.6g}" for v in m.offset) + "]")
         default = Marker(m.name, m.joint)
         for key in ("weight", "stiffness", "slack_mm"):
             if getattr(m, key) != getattr(default, key):
                 cells.append(f"{key} = {getattr(m, key):g}")
+        if m.tracking != m.estimated:  # a named-only marker is a tracking one unless it says
+            cells.append(f"tracking = {_toml_value(m.tracking)}")
         lines.append(f"{_toml_str(m.name)} = {{ {', '.join(cells)} }}")
     lines += ["", "[solver]", f"method = {_toml_str(config.method)}"]
     defaults = SolverOptions()

@@ -248,3 +248,20 @@ def marker_jacobian(
 def model_markers(model: MarkerModel, q: Float[Array, " channels"]) -> Float[Array, "markers 3"]:
     """Marker positions for a frame vector (FK then markers): the function the fit differentiates."""
     return marker_positions(model, forward_kinematics(model.skeleton, q))
+
+
+@eqx.filter_jit
+def _motion(skeleton: Skeleton, q):
+    pose = jax.vmap(lambda qq: forward_kinematics(skeleton, qq))(q)
+    return pose.rotations, pose.positions
+
+
+def motion_poses(skeleton: Skeleton, channels) -> tuple[np.ndarray, np.ndarray]:
+    """Forward kinematics of a whole motion, numpy in and out: ``(R_world_node (frames, nodes,
+    3, 3), p_world (frames, nodes, 3))`` for ``channels`` (frames, channels). One compiled
+    function for every caller: it is cached by the skeleton's layout and the motion's shape,
+    and the offsets are an argument (a scaled skeleton compiles nothing new)."""
+    q = jnp.asarray(np.asarray(channels, dtype=float))
+    sk = eqx.tree_at(lambda s: s.offsets, skeleton, jnp.asarray(skeleton.offsets, q.dtype))
+    rot, pos = _motion(sk, q)
+    return np.asarray(rot, dtype=float), np.asarray(pos, dtype=float)

@@ -101,7 +101,10 @@ class Marker:
     holds the offset at this nominal placement (1: the prior weighs like a tenth of the
     calibration frames; anatomical landmarks stiffer, tracking and cluster markers softer).
     ``slack_mm`` is how far the skin under the marker may slide around its offset during the
-    trial at little cost (0: none; see ``ikfit._soft_tissue``)."""
+    trial at little cost (0: none; see ``ikfit._soft_tissue``). ``tracking``: a wand or cluster
+    marker, not a bony landmark: calibration lets it turn freely about its segment's long axis
+    (where it sits around the thigh is a placement, not anatomy). ``estimated``: the offset is
+    unknown (a marker only named in the config): calibration finds it from the data."""
 
     name: str
     joint: str
@@ -109,3 +112,5 @@ class Marker:
     weight: float = 1.0
     stiffness: float = 1.0
     slack_mm: float = 0.0
+    tracking: bool = False
+    estimated: bool = False

@@ -58,18 +58,15 @@ The threshold sits there, so a flag is unambiguous; ``min_distance`` gives the m
 
 
 def _fk_batch(skeleton: Skeleton, channels: np.ndarray, what: str) -> np.ndarray:
-    import jax
-    import jax.numpy as jnp
-
-    from ._kinematics import forward_kinematics
+    from ._kinematics import motion_poses
 
     q = np.asarray(channels, dtype=float)
     if q.ndim != 2 or q.shape[1] != skeleton.n_channels:
         raise IkfitError(
             f"motion must be (frames, {skeleton.n_channels} channels), got {np.shape(channels)}"
         )
-    fk = jax.jit(jax.vmap(lambda qq: getattr(forward_kinematics(skeleton, qq), what)))
-    return np.asarray(fk(jnp.asarray(q)), dtype=float)
+    rotations, positions = motion_poses(skeleton, q)
+    return positions if what == "positions" else rotations
 
 
 def joint_positions(skeleton: Skeleton, channels: np.ndarray) -> np.ndarray:

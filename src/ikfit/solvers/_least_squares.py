@@ -348,7 +348,7 @@ class _Problem(eqx.Module):
     free: tuple[int, ...] = eqx.field(static=True)
     lower: Array  # (free,) joint limits of the free channels (-inf / +inf where none)
     upper: Array
-    limit_k: Array  # scalar: penalty residual per degree beyond a limit (skeleton units)
+    limit_k: Array  # (free,): penalty residual per degree beyond a limit (skeleton units)
     has_limits: bool = eqx.field(static=True)
     extrapolate: float = eqx.field(static=True, default=1.0)  # warm start: y + extrapolate * v
     rotation: tuple[bool, ...] = eqx.field(static=True, default=())  # free channel is a rotation
@@ -359,6 +359,9 @@ class _Problem(eqx.Module):
     hold: float = eqx.field(static=True, default=0.0)
     hold_below: float = eqx.field(static=True, default=0.0)
     align: _Align | None = eqx.field(static=True, default=None)
+    # (free,) True where the limit is hard (the answer is clipped onto it); a soft one is only a
+    # penalty: calibration's pull of a knee's ab/adduction and twist toward 0 is a soft [0, 0]
+    hard: Array | None = None
 
     def hold_weights(self, w_sqrt):
         """(free,) extra prior weight on channels with less than ``hold_below`` of their marker
@@ -540,11 +543,13 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
     """One scan over a chunk of scan rows, warm start carried from row to row (``_fit_chunk``
     compiles it; ``ikfit.solvers._fit_many`` vmaps it over trials).
 
-    ``rows = (measured, w_sqrt, fresh, again)`` per row: the frame's markers and weights (zero
-    for gaps and padding); ``fresh``: the frame starts afresh (the first frame, the first after
-    a run of frames with fewer than three markers): the held pose is first realigned rigidly
-    onto its markers (``_realign``); ``again``: another pass over the previous row's frame (a
-    fresh frame gets several, see ``_plan``), started from that row's answer.
+    ``rows = (measured, w_sqrt, fresh, again, given, start)`` per row: the frame's markers and
+    weights (zero for gaps and padding); ``fresh``: the frame starts afresh (the first frame,
+    the first after a run of frames with fewer than three markers): the held pose is first
+    realigned rigidly onto its markers (``_realign``); ``again``: another pass over the previous
+    row's frame (a fresh frame gets several, see ``_Plan``), started from that row's answer;
+    ``given``: the row starts from ``start`` (free channels) instead of the previous row's pose,
+    its velocity prior centred there (frames that are no sequence: calibration's).
 
     ``robust = (kind, rounds, floor, adapt)``: with a robust loss or soft-tissue slack each
     frame is solved ``rounds`` times, reweighting the markers by their distance (iteratively
@@ -557,7 +562,8 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
 
     def body(carry, row):
         y_prev, v_prev, seen_prev = carry
-        meas, w, fresh, again = row
+        meas, w, fresh, again, given, start = row
+        y_prev = jnp.where(given, start, y_prev)
         y_prev = jax.lax.cond(fresh, lambda y: _realign(problem, y, base, meas, w),
                               lambda y: y, y_prev)  # fmt: skip
         # Warm start: constant-velocity extrapolation while this frame and the last two saw
@@ -567,8 +573,8 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
         # ... and only for channels moving less than 15 degrees (or units) a frame: a jump in the
         # data must not be carried on
         v = jnp.where(jnp.abs(v_prev) < 15.0, v_prev, 0.0)
-        y = jnp.where(seen & seen_prev & ~fresh & ~again, y_prev + problem.extrapolate * v,
-                      y_prev)  # fmt: skip
+        y = jnp.where(seen & seen_prev & ~fresh & ~again & ~given,
+                      y_prev + problem.extrapolate * v, y_prev)  # fmt: skip
         hold = problem.hold_weights(w)
 
         def solve(y, w_eff):
@@ -591,9 +597,10 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
         # previous frame (no wraps in the output, and no spin carried into the next warm start).
         rot = np.asarray(problem.rotation, dtype=bool) if problem.rotation else False
         y = jnp.where(rot, y - 360.0 * jnp.round((y - y_prev) / 360.0), y)
-        at_limit = (y >= problem.upper - 1e-3) | (y <= problem.lower + 1e-3)
-        y = jnp.clip(y, problem.lower, problem.upper)
-        v_new = jnp.where(fresh | again, 0.0, y - y_prev)
+        hard = True if problem.hard is None else problem.hard
+        at_limit = hard & ((y >= problem.upper - 1e-3) | (y <= problem.lower + 1e-3))
+        y = jnp.where(hard, jnp.clip(y, problem.lower, problem.upper), y)
+        v_new = jnp.where(fresh | again | given, 0.0, y - y_prev)
         return (y, v_new, seen), (y, ok, steps, at_limit)
 
     y0, v0, seen0 = y_start
@@ -640,7 +647,7 @@ def rigid_root_guess(model: MarkerModel, measured: np.ndarray, valid: np.ndarray
     if free.size == 0:
         return q
     problem = _Problem(model, _Static(model.channel_mask()), tuple(int(c) for c in free),
-                       jnp.zeros(free.size), jnp.zeros(free.size), jnp.asarray(0.0), False,
+                       jnp.zeros(free.size), jnp.zeros(free.size), jnp.zeros(free.size), False,
                        align=_align_layout(model, free))  # fmt: skip
     valid = np.asarray(valid, dtype=bool)
     meas = np.where(valid[:, None], np.asarray(measured, dtype=float), 0.0)
@@ -666,20 +673,28 @@ class _Plan:
     fresh: np.ndarray  # (rows,) bool
     again: np.ndarray  # (rows,) bool
     last: np.ndarray  # (rows,) bool: the row whose answer is the frame's
+    given: np.ndarray | None = None  # (rows,) bool: the row starts from its frame's given pose
 
     @staticmethod
-    def build(valid: np.ndarray, repeat: int, first_fresh: bool = True) -> _Plan:
+    def build(valid: np.ndarray, repeat: int, first_fresh: bool = True,
+              independent: bool = False, started: bool = False) -> _Plan:  # fmt: skip
+        """``independent``: the frames are no sequence (spread over a trial, for calibration):
+        each starts afresh with its passes, or, ``started``, from its own given pose (and
+        ``repeat`` passes)."""
         enough = valid.sum(axis=1) >= MIN_MARKERS
         starts = enough & ~np.concatenate([[False], enough[:-1]])
+        if independent:
+            starts = enough & ~started
         if not first_fresh:  # frame 0 starts from a given pose (the analytic solution)
             starts[0] = False
-        counts = np.where(starts, repeat, 1)
+        counts = np.where(starts | (independent & started), repeat, 1)
         counts[0] = repeat  # frame 0 always gets its passes
         frame = np.repeat(np.arange(valid.shape[0]), counts)
         first_row = np.concatenate([[True], frame[1:] != frame[:-1]])
         last = np.concatenate([frame[1:] != frame[:-1], [True]])
         fresh = first_row & starts[frame]
-        return _Plan(frame, fresh, ~first_row, last)
+        given = first_row if independent and started else None
+        return _Plan(frame, fresh, ~first_row, last, given)
 
     @property
     def n_rows(self) -> int:
@@ -711,6 +726,7 @@ class _Setup:
     repeat: int  # passes over a fresh frame (see _Plan)
     plan: _Plan
     robust: tuple  # (kind, rounds, floor scale in skeleton units, adapt): static for the scan
+    starts: np.ndarray | None = None  # (frames, free) each frame's given start (independent)
 
     def start(self, cast):
         """The scan's initial carry: the first row's start, zero velocity, nothing seen yet."""
@@ -736,10 +752,16 @@ class _Setup:
         fresh[:n] = plan.fresh[start : start + n]
         again = np.zeros(length, dtype=bool)
         again[:n] = plan.again[start : start + n]
-        return (meas, ws, fresh, again), frames
+        given = np.zeros(length, dtype=bool)
+        begin = np.zeros((length, self.free.size))
+        if plan.given is not None and self.starts is not None:
+            given[:n] = plan.given[start : start + n]
+            begin[:n] = self.starts[frames]
+        return (meas, ws, fresh, again, given, begin), frames
 
 
-def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=None) -> _Setup:
+def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=None, *,
+           independent=False, starts=None, priors=None) -> _Setup:  # fmt: skip
     positions = np.asarray(positions, dtype=float)
     n_frames, n_markers = positions.shape[:2]
     if n_markers != len(model.names):
@@ -775,9 +797,13 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
         lambda m: (m.offsets, m.skeleton.offsets), model, (cast(model.offsets), cast(sk.offsets))
     )
     lower, upper = channel_limits(sk, limits or {})
-    lower, upper = lower[free], upper[free]
-    q0[free] = np.clip(q0[free], lower, upper)
-    rest = np.clip(sk.zero_frame()[free], lower, upper)
+    limit_k = np.full(sk.n_channels, options.limit_stiffness * max(sk.height(), 1e-9))
+    hard = np.ones(sk.n_channels, dtype=bool)
+    for c, k in (priors or {}).items():  # soft pulls toward 0 replace a channel's limits
+        lower[c], upper[c], limit_k[c], hard[c] = 0.0, 0.0, float(k), False
+    lower, upper, limit_k, hard = lower[free], upper[free], limit_k[free], hard[free]
+    q0[free] = np.where(hard, np.clip(q0[free], lower, upper), q0[free])
+    rest = np.where(hard, np.clip(sk.zero_frame()[free], lower, upper), sk.zero_frame()[free])
     leverage = channel_leverage(model, q0, free)
     problem = _Problem(
         model_d,
@@ -785,7 +811,7 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
         tuple(int(i) for i in free),
         cast(lower),
         cast(upper),
-        cast(options.limit_stiffness * max(sk.height(), 1e-9)),
+        cast(limit_k),
         bool(np.isfinite(lower).any() or np.isfinite(upper).any()),
         float(options.extrapolate),
         tuple(bool(is_rotation(sk.channel_labels()[int(c)][1])) for c in free),
@@ -796,6 +822,7 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
         float(options.hold),
         float(options.hold_below),
         _align_layout(model, free),
+        jnp.asarray(hard),
     )
     solver, fn = _make_solver(options, channel_scale(model, free), dtype, unit_scale("mm", sk.unit))
     robust = (options.robust, options.robust_rounds,
@@ -805,9 +832,15 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
     # than compile a second solver for it, the scan sees it `repeat` times, each pass
     # warm-started from the last, so one compiled chunk serves the whole trial.
     repeat = max(1, int(np.ceil(options.first_max_steps / options.max_steps)))
-    plan = _Plan.build(valid, repeat, first_fresh=q_init is None)
+    if starts is not None:
+        starts = np.asarray(starts, dtype=float)
+        if starts.shape != (n_frames, sk.n_channels):
+            raise IkfitError(f"fit: starts must be ({n_frames}, {sk.n_channels}) channel values")
+        starts = np.where(hard, np.clip(starts[:, free], lower, upper), starts[:, free])
+    plan = _Plan.build(valid, repeat, first_fresh=q_init is None, independent=independent,
+                       started=starts is not None)  # fmt: skip
     return _Setup(problem, solver, fn, dtype, free, base, q0[free], rest, positions, valid,
-                  np.sqrt(w), repeat, plan, robust)  # fmt: skip
+                  np.sqrt(w), repeat, plan, robust, starts)  # fmt: skip
 
 
 def chunk_length(rows: int, options: SolverOptions) -> int:
@@ -892,12 +925,20 @@ def fit(
     limits: dict[str, dict[str, tuple[float, float]]] | None = None,
     progress: Callable[[int, int], None] | None = None,
     slack_mm: Sequence[float] | np.ndarray | None = None,
+    independent: bool = False,
+    starts: np.ndarray | None = None,
+    priors: dict[int, float] | None = None,
 ) -> FitResult:
     """Fit every frame of ``positions`` ((frames, markers, 3), skeleton units, BVH axes, NaN gaps,
     columns in ``model.names`` order). ``q_init`` is frame 0's starting point (the analytic
     solution where the marker set allows it); by default a rigid alignment of the body root.
     ``slack_mm`` (one per marker, mm, 0 = none) is each marker's soft-tissue slack
     (``ikfit._soft_tissue``): a marker beyond it pulls with a weight that falls as it slides.
+    ``independent``: the frames are no sequence (frames spread over a trial, for calibration):
+    each starts afresh, or from ``starts`` ((frames, channels) values), with no velocity prior
+    tying it to the row before. ``priors`` (``{channel index: weight}``, skeleton units per
+    degree): a soft pull of those channels toward 0 in place of their limits (calibration's
+    hinge-like knees).
 
     A frame has converged when its solve ends at an optimum (``NormalLevenbergMarquardt``'s
     test); frames with fewer than ``MIN_MARKERS`` markers (``FitResult.sparse``) are held, not
@@ -907,7 +948,8 @@ def fit(
     Memory: the inputs are read chunk by chunk (no full copy), the outputs allocated once and
     filled as each chunk finishes; ``model_markers`` is kept in the solve's dtype."""
     t0 = time.perf_counter()
-    s = _setup(model, positions, weights, q_init, options, limits, slack_mm)
+    s = _setup(model, positions, weights, q_init, options, limits, slack_mm,
+               independent=independent, starts=starts, priors=priors)  # fmt: skip
     (out,), compile_s, steady = drive([s], options, progress=progress)
     return out.result(model, options, time.perf_counter() - t0, compile_s, steady)
 
