@@ -312,7 +312,7 @@ def _leg_limits():
     for side, abd in (("Left", (-30, 45)), ("Right", (-45, 30))):
         rows += [
             (f"{side}Hip", {"Xrotation": (-125, 30), "Zrotation": abd, "Yrotation": (-45, 45)}),
-            (f"{side}Knee", {"Xrotation": (-5, 150), "Zrotation": (-15, 15), "Yrotation": (-30, 30)}),
+            (f"{side}Knee", {"Xrotation": (-10, 150), "Zrotation": (-15, 15), "Yrotation": (-30, 30)}),
             (f"{side}Ankle", {"Xrotation": (-30, 50), "Zrotation": (-30, 30), "Yrotation": (-30, 30)}),
         ]  # fmt: skip
     return rows

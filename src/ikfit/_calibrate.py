@@ -40,8 +40,14 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from typing import Any
 
+import equinox as eqx
+import jax
+import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
+from jaxtyping import Array
 
 from ._config import Config
 from ._errors import IkfitError
@@ -50,7 +56,7 @@ from ._markers import Marker
 from ._metrics import _side_and_stem, find_legs
 from ._skeleton import Skeleton, is_rotation
 from ._units import unit_scale
-from .solvers._least_squares import PLAIN_PRIOR, SolverOptions, fit
+from .solvers._least_squares import PLAIN_PRIOR, SolverOptions, fit, frame_rows, free_channels
 
 PRIOR_MM = 3.0  # one prior unit costs this marker error (mm) in every calibration frame
 SCALE_SIGMA = 0.10  # a segment's scale within about this of the figure's
@@ -58,6 +64,8 @@ FIGURE_SIGMA = 0.5  # the figure's scale, loosely toward the preset's size
 LANDMARK_MM = 10.0  # a landmark's offset: one prior unit this far from nominal
 TRACKING_MM = 25.0  # a tracking marker's, radially and along the bone (its spin is free)
 FREE_MM = 1000.0  # an estimated marker's, and a tracking marker's spin
+SPIN_SIGMA_DEG = 15.0  # a segment's marker frame turned about its bone (hinge_channels)
+DEBUG = False
 HINGE_MM_PER_DEG = 3.0  # a knee's ab/adduction and twist in calibration: a degree costs this
 
 
@@ -70,10 +78,20 @@ class Subject:
     scales: dict[str, float]  # segment (joint whose OFFSET is scaled) -> factor
     rms_mm: float  # marker RMS of the final pose fits on the calibration frames
     frames: np.ndarray  # the frames used
+    steps: int = 0  # the joint solve's steps, all reweighting rounds
+    nominal_rms_mm: float = float("nan")  # the nominal model's, on the same frames
 
     def config(self, base: Config) -> Config:
-        """``base`` with this subject's skeleton and markers (solver, limits kept)."""
-        return base.replace(skeleton=self.skeleton, markers=self.markers)
+        """``base`` with this subject's skeleton and markers (solver, limits kept), marked
+        calibrated (a run with it calibrates nothing more)."""
+        return base.replace(skeleton=self.skeleton, markers=self.markers, calibrated=True)
+
+    def describe(self) -> str:
+        scales = list(self.scales.values())
+        spread = f" (segments {min(scales):.3f}-{max(scales):.3f})" if scales else ""
+        figure = f"figure scale {np.mean(scales):.3f}{spread}; " if scales else ""
+        return (f"{len(self.frames)} frames: {figure}marker RMS {self.nominal_rms_mm:.1f} -> "
+                f"{self.rms_mm:.1f} mm on them")
 
 
 def _twin(name: str) -> str:
@@ -171,31 +189,57 @@ def remove_gauge(offsets, nominal, joints, gauges, weight) -> np.ndarray:
     return out
 
 
-def hinge_channels(skeleton: Skeleton) -> list[int]:
-    """The channels of a hinge-like knee that are not its flexion: each knee's (found by name,
-    ``find_legs``: the joint the shank hangs from) rotation channels but the one whose axis at
-    rest lies closest to the line through the two hip joints (the lateral axis, about which a
-    knee flexes). Empty where the legs are not found."""
+def _rest_axis_channel(skeleton: Skeleton, node: int, direction: np.ndarray):
+    """(index, channel) of the node's rotation channel whose axis at rest (its own X, Y or Z:
+    every rest rotation is the identity) lies closest to ``direction``; None without any."""
+    chans = [(k, c) for k, c in enumerate(skeleton.channels[node]) if is_rotation(c)]
+    if not chans:
+        return None
+    return max(chans, key=lambda kc: abs(direction["XYZ".index(kc[1][0])]))
+
+
+def hinge_channels(skeleton: Skeleton) -> tuple[list[int], dict[int, np.ndarray]]:
+    """What calibration holds near zero, and the segments whose marker frames may turn for it.
+
+    Channels: each knee's (``find_legs``: the joint the shank hangs from) rotation channels but
+    its flexion (the one whose axis at rest lies closest to the line through the two hip
+    joints, the lateral axis) -- a hinge-like knee -- and each ankle's twist about the shank
+    (the channel closest to the shank's bone) -- the foot's progression, which tibial torsion
+    turns by 20-40 degrees, measured from the foot's own markers. Segments: ``{node: unit axis
+    in its frame}`` -- the thigh and shank about their bones, the foot about the shank's --
+    whose markers turn together as the priors pull (the frames' spin is what the knee's axis
+    and the foot's progression pin). Empty where the legs are not found."""
     try:
         legs = find_legs(skeleton)
     except IkfitError:
-        return []
+        return [], {}
     rest = skeleton.rest_positions()
     hips = [skeleton.index(legs[side][0][0]) for side in ("left", "right")]
     lateral = rest[hips[0]] - rest[hips[1]]
     if np.linalg.norm(lateral) < 1e-9:
-        return []
+        return [], {}
     lateral = lateral / np.linalg.norm(lateral)
-    out = []
+    channels: list[int] = []
+    spins: dict[int, np.ndarray] = {}
     for side in ("left", "right"):
-        knee = skeleton.index(legs[side][1][0])
-        chans = [(k, c) for k, c in enumerate(skeleton.channels[knee]) if is_rotation(c)]
-        if len(chans) < 2:
-            continue
-        # at rest every rotation is the identity: a channel's axis is its own X, Y or Z
-        flex = max(chans, key=lambda kc: abs(lateral["XYZ".index(kc[1][0])]))
-        out += [int(skeleton.channel_start[knee]) + k for k, c in chans if (k, c) != flex]
-    return out
+        (thigh, knee_name), (_, ankle_name) = legs[side]
+        knee, ankle = skeleton.index(knee_name), skeleton.index(ankle_name)
+        start = skeleton.channel_start
+        flex = _rest_axis_channel(skeleton, knee, lateral)
+        if flex is not None:
+            channels += [int(start[knee]) + k for k, c in enumerate(skeleton.channels[knee])
+                         if is_rotation(c) and k != flex[0]]  # fmt: skip
+        shank_axis = np.asarray(skeleton.offsets[ankle], dtype=float)
+        thigh_axis = np.asarray(skeleton.offsets[knee], dtype=float)
+        if np.linalg.norm(shank_axis) > 0 and np.linalg.norm(thigh_axis) > 0:
+            shank_axis = shank_axis / np.linalg.norm(shank_axis)
+            twist = _rest_axis_channel(skeleton, ankle, shank_axis)
+            if twist is not None:
+                channels.append(int(start[ankle]) + twist[0])
+            spins[skeleton.index(thigh)] = thigh_axis / np.linalg.norm(thigh_axis)
+            spins[knee] = shank_axis
+            spins[ankle] = shank_axis
+    return channels, spins
 
 
 def _pick(valid: np.ndarray, n: int) -> np.ndarray:
@@ -269,32 +313,43 @@ def _design(model: MarkerModel, channels: np.ndarray, groups, base: np.ndarray):
 
 
 def _linear_solve(model, channels, measured, weights, groups, base, nominal, precision,
-                  n_samples, mm_unit, fit_scales=True, fit_offsets=True):  # fmt: skip
-    """Scales and offsets that best explain ``measured`` (frames, M, 3; NaN gaps) with every
-    rotation of ``channels`` held, under the priors (module docstring). ``weights`` (frames, M):
-    each sample's weight (marker weight x robust weight, 0 for gaps)."""
-    n_g, n_m = len(groups), len(model.joints)
+                  spins, n_samples, mm_unit, fit_scales=True, fit_offsets=True):  # fmt: skip
+    """With every rotation of ``channels`` held, the scales ``s``, segment spins ``theta`` and
+    offset deviations ``delta`` that best explain ``measured`` (frames, M, 3; NaN gaps) under
+    the priors (module docstring), where marker m on node j sits at
+
+        o_m = mean(s) * n_m + theta_j * (a_j x mean(s) n_m) + delta_m
+
+    (``n_m`` its nominal placement, ``a_j`` the spin axis of ``spins``, the spin linearised).
+    ``weights`` (frames, M): each sample's weight (marker weight x robust weight, 0 for gaps)."""
+    joints = list(model.joints)
+    n_g, n_m = len(groups), len(joints)
+    spin_nodes = sorted(spins)
+    n_j = len(spin_nodes)
     a_s, rot, known = _design(model, channels, groups, base)
+    s_bar = 1.0  # the spin's linearisation: at the preset's size (a scale of ~1)
     w = np.where(np.isfinite(measured).all(axis=2), weights, 0.0)
     b = np.where(np.isfinite(measured), measured, 0.0) - known
-    n = n_g + 3 * n_m
-    lhs = np.zeros((n, n))
-    rhs = np.zeros(n)
-    lhs[:n_g, :n_g] = np.einsum("fm,fmig,fmih->gh", w, a_s, a_s)
-    rhs[:n_g] = np.einsum("fm,fmig,fmi->g", w, a_s, b)
-    cross = np.einsum("fm,fmig,fmij->gmj", w, a_s, rot).reshape(n_g, 3 * n_m)  # s x o
-    lhs[:n_g, n_g:] = cross
-    lhs[n_g:, :n_g] = cross.T
-    w_m = w.sum(axis=0)  # R^T R = I
+    n = n_g + n_j + 3 * n_m
+    design = np.zeros(w.shape + (3, n))
+    rn = np.einsum("fmij,mj->fmi", rot, nominal)  # R n_m
+    design[..., :n_g] = a_s + rn[..., None] / max(n_g, 1)
+    for k, node in enumerate(spin_nodes):
+        for m in (m for m, j in enumerate(joints) if j == node):
+            t = np.cross(spins[node], s_bar * nominal[m])  # the spin moves the marker along t
+            design[:, m, :, n_g + k] = rot[:, m] @ t
     for m in range(n_m):
-        sl = slice(n_g + 3 * m, n_g + 3 * m + 3)
-        lhs[sl, sl] += np.eye(3) * w_m[m]
-    rhs[n_g:] = np.einsum("fm,fmij,fmi->mj", w, rot, b).reshape(-1)
+        design[:, m, :, n_g + n_j + 3 * m : n_g + n_j + 3 * m + 3] = rot[:, m]
+    sw = np.sqrt(w)[..., None]  # (F, M, 1)
+    a_w = (design * sw[..., None]).reshape(-1, n)
+    lhs = a_w.T @ a_w
+    rhs = a_w.T @ (b * sw).reshape(-1)
     # Priors, one unit costing PRIOR_MM of marker error in every frame.
     unit = (PRIOR_MM * mm_unit) ** 2
-    mean = np.ones(n_g) / max(n_g, 1)
+    frames = max(len(channels), 1)
     if n_g:
         lam = unit * n_samples  # scales: about every sample
+        mean = np.ones(n_g) / n_g
         dev = np.eye(n_g) - np.outer(np.ones(n_g), mean)  # s_g - mean(s)
         lhs[:n_g, :n_g] += lam * (dev.T @ dev / SCALE_SIGMA**2
                                   + np.outer(mean, mean) / FIGURE_SIGMA**2)  # fmt: skip
@@ -302,18 +357,17 @@ def _linear_solve(model, channels, measured, weights, groups, base, nominal, pre
         if not fit_scales:
             lhs[:n_g, :n_g] += 1e12 * np.eye(n_g)
             rhs[:n_g] += 1e12
-    frames = max(len(channels), 1)
+    # a spin is free (a tiny prior keeps a segment whose markers are all gone solvable)
+    lhs[n_g : n_g + n_j, n_g : n_g + n_j] += np.eye(n_j) * unit * 1e-6
     for m in range(n_m):
-        sl = slice(n_g + 3 * m, n_g + 3 * m + 3)
-        prec = precision[m] * unit * frames * (1e12 if not fit_offsets else 1.0)
-        # prior residual o_m - mean(s) * nominal_m: the nominal placement scales with the figure
-        coupling = -np.outer(nominal[m], mean)  # d(residual)/d(s)
-        lhs[sl, sl] += prec
-        lhs[sl, :n_g] += prec @ coupling
-        lhs[:n_g, sl] += coupling.T @ prec
-        lhs[:n_g, :n_g] += coupling.T @ prec @ coupling
+        sl = slice(n_g + n_j + 3 * m, n_g + n_j + 3 * m + 3)
+        lhs[sl, sl] += precision[m] * unit * frames * (1e12 if not fit_offsets else 1.0)
     x = np.linalg.solve(lhs, rhs)
-    return x[:n_g], x[n_g:].reshape(n_m, 3)
+    return x[:n_g], x[n_g : n_g + n_j], x[n_g + n_j :].reshape(n_m, 3)
+
+
+def _spin(axis: np.ndarray, angle: float) -> np.ndarray:
+    return _rotation(axis, angle)
 
 
 def _initial_offsets(skeleton: Skeleton, model: MarkerModel, markers) -> np.ndarray:
@@ -335,6 +389,142 @@ def _robust_weights(residual: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(d), 1.0 / (1.0 + (np.nan_to_num(d) / c) ** 2), 0.0)
 
 
+class _Joint(eqx.Module):
+    """The joint problem of ``calibrate``: the poses of K frames and the subject's parameters
+    ``p = (scales (G), spins (J), offset deviations (M, 3))``. Marker m on node j sits at
+
+        o_m = mean(s) * R(theta_j a_j) n_m + delta_m
+
+    (``n_m`` its nominal placement, turned by its segment's spin), the skeleton's OFFSETs at
+    ``s_g * base``; the frames' rows are the fitter's own (``frame_rows``: weighted markers, the
+    limits and the hinge priors as soft limits), the priors' rows are linear in ``p``."""
+
+    problem: Any  # the fitter's _Problem, its model's offsets replaced in every evaluation
+    base_channels: Array  # (channels,) the frame vector outside the fitted channels
+    base_offsets: Array  # (nodes, 3) the nominal skeleton's OFFSETs
+    nominal: Array  # (M, 3)
+    spin_axes: Array  # (J, 3)
+    prior_c: Array  # (Q, P): the priors' rows, C p - c0
+    prior_c0: Array  # (Q,)
+    moving: Array  # (P,) 1 where a parameter is fitted, 0 where it is held (fit_scales ...)
+    node_group: tuple[int, ...] = eqx.field(static=True)  # per node: its scale group, -1
+    marker_spin: tuple[int, ...] = eqx.field(static=True)  # per marker: its spin, -1
+    pairs: tuple[tuple[int, int, int, int], ...] = eqx.field(static=True)  # (m, node, parent, g)
+    n_groups: int = eqx.field(static=True)
+
+    def unpack(self, p):
+        g, j = self.n_groups, self.spin_axes.shape[0]
+        return p[:g], p[g : g + j], p[g + j :].reshape(-1, 3)
+
+    def subject(self, p):
+        """(skeleton OFFSETs, marker offsets, the markers' turned nominals) for ``p``."""
+        scales, theta, delta = self.unpack(p)
+        node_scale = jnp.asarray([1.0 if k < 0 else 0.0 for k in self.node_group], p.dtype)
+        if self.n_groups:
+            idx = np.maximum(np.asarray(self.node_group), 0)
+            node_scale = jnp.where(np.asarray(self.node_group) >= 0, scales[idx], 1.0)
+        s_bar = jnp.mean(scales) if self.n_groups else jnp.asarray(1.0, p.dtype)
+        spin = np.asarray(self.marker_spin)
+        has = spin >= 0
+        if theta.size:
+            angle = jnp.where(has, theta[np.maximum(spin, 0)], 0.0)
+            axis = jnp.where(has[:, None], self.spin_axes[np.maximum(spin, 0)], 0.0)
+        else:
+            angle = jnp.zeros(len(spin), p.dtype)
+            axis = jnp.zeros((len(spin), 3), p.dtype)
+        turned = _rodrigues(axis, angle, self.nominal)
+        return self.base_offsets * node_scale[:, None], s_bar * turned + delta, turned, s_bar, axis
+
+
+def _rodrigues(axis, angle, v):
+    """``v`` (M, 3) turned by ``angle`` (M,) radians about unit ``axis`` (M, 3) (zero axis: as
+    is)."""
+    c, s = jnp.cos(angle)[:, None], jnp.sin(angle)[:, None]
+    cross = jnp.cross(axis, v)
+    dot = jnp.sum(axis * v, axis=1, keepdims=True)
+    return v * c + cross * s + axis * dot * (1.0 - c)
+
+
+def _joint_fn(y, args):
+    joint, measured, w_sqrt = args  # (K, M, 3), (K, M)
+    blocks, p = y
+    offsets, marker_off, turned, s_bar, axis = joint.subject(p)
+    problem = eqx.tree_at(lambda pr: (pr.model.offsets, pr.model.skeleton.offsets),
+                          joint.problem, (marker_off, offsets))  # fmt: skip
+    model = problem.model
+    n_m = len(model.joints)
+    n_g = joint.n_groups
+    n_j = joint.spin_axes.shape[0]
+    n_p = p.shape[0]
+    jm = np.asarray(model.joints)
+    pm, pnode, pparent, pg = (np.asarray([x[k] for x in joint.pairs], dtype=np.int32)
+                              for k in range(4))  # fmt: skip
+    spin = np.asarray(joint.marker_spin)
+
+    def frame(q, meas, w):
+        r, jac, pose = frame_rows(q, (problem, joint.base_channels, meas, w))
+        rot_j = pose.rotations[jm]  # (M, 3, 3)
+        # d marker / d p, (M, 3, P), weighted like the rows
+        d = jnp.zeros((n_m, 3, n_p), q.dtype)
+        if n_g:
+            contrib = jnp.einsum("pij,pj->pi", pose.rotations[pparent], joint.base_offsets[pnode])
+            ds = jnp.zeros((n_m, n_g, 3), q.dtype).at[pm, pg].add(contrib) if pm.size else \
+                jnp.zeros((n_m, n_g, 3), q.dtype)  # fmt: skip
+            ds = ds + (jnp.einsum("mij,mj->mi", rot_j, turned) / n_g)[:, None, :]
+            d = d.at[:, :, :n_g].set(jnp.transpose(ds, (0, 2, 1)))
+        if n_j:
+            dtheta = jnp.einsum("mij,mj->mi", rot_j, s_bar * jnp.cross(axis, turned))
+            cols = np.where(spin >= 0, n_g + np.maximum(spin, 0), n_p)  # n_p: dropped
+            d = jnp.concatenate([d, jnp.zeros((n_m, 3, 1), q.dtype)], axis=2)
+            d = d.at[np.arange(n_m), :, cols].add(dtheta)[:, :, :n_p]
+        delta_cols = n_g + n_j + 3 * np.arange(n_m)[:, None] + np.arange(3)[None, :]  # (M, 3)
+        d = d.at[np.arange(n_m)[:, None, None], np.arange(3)[None, :, None],
+                 delta_cols[:, None, :]].set(rot_j)  # fmt: skip
+        d = (d * w[:, None, None] * joint.moving).reshape(3 * n_m, n_p)
+        b = jnp.concatenate([d, jnp.zeros((r.shape[0] - 3 * n_m, n_p), q.dtype)])
+        return r, jac, b
+
+    r_b, j_b, b_b = jax.vmap(frame)(blocks, measured, w_sqrt)
+    r_s = joint.prior_c @ p - joint.prior_c0
+    return (r_b, r_s), ((j_b, b_b, joint.prior_c), None)
+
+
+def _prior_rows(n_g, n_j, precision, n_samples, frames, mm_unit, fit_scales, fit_offsets):
+    """(C, c0): the priors as rows ``C p - c0`` (module docstring; one unit costs PRIOR_MM of
+    marker error in every frame)."""
+    n_m = len(precision)
+    n_p = n_g + n_j + 3 * n_m
+    unit = PRIOR_MM * mm_unit
+    rows, rhs = [], []
+    if n_g:
+        lam = unit * np.sqrt(n_samples)
+        mean = np.ones(n_g) / n_g
+        dev = (np.eye(n_g) - np.outer(np.ones(n_g), mean)) / SCALE_SIGMA
+        block = np.zeros((n_g + 1, n_p))
+        block[:n_g, :n_g] = lam * dev if fit_scales else np.eye(n_g)  # held: a unit row
+        block[n_g, :n_g] = lam * mean / FIGURE_SIGMA if fit_scales else 0.0
+        rows.append(block)
+        target = np.zeros(n_g + 1)
+        target[n_g] = lam / FIGURE_SIGMA if fit_scales else 0.0
+        if not fit_scales:
+            target[:n_g] = 1.0
+        rhs.append(target)
+    if n_j:
+        # a spin is held loosely (SPIN_SIGMA_DEG one unit): what the knee's flexion and the
+        # ankle's prior do not see (a static trial: no flexion) stays near nominal
+        block = np.zeros((n_j, n_p))
+        block[:, n_g : n_g + n_j] = np.eye(n_j) * unit * np.sqrt(frames) / np.radians(SPIN_SIGMA_DEG)
+        rows.append(block)
+        rhs.append(np.zeros(n_j))
+    for m in range(n_m):
+        prec = precision[m] * unit**2 * frames if fit_offsets else np.eye(3)  # held: unit rows
+        block = np.zeros((3, n_p))
+        block[:, n_g + n_j + 3 * m : n_g + n_j + 3 * m + 3] = np.linalg.cholesky(prec).T
+        rows.append(block)
+        rhs.append(np.zeros(3))
+    return np.concatenate(rows), np.concatenate(rhs)
+
+
 def calibrate(
     model: MarkerModel,
     positions: np.ndarray,
@@ -343,9 +533,9 @@ def calibrate(
     limits: dict | None = None,
     stiffness: dict[str, float] | None = None,
     n_frames: int = 40,
-    iterations: int = 12,
+    iterations: int = 3,
     symmetric: bool = True,
-    cap_mm: float = 60.0,
+    cap_mm: float = 150.0,
     scale_range: tuple[float, float] = (0.6, 1.6),
     q_init: np.ndarray | None = None,
     fit_scales: bool = True,
@@ -353,19 +543,25 @@ def calibrate(
     markers: Sequence[Marker] | None = None,
     gauge: bool = True,
     hinge: bool = True,
-    tolerance_mm: float = 0.2,
+    max_steps: int = 60,
 ) -> Subject:
     """Calibrate scales and marker offsets on a spread of ``n_frames`` frames of ``positions``
     ((frames, markers, 3), skeleton units, Y up; a static trial or the trial itself), jointly
-    with their poses (module docstring).
+    with their poses: one compiled block Levenberg-Marquardt solve
+    (:class:`~ikfit.solvers._schur_lm.SchurLevenbergMarquardt`) over the frames' poses and the
+    subject's parameters, ``iterations`` times, each with the markers reweighted by their
+    residuals (a Cauchy loss, its scale twice the median distance).
 
     ``markers``: the config's rows for the model's markers (matched by name), whose weight,
     ``stiffness``, ``slack_mm``, ``tracking`` and ``estimated`` are used and kept (default: the
     model's, landmarks of stiffness 1). ``stiffness`` (``{name: value}``) overrides the markers'
-    own. ``hinge``: hold the knees hinge-like while calibrating (``hinge_channels``). ``gauge``
-    removes the rotations of a segment's markers the data cannot see (``gauge_axes``). It stops
-    when no offset moves more than ``tolerance_mm`` in an iteration, or after ``iterations``.
+    own. ``hinge``: hold the knees hinge-like and the feet's progression near zero while
+    calibrating, their segments free to spin (``hinge_channels``). ``gauge`` turns the markers
+    of other segments the data cannot orient back toward nominal (``gauge_axes``).
     Non-estimated offsets stay within ``cap_mm`` of nominal (scaled with the figure)."""
+    from .solvers._least_squares import _setup
+    from .solvers._schur_lm import SchurLevenbergMarquardt
+
     sk0 = model.skeleton
     pick = _pick(np.isfinite(positions).all(axis=2), n_frames)
     meas = positions[pick]
@@ -379,65 +575,100 @@ def calibrate(
     precision = _offset_precisions(sk0, model, markers, nominal)
     mm_unit = unit_scale("mm", sk0.unit)
     groups = scale_groups(sk0, symmetric)
-    base = np.asarray(sk0.offsets, dtype=float)
     w_marker = np.array([m.weight for m in markers], dtype=float)
-    priors = {}
-    hinged: set[int] = set()
-    if hinge:
-        for c in hinge_channels(sk0):
-            priors[c] = HINGE_MM_PER_DEG * mm_unit
-            node = next(i for i in range(sk0.n_nodes) if sk0.channel_start[i] <= c
-                        < sk0.channel_start[i] + len(sk0.channels[i]))  # fmt: skip
-            hinged.update({node, sk0.parents[node]})
-    gauges = gauge_axes(sk0, model.joints, options.lock) if gauge else {}
-    gauges = {k: v for k, v in gauges.items() if k not in hinged}
+    held, spins = hinge_channels(sk0) if hinge else ([], {})
+    free = set(free_channels(model, options).tolist())
+    priors = {c: HINGE_MM_PER_DEG * mm_unit for c in held if c in free}
+    spins = {k: v for k, v in spins.items() if k in set(model.joints)} if fit_offsets else {}
     estimated = np.array([m.estimated for m in markers])
-    # Independent frames: each from its own last pose, the least prior, a few passes at first.
-    opts = dataclasses.replace(options, prior=PLAIN_PRIOR, max_steps=max(options.max_steps, 60))
-    first = dataclasses.replace(opts, first_max_steps=5 * opts.max_steps)
+    # The frames' first poses: the nominal model, each frame afresh (a marker only named weighs
+    # nothing there, where its offset is a guess, unless too few others remain).
+    opts = dataclasses.replace(options, prior=PLAIN_PRIOR, max_steps=max(options.max_steps, 60),
+                               first_max_steps=5 * max(options.max_steps, 60))  # fmt: skip
+    w_first = w_marker * np.where(estimated & ((~estimated).sum() >= 3), 0.0, 1.0)
+    start = None if q_init is None else np.repeat(np.asarray(q_init, float)[None], len(pick), 0)
+    nominal_model = _subject_model(sk0, groups, np.ones(len(groups)), markers, nominal)
+    first = fit(nominal_model, meas, weights=w_first, options=opts, limits=limits,
+                independent=True, starts=start, priors=priors)  # fmt: skip
+    s = _setup(nominal_model, meas, w_marker, None, opts, limits, None, priors=priors)
+    spin_nodes = sorted(spins)
+    node_group = [-1] * sk0.n_nodes
+    for g, idx in enumerate(groups):
+        for i in idx:
+            node_group[i] = g
+    pairs = []
+    for m, j in enumerate(model.joints):
+        for node in sk0.ancestors(j):
+            if sk0.parents[node] >= 0 and node_group[node] >= 0:
+                pairs.append((m, node, sk0.parents[node], node_group[node]))
+    n_samples = int(np.isfinite(meas).all(axis=2).sum())
+    c, c0 = _prior_rows(len(groups), len(spin_nodes), precision, n_samples, len(pick), mm_unit,
+                        fit_scales, fit_offsets)  # fmt: skip
+    cast = lambda a: jnp.asarray(a, s.dtype)  # noqa: E731
+    moving = np.concatenate([np.full(len(groups), float(fit_scales)),
+                             np.ones(len(spin_nodes)), np.full(3 * len(markers), float(fit_offsets))])  # fmt: skip
+    joint = _Joint(s.problem, cast(s.base), cast(sk0.offsets), cast(nominal),
+                   cast(np.array([spins[k] for k in spin_nodes]).reshape(-1, 3)), cast(c),
+                   cast(c0), cast(moving), tuple(node_group),
+                   tuple(spin_nodes.index(j) if j in spins else -1 for j in model.joints),
+                   tuple(pairs), len(groups))  # fmt: skip
+    scale_q = s.solver.scale
+    lever = max(sk0.height(), 1e-9) / 10.0
+    n_p = len(groups) + len(spin_nodes) + 3 * len(markers)
+    scale_p = np.concatenate([np.full(len(groups), lever), np.full(len(spin_nodes), lever / 2),
+                              np.ones(3 * len(markers))])[:n_p]  # fmt: skip
+    solver = SchurLevenbergMarquardt(atol=options.tol_mm * mm_unit, scale_blocks=scale_q,
+                                     scale_shared=cast(scale_p))  # fmt: skip
+    valid = np.isfinite(meas).all(axis=2)
+    meas0 = np.where(valid[..., None], meas, 0.0)
+    y = (cast(first.channels[:, s.free]), cast(np.zeros(n_p)))
+    y[1].at[: len(groups)].set(1.0)
+    p0 = np.zeros(n_p)
+    p0[: len(groups)] = 1.0
+    y = (y[0], cast(p0))
+    residual = first.residual_mm
+    steps = 0
+    for _ in range(iterations):
+        w = np.sqrt(_robust_weights(residual) * w_marker[None, :] * valid)
+        sol = optx.least_squares(_joint_fn, solver, y, (joint, cast(meas0), cast(w)),
+                                 has_aux=True, max_steps=max_steps, throw=False)  # fmt: skip
+        y = sol.value
+        steps += int(sol.stats["num_steps"])
+        if DEBUG:
+            print("joint solve:", int(sol.stats["num_steps"]), "steps, optimal",
+                  bool(sol.stats["optimal"]), "motion mm", float(sol.stats["motion"]) / mm_unit,
+                  "cost", float(sol.stats["cost"]), "result", sol.result)
+        offsets_sk, marker_off, turned, _, _ = joint.subject(y[1])
+        current = MarkerModel(sk0.with_offsets(np.asarray(offsets_sk, float)), model.joints,
+                              np.asarray(marker_off, float), model.names)  # fmt: skip
+        q = np.asarray(s.base, float)[None].repeat(len(pick), 0)
+        q[:, s.free] = np.asarray(y[0], float)
+        from .solvers._least_squares import model_markers_batch
+
+        residual = np.where(valid, np.linalg.norm(model_markers_batch(current, q) - meas,
+                                                  axis=2) / mm_unit, np.nan)  # fmt: skip
+    scales = np.clip(np.asarray(y[1][: len(groups)], float), *scale_range)
+    offsets = np.asarray(marker_off, float)
+    target = np.asarray(turned, float) * (scales.mean() if len(groups) else 1.0)
+    delta = offsets - target
+    norm = np.linalg.norm(delta, axis=1, keepdims=True)
+    offsets = np.where(estimated[:, None], offsets,
+                       target + delta * np.minimum(1.0, cap_mm * mm_unit / np.maximum(norm, 1e-12)))  # fmt: skip
+    rows = [dataclasses.replace(m, offset=tuple(map(float, o)), estimated=False)
+            for m, o in zip(markers, offsets, strict=True)]  # fmt: skip
+    result = _subject_model(sk0, groups, scales, rows, offsets)
+    # Both models judged alike: their frames' poses fitted again without the calibration's priors
     later = dataclasses.replace(opts, first_max_steps=opts.max_steps)
-    scales = np.ones(len(groups))
-    offsets = nominal.copy()
-    current = _subject_model(sk0, groups, scales, markers, offsets)
-    starts = None
-    res = None
-    cap = cap_mm * mm_unit
-    for it in range(iterations):
-        # a marker only named weighs nothing in the first poses, where its offset is a guess,
-        # unless too few others remain
-        w_fit = w_marker * np.where(estimated & (it == 0) & ((~estimated).sum() >= 3), 0.0, 1.0)
-        if starts is None and q_init is not None:
-            starts = np.repeat(np.asarray(q_init, float)[None], len(pick), axis=0)
-        res = fit(current, meas, weights=w_fit, options=first if starts is None else later,
-                  limits=limits, independent=True, starts=starts, priors=priors)  # fmt: skip
-        starts = res.channels
-        robust = _robust_weights(res.residual_mm) * w_marker[None, :]
-        new_scales, new_offsets = _linear_solve(
-            current, res.channels, meas, robust, groups, base, nominal, precision,
-            int(np.isfinite(meas).all(axis=2).sum()), mm_unit, fit_scales, fit_offsets,
-        )  # fmt: skip
-        new_scales = np.clip(new_scales, *scale_range) if fit_scales else np.ones(len(groups))
-        if gauges and fit_offsets:
-            new_offsets = remove_gauge(new_offsets, nominal * new_scales.mean(), model.joints,
-                                       gauges, [m.stiffness for m in markers])  # fmt: skip
-        target = nominal * new_scales.mean()
-        delta = new_offsets - target
-        norm = np.linalg.norm(delta, axis=1, keepdims=True)
-        capped = target + delta * np.minimum(1.0, cap / np.maximum(norm, 1e-12))
-        new_offsets = np.where(estimated[:, None], new_offsets, capped)
-        moved = float(np.max(np.linalg.norm(new_offsets - offsets, axis=1))) / mm_unit
-        moved_scale = float(np.max(np.abs(new_scales - scales))) if len(groups) else 0.0
-        scales, offsets = new_scales, new_offsets
-        current = _subject_model(sk0, groups, scales, markers, offsets)
-        if it > 0 and moved < tolerance_mm and moved_scale < 1e-3:
-            break
-    final = fit(current, meas, weights=w_marker, options=later, limits=limits,
-                independent=True, starts=starts)  # fmt: skip
-    markers = [dataclasses.replace(m, offset=tuple(map(float, o)), estimated=False)
-               for m, o in zip(markers, offsets, strict=True)]  # fmt: skip
+    q_fit = np.asarray(s.base, float)[None].repeat(len(pick), 0)
+    q_fit[:, s.free] = np.asarray(y[0], float)
+    calibrated = fit(result, meas, weights=w_marker, options=later, limits=limits,
+                     independent=True, starts=q_fit)  # fmt: skip
+    nominal_fit = fit(nominal_model, meas, weights=w_marker, options=later, limits=limits,
+                      independent=True, starts=first.channels)  # fmt: skip
     names = {sk0.names[idx[0]]: float(scales[g]) for g, idx in enumerate(groups)}
-    return Subject(skeleton=current.skeleton, markers=tuple(markers), scales=names,
-                   rms_mm=final.rms_mm(), frames=pick)  # fmt: skip
+    return Subject(skeleton=result.skeleton, markers=tuple(rows), scales=names,
+                   rms_mm=calibrated.rms_mm(), frames=pick, steps=steps,
+                   nominal_rms_mm=nominal_fit.rms_mm())  # fmt: skip
 
 
 def _subject_model(sk0: Skeleton, groups, scales, markers, offsets) -> MarkerModel:

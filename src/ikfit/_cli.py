@@ -81,8 +81,12 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--rate", type=float, help="frame rate in Hz where the file has none")
     r.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
     r.add_argument("--subject", help="a subject calibration from `ikfit calibrate` (replaces -c)")
-    r.add_argument("--calibrate", action="store_true",
-                   help="calibrate scales and marker offsets on the trial itself first")  # fmt: skip
+    r.add_argument("--calibrate", action=argparse.BooleanOptionalAction, default=None,
+                   help="identify the subject's segment scales and marker offsets from the "
+                        "trial first (default: on for the robust and opensim methods, unless "
+                        "the config is a calibrated subject; --no-calibrate: the nominal model)")  # fmt: skip
+    r.add_argument("--static", metavar="FILE",
+                   help="identify the subject's model from this static trial instead")  # fmt: skip
     r.add_argument("--robust", choices=("none", "huber", "cauchy"),
                    help="robust marker loss (default: the config's, cauchy)")  # fmt: skip
     r.add_argument("--lowpass", type=float, metavar="HZ",
@@ -288,6 +292,7 @@ def _run(args) -> int:
         robust=args.robust,
         prior=args.prior,
         lowpass_hz=args.lowpass,
+        static=args.static,
     )
     print(format_summary(result))
     from ._pipeline import write_extras

@@ -48,7 +48,9 @@ class Method:
     limits: bool | None = None  # the config's joint limits on/off (None: as the method has it)
     clean: bool | None = None  # leave out jumps and swaps (None: as the method has it)
     lowpass_hz: float | None = None
-    calibrate: bool = False  # calibrate scales and offsets on the trial first
+    # identify the subject's scales and offsets on the trial first (None: as ikfit.run does,
+    # ikfit._pipeline.calibrates_by_default)
+    calibrate: bool | None = None
 
 
 METHODS = {
@@ -178,7 +180,7 @@ class Comparison(list):
 def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None) -> Comparison:
     """Every trial fitted with every method: one row per (method, trial); see ``Comparison``."""
     from ._metrics import abnormal_rotations, find_legs, joint_positions, leg_intersections
-    from ._pipeline import fit_prepared, prepare, self_calibrated
+    from ._pipeline import calibrates_by_default, fit_prepared, prepare, self_calibrated
 
     methods = dict(METHODS if methods is None else methods)
     rows = Comparison(trials=trials)
@@ -186,7 +188,7 @@ def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None
         for name, m in methods.items():
             cfg = _configured(trial, m)
             prep = prepare(trial.data, cfg)
-            if m.calibrate:
+            if m.calibrate or (m.calibrate is None and calibrates_by_default(cfg)):
                 cfg, prep = self_calibrated(trial.data, prep, cfg)
             if m.method in ("robust", "lsq"):
                 # a first fit compiles (the scan, the helpers of this shape): time a second one

@@ -58,7 +58,7 @@ METHODS = ("robust", "lsq", "analytic", "opensim")
 """
 DEFAULT_METHOD = "robust"
 _SECTIONS = {
-    "skeleton": {"bvh", "preset", "unit"},
+    "skeleton": {"bvh", "preset", "unit", "calibrated"},
     "input": {"up", "unit", "rate", "clean", "lowpass_hz"},
     "markers": None,  # free keys: marker names
     "limits": None,  # free keys: joint names
@@ -83,6 +83,7 @@ class Config:
     input_lowpass_hz: float | None = None  # zero-lag Butterworth cutoff; None: no filter
     name: str = ""  # preset name or config file stem
     path: Path | None = None
+    calibrated: bool = False  # the skeleton and markers are a subject's (ikfit calibrate)
 
     def replace(self, **changes) -> Config:
         return dataclasses.replace(self, **changes)
@@ -243,7 +244,15 @@ def config_from_dict(doc: dict, *, path: Path | None = None) -> Config:
         input_lowpass_hz=_lowpass(inp.get("lowpass_hz"), where),
         name=path.stem if path is not None else "",
         path=path,
+        calibrated=_calibrated(doc.get("skeleton", {}), where),
     )
+
+
+def _calibrated(sec: dict, where) -> bool:
+    value = sec.get("calibrated", False)
+    if not isinstance(value, bool):
+        raise IkfitError(f"[skeleton] calibrated: {value!r} must be true or false", path=where)
+    return value
 
 
 def _skeleton(sec: dict, path: Path | None, where) -> Skeleton:
@@ -381,6 +390,8 @@ def config_toml(config: Config, bvh: str, *, header: Sequence[str] = ()) -> str:
     lines = [f"# {h}" if h else "#" for h in header]
     lines += ["" if header else None, "[skeleton]", f"bvh = {_toml_str(bvh)}",
               f"unit = {_toml_str(config.skeleton.unit)}"]  # fmt: skip
+    if config.calibrated:
+        lines.append("calibrated = true  # a subject's skeleton and markers: runs calibrate no more")
     inp = {"up": config.input_up, "unit": config.input_unit, "rate": config.input_rate,
            "clean": None if config.input_clean else False,
            "lowpass_hz": config.input_lowpass_hz}  # fmt: skip

@@ -68,6 +68,8 @@ class RunResult:
     legs: object = None  # LegReport of the written motion (None: no recognisable legs)
     rotations: object = None  # RotationReport of the written motion
     problems: tuple[str, ...] = ()  # why the fit is implausible (fit_problems); () when fine
+    subject: object = None  # the Subject identified from the data (None: not calibrated here)
+    calibration: str = ""  # where the skeleton and markers came from, for the summary
 
     @property
     def rate(self) -> float:
@@ -215,17 +217,40 @@ def analytic_applies(prepared: Prepared) -> bool:
     return all((m.name, m.joint) in have for m in PAPER_MARKERS)
 
 
-def self_calibrated(data: MarkerData, prepared: Prepared, config: Config
-                    ) -> tuple[Config, Prepared]:  # fmt: skip
-    """Calibrate scales and marker offsets on the trial itself: the config with the subject's
-    skeleton and markers (weights, stiffness and slack kept), and the data prepared for it."""
+def calibrated(data: MarkerData, prepared: Prepared, config: Config, *,
+               static: Prepared | None = None):  # fmt: skip
+    """The subject's model identified from the data (``ikfit._calibrate.calibrate``) on the
+    trial itself, or on ``static`` (a static trial, prepared with the same config): ``(config
+    with the subject's skeleton and markers, the trial prepared for it, the Subject)``. Where the
+    calibrated model fits its frames worse than the nominal one, the nominal one is kept
+    (warned about, Subject None)."""
     from ._calibrate import calibrate
 
-    subject = calibrate(prepared.model, prepared.positions, options=config.solver,
+    source = static if static is not None else prepared
+    subject = calibrate(source.model, source.positions, options=config.solver,
                         limits=config.limits, markers=config.markers)  # fmt: skip
+    if not subject.rms_mm <= subject.nominal_rms_mm:
+        warnings.warn(f"{data.source}: calibration did not fit its frames better "
+                      f"({subject.nominal_rms_mm:.1f} -> {subject.rms_mm:.1f} mm); the nominal "
+                      "model is used", IkfitWarning, stacklevel=3)  # fmt: skip
+        return config, prepared, None
     config = subject.config(config)
     again = prepare(data, config, up=prepared.up)
-    return config, dataclasses.replace(again, up_guess=prepared.up_guess)
+    return config, dataclasses.replace(again, up_guess=prepared.up_guess), subject
+
+
+def self_calibrated(data: MarkerData, prepared: Prepared, config: Config
+                    ) -> tuple[Config, Prepared]:  # fmt: skip
+    """Calibrate on the trial itself (``calibrated``): the config and the data prepared for it."""
+    config, prepared, _ = calibrated(data, prepared, config)
+    return config, prepared
+
+
+def calibrates_by_default(config: Config) -> bool:
+    """The default fit identifies the subject's model from the data: the robust and OpenSim
+    methods on a config not calibrated already (``lsq`` and ``analytic`` are baselines on the
+    nominal model)."""
+    return config.method in ("robust", "opensim") and not config.calibrated
 
 
 def fit_prepared(
@@ -467,20 +492,26 @@ def run(
     rate: float | None = None,
     up: str | None = None,
     data: MarkerData | None = None,
-    self_calibrate: bool = False,
+    self_calibrate: bool | None = None,
     progress: Callable[[int, int], None] | None = None,
     robust: str | None = None,
     prior: float | None = None,
     lowpass_hz: float | None = None,
+    static=None,
 ) -> RunResult:
     """Convert one capture: read ``input_path`` (or use ``data``), fit, write ``output`` (BVH;
     default: the input with ``.bvh``; ``None`` with ``data`` writes nothing).
 
     ``config``: a Config, preset name or TOML path; default: the preset whose marker names match
     best. ``method`` (default: the config's, ``robust``) is one of ``ikfit._config.METHODS``;
-    ``robust``, ``prior`` and ``lowpass_hz`` override the config's (chosen or given). The
-    result's ``ok`` / ``problems`` say whether the fit is plausible; an implausible fit is still
-    written (for inspection) and warned about."""
+    ``robust``, ``prior`` and ``lowpass_hz`` override the config's (chosen or given).
+
+    The subject's model (segment scales, marker offsets) is identified from the data first
+    (``calibrated``): from ``static`` (a static trial's path or MarkerData) when given, else from
+    the trial itself -- by default for the robust and OpenSim methods on a config that is not a
+    subject's already (``calibrates_by_default``); ``self_calibrate`` True or False forces it on
+    or off. The result's ``ok`` / ``problems`` say whether the fit is plausible; an implausible
+    fit is still written (for inspection) and warned about."""
     t0 = time.perf_counter()
     chosen = None
     if config is None:  # pick the preset whose marker names match best, and say why
@@ -509,8 +540,19 @@ def run(
     anatomical = cfg.limits  # what the result is scored against, whatever the method enforces
     cfg = method_config(cfg, method)
     prepared = prepare(data, cfg, up=up)
-    if self_calibrate:
-        cfg, prepared = self_calibrated(data, prepared, cfg)
+    subject, calibration = None, "nominal (the preset's figure)" if not cfg.calibrated else \
+        "the config's (a calibrated subject)"  # fmt: skip
+    if static is not None:
+        static_data = static if isinstance(static, MarkerData) else read_input(static, cfg,
+                                                                               rate=rate)  # fmt: skip
+        static_prep = prepare(static_data, cfg, up=up)
+        cfg, prepared, subject = calibrated(data, prepared, cfg, static=static_prep)
+        where = f"the static trial {static_data.source or ''}".rstrip()
+    elif self_calibrate or (self_calibrate is None and calibrates_by_default(cfg)):
+        cfg, prepared, subject = calibrated(data, prepared, cfg)
+        where = "the trial itself"
+    if subject is not None:
+        calibration = f"calibrated on {where}, {subject.describe()}"
     result, skeleton = fit_prepared(prepared, cfg, progress=progress)
     problems = fit_problems(prepared, result, data)
     for message in problems:
@@ -531,6 +573,8 @@ def run(
         output=out,
         seconds=time.perf_counter() - t0,
         problems=problems,
+        subject=subject,
+        calibration=calibration,
     )
 
 
@@ -545,6 +589,7 @@ def format_summary(r: RunResult) -> str:
         *_up_lines(r),
         f"config     {r.config.name or r.config.path}  ({len(r.prepared.model.names)} markers used, "
         f"skeleton {len(r.skeleton.joint_names)} joints, {r.skeleton.unit})",
+        *([f"subject    {r.calibration}"] if r.calibration else []),
         f"frames     {f.n_frames} at {r.rate:g} Hz ({f.n_frames / r.rate:.2f} s)",
         f"method     {f.method}",
         f"marker RMS {f.rms_mm():.2f} mm   max {f.max_mm():.2f} mm",

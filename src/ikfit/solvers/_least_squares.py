@@ -383,6 +383,14 @@ class _Problem(eqx.Module):
 
 
 def _residual_and_jacobian(y, args):
+    r, jac, _ = frame_rows(y, args)
+    return r, (jac, None)
+
+
+def frame_rows(y, args):
+    """One frame's residual rows (weighted marker distances, then the limits' penalties), their
+    Jacobian in the free channels ``y``, and the frame's Pose (what calibration differentiates
+    its subject parameters through)."""
     problem, base, measured, w_sqrt = args
     q = problem.full(y, base)
     pose = forward_kinematics(problem.model.skeleton, q)
@@ -401,7 +409,7 @@ def _residual_and_jacobian(y, args):
         # at the limit counts as beyond it: a frame that starts there (clipped) sees the limit
         active = ((y >= problem.upper) | (y <= problem.lower)).astype(y.dtype)
         jac = jnp.concatenate([jac, jnp.diag(problem.limit_k * active)])
-    return r, (jac, None)
+    return r, jac, pose
 
 
 @jax.custom_jvp
