@@ -1,0 +1,259 @@
+"""Markers placed by name: a cluster set no preset matches, assigned to segments by its names.
+
+A Qualisys capture with four markers a segment (``R_THIGH_1`` ... ``R_THIGH_4``, ``L_SHANK_2``,
+``PELVIS_1``) matches no preset's names, but its names say where each marker rides.
+``propose(names)`` reads them: the side by the Left/Right rules that find a skeleton's legs
+(``ikfit._metrics._side_and_stem``: ``R_``, ``L.``, ``Right``, ``r_``, ``_R``, ``ThighL`` ...),
+the side found before a trailing number (``Shank_L3``), then the segment from what remains, by
+the table below: a **word** anywhere in it (``thigh`` in ``R.Thigh.Front``, the longest one when
+several are: ``forearm`` before ``arm``), else the whole remainder as a short **code** (``th`` in
+``L_TH1``, ``thi`` in ``RTHI``, ``c7``). Numbers and qualifiers (``1``, ``Front``, ``Upper``,
+``Lat``) say nothing. A segment of a limb needs a
+side; the pelvis, trunk and head take none (``L_ASIS`` rides on the pelvis).
+
+The proposal is a config on a preset's skeleton, solver options and limits: ``plug-in-gait-lower``
+(``configs/lower-body.bvh``) for a lower-body set, ``plug-in-gait`` (``configs/full-body.bvh``)
+when an upper-body segment is present; each marker only named (``R_THIGH_1 = { joint =
+"RightHip" }``), so calibration estimates its offset from the trial (a name the preset has,
+``LASI`` beside clusters, keeps the preset's row). A joint of these
+skeletons moves the segment below it: the thigh rides on ``RightHip``, the shank on
+``RightKnee``, the foot on ``RightAnkle``. Landmark names go where Plug-in Gait puts them (a
+knee marker on the thigh, an ankle marker on the shank, an elbow marker on the upper arm).
+
+``Proposal.placed_well``: the markers cover at least ``MIN_SEGMENTS`` (3) lower-body segments
+that hang together (thigh, shank and foot of one leg; the pelvis and both thighs; ...), enough
+for ``ikfit run`` to fit the file with the proposal when no preset matches.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import tomllib
+from collections.abc import Iterable
+
+from ._config import Config, config_from_dict, config_toml, configs_dir, preset_config
+from ._markers import Marker
+from ._metrics import _side_and_stem
+from .io._labels import label_key
+
+__all__ = ["MIN_SEGMENTS", "SEGMENTS", "Proposal", "place", "propose"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Segment:
+    """A body segment markers ride on: the joint that moves it on the preset skeletons
+    (``{side}`` filled with Left or Right), its parent segment, and the names that say it."""
+
+    joint: str
+    parent: str | None
+    upper_body: bool
+    words: tuple[str, ...]  # found anywhere in a name (separators and side removed, lower case)
+    codes: tuple[str, ...]  # the whole name (side and trailing numbers removed)
+
+    @property
+    def sided(self) -> bool:
+        return "{side}" in self.joint
+
+
+# fmt: off
+SEGMENTS: dict[str, Segment] = {
+    "pelvis": Segment("Pelvis", None, False,
+                      ("pelvis", "pelvic", "sacrum", "sacral", "sacr", "asis", "psis", "iliac"),
+                      ("pel", "pelv", "pv", "asi", "psi", "ias", "ips", "sac", "vsac")),
+    "thigh": Segment("{side}Hip", "pelvis", False,
+                     ("thigh", "femur", "femoral", "upperleg", "upleg", "knee", "trochanter"),
+                     ("th", "thi", "thg", "fem", "kne", "kn", "ftc", "fle", "fme", "gtr")),
+    "shank": Segment("{side}Knee", "thigh", False,
+                     ("shank", "shin", "tibia", "tibial", "fibula", "calf", "lowerleg", "lowleg",
+                      "crus", "ankle", "malleolus"),
+                     ("sk", "shk", "sha", "tib", "ank", "fal", "tam", "ttc")),
+    "foot": Segment("{side}Ankle", "shank", False,
+                    ("foot", "feet", "heel", "toe", "calcaneus", "metatarsal", "hallux"),
+                    ("ft", "fo", "hee", "he", "to", "fcc", "fm", "mt", "mth", "cal")),
+    "trunk": Segment("Spine", "pelvis", True,
+                     ("trunk", "thorax", "thoracic", "chest", "torso", "sternum", "clavicle",
+                      "xiphoid", "spine"),
+                     ("thx", "tho", "trk", "tr", "ch", "strn", "ster", "clav", "c7", "t10", "t8",
+                      "xip", "bak")),
+    "head": Segment("Head", "trunk", True, ("head", "skull", "forehead"),
+                    ("hd", "fhd", "bhd", "hed")),
+    "shoulder": Segment("{side}Collar", "trunk", True, ("shoulder", "acromion", "acromium"),
+                        ("sho", "acr", "ac")),
+    "upper arm": Segment("{side}Shoulder", "shoulder", True,
+                         ("upperarm", "uparm", "humerus", "humeral", "arm", "biceps", "elbow"),
+                         ("ua", "upa", "uar", "hum", "elb", "el")),
+    "forearm": Segment("{side}Elbow", "upper arm", True,
+                       ("forearm", "lowerarm", "lowarm", "radius", "ulna", "wrist"),
+                       ("fa", "fra", "lar", "wr", "wri", "wra", "wrb")),
+    "hand": Segment("{side}Wrist", "forearm", True,
+                    ("hand", "finger", "palm", "knuckle", "metacarpal", "thumb"),
+                    ("hnd", "ha", "fin", "mcp", "mc")),
+}
+# fmt: on
+_WORDS = sorted(
+    ((w, s) for s, seg in SEGMENTS.items() for w in seg.words), key=lambda ws: -len(ws[0])
+)
+_NUMBER = re.compile(r"[\s_.\-]*\d+$")  # a trailing number and its separator
+_CODES = {c: s for s, seg in SEGMENTS.items() for c in seg.codes}
+LOWER_BODY = ("pelvis", "thigh", "shank", "foot")
+MIN_SEGMENTS = 3  # lower-body segments, hanging together, for a proposal ikfit run uses
+PRESETS = {False: "plug-in-gait-lower", True: "plug-in-gait"}  # upper body present -> full body
+SIDES = {"left": "Left", "right": "Right"}
+_JOINT_SEGMENT = {seg.joint.format(side=SIDES.get(side or "", "")): (side, name)
+                  for name, seg in SEGMENTS.items()
+                  for side in (("left", "right") if seg.sided else (None,))}  # fmt: skip
+
+
+def place(name: str) -> tuple[str | None, str | None]:
+    """``(side, segment)`` of a marker name: side ``"left"``, ``"right"`` or None (a midline
+    segment), segment a key of ``SEGMENTS``; ``(side, None)`` when no segment is recognised
+    and ``(None, segment)`` for a limb's segment named without a side (it cannot be placed)."""
+    key = name.rsplit(":", 1)[-1].strip()  # no subject prefix
+    whole = _side_and_stem(key)  # C7, T10, FM1: the number is part of the code
+    side, stem = _side_and_stem(_NUMBER.sub("", key) or key)  # Shank_L3: the side before it
+    side = side or whole[0]
+    segment = next((s for w, s in _WORDS if w in stem), None)  # the longest word
+    if segment is None:
+        segment = _CODES.get(whole[1], _CODES.get(stem))
+    if segment is not None and not SEGMENTS[segment].sided:
+        side = None  # L_ASIS is on the pelvis
+    return side, segment
+
+
+@dataclasses.dataclass(frozen=True)
+class Proposal:
+    """Where the file's markers ride, by their names, and the config that says so."""
+
+    preset: str  # whose skeleton, solver options and limits the config takes
+    placed: tuple[tuple[str, str, str | None, Marker], ...]  # (name, segment, side, marker)
+    unplaced: tuple[tuple[str, str], ...]  # (name, why)
+
+    @property
+    def markers(self) -> tuple[Marker, ...]:
+        """The config's marker rows, in file order."""
+        return tuple(m for _, _, _, m in self.placed)
+
+    @property
+    def segments(self) -> dict[tuple[str | None, str], int]:
+        """``{(side, segment): markers}`` in the order the markers come."""
+        out: dict[tuple[str | None, str], int] = {}
+        for _, seg, side, _ in self.placed:
+            out[side, seg] = out.get((side, seg), 0) + 1
+        return out
+
+    @property
+    def lower_body_chain(self) -> int:
+        """The most lower-body segments that carry markers and hang together (a parent and its
+        child both present): 3 for one whole leg, or for the pelvis and both thighs."""
+        present = {k for k in self.segments if k[1] in LOWER_BODY}
+        best, seen = 0, set()
+        for start in present:
+            if start in seen:
+                continue
+            group, todo = set(), [start]
+            while todo:
+                side, seg = todo.pop()
+                if (side, seg) in group:
+                    continue
+                group.add((side, seg))
+                for other in present:
+                    if _adjacent((side, seg), other):
+                        todo.append(other)
+            seen |= group
+            best = max(best, len(group))
+        return best
+
+    @property
+    def placed_well(self) -> bool:
+        """Enough lower-body segments, hanging together, for ``ikfit run`` to use it by itself."""
+        return self.lower_body_chain >= MIN_SEGMENTS
+
+    def shortfall(self) -> str:
+        """Why ``ikfit run`` does not use the proposal by itself, one clause."""
+        n = len(self.placed) + len(self.unplaced)
+        if not self.placed:
+            return f"none of the file's {n} markers could be placed on a segment"
+        segs = ", ".join(_label(side, seg) for side, seg in self.segments)
+        return (f"{len(self.placed)} of {n} markers placed, on {segs}: a fit needs "
+                f"{MIN_SEGMENTS} lower-body segments that hang together (ikfit inspect shows "
+                "the proposal)")  # fmt: skip
+
+    def describe(self) -> str:
+        """One line, e.g. ``by marker names (no preset matches): 28 of 28 markers on 7 segments
+        (pelvis 4, left thigh 4, ...) of plug-in-gait-lower's skeleton``."""
+        n = len(self.placed) + len(self.unplaced)
+        segs = ", ".join(f"{_label(side, seg)} {k}" for (side, seg), k in self.segments.items())
+        return (f"by marker names (no preset matches): {len(self.placed)} of {n} markers on "
+                f"{len(self.segments)} segments ({segs or 'none'}) of {self.preset}'s "
+                "skeleton")  # fmt: skip
+
+    def toml(self) -> str:
+        """The proposal as a config file: the preset's skeleton (its BVH by absolute path),
+        solver options and limits, each placed marker only named; the names it could not
+        place in a comment."""
+        base = preset_config(self.preset)
+        header = [
+            f"ikfit: markers placed by their names on {self.preset}'s skeleton. A marker only",
+            "named (no offset) has its offset estimated from the trial: ikfit run calibrates",
+            "on the trial itself. Check the assignment: a marker's joint moves its segment.",
+        ]
+        if self.unplaced:
+            header += [f"not placed ({len(self.unplaced)}), left out:"]
+            header += [f"  {name}: {why}" for name, why in self.unplaced]
+        cfg = base.replace(markers=self.markers)
+        return config_toml(cfg, str(_preset_bvh(self.preset)), header=header)
+
+    def config(self) -> Config:
+        """The config ``toml`` writes, read back (what ``ikfit run`` fits with)."""
+        cfg = config_from_dict(tomllib.loads(self.toml()))
+        return cfg.replace(name=f"{self.preset} skeleton, markers placed by name")
+
+
+def propose(names: Iterable[str]) -> Proposal:
+    """Place each marker name (``place``) and choose the preset skeleton that holds them. A
+    name the preset itself has (``LASI`` beside a set of clusters) keeps the preset's row, its
+    offset a known start for calibration; every other marker is only named."""
+    found = [(name, *place(name)) for name in dict.fromkeys(names)]
+    upper = any(seg is not None and SEGMENTS[seg].upper_body for _, _, seg in found)
+    preset = PRESETS[upper]
+    known = {label_key(m.name): m for m in preset_config(preset).markers}
+    placed, unplaced = [], []
+    for name, side, seg in found:
+        row = known.get(label_key(name))
+        if seg is None and row is None:
+            unplaced.append((name, "no segment recognised in the name"))
+        elif seg is not None and SEGMENTS[seg].sided and side is None and row is None:
+            unplaced.append((name, f"a {seg} marker, but the name says no side"))
+        elif row is not None:
+            side, seg = _JOINT_SEGMENT[row.joint]
+            placed.append((name, seg, side, dataclasses.replace(row, name=name)))
+        else:
+            joint = SEGMENTS[seg].joint.format(side=SIDES.get(side or "", ""))
+            placed.append((name, seg, side, _named(name, joint)))
+    return Proposal(preset, tuple(placed), tuple(unplaced))
+
+
+def _adjacent(a: tuple[str | None, str], b: tuple[str | None, str]) -> bool:
+    """Segments that meet at a joint: a child and its parent on the same side (the pelvis meets
+    both thighs)."""
+    for (side, seg), (other_side, other) in ((a, b), (b, a)):
+        if SEGMENTS[seg].parent == other and (other_side is None or other_side == side):
+            return True
+    return False
+
+
+def _label(side: str | None, segment: str) -> str:
+    return f"{side} {segment}" if side else segment
+
+
+def _named(name: str, joint: str) -> Marker:
+    """A marker only named, as ``ikfit._config`` reads a row without an offset."""
+    return Marker(name, joint, (0.0, 0.0, 0.0), tracking=True, estimated=True)
+
+
+def _preset_bvh(preset: str):
+    """The BVH file of a built-in preset's skeleton (its ``[skeleton] bvh``), absolute."""
+    with (configs_dir() / f"{preset}.toml").open("rb") as f:
+        doc = tomllib.load(f)
+    return (configs_dir() / doc["skeleton"]["bvh"]).resolve()
