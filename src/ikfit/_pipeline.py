@@ -15,7 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_write
+from ._clusters import propose
 from ._config import Config, load_config, method_config, preset_config, with_overrides
+from ._detect_preset import choose_preset
 from ._errors import IkfitError, IkfitWarning
 from ._kinematics import MarkerModel
 from ._markers import MarkerData
@@ -68,6 +70,7 @@ class RunResult:
     legs: object = None  # LegReport of the written motion (None: no recognisable legs)
     rotations: object = None  # RotationReport of the written motion
     problems: tuple[str, ...] = ()  # why the fit is implausible (fit_problems); () when fine
+    calibrated: str = ""  # how the subject was calibrated on the trial; "" when it was not
 
     @property
     def rate(self) -> float:
@@ -90,6 +93,21 @@ def resolve_config(config: Config | str | Path | None) -> Config:
     if p.suffix.lower() == ".toml" or p.exists():
         return load_config(p)
     return preset_config(str(config))
+
+
+def choose_config(data: MarkerData) -> tuple[Config, object]:
+    """No config given: the preset whose marker names match best (``choose_preset``; its
+    ``PresetMatch`` is the second item), else, where the names place the markers well on a
+    preset's skeleton (``ikfit._clusters``: a cluster set), that proposal (a ``Proposal``,
+    markers only named, calibrated on the trial). IkfitError, one line, when neither does."""
+    try:
+        match = choose_preset(data)
+    except IkfitError as e:
+        proposal = propose(data.names)
+        if not proposal.placed_well:
+            raise IkfitError(f"{e}; by their names, {proposal.shortfall()}") from None
+        return proposal.config(), proposal
+    return preset_config(match.preset), match
 
 
 def read_input(path, config: Config | None, *, rate: float | None = None) -> MarkerData:
@@ -443,9 +461,7 @@ def calibrate_file(static_path, *, config=None, output=None, rate=None, up=None,
     cfg = resolve_config(config) if config is not None else None
     data = read_input(static_path, cfg, rate=rate)
     if cfg is None:
-        from ._detect_preset import choose_preset
-
-        cfg = preset_config(choose_preset(data).preset)
+        cfg, _ = choose_config(data)
     prepared = prepare(data, cfg, up=up)
     subject = calibrate(prepared.model, prepared.positions, options=cfg.solver, limits=cfg.limits,
                         markers=cfg.markers)  # fmt: skip
@@ -477,21 +493,20 @@ def run(
     default: the input with ``.bvh``; ``None`` with ``data`` writes nothing).
 
     ``config``: a Config, preset name or TOML path; default: the preset whose marker names match
-    best. ``method`` (default: the config's, ``robust``) is one of ``ikfit._config.METHODS``;
+    best, else the markers placed by their names (``choose_config``: a cluster set). A config
+    with markers only named (no offset) is calibrated on the trial, ``self_calibrate`` or not.
+    ``method`` (default: the config's, ``robust``) is one of ``ikfit._config.METHODS``;
     ``robust``, ``prior`` and ``lowpass_hz`` override the config's (chosen or given). The
     result's ``ok`` / ``problems`` say whether the fit is plausible; an implausible fit is still
     written (for inspection) and warned about."""
     t0 = time.perf_counter()
     chosen = None
-    if config is None:  # pick the preset whose marker names match best, and say why
-        from ._detect_preset import choose_preset
-
+    if config is None:  # the preset whose marker names match best (else by name), and say why
         if data is None:
             if input_path is None:
                 raise IkfitError("no input file given")
             data = read_input(input_path, None, rate=rate)
-        chosen = choose_preset(data)
-        cfg = preset_config(chosen.preset)
+        cfg, chosen = choose_config(data)
     else:
         cfg = resolve_config(config)
     if data is None:
@@ -509,7 +524,8 @@ def run(
     anatomical = cfg.limits  # what the result is scored against, whatever the method enforces
     cfg = method_config(cfg, method)
     prepared = prepare(data, cfg, up=up)
-    if self_calibrate:
+    calibrated = _calibration_note(cfg, prepared, self_calibrate)
+    if calibrated:
         cfg, prepared = self_calibrated(data, prepared, cfg)
     result, skeleton = fit_prepared(prepared, cfg, progress=progress)
     problems = fit_problems(prepared, result, data)
@@ -531,7 +547,21 @@ def run(
         output=out,
         seconds=time.perf_counter() - t0,
         problems=problems,
+        calibrated=calibrated,
     )
+
+
+def _calibration_note(cfg: Config, prepared: Prepared, asked: bool) -> str:
+    """What calibrating on the trial will do, for the summary; "" for no calibration. Markers
+    only named (no offset) have nothing to fit with until calibration finds their offsets, so
+    a config with any calibrates on the trial whether asked to or not."""
+    used = set(prepared.model.names)
+    named = [m.name for m in cfg.markers if m.estimated and m.name in used]
+    if not (asked or named):
+        return ""
+    why = ("" if not named else f"; {len(named)} of {len(used)} markers only named, their "
+           "offsets estimated" + ("" if asked else " (a marker only named needs it)"))  # fmt: skip
+    return f"on the trial itself: segment scales and marker offsets{why}"
 
 
 def format_summary(r: RunResult) -> str:
@@ -542,6 +572,7 @@ def format_summary(r: RunResult) -> str:
         f"  ({r.data.meta.get('format', 'data')}, {r.data.n_markers} markers, {r.data.unit}, "
         f"{r.prepared.up.upper()} up)",
         *([f"preset     chosen automatically: {r.chosen.describe()}"] if r.chosen else []),
+        *([f"calibrated {r.calibrated}"] if r.calibrated else []),
         *_up_lines(r),
         f"config     {r.config.name or r.config.path}  ({len(r.prepared.model.names)} markers used, "
         f"skeleton {len(r.skeleton.joint_names)} joints, {r.skeleton.unit})",
