@@ -387,12 +387,21 @@ def _inspect(args) -> int:
     path = Path(args.input)
     if not path.is_file():
         raise IkfitError("input file not found", path=path)
-    from ._detect_preset import match_presets
+    from ._clusters import propose
+    from ._detect_preset import MIN_COVERAGE, choose_preset, match_presets
 
     fmt = detect_format(path)
     data = read_markers(path)
     matches = match_presets(data.names)
-    print(format_inspection(data, fmt, preset_match=matches[0].describe() if matches else None))
+    line = matches[0].describe() if matches else None
+    proposal = None
+    try:
+        choose_preset(data)
+    except IkfitError:  # no preset: where the names say the segments, a config from them
+        proposal = propose(data.names)
+        need = f"a preset needs {100 * MIN_COVERAGE:.0f} % of its markers"
+        line = f"none ({'best ' + line + '; ' if line else ''}{need})"
+    print(format_inspection(data, fmt, preset_match=line, proposal=proposal))
     return 0
 
 

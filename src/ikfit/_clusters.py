@@ -179,14 +179,17 @@ class Proposal:
                 f"{MIN_SEGMENTS} lower-body segments that hang together (ikfit inspect shows "
                 "the proposal)")  # fmt: skip
 
-    def describe(self) -> str:
-        """One line, e.g. ``by marker names (no preset matches): 28 of 28 markers on 7 segments
-        (pelvis 4, left thigh 4, ...) of plug-in-gait-lower's skeleton``."""
+    def placement(self) -> str:
+        """``28 of 28 markers on 7 segments (pelvis 4, left thigh 4, ...) of
+        plug-in-gait-lower's skeleton``."""
         n = len(self.placed) + len(self.unplaced)
         segs = ", ".join(f"{_label(side, seg)} {k}" for (side, seg), k in self.segments.items())
-        return (f"by marker names (no preset matches): {len(self.placed)} of {n} markers on "
-                f"{len(self.segments)} segments ({segs or 'none'}) of {self.preset}'s "
-                "skeleton")  # fmt: skip
+        return (f"{len(self.placed)} of {n} markers on {len(self.segments)} segments "
+                f"({segs or 'none'}) of {self.preset}'s skeleton")  # fmt: skip
+
+    def describe(self) -> str:
+        """One line for a run's summary: ``by marker names (no preset matches): 28 of 28 ...``."""
+        return f"by marker names (no preset matches): {self.placement()}"
 
     def toml(self) -> str:
         """The proposal as a config file: the preset's skeleton (its BVH by absolute path),

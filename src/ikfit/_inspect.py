@@ -56,11 +56,14 @@ def _unstated_up(data: MarkerData) -> str:
     return f"not stated{said}; the markers say {guess.label} ({guess.detail})"
 
 
-def format_inspection(data: MarkerData, fmt: str, *, preset_match: str | None = None) -> str:
+def format_inspection(data: MarkerData, fmt: str, *, preset_match: str | None = None,
+                      proposal=None) -> str:  # fmt: skip
     """A readable plain-text report of ``data`` read as ``fmt``.
 
     ``preset_match`` is the line the preset matcher supplies (for example
     ``"plug-in-gait: 35 of 39 markers"``); without it the line says ``not checked``.
+    ``proposal``: where no preset matches, the markers placed by their names
+    (``ikfit._clusters.Proposal``), said and written out as a config after the table.
     """
     duration = data.n_frames / data.rate
     skipped = data.meta.get("skipped", {})
@@ -102,4 +105,20 @@ def format_inspection(data: MarkerData, fmt: str, *, preset_match: str | None = 
         lines.append(f"dropped, no valid sample ({len(empty)}): {' '.join(empty)}")
     if duplicates:
         lines.append(f"duplicate labels resolved ({len(duplicates)}): {' '.join(duplicates)}")
+    if proposal is not None:
+        lines += [""] + _proposal_lines(proposal)
     return "\n".join(lines) + "\n"
+
+
+def _proposal_lines(proposal) -> list[str]:
+    """The markers placed by name: one line of what went where, whether ``ikfit run`` takes it
+    by itself, and the config (empty of markers: a line saying none was recognised)."""
+    if not proposal.placed:
+        return [f"by name: {proposal.shortfall()}"]
+    head = f"by name: {proposal.placement()}"
+    use = ("ikfit run uses this config by itself when given no -c; to edit it, save it as "
+           "a .toml and run with -c FILE.toml"
+           if proposal.placed_well
+           else f"ikfit run does not use it by itself: {proposal.shortfall()}; save it as a "
+           ".toml, complete it and run with -c FILE.toml")  # fmt: skip
+    return [head, use, "", proposal.toml().rstrip("\n")]
