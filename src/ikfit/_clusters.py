@@ -76,12 +76,12 @@ SEGMENTS: dict[str, Segment] = {
                       "xiphoid", "spine"),
                      ("thx", "tho", "trk", "tr", "ch", "strn", "ster", "clav", "c7", "t10", "t8",
                       "xip", "bak")),
-    "head": Segment("Head", "trunk", True, ("head", "skull", "forehead"),
+    "head": Segment("Head", "trunk", True, ("head", "skull", "temple"),
                     ("hd", "fhd", "bhd", "hed")),
     "shoulder": Segment("{side}Collar", "trunk", True, ("shoulder", "acromion", "acromium"),
                         ("sho", "acr", "ac")),
     "upper arm": Segment("{side}Shoulder", "shoulder", True,
-                         ("upperarm", "uparm", "humerus", "humeral", "arm", "biceps", "elbow"),
+                         ("upperarm", "uparm", "humerus", "humeral", "arm", "bicep", "elbow"),
                          ("ua", "upa", "uar", "hum", "elb", "el")),
     "forearm": Segment("{side}Elbow", "upper arm", True,
                        ("forearm", "lowerarm", "lowarm", "radius", "ulna", "wrist"),
@@ -198,8 +198,9 @@ class Proposal:
         base = preset_config(self.preset)
         header = [
             f"ikfit: markers placed by their names on {self.preset}'s skeleton. A marker only",
-            "named (no offset) has its offset estimated from the trial: ikfit run calibrates",
-            "on the trial itself. Check the assignment: a marker's joint moves its segment.",
+            "named (no offset) has its offset estimated by calibrating on the trial itself:",
+            "ikfit run FILE -c THIS.toml --calibrate (ikfit run FILE, no -c, does it by",
+            "itself). Check the assignment: a marker's joint is the one moving its segment.",
         ]
         if self.unplaced:
             header += [f"not placed ({len(self.unplaced)}), left out:"]

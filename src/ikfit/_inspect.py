@@ -117,8 +117,8 @@ def _proposal_lines(proposal) -> list[str]:
         return [f"by name: {proposal.shortfall()}"]
     head = f"by name: {proposal.placement()}"
     use = ("ikfit run uses this config by itself when given no -c; to edit it, save it as "
-           "a .toml and run with -c FILE.toml"
+           "a .toml and run with -c FILE.toml --calibrate"
            if proposal.placed_well
            else f"ikfit run does not use it by itself: {proposal.shortfall()}; save it as a "
-           ".toml, complete it and run with -c FILE.toml")  # fmt: skip
+           ".toml, complete it and run with -c FILE.toml --calibrate")  # fmt: skip
     return [head, use, "", proposal.toml().rstrip("\n")]

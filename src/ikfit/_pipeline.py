@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_write
-from ._clusters import propose
+from ._clusters import Proposal, propose
 from ._config import Config, load_config, method_config, preset_config, with_overrides
 from ._detect_preset import choose_preset
 from ._errors import IkfitError, IkfitWarning
@@ -493,8 +493,8 @@ def run(
     default: the input with ``.bvh``; ``None`` with ``data`` writes nothing).
 
     ``config``: a Config, preset name or TOML path; default: the preset whose marker names match
-    best, else the markers placed by their names (``choose_config``: a cluster set). A config
-    with markers only named (no offset) is calibrated on the trial, ``self_calibrate`` or not.
+    best, else the markers placed by their names (``choose_config``: a cluster set, calibrated
+    on the trial whether ``self_calibrate`` says so or not).
     ``method`` (default: the config's, ``robust``) is one of ``ikfit._config.METHODS``;
     ``robust``, ``prior`` and ``lowpass_hz`` override the config's (chosen or given). The
     result's ``ok`` / ``problems`` say whether the fit is plausible; an implausible fit is still
@@ -524,7 +524,8 @@ def run(
     anatomical = cfg.limits  # what the result is scored against, whatever the method enforces
     cfg = method_config(cfg, method)
     prepared = prepare(data, cfg, up=up)
-    calibrated = _calibration_note(cfg, prepared, self_calibrate)
+    by_name = isinstance(chosen, Proposal)  # markers only named: calibrate, asked or not
+    calibrated = _calibration_note(cfg, prepared, self_calibrate, by_name=by_name)
     if calibrated:
         cfg, prepared = self_calibrated(data, prepared, cfg)
     result, skeleton = fit_prepared(prepared, cfg, progress=progress)
@@ -551,17 +552,18 @@ def run(
     )
 
 
-def _calibration_note(cfg: Config, prepared: Prepared, asked: bool) -> str:
-    """What calibrating on the trial will do, for the summary; "" for no calibration. Markers
-    only named (no offset) have nothing to fit with until calibration finds their offsets, so
-    a config with any calibrates on the trial whether asked to or not."""
+def _calibration_note(cfg: Config, prepared: Prepared, asked: bool, *, by_name: bool) -> str:
+    """What calibrating on the trial will do, for the summary; "" for no calibration. A config
+    of markers placed by their names (``choose_config``) calibrates whether asked to or not:
+    its markers are only named, and have no offsets to fit with until calibration finds them."""
+    if not (asked or by_name):
+        return ""
     used = set(prepared.model.names)
     named = [m.name for m in cfg.markers if m.estimated and m.name in used]
-    if not (asked or named):
-        return ""
     why = ("" if not named else f"; {len(named)} of {len(used)} markers only named, their "
-           "offsets estimated" + ("" if asked else " (a marker only named needs it)"))  # fmt: skip
-    return f"on the trial itself: segment scales and marker offsets{why}"
+           "offsets estimated")  # fmt: skip
+    return (f"on the trial itself: segment scales and marker offsets{why}"
+            + ("" if asked else " (markers placed by name need it)"))  # fmt: skip
 
 
 def format_summary(r: RunResult) -> str:
