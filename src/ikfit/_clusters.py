@@ -4,25 +4,25 @@ A Qualisys capture with four markers a segment (``R_THIGH_1`` ... ``R_THIGH_4``,
 ``PELVIS_1``) matches no preset's names, but its names say where each marker rides.
 ``propose(names)`` reads them: the side by the Left/Right rules that find a skeleton's legs
 (``ikfit._metrics._side_and_stem``: ``R_``, ``L.``, ``Right``, ``r_``, ``_R``, ``ThighL`` ...),
-the side found before a trailing number (``Shank_L3``), then the segment from what remains, by
+looked for before a trailing number too (``Shank_L3``); then the segment from what remains, by
 the table below: a **word** anywhere in it (``thigh`` in ``R.Thigh.Front``, the longest one when
 several are: ``forearm`` before ``arm``), else the whole remainder as a short **code** (``th`` in
 ``L_TH1``, ``thi`` in ``RTHI``, ``c7``). Numbers and qualifiers (``1``, ``Front``, ``Upper``,
-``Lat``) say nothing. A segment of a limb needs a
-side; the pelvis, trunk and head take none (``L_ASIS`` rides on the pelvis).
+``Lat``) say nothing. A limb's segment needs a side; the pelvis, trunk and head take none
+(``L_ASIS`` rides on the pelvis).
 
 The proposal is a config on a preset's skeleton, solver options and limits: ``plug-in-gait-lower``
 (``configs/lower-body.bvh``) for a lower-body set, ``plug-in-gait`` (``configs/full-body.bvh``)
 when an upper-body segment is present; each marker only named (``R_THIGH_1 = { joint =
 "RightHip" }``), so calibration estimates its offset from the trial (a name the preset has,
-``LASI`` beside clusters, keeps the preset's row). A joint of these
-skeletons moves the segment below it: the thigh rides on ``RightHip``, the shank on
-``RightKnee``, the foot on ``RightAnkle``. Landmark names go where Plug-in Gait puts them (a
-knee marker on the thigh, an ankle marker on the shank, an elbow marker on the upper arm).
+``LASI`` beside clusters, keeps the preset's row). A joint of these skeletons moves the segment
+below it: the thigh rides on ``RightHip``, the shank on ``RightKnee``, the foot on
+``RightAnkle``. Landmark names go where Plug-in Gait puts them (a knee marker on the thigh, an
+ankle marker on the shank, an elbow marker on the upper arm).
 
 ``Proposal.placed_well``: the markers cover at least ``MIN_SEGMENTS`` (3) lower-body segments
 that hang together (thigh, shank and foot of one leg; the pelvis and both thighs; ...), enough
-for ``ikfit run`` to fit the file with the proposal when no preset matches.
+for ``ikfit run`` to fit the file with the proposal, calibrating, when no preset matches.
 """
 
 from __future__ import annotations
