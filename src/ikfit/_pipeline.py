@@ -15,7 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_write
+from ._clusters import Proposal, propose
 from ._config import Config, load_config, method_config, preset_config, with_overrides
+from ._detect_preset import choose_preset
 from ._errors import IkfitError, IkfitWarning
 from ._kinematics import MarkerModel
 from ._markers import MarkerData
@@ -92,6 +94,21 @@ def resolve_config(config: Config | str | Path | None) -> Config:
     if p.suffix.lower() == ".toml" or p.exists():
         return load_config(p)
     return preset_config(str(config))
+
+
+def choose_config(data: MarkerData) -> tuple[Config, object]:
+    """No config given: the preset whose marker names match best (``choose_preset``; its
+    ``PresetMatch`` is the second item), else, where the names place the markers well on a
+    preset's skeleton (``ikfit._clusters``: a cluster set), that proposal (a ``Proposal``,
+    markers only named, calibrated on the trial). IkfitError, one line, when neither does."""
+    try:
+        match = choose_preset(data)
+    except IkfitError as e:
+        proposal = propose(data.names)
+        if not proposal.placed_well:
+            raise IkfitError(f"{e}; by their names, {proposal.shortfall()}") from None
+        return proposal.config(), proposal
+    return preset_config(match.preset), match
 
 
 def read_input(path, config: Config | None, *, rate: float | None = None) -> MarkerData:
@@ -468,9 +485,7 @@ def calibrate_file(static_path, *, config=None, output=None, rate=None, up=None,
     cfg = resolve_config(config) if config is not None else None
     data = read_input(static_path, cfg, rate=rate)
     if cfg is None:
-        from ._detect_preset import choose_preset
-
-        cfg = preset_config(choose_preset(data).preset)
+        cfg, _ = choose_config(data)
     prepared = prepare(data, cfg, up=up)
     subject = calibrate(prepared.model, prepared.positions, options=cfg.solver, limits=cfg.limits,
                         markers=cfg.markers)  # fmt: skip
@@ -503,26 +518,26 @@ def run(
     default: the input with ``.bvh``; ``None`` with ``data`` writes nothing).
 
     ``config``: a Config, preset name or TOML path; default: the preset whose marker names match
-    best. ``method`` (default: the config's, ``robust``) is one of ``ikfit._config.METHODS``;
-    ``robust``, ``prior`` and ``lowpass_hz`` override the config's (chosen or given).
+    best, else the markers placed by their names (``choose_config``: a cluster set, whose
+    markers are only named). ``method`` (default: the config's, ``robust``) is one of
+    ``ikfit._config.METHODS``; ``robust``, ``prior`` and ``lowpass_hz`` override the config's
+    (chosen or given).
 
     The subject's model (segment scales, marker offsets) is identified from the data first
     (``calibrated``): from ``static`` (a static trial's path or MarkerData) when given, else from
     the trial itself -- by default for the robust and OpenSim methods on a config that is not a
-    subject's already (``calibrates_by_default``); ``self_calibrate`` True or False forces it on
-    or off. The result's ``ok`` / ``problems`` say whether the fit is plausible; an implausible
-    fit is still written (for inspection) and warned about."""
+    subject's already (``calibrates_by_default``), and always for markers placed by name (they
+    have no offsets to fit with until calibration finds them); ``self_calibrate`` True or False
+    forces it on or off. The result's ``ok`` / ``problems`` say whether the fit is plausible; an
+    implausible fit is still written (for inspection) and warned about."""
     t0 = time.perf_counter()
     chosen = None
-    if config is None:  # pick the preset whose marker names match best, and say why
-        from ._detect_preset import choose_preset
-
+    if config is None:  # the preset whose marker names match best (else by name), and say why
         if data is None:
             if input_path is None:
                 raise IkfitError("no input file given")
             data = read_input(input_path, None, rate=rate)
-        chosen = choose_preset(data)
-        cfg = preset_config(chosen.preset)
+        cfg, chosen = choose_config(data)
     else:
         cfg = resolve_config(config)
     if data is None:
@@ -542,17 +557,21 @@ def run(
     prepared = prepare(data, cfg, up=up)
     subject, calibration = None, "nominal (the preset's figure)" if not cfg.calibrated else \
         "the config's (a calibrated subject)"  # fmt: skip
+    named = [m.name for m in cfg.markers if m.estimated and m.name in set(prepared.model.names)]
     if static is not None:
         static_data = static if isinstance(static, MarkerData) else read_input(static, cfg,
                                                                                rate=rate)  # fmt: skip
         static_prep = prepare(static_data, cfg, up=up)
         cfg, prepared, subject = calibrated(data, prepared, cfg, static=static_prep)
         where = f"the static trial {static_data.source or ''}".rstrip()
-    elif self_calibrate or (self_calibrate is None and calibrates_by_default(cfg)):
+    elif (self_calibrate or isinstance(chosen, Proposal)
+          or (self_calibrate is None and calibrates_by_default(cfg))):  # fmt: skip
         cfg, prepared, subject = calibrated(data, prepared, cfg)
         where = "the trial itself"
     if subject is not None:
-        calibration = f"calibrated on {where}, {subject.describe()}"
+        calibration = f"calibrated on {where}, {subject.describe()}" + (
+            f"; {len(named)} of {len(prepared.model.names)} markers only named, their offsets "
+            "estimated" if named else "")  # fmt: skip
     result, skeleton = fit_prepared(prepared, cfg, progress=progress)
     problems = fit_problems(prepared, result, data)
     for message in problems:
