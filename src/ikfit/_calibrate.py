@@ -56,7 +56,14 @@ from ._markers import Marker
 from ._metrics import _side_and_stem, find_legs
 from ._skeleton import Skeleton, is_rotation
 from ._units import unit_scale
-from .solvers._least_squares import PLAIN_PRIOR, SolverOptions, fit, frame_rows, free_channels
+from .solvers._least_squares import (
+    PLAIN_PRIOR,
+    SolverOptions,
+    fit,
+    frame_rows,
+    free_channels,
+    trial_chunk,
+)
 
 PRIOR_MM = 3.0  # one prior unit costs this marker error (mm) in every calibration frame
 SCALE_SIGMA = 0.10  # a segment's scale within about this of the figure's
@@ -544,6 +551,7 @@ def calibrate(
     gauge: bool = True,
     hinge: bool = True,
     max_steps: int = 60,
+    chunk: int | None = None,
 ) -> Subject:
     """Calibrate scales and marker offsets on a spread of ``n_frames`` frames of ``positions``
     ((frames, markers, 3), skeleton units, Y up; a static trial or the trial itself), jointly
@@ -558,7 +566,10 @@ def calibrate(
     own. ``hinge``: hold the knees hinge-like and the feet's progression near zero while
     calibrating, their segments free to spin (``hinge_channels``). ``gauge`` turns the markers
     of other segments the data cannot orient back toward nominal (``gauge_axes``).
-    Non-estimated offsets stay within ``cap_mm`` of nominal (scaled with the figure)."""
+    Non-estimated offsets stay within ``cap_mm`` of nominal (scaled with the figure).
+    ``chunk``: the compiled scan length of the pose fits (default: that of a fit of all of
+    ``positions``; give the trial's when calibrating on a static one), so that they share the
+    trial's compiled program."""
     from .solvers._least_squares import _setup
     from .solvers._schur_lm import SchurLevenbergMarquardt
 
@@ -583,13 +594,14 @@ def calibrate(
     estimated = np.array([m.estimated for m in markers])
     # The frames' first poses: the nominal model, each frame afresh (a marker only named weighs
     # nothing there, where its offset is a guess, unless too few others remain).
-    opts = dataclasses.replace(options, prior=PLAIN_PRIOR, max_steps=max(options.max_steps, 60),
-                               first_max_steps=5 * max(options.max_steps, 60))  # fmt: skip
+    opts = dataclasses.replace(options, prior=PLAIN_PRIOR,
+                               first_max_steps=5 * options.max_steps)  # fmt: skip
+    chunk = chunk or trial_chunk(len(positions), options)
     w_first = w_marker * np.where(estimated & ((~estimated).sum() >= 3), 0.0, 1.0)
     start = None if q_init is None else np.repeat(np.asarray(q_init, float)[None], len(pick), 0)
     nominal_model = _subject_model(sk0, groups, np.ones(len(groups)), markers, nominal)
     first = fit(nominal_model, meas, weights=w_first, options=opts, limits=limits,
-                independent=True, starts=start, priors=priors)  # fmt: skip
+                independent=True, starts=start, priors=priors, chunk=chunk)  # fmt: skip
     s = _setup(nominal_model, meas, w_marker, None, opts, limits, None, priors=priors)
     spin_nodes = sorted(spins)
     node_group = [-1] * sk0.n_nodes
@@ -662,9 +674,9 @@ def calibrate(
     q_fit = np.asarray(s.base, float)[None].repeat(len(pick), 0)
     q_fit[:, s.free] = np.asarray(y[0], float)
     calibrated = fit(result, meas, weights=w_marker, options=later, limits=limits,
-                     independent=True, starts=q_fit)  # fmt: skip
+                     independent=True, starts=q_fit, chunk=chunk)  # fmt: skip
     nominal_fit = fit(nominal_model, meas, weights=w_marker, options=later, limits=limits,
-                      independent=True, starts=first.channels)  # fmt: skip
+                      independent=True, starts=first.channels, chunk=chunk)  # fmt: skip
     names = {sk0.names[idx[0]]: float(scales[g]) for g, idx in enumerate(groups)}
     return Subject(skeleton=result.skeleton, markers=tuple(rows), scales=names,
                    rms_mm=calibrated.rms_mm(), frames=pick, steps=steps,

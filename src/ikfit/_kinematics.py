@@ -186,8 +186,8 @@ class MarkerModel(eqx.Module):
         """(markers, channels) True where the channel can move the marker (static, numpy).
 
         A position channel of joint j moves every marker on or below j; a rotation channel of j
-        moves markers strictly below j, and markers on j itself only when their offset is not
-        zero (a joint's own rotation leaves its origin where it is).
+        moves markers strictly below j, and markers on j itself only when they sit off its
+        origin (a joint's own rotation leaves its origin where it is).
         """
         sk = self.skeleton
         desc = sk.descendant_matrix()
@@ -198,7 +198,11 @@ class MarkerModel(eqx.Module):
         on_own = owner[None, :] == joints[:, None]
         if isinstance(self.offsets, jax.core.Tracer):  # traced (e.g. scaled): no refinement
             return mask
-        zero_offset = ~np.any(np.asarray(self.offsets) != 0.0, axis=1)
+        # "on the joint": within a thousandth of the figure's height (~2 mm), a lever no fit
+        # can read a rotation from (and a calibrated landmark a millimetre off its joint keeps
+        # the same channels, and the same compiled fit)
+        tol = 1e-3 * max(sk.height(), 1e-12)
+        zero_offset = np.linalg.norm(np.asarray(self.offsets, dtype=float), axis=1) <= tol
         return mask & ~(on_own & rot[None, :] & zero_offset[:, None])
 
 

@@ -242,10 +242,12 @@ def calibrated(data: MarkerData, prepared: Prepared, config: Config, *,
     calibrated model fits its frames worse than the nominal one, the nominal one is kept
     (warned about, Subject None)."""
     from ._calibrate import calibrate
+    from .solvers._least_squares import trial_chunk
 
     source = static if static is not None else prepared
     subject = calibrate(source.model, source.positions, options=config.solver,
-                        limits=config.limits, markers=config.markers)  # fmt: skip
+                        limits=config.limits, markers=config.markers,
+                        chunk=trial_chunk(len(prepared.positions), config.solver))  # fmt: skip
     if not subject.rms_mm <= subject.nominal_rms_mm:
         warnings.warn(f"{data.source}: calibration did not fit its frames better "
                       f"({subject.nominal_rms_mm:.1f} -> {subject.rms_mm:.1f} mm); the nominal "

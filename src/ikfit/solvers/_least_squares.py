@@ -438,7 +438,7 @@ def _make_solver(options: SolverOptions, scale: np.ndarray, dtype, tol_unit: flo
             rtol=options.rtol,
             atol=options.tol_mm * tol_unit,
             scale=jnp.asarray(scale, dtype),
-            prior=options.prior,
+            prior=jnp.asarray(options.prior, dtype),  # an argument: a new prior compiles nothing
         ), _residual_and_jacobian
     if options.solver == "optx-lm":
         return optx.LevenbergMarquardt(**tol, norm=optx.rms_norm), _stock_fn
@@ -851,6 +851,13 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
                   np.sqrt(w), repeat, plan, robust, starts)  # fmt: skip
 
 
+def trial_chunk(n_frames: int, options: SolverOptions) -> int:
+    """The chunk length a fit of ``n_frames`` frames compiles its scan for (frame 0's passes
+    included): what another fit passes as ``chunk`` to share that compiled program."""
+    repeat = max(1, int(np.ceil(options.first_max_steps / options.max_steps)))
+    return chunk_length(n_frames + repeat - 1, options)
+
+
 def chunk_length(rows: int, options: SolverOptions) -> int:
     """Frames per compiled scan: a power of two (at least 16, at most ``options.chunk``), so
     trials of similar length share one compiled scan."""
@@ -936,6 +943,7 @@ def fit(
     independent: bool = False,
     starts: np.ndarray | None = None,
     priors: dict[int, float] | None = None,
+    chunk: int | None = None,
 ) -> FitResult:
     """Fit every frame of ``positions`` ((frames, markers, 3), skeleton units, BVH axes, NaN gaps,
     columns in ``model.names`` order). ``q_init`` is frame 0's starting point (the analytic
@@ -946,7 +954,8 @@ def fit(
     each starts afresh, or from ``starts`` ((frames, channels) values), with no velocity prior
     tying it to the row before. ``priors`` (``{channel index: weight}``, skeleton units per
     degree): a soft pull of those channels toward 0 in place of their limits (calibration's
-    hinge-like knees).
+    hinge-like knees). ``chunk``: rows per compiled scan (default ``chunk_length``): another
+    fit's, to share its compiled program.
 
     A frame has converged when its solve ends at an optimum (``NormalLevenbergMarquardt``'s
     test); frames with fewer than ``MIN_MARKERS`` markers (``FitResult.sparse``) are held, not
@@ -958,7 +967,7 @@ def fit(
     t0 = time.perf_counter()
     s = _setup(model, positions, weights, q_init, options, limits, slack_mm,
                independent=independent, starts=starts, priors=priors)  # fmt: skip
-    (out,), compile_s, steady = drive([s], options, progress=progress)
+    (out,), compile_s, steady = drive([s], options, progress=progress, chunk=chunk)
     return out.result(model, options, time.perf_counter() - t0, compile_s, steady)
 
 
@@ -975,7 +984,8 @@ def _fit_chunks(solver, fn, max_steps, problem, base, y_start, rows, robust):
     )(base, y_start, rows)
 
 
-def drive(setups: Sequence[_Setup], options: SolverOptions, *, progress=None):
+def drive(setups: Sequence[_Setup], options: SolverOptions, *, progress=None,
+          chunk: int | None = None):  # fmt: skip
     """The chunk loop every fit runs: each trial's scan rows (``_Plan``) fed chunk by chunk to
     one compiled scan, the warm start carried from chunk to chunk, outputs filled in place;
     then each trial's retries and its leading held frames. One setup: ``_fit_chunk``; several
@@ -985,7 +995,7 @@ def drive(setups: Sequence[_Setup], options: SolverOptions, *, progress=None):
     s0 = setups[0]
     cast = lambda a: jnp.asarray(a, s0.dtype)  # noqa: E731
     total = max(s.n_rows for s in setups)
-    chunk = chunk_length(total, options)
+    chunk = chunk or chunk_length(total, options)
     outs = [_Outputs(s, s.problem.model.skeleton.n_channels) for s in setups]
     bases = [cast(s.base) for s in setups]
     carry = [s.start(cast) for s in setups]

@@ -73,7 +73,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
     rtol: float = 1e-4
     atol: float = 1e-4
     scale: Array | None = None  # per-unknown scale of the damping and prior (None: ones)
-    prior: float = 1e-6  # weight of the pull toward y0, relative to the damping scale
+    prior: float | Array = 1e-6  # weight of the pull toward y0, relative to the damping scale
     damping0: float = 1e-3
     norm: Callable = optx.rms_norm
 

@@ -111,8 +111,9 @@ class SchurLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
         normal, aux = self._evaluate(fn, y, args)
-        return _State(normal, jnp.asarray(self.damping0, y[1].dtype), jnp.asarray(jnp.inf),
-                      jnp.array(False), jnp.array(False), jnp.array(0), aux)  # fmt: skip
+        dtype = y[1].dtype
+        return _State(normal, jnp.asarray(self.damping0, dtype), jnp.asarray(jnp.inf, dtype),
+                      jnp.array(False), jnp.array(False), jnp.asarray(0, jnp.int32), aux)  # fmt: skip
 
     def step(self, fn, y, args, options, state: _State, tags):
         dy, motion = self._step(y, state.normal, state.damping)
@@ -124,6 +125,7 @@ class SchurLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         bound = motion * jnp.maximum(1.0, state.damping / self.damping0)
         optimal = solved & (bound < self.atol)
         damping = jnp.where(accept, jnp.maximum(state.damping * 0.3, 1e-7), state.damping * 10.0)
+        damping = damping.astype(state.damping.dtype)
 
         def pick(a, b):
             return jax.tree_util.tree_map(lambda x, z: jnp.where(accept, x, z), a, b)
@@ -131,10 +133,10 @@ class SchurLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         new = _State(
             normal=pick(normal_try, state.normal),
             damping=damping,
-            motion=jnp.where(solved, motion, state.motion),
+            motion=jnp.where(solved, motion, state.motion).astype(state.motion.dtype),
             optimal=optimal,
             terminate=optimal | (damping > STALLED_DAMPING),
-            num_accepted=state.num_accepted + accept.astype(state.num_accepted.dtype),
+            num_accepted=(state.num_accepted + accept).astype(jnp.int32),
             aux=pick(aux_try, state.aux),
         )
         return pick(y_try, y), new, new.aux
