@@ -72,7 +72,6 @@ LANDMARK_MM = 10.0  # a landmark's offset: one prior unit this far from nominal
 TRACKING_MM = 25.0  # a tracking marker's, radially and along the bone (its spin is free)
 FREE_MM = 1000.0  # an estimated marker's, and a tracking marker's spin
 SPIN_SIGMA_DEG = 15.0  # a segment's marker frame turned about its bone (hinge_channels)
-DEBUG = False
 HINGE_MM_PER_DEG = 3.0  # a knee's ab/adduction and twist in calibration: a degree costs this
 
 
@@ -570,7 +569,7 @@ def calibrate(
     ``chunk``: the compiled scan length of the pose fits (default: that of a fit of all of
     ``positions``; give the trial's when calibrating on a static one), so that they share the
     trial's compiled program."""
-    from .solvers._least_squares import _setup
+    from .solvers._least_squares import _setup, model_markers_batch
     from .solvers._schur_lm import SchurLevenbergMarquardt
 
     sk0 = model.skeleton
@@ -633,11 +632,9 @@ def calibrate(
                                      scale_shared=cast(scale_p))  # fmt: skip
     valid = np.isfinite(meas).all(axis=2)
     meas0 = np.where(valid[..., None], meas, 0.0)
-    y = (cast(first.channels[:, s.free]), cast(np.zeros(n_p)))
-    y[1].at[: len(groups)].set(1.0)
     p0 = np.zeros(n_p)
-    p0[: len(groups)] = 1.0
-    y = (y[0], cast(p0))
+    p0[: len(groups)] = 1.0  # scales 1, spins 0, offsets nominal
+    y = (cast(first.channels[:, s.free]), cast(p0))
     residual = first.residual_mm
     steps = 0
     for _ in range(iterations):
@@ -646,17 +643,11 @@ def calibrate(
                                  has_aux=True, max_steps=max_steps, throw=False)  # fmt: skip
         y = sol.value
         steps += int(sol.stats["num_steps"])
-        if DEBUG:
-            print("joint solve:", int(sol.stats["num_steps"]), "steps, optimal",
-                  bool(sol.stats["optimal"]), "motion mm", float(sol.stats["motion"]) / mm_unit,
-                  "cost", float(sol.stats["cost"]), "result", sol.result)
         offsets_sk, marker_off, turned, _, _ = joint.subject(y[1])
         current = MarkerModel(sk0.with_offsets(np.asarray(offsets_sk, float)), model.joints,
                               np.asarray(marker_off, float), model.names)  # fmt: skip
         q = np.asarray(s.base, float)[None].repeat(len(pick), 0)
         q[:, s.free] = np.asarray(y[0], float)
-        from .solvers._least_squares import model_markers_batch
-
         residual = np.where(valid, np.linalg.norm(model_markers_batch(current, q) - meas,
                                                   axis=2) / mm_unit, np.nan)  # fmt: skip
     scales = np.clip(np.asarray(y[1][: len(groups)], float), *scale_range)

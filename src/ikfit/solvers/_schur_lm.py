@@ -63,6 +63,16 @@ def _chol_solve(a, b):
     return jax.scipy.linalg.cho_solve((c, True), b)
 
 
+def _blocks_solve(u, w, g):
+    """``U_k^-1 W_k`` and ``U_k^-1 g_k`` for every block: one batched Cholesky and one batched
+    solve of the joined right-hand sides. Two batched LAPACK solves that XLA's CPU runtime may run
+    side by side deadlock on a small machine (jaxlib 0.10: each waits in ``ParallelBatchMap`` for
+    work queued on the thread pool that both of them hold), so there is one chain of them only."""
+    rhs = jnp.concatenate([w, g[:, :, None]], axis=2)  # (K, n, P + 1)
+    x = jax.vmap(_chol_solve)(u, rhs)
+    return x[:, :, :-1], x[:, :, -1]
+
+
 class SchurLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
     """Levenberg-Marquardt on block-arrow normal equations (module docstring)."""
 
@@ -96,8 +106,7 @@ class SchurLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         d_b, d_s = self._d(y)
         u = normal.u + jax.vmap(jnp.diag)(jnp.broadcast_to(damping * d_b, normal.g_blocks.shape))
         v = normal.v + jnp.diag(damping * d_s)
-        u_inv_w = jax.vmap(_chol_solve)(u, normal.w)  # (K, n, P)
-        u_inv_g = jax.vmap(_chol_solve)(u, normal.g_blocks)  # (K, n)
+        u_inv_w, u_inv_g = _blocks_solve(u, normal.w, normal.g_blocks)  # (K, n, P), (K, n)
         schur = v - jnp.einsum("kip,kiq->pq", normal.w, u_inv_w)
         rhs = -normal.g_shared + jnp.einsum("kip,ki->p", normal.w, u_inv_g)
         d_shared = _chol_solve(schur, rhs)
