@@ -45,6 +45,17 @@ def gait_walk(frames: int = 151, rate: float = 60.0) -> MarkerData:
     return MarkerData(tuple(m.name for m in markers), p, rate, unit="mm", up="y")
 
 
+def assert_same_bvh(got, want):
+    """The same skeleton text and frame time, and the same motion to 1e-3 (degrees, cm): the
+    solver stops within 0.05 mm of an optimum, so a worker whose JAX runs in float32 where this
+    test process enables float64 lands ~1e-4 deg away from the same answer."""
+    a, b = got.read_text(), want.read_text()
+    assert a.split("MOTION")[0] == b.split("MOTION")[0]
+    ma, mb = read_bvh(got), read_bvh(want)
+    assert ma.frame_time == mb.frame_time and ma.motion.shape == mb.motion.shape
+    assert np.abs(ma.motion - mb.motion).max() < 1e-3
+
+
 @pytest.fixture(scope="module")
 def trials(tmp_path_factory):
     """Two demo walks of 300 and 250 frames (CSV, the paper preset), a gait2354 walk as a TRC
@@ -146,7 +157,7 @@ def test_process_pool_gives_the_same_bvh(in_process, trials, tmp_path):
     pooled = batch([folder / "walk250.csv", folder / "walk300.csv"], tmp_path, workers=2)
     assert [r.status for r in pooled] == ["ok", "ok"]
     for name in ("walk250.bvh", "walk300.bvh"):
-        assert (tmp_path / name).read_text() == (out / name).read_text()
+        assert_same_bvh(tmp_path / name, out / name)
 
 
 def test_dask_cluster_gives_the_same_bvh(in_process, trials, tmp_path):
@@ -164,7 +175,7 @@ def test_dask_cluster_gives_the_same_bvh(in_process, trials, tmp_path):
     assert [r.status for r in got] == ["ok", "failed", "ok"]
     assert "not a marker file" in got[1].error
     for name in ("walk250.bvh", "walk300.bvh"):
-        assert (tmp_path / name).read_text() == (out / name).read_text()
+        assert_same_bvh(tmp_path / name, out / name)
 
 
 def test_cli_batch_exit_codes(in_process, trials, tmp_path, capsys):

@@ -648,7 +648,7 @@ def calibrate(
                               np.asarray(marker_off, float), model.names)  # fmt: skip
         q = np.asarray(s.base, float)[None].repeat(len(pick), 0)
         q[:, s.free] = np.asarray(y[0], float)
-        residual = np.where(valid, np.linalg.norm(model_markers_batch(current, q) - meas,
+        residual = np.where(valid, np.linalg.norm(model_markers_batch(current, q, s.dtype) - meas,
                                                   axis=2) / mm_unit, np.nan)  # fmt: skip
     scales = np.clip(np.asarray(y[1][: len(groups)], float), *scale_range)
     offsets = np.asarray(marker_off, float)

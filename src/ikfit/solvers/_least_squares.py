@@ -630,9 +630,15 @@ def _markers_batch(model: MarkerModel, q):
     return jax.vmap(lambda qq: marker_positions(model, forward_kinematics(model.skeleton, qq)))(q)
 
 
-def model_markers_batch(model: MarkerModel, channels: np.ndarray) -> np.ndarray:
-    """Model marker positions for every frame of ``channels`` (numpy in, numpy out)."""
-    return np.asarray(_markers_batch(model, jnp.asarray(channels)), dtype=float)
+def model_markers_batch(model: MarkerModel, channels: np.ndarray, dtype=None) -> np.ndarray:
+    """Model marker positions for every frame of ``channels`` (numpy in, numpy out), computed in
+    ``dtype`` where given (a fit's own, so that a figure fed back into a fit does not depend on
+    the caller's ``jax_enable_x64``), else JAX's default."""
+    if dtype is not None:
+        model = jax.tree_util.tree_map(
+            lambda a: np.asarray(a, dtype) if isinstance(a, np.ndarray) and a.dtype.kind == "f"
+            else a, model)  # fmt: skip
+    return np.asarray(_markers_batch(model, jnp.asarray(channels, dtype)), dtype=float)
 
 
 @eqx.filter_jit
