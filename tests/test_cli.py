@@ -42,7 +42,7 @@ def test_demo_fit_is_within_the_noise(tmp_path, capsys):
     for word in ("frames     300 at 60 Hz", "marker RMS", "worst",
                  "not converged  0 of 300 fitted frames", "verdict    ok"):
         assert word in text
-    rms = float(text.split("marker RMS")[1].split("mm")[0])
+    rms = float(text.split("\nmarker RMS")[1].split("mm")[0])
     assert 0.3 < rms < 0.8  # the demo adds 0.5 mm of noise per coordinate
 
 
@@ -205,6 +205,6 @@ def test_demo_takes_the_options_of_a_run(tmp_path, capsys):
         f"wrote      {tmp_path / 'd.html'}" in text and f"wrote      {tmp_path / 'd.mot'}" in text
     )
     report = json.loads((tmp_path / "d.json").read_text())
-    rms = float(text.split("marker RMS")[1].split("mm")[0])
+    rms = float(text.split("\nmarker RMS")[1].split("mm")[0])
     assert report["frames"] == 300 and abs(report["marker_rms_mm"] - rms) < 0.01
     assert "config     paper" in text  # the demo's preset, as before

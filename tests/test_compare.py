@@ -128,12 +128,12 @@ def test_synth_cli_writes_a_trial_that_runs(tmp_path, data_dir, capsys):
     )
     toml = trc.with_suffix(".toml")
     out = tmp_path / "o.bvh"
-    # plain least squares (pinned: the default loss and prior may change)
-    args = ["run", str(trc), "-c", str(toml), "-o", str(out), "--robust", "none", "--prior", "1e-6"]
+    # the default fit on the config's nominal model (the written skeleton is then the config's)
+    args = ["run", str(trc), "-c", str(toml), "-o", str(out), "--no-calibrate"]
     assert main(args) == 0
-    rms = float(capsys.readouterr().out.split("marker RMS")[1].split("mm")[0])
+    rms = float(capsys.readouterr().out.split("\nmarker RMS")[1].split("mm")[0])
     # The truth's own pose leaves the soft tissue (10 mm), the noise (1 mm) and the misplaced
-    # offsets (10 mm) in the residuals; least squares, free to absorb part of them, leaves less.
+    # offsets (10 mm) in the residuals; the fit, free to absorb part of them, leaves less.
     cfg = ikfit.load_config(toml)
     prep = ikfit.prepare(data, cfg)
     mm = unit_scale(cfg.skeleton.unit, "mm")

@@ -67,7 +67,7 @@ def test_report_html_and_json_agree_with_the_fit(run, capsys):
     out = capsys.readouterr().out
     assert code == 0 and "rep.html" in out and "rep.json" in out
     numbers = json.loads((run / "rep.json").read_text())
-    rms = float(out.split("marker RMS")[1].split("mm")[0])
+    rms = float(out.split("\nmarker RMS")[1].split("mm")[0])
     assert numbers["frames"] == 300 and abs(numbers["marker_rms_mm"] - rms) < 0.01
     assert {m["marker"] for m in numbers["markers"]} == {"LSHO", "RSHO", "LTHI", "RTHI", "LKNE",
                                                          "RKNE", "LANK", "RANK", "LTOE", "RTOE"}  # fmt: skip

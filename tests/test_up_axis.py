@@ -102,7 +102,7 @@ def test_the_z_up_trc_fits_as_its_c3d(lab_trc, data_dir, tmp_path, capsys):
     decimals: the joints within a millimetre)."""
     a = _fit(["run", str(lab_trc), "-o", str(tmp_path / "a.bvh")], capsys)
     b = _fit(["run", str(data_dir.joinpath(*C3D)), "-o", str(tmp_path / "b.bvh")], capsys)
-    rms = [float(t.split("marker RMS")[1].split("mm")[0]) for t in (a, b)]
+    rms = [float(t.split("\nmarker RMS")[1].split("mm")[0]) for t in (a, b)]
     assert rms[0] == pytest.approx(rms[1], abs=0.01)
     ja, jb = (_joints(read_bvh(tmp_path / f"{k}.bvh", unit="mm")) for k in "ab")
     assert np.abs(ja - jb).max() < 1.0  # mm
@@ -139,7 +139,7 @@ def test_write_trc_of_the_demo_csv_fits_with_the_papers_locked_pelvis(tmp_path, 
         write_trc(out, back)
     assert out.read_bytes() == first
     text = _fit(["run", str(out), "-c", "paper", "-o", str(tmp_path / "trc.bvh")], capsys)
-    rms = [float(t.split("marker RMS")[1].split("mm")[0]) for t in (csv_text, text)]
+    rms = [float(t.split("\nmarker RMS")[1].split("mm")[0]) for t in (csv_text, text)]
     assert rms[1] < 0.8 and rms[1] == pytest.approx(rms[0], abs=0.01)
     assert "(trc, 10 markers, mm, Y up)" in text
 

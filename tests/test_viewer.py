@@ -385,7 +385,7 @@ def c3d_fit(tmp_path_factory, data_dir):
     with contextlib.redirect_stdout(text):
         assert main(["run", str(data_dir.joinpath(*C3D)), "-o", str(out)]) == 0
     assert "config     plug-in-gait-lower" in text.getvalue()
-    return out, float(text.getvalue().split("marker RMS")[1].split("mm")[0])
+    return out, float(text.getvalue().split("\nmarker RMS")[1].split("mm")[0])
 
 
 def bone_distance(points: np.ndarray, joints: np.ndarray, parents) -> np.ndarray:

@@ -255,7 +255,9 @@ def calibrated(data: MarkerData, prepared: Prepared, config: Config, *,
         return config, prepared, None
     config = subject.config(config)
     again = prepare(data, config, up=prepared.up)
-    return config, dataclasses.replace(again, up_guess=prepared.up_guess), subject
+    # the subject's config holds the markers the file has: those it lacks stay reported
+    return config, dataclasses.replace(again, up_guess=prepared.up_guess,
+                                       missing=prepared.missing), subject  # fmt: skip
 
 
 def self_calibrated(data: MarkerData, prepared: Prepared, config: Config
