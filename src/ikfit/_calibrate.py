@@ -2,16 +2,14 @@
 offsets -- estimated jointly with the poses of a spread of frames (of a static trial or of the
 trial itself), with what makes them identifiable instead of overfitting.
 
-It alternates (a) pose fits of the frames (``ikfit.fit`` with ``independent`` frames: each from
-its own last pose, no velocity prior between them) with the current model and (b) one linear
-least-squares solve for scales and offsets with the poses held: with every rotation fixed, a
-marker's world position
-
-    p_m = t_root + sum_a s_g(a) * R_parent(a) @ OFFSET_a + R_joint(m) @ o_m
-
-is linear in the scale factors ``s`` (one per segment, shared by Left/Right twins when
-``symmetric``) and in the offsets ``o_m`` (in the marker's joint frame, skeleton units). What
-pins them (learnt from AddBiomechanics and gait-lab practice):
+It first fits the frames' poses with the nominal model (``ikfit.fit`` with ``independent``
+frames, in the trial's compiled program), then solves for everything at once: the poses of
+``n_frames`` frames spread over the trial and the subject's parameters -- a scale factor per
+segment (shared by Left/Right twins when ``symmetric``), a spin of each thigh, shank and foot
+marker frame about its bone, and every marker's offset -- in one block Levenberg-Marquardt solve
+(``solvers/_schur_lm.SchurLevenbergMarquardt``: the poses are independent blocks coupled only
+through the shared parameters, solved by their Schur complement), a few times, each with the
+markers reweighted by their residuals (Cauchy). What pins them (learnt from AddBiomechanics and gait-lab practice):
 
 - **Scales** lie within about 10 % of one scale shared by the whole figure (a hierarchical
   prior: each segment's toward the mean of all, the mean itself only loosely toward 1): a
@@ -27,10 +25,10 @@ pins them (learnt from AddBiomechanics and gait-lab practice):
   (``hinge_channels``), so marker misplacement goes into offsets, not into joint angles, and the
   knee's flexion axis pins the spin of the thigh and shank frames; the flexion zero is the
   skeleton's own, the long axes through the joint centres (the OFFSETs' directions are never
-  changed, only their lengths).
-- Each segment whose marker frame the data cannot see otherwise (:func:`gauge_axes`: a spin
-  about its bone axis, away from the hinges) is turned back toward nominal after every solve
-  (:func:`remove_gauge`).
+  changed, only their lengths). This is right for gait-lab knees and wrong for a subject whose
+  knees truly twist or ab/adduct by tens of degrees (benchmarks/README.md, issue 14).
+- The spins are held loosely (``SPIN_SIGMA_DEG`` one prior unit), so a segment whose marker
+  frame the data cannot orient stays near nominal (:func:`gauge_axes` names those segments).
 
 Each prior's weight grows with the number of frames, so its pull is the same for 10 frames or
 100: one prior unit costs what ``PRIOR_MM`` of marker error in every frame costs.
