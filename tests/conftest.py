@@ -45,6 +45,22 @@ def pytest_make_collect_report(collector):
         _skip_fails(report, collector.nodeid)
 
 
+@pytest.fixture(autouse=True)
+def _jax_cache_setting_stays_in_its_test():
+    """A test that calls the CLI in this process turns JAX's persistent compilation cache on
+    (``main`` does, as for a user); it is turned off again after that test, so later tests
+    compile as the library does by default. (Left on, jaxlib 0.10 aborted the whole process
+    when writing one x64 program of test_paper_problems to the cache after ~500 tests; the same
+    test alone, cache on, passes.)"""
+    before = jax.config.jax_compilation_cache_dir
+    yield
+    if jax.config.jax_compilation_cache_dir != before:
+        from jax._src import compilation_cache  # JAX latches "cache used" until reset
+
+        jax.config.update("jax_compilation_cache_dir", before)
+        compilation_cache.reset_cache()
+
+
 def _shared_data() -> Path:
     env = os.environ.get("IKFIT_SHARED_DATA")
     return Path(env) if env else ROOT.parent / "shared" / "data"
