@@ -27,8 +27,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
-import platform
 import sys
 import time
 import warnings
@@ -43,8 +41,9 @@ from ikfit._synth_artifacts import misplace_offsets
 from ikfit._synth_layouts import resample, with_dummy_root
 from ikfit._units import unit_scale
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("IKFIT_SHARED_DATA", ROOT.parent / "shared" / "data"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _bench import DATA, start  # noqa: E402
+
 JOINTS = ["Hips", "LeftHip", "LeftKnee", "LeftAnkle", "LeftToe", "RightHip", "RightKnee",
           "RightAnkle", "RightToe", "lowerback", "Chest", "Chest2", "Neck", "Head",
           "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist", "RightCollar",
@@ -178,11 +177,7 @@ def main():
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--rates", type=int, nargs="+", default=[120, 30])
     args = ap.parse_args()
-    if not DATA.is_dir():
-        sys.exit(f"real data not found at {DATA}")
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; python {platform.python_version()}"
-          f"; command: python benchmarks/bench_layouts.py --frames {args.frames} --seeds "
-          f"{' '.join(map(str, args.seeds))}")  # fmt: skip
+    start(f"bench_layouts.py --frames {args.frames} --seeds {' '.join(map(str, args.seeds))}")
     layouts(args.frames, args.seeds, args.rates)
     leading_empty()
     demo_cost()

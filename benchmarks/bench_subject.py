@@ -1,0 +1,229 @@
+"""The subject model identified from the data, as the default command does it (issue "Real
+captures come out right by default").
+
+    python benchmarks/bench_subject.py [--frames 600] [--seeds 3 4 5] [--repeat 3] [--skip-cost]
+
+(1) Synthetic truth from the shared CMU walk (``bench_accuracy.cmu_truth``: 62 markers, 2 on
+    every joint ~5 cm off it, thigh soft tissue 15 mm and 10 mm elsewhere, 1 mm noise, 3 % gaps,
+    nominal offsets 10 mm wrong), seeds given, at 120 Hz and resampled to 30 Hz: ``ikfit.run``
+    as it is (calibrated on the trial), with ``self_calibrate=False`` (the nominal model) and
+    with ``method="lsq"`` (plain least squares). Mean joint-centre error over the joints the
+    markers observe (mm) and knee-flexion RMSE (deg) against the truth; calibrated <=
+    uncalibrated is checked seed by seed.
+(2) Every lab capture of ``../shared/data`` (C3D, CSV, TRC), no config and no flags: marker
+    RMS, frames held at a joint limit, the verdict, and what calibration said.
+(3) The pyCGM2 C3D's own CGM / Plug-in Gait angles (``LKneeAngles``, ``LHipAngles``,
+    ``LAnkleAngles`` and their ``_CGM_2.4`` twins, stored by pyCGM2 in the file): ikfit's
+    flexion channels on ``plug-in-gait-lower`` (knee +X flexion; hip and ankle +X extension and
+    plantarflexion, so their negatives) against them: correlation, RMS difference, mean offset.
+(4) The gait2354 walk against OpenSim's reference IK (``subject01_walk1_ik.mot``, 0.4-1.6 s):
+    hip, knee and ankle flexion, default run and with ``--static subject01_static.trc``; and the
+    mean frame marker RMS over those frames against OpenSim's own 21.94 mm (bench_accuracy).
+(5) Whole-process cost, persistent compilation cache warm (one run first to fill it): ``ikfit
+    run FILE`` against ``ikfit run FILE --no-calibrate``, and ``ikfit calibrate STATIC`` against
+    ``ikfit run STATIC --no-calibrate``, median of ``--repeat`` runs each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+import ikfit
+from ikfit._compare import observed_joints
+from ikfit._metrics import joint_positions
+from ikfit._synth_layouts import resample
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _bench import start  # noqa: E402
+from bench_accuracy import DATA, cmu_truth, knee_flexion  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+FILES = ["c3d/vicon370_gait-raw.c3d", "c3d/vicon-nexus_pycgm2-cgm24_walking01.c3d",
+         "c3d/motion-analysis_helen-hayes_walk1.c3d", "csv/vicon_trajectories_static.csv",
+         "opensim-gait2354/subject01_walk1.trc", "opensim-gait2354/subject01_static.trc"]  # fmt: skip
+
+
+def _quiet_run(*args, **kwargs):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return ikfit.run(*args, **kwargs)
+
+
+def synthetic(frames: int, seeds):
+    print(f"(1) CMU synthetic truth, {frames} frames at 120 Hz (and resampled to 30 Hz), 62 "
+          "markers; targets: joint centres <= 8 mm, knee flexion RMSE <= 1.5 deg, calibrated "
+          "<= uncalibrated")  # fmt: skip
+    print("| rate Hz | seed | fit | marker RMS mm | joint-centre error mm | knee flexion RMSE deg "
+          "| verdict |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    worse = []
+    for rate in (120, 30):
+        for seed in seeds:
+            sk, q, _, nominal, p = cmu_truth(frames, seed)
+            if rate != 120:
+                t = np.arange(len(q)) / 120.0
+                q = resample(q, 120.0, rate)
+                t2 = np.arange(len(q)) / rate
+                # the markers resampled too (a gap stays a gap: NaN spreads to its neighbours)
+                p = np.stack([np.stack([np.interp(t2, t, p[:, m, k]) for k in range(3)], -1)
+                              for m in range(p.shape[1])], axis=1)  # fmt: skip
+            names = tuple(m.name for m in nominal)
+            data = ikfit.MarkerData(names, p * 10.0, float(rate), unit="mm", up="y",
+                                    source=f"cmu-{seed}")  # fmt: skip
+            cfg = ikfit.Config(skeleton=sk, markers=tuple(nominal))
+            seen = observed_joints(sk, nominal)
+            truth = joint_positions(sk, q)[:, seen]
+            row = {}
+            for name, kw in (("default (calibrated)", {}), ("nominal", {"self_calibrate": False}),
+                             ("plain least squares", {"method": "lsq"})):  # fmt: skip
+                r = _quiet_run(data=data, config=cfg, **kw)
+                est = joint_positions(r.skeleton, r.fit.channels)[:, seen]
+                jc = float(np.linalg.norm(est - truth, axis=2).mean() * 10.0)
+                kf = float(np.sqrt(np.nanmean((knee_flexion(sk, r.fit.channels)
+                                               - knee_flexion(sk, q)) ** 2)))  # fmt: skip
+                row[name] = (jc, kf)
+                print(f"| {rate} | {seed} | {name} | {r.fit.rms_mm():.1f} | {jc:.2f} | {kf:.2f} "
+                      f"| {'ok' if r.ok else 'IMPLAUSIBLE'} |")  # fmt: skip
+            (jc_c, kf_c), (jc_n, kf_n) = row["default (calibrated)"], row["nominal"]
+            if jc_c > jc_n or kf_c > kf_n:
+                worse.append(f"{rate} Hz seed {seed}")
+    print("calibrated <= uncalibrated on every seed: "
+          + ("yes" if not worse else "no (" + ", ".join(worse) + ")"))  # fmt: skip
+
+
+def lab_files():
+    print("\n(2) real captures, `ikfit run FILE` with no config and no flags; targets for every "
+          "lab C3D and CSV: marker RMS <= 15 mm, <= 10 % of frames at a limit")  # fmt: skip
+    print("| file | preset | marker RMS mm | frames at a limit | not converged | verdict | "
+          "subject |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for rel in FILES:
+            path = DATA / rel
+            r = _quiet_run(path, output=Path(tmp) / (path.stem + ".bvh"))
+            f = r.fit
+            preset = r.chosen.preset if r.chosen is not None else r.config.name
+            at = 100.0 * f.at_limit.any(axis=1).mean()
+            print(f"| {path.name} | {preset} | {f.rms_mm():.1f} | {at:.1f} % | "
+                  f"{int((~f.converged & ~f.sparse).sum())} | {'ok' if r.ok else 'IMPLAUSIBLE'} "
+                  f"| {r.calibration} |")  # fmt: skip
+
+
+def _stats(a, b) -> tuple[float, float, float]:
+    ok = np.isfinite(a) & np.isfinite(b)
+    d = a[ok] - b[ok]
+    return float(np.corrcoef(a[ok], b[ok])[0, 1]), float(np.sqrt(np.mean(d**2))), float(d.mean())
+
+
+def plug_in_gait():
+    import ezc3d
+
+    path = DATA / "c3d" / "vicon-nexus_pycgm2-cgm24_walking01.c3d"
+    c3d = ezc3d.c3d(str(path))
+    labels = [s.strip() for s in c3d["parameters"]["POINT"]["LABELS"]["value"]]
+    points = c3d["data"]["points"]
+    r = _quiet_run(data=ikfit.read_markers(path))
+    sk, q = r.skeleton, r.fit.channels
+    print(f"\n(3) {path.name}: ikfit (default run, {r.config.name}) against the angles pyCGM2 "
+          "stored in the file; targets: knee and hip flexion r >= 0.99, RMS <= 5 deg")  # fmt: skip
+    print("| angle | reference | correlation | RMS difference deg | mean offset (ikfit - ref) deg |")
+    print("|---|---|---|---|---|")
+    for side, prefix in (("Left", "L"), ("Right", "R")):
+        for joint, label, sign in ((f"{side}Hip", "HipAngles", -1.0),
+                                   (f"{side}Knee", "KneeAngles", 1.0),
+                                   (f"{side}Ankle", "AnkleAngles", -1.0)):  # fmt: skip
+            ours = sign * q[:, sk.channel_index(joint, "Xrotation")]
+            for ref_label in (f"{prefix}{label}", f"{prefix}{label}_CGM_2.4"):
+                ref = points[0, labels.index(ref_label), : len(ours)].astype(float)
+                ref[ref == 0.0] = np.nan  # frames pyCGM2 did not compute
+                cor, rms, off = _stats(ours, ref)
+                print(f"| {joint} flexion | {ref_label} | {cor:.3f} | {rms:.1f} | {off:+.1f} |")
+
+
+def gait2354_reference():
+    from ikfit.io._angles import read_angles
+
+    folder = DATA / "opensim-gait2354"
+    labels, t_ref, ref = read_angles(folder / "subject01_walk1_ik.mot")
+    print("\n(4) gait2354 walk against OpenSim's reference IK (subject01_walk1_ik.mot), 0.4-1.6 s;"
+          " targets: hip, knee and ankle flexion r >= 0.99, RMS <= 3 deg; with the static "
+          "trial, marker RMS below OpenSim's 21.94 mm")  # fmt: skip
+    print("| run | coordinate | correlation | RMS difference deg | mean offset deg |")
+    print("|---|---|---|---|---|")
+    rms_rows = []
+    for name, kw in (("default", {}), ("--static", {"static": folder / "subject01_static.trc"})):
+        r = _quiet_run(data=ikfit.read_markers(folder / "subject01_walk1.trc"), **kw)
+        t = np.arange(r.fit.n_frames) / r.rate
+        sel = (t >= 0.4 - 1e-9) & (t <= 1.6 + 1e-9)
+        rms_rows.append((name, float(np.nanmean(r.fit.frame_rms_mm()[sel]))))
+        sk = r.skeleton
+        for coord, joint in (("hip_flexion_r", "femur_r"), ("knee_angle_r", "tibia_r"),
+                             ("ankle_angle_r", "talus_r"), ("hip_flexion_l", "femur_l"),
+                             ("knee_angle_l", "tibia_l"), ("ankle_angle_l", "talus_l")):  # fmt: skip
+            ours = np.interp(t_ref, t, r.fit.channels[:, sk.channel_index(joint, "Zrotation")])
+            cor, rms, off = _stats(ours, ref[:, labels.index(coord)])
+            print(f"| {name} | {coord} | {cor:.3f} | {rms:.1f} | {off:+.1f} |")
+    for name, rms in rms_rows:
+        print(f"mean frame marker RMS, 0.4-1.6 s, {name}: {rms:.2f} mm (OpenSim 4.6: 21.94 mm)")
+
+
+def _seconds(args, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        subprocess.run(args, check=False, capture_output=True)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def cost(repeat: int):
+    exe = str(Path(sys.executable).with_name("ikfit"))
+    print(f"\n(5) whole processes, compilation cache warm, median of {repeat}; target: <= 1.5x")
+    print("| command | seconds | without calibration | ratio |")
+    print("|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        env_out = Path(tmp)
+        for rel in FILES[:3] + ["opensim-gait2354/subject01_walk1.trc"]:
+            path = str(DATA / rel)
+            out = str(env_out / "o.bvh")
+            base = [exe, "run", path, "-o", out, "--no-calibrate"]
+            cal = [exe, "run", path, "-o", out]
+            subprocess.run(cal, check=False, capture_output=True)  # fill the cache
+            subprocess.run(base, check=False, capture_output=True)
+            a, b = _seconds(cal, repeat), _seconds(base, repeat)
+            print(f"| ikfit run {Path(rel).name} | {a:.2f} | {b:.2f} | {a / b:.2f} |")
+        static = str(DATA / "opensim-gait2354" / "subject01_static.trc")
+        cal = [exe, "calibrate", static, "-o", str(env_out / "s.toml")]
+        base = [exe, "run", static, "-o", str(env_out / "s.bvh"), "--no-calibrate"]
+        subprocess.run(cal, check=False, capture_output=True)
+        subprocess.run(base, check=False, capture_output=True)
+        a, b = _seconds(cal, repeat), _seconds(base, repeat)
+        print(f"| ikfit calibrate subject01_static.trc | {a:.2f} | {b:.2f} | {a / b:.2f} |")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=600)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[3, 4, 5])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--skip-cost", action="store_true")
+    args = ap.parse_args()
+    start(f"bench_subject.py --frames {args.frames} --seeds {' '.join(map(str, args.seeds))}")
+    synthetic(args.frames, args.seeds)
+    lab_files()
+    plug_in_gait()
+    gait2354_reference()
+    if not args.skip_cost:
+        cost(args.repeat)
+
+
+if __name__ == "__main__":
+    main()
