@@ -151,18 +151,40 @@ def test_batch_resumes_skipping_up_to_date_outputs(in_process, trials):
     assert "up to date" in text and "1 failed" in text and "broken.trc" in text
 
 
-def test_process_pool_gives_the_same_bvh(in_process, trials, tmp_path):
-    rows, out, _ = in_process
+@pytest.fixture(scope="module")
+def nominal(trials, tmp_path_factory):
+    """The two demo walks in this process on the preset's nominal figure (``calibrate=False``,
+    ``--no-calibrate``): the reference for the pool and the cluster, whose workers then compile
+    no calibration each."""
     folder, _ = trials
-    pooled = batch([folder / "walk250.csv", folder / "walk300.csv"], tmp_path, workers=2)
+    out = tmp_path_factory.mktemp("nominal")
+    rows = batch([folder / "walk250.csv", folder / "walk300.csv"], out, workers=1,
+                 calibrate=False)  # fmt: skip
+    return rows, out
+
+
+def test_batch_calibrates_each_trial_unless_told_not_to(in_process, nominal):
+    (_, out, _), (rows, plain) = in_process, nominal
+    assert [r.status for r in rows] == ["ok", "ok"]
+    preset = read_bvh(plain / "walk300.bvh", unit="in").skeleton
+    assert np.array_equal(preset.offsets, preset_config("paper").skeleton.offsets)
+    calibrated = read_bvh(out / "walk300.bvh", unit="in").skeleton  # the subject's own figure
+    assert calibrated.names == preset.names and not np.allclose(calibrated.offsets, preset.offsets)
+
+
+def test_process_pool_gives_the_same_bvh(nominal, trials, tmp_path):
+    _, out = nominal
+    folder, _ = trials
+    pooled = batch([folder / "walk250.csv", folder / "walk300.csv"], tmp_path, workers=2,
+                   calibrate=False)  # fmt: skip
     assert [r.status for r in pooled] == ["ok", "ok"]
     for name in ("walk250.bvh", "walk300.bvh"):
         assert_same_bvh(tmp_path / name, out / name)
 
 
-def test_dask_cluster_gives_the_same_bvh(in_process, trials, tmp_path):
+def test_dask_cluster_gives_the_same_bvh(nominal, trials, tmp_path):
     distributed = pytest.importorskip("dask.distributed", reason="dask[distributed] not installed")
-    rows, out, _ = in_process
+    _, out = nominal
     folder, _ = trials
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
@@ -171,6 +193,7 @@ def test_dask_cluster_gives_the_same_bvh(in_process, trials, tmp_path):
             [folder / "walk250.csv", folder / "broken.trc", folder / "walk300.csv"],
             tmp_path,
             scheduler=cluster.scheduler_address,
+            calibrate=False,
         )
     assert [r.status for r in got] == ["ok", "failed", "ok"]
     assert "not a marker file" in got[1].error
@@ -178,7 +201,7 @@ def test_dask_cluster_gives_the_same_bvh(in_process, trials, tmp_path):
         assert_same_bvh(tmp_path / name, out / name)
 
 
-def test_cli_batch_exit_codes(in_process, trials, tmp_path, capsys):
+def test_cli_batch_exit_codes(in_process, nominal, trials, tmp_path, capsys):
     rows, out, _ = in_process
     folder, _ = trials
     assert main(["batch", str(folder), "-o", str(out), "--workers", "1"]) == 1  # broken.trc
@@ -188,6 +211,8 @@ def test_cli_batch_exit_codes(in_process, trials, tmp_path, capsys):
     assert "broken.trc" in captured.out
     good = str(folder / "walk*.csv")
     assert main(["batch", good, "-o", str(out), "--workers", "1"]) == 0
+    assert main(["batch", good, "-o", str(tmp_path / "nc"), "--workers", "1", "--no-calibrate"]) == 0
+    assert_same_bvh(tmp_path / "nc" / "walk300.bvh", nominal[1] / "walk300.bvh")
     assert main(["batch", str(tmp_path / "nothing.trc"), "-o", str(out)]) == 2
     assert "input not found" in capsys.readouterr().err
     assert main(["batch", good, "-o", str(out), "-c", str(tmp_path / "no.toml")]) == 2

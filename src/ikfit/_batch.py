@@ -148,10 +148,12 @@ def _config_file(config) -> Path | None:
     return p if p.is_file() else None
 
 
-def run_trial(inp: str, out: str, config=None, cache: str | bool | None = None) -> TrialRow:
+def run_trial(inp: str, out: str, config=None, cache: str | bool | None = None,
+              calibrate: bool | None = None) -> TrialRow:  # fmt: skip
     """Convert one trial and describe it as a row; any error becomes a failed row (this is what
     a worker runs; ``cache``: a compilation cache folder to use, ``True`` for the worker's
-    default one, ``None`` to leave JAX's setting alone)."""
+    default one, ``None`` to leave JAX's setting alone; ``calibrate``: ``run``'s
+    ``self_calibrate``, None for its default)."""
     t0 = time.perf_counter()
     if cache is not None:
         from ._cache import enable_compilation_cache
@@ -166,7 +168,7 @@ def run_trial(inp: str, out: str, config=None, cache: str | bool | None = None) 
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always", IkfitWarning)
         try:
-            r = run(inp, config=config, output=out)
+            r = run(inp, config=config, output=out, self_calibrate=calibrate)
         except Exception as e:  # noqa: BLE001 - a trial's failure is reported, never fatal
             msg = (
                 str(e) if isinstance(e, IkfitError) else f"internal error: {type(e).__name__}: {e}"
@@ -218,13 +220,15 @@ def batch(
     scheduler: str | None = None,
     force: bool = False,
     progress: Callable[[int, int, TrialRow], None] | None = None,
+    calibrate: bool | None = None,
 ) -> list[TrialRow]:
     """Convert every marker file of ``inputs`` (files, folders, globs) to ``out_dir/<stem>.bvh``;
     returns one row per trial in input order and writes them to ``out_dir/ikfit_batch.csv``.
 
     ``config``: a preset name, a TOML path or a Config for every trial (default: each trial's
     best-matching preset). ``progress(done, total, row)`` is called as each trial finishes (skipped
-    ones first). Bad arguments (no inputs, a bad config, an output folder that cannot be made)
+    ones first). ``calibrate``: as ``ikfit run``'s ``--calibrate/--no-calibrate`` for every trial
+    (None: ``run``'s default, the subject identified from each trial). Bad arguments (no inputs, a bad config, an output folder that cannot be made)
     raise IkfitError before any trial runs; a bad trial is a failed row.
     """
     out_dir = Path(out_dir)
@@ -268,26 +272,27 @@ def batch(
         cache = _active_cache_dir()
         jobs = [(str(files[k]), str(outs[k]), cfg_arg) for k in todo]
         if scheduler is not None:
-            _run_dask(scheduler, todo, jobs, cache is not None, finished)
+            _run_dask(scheduler, todo, jobs, cache is not None, finished, calibrate)
         elif (workers or 0) == 1 or len(todo) == 1 and workers is None:
             for k, job in zip(todo, jobs, strict=True):
-                finished(k, run_trial(*job))
+                finished(k, run_trial(*job, calibrate=calibrate))
         else:
             n = min(workers or os.cpu_count() or 1, len(todo))
-            _run_pool(n, todo, jobs, cache, finished)
+            _run_pool(n, todo, jobs, cache, finished, calibrate)
     result = [r for r in rows if r is not None]
     write_summary_csv(out_dir / SUMMARY_NAME, result)
     return result
 
 
-def _run_pool(n: int, todo, jobs, cache, finished) -> None:
+def _run_pool(n: int, todo, jobs, cache, finished, calibrate=None) -> None:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
         futures = {
-            pool.submit(run_trial, *job, cache): k for k, job in zip(todo, jobs, strict=True)
+            pool.submit(run_trial, *job, cache, calibrate): k
+            for k, job in zip(todo, jobs, strict=True)
         }
         for fut in as_completed(futures):
             k = futures[fut]
@@ -299,7 +304,7 @@ def _run_pool(n: int, todo, jobs, cache, finished) -> None:
             finished(k, row)
 
 
-def _run_dask(address: str, todo, jobs, cache: bool, finished) -> None:
+def _run_dask(address: str, todo, jobs, cache: bool, finished, calibrate=None) -> None:
     try:
         from dask.distributed import Client, as_completed
     except ImportError:
@@ -312,7 +317,7 @@ def _run_dask(address: str, todo, jobs, cache: bool, finished) -> None:
         raise IkfitError(f"cannot reach the Dask scheduler {address}: {e}") from None
     with client:
         futures = {
-            client.submit(run_trial, *job, True if cache else None, pure=False): k
+            client.submit(run_trial, *job, True if cache else None, calibrate, pure=False): k
             for k, job in zip(todo, jobs, strict=True)
         }
         for fut in as_completed(list(futures)):

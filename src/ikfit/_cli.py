@@ -159,6 +159,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--workers", type=int, help="local worker processes (default: CPU count)")
     b.add_argument("--scheduler", help="Dask scheduler address tcp://HOST:PORT (shared files)")
     b.add_argument("--force", action="store_true", help="redo trials whose BVH is up to date")
+    b.add_argument("--calibrate", action=argparse.BooleanOptionalAction, default=None,
+                   help="as ikfit run's, for every trial (default: each trial's subject model "
+                        "identified from the trial itself)")  # fmt: skip
     return p
 
 
@@ -253,6 +256,7 @@ def _batch(args) -> int:
         scheduler=args.scheduler,
         force=args.force,
         progress=_TrialProgress(),
+        calibrate=args.calibrate,
     )
     print(format_table(rows))
     print(f"summary    {Path(args.output) / SUMMARY_NAME}")
