@@ -254,7 +254,9 @@ def calibrated(data: MarkerData, prepared: Prepared, config: Config, *,
                       "model is used", IkfitWarning, stacklevel=3)  # fmt: skip
         return config, prepared, None
     config = subject.config(config)
-    again = prepare(data, config, up=prepared.up)
+    with warnings.catch_warnings():  # what the data's first preparation said stays said once
+        warnings.simplefilter("ignore", IkfitWarning)
+        again = prepare(data, config, up=prepared.up)
     # the subject's config holds the markers the file has: those it lacks stay reported
     return config, dataclasses.replace(again, up_guess=prepared.up_guess,
                                        missing=prepared.missing), subject  # fmt: skip
@@ -405,6 +407,12 @@ def marker_scale(prepared: Prepared) -> float:
         d = np.nanmedian(np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1), axis=0)
         pairs = np.triu(d0 > 0.05 * d0.max(), 1) & np.isfinite(d)
         return float(np.median(d[pairs] / d0[pairs])) if pairs.any() else float("nan")
+
+
+def _unit_mismatch(prepared: Prepared) -> bool:
+    """The markers span a size unlike the skeleton's (``PLAUSIBLE_SCALE``): a unit error."""
+    scale = marker_scale(prepared)
+    return bool(np.isfinite(scale) and not PLAUSIBLE_SCALE[0] <= scale <= PLAUSIBLE_SCALE[1])
 
 
 def plausibility_warning(prepared: Prepared, result: FitResult, data: MarkerData) -> str | None:
@@ -570,8 +578,12 @@ def run(
         where = f"the static trial {static_data.source or ''}".rstrip()
     elif (self_calibrate or isinstance(chosen, Proposal)
           or (self_calibrate is None and calibrates_by_default(cfg))):  # fmt: skip
-        cfg, prepared, subject = calibrated(data, prepared, cfg)
-        where = "the trial itself"
+        if _unit_mismatch(prepared):  # scales would absorb part of it and hide the cause
+            calibration = ("nominal: not calibrated, the markers' size is unlike the "
+                           "skeleton's (see the verdict)")  # fmt: skip
+        else:
+            cfg, prepared, subject = calibrated(data, prepared, cfg)
+            where = "the trial itself"
     if subject is not None:
         calibration = f"calibrated on {where}, {subject.describe()}" + (
             f"; {len(named)} of {len(prepared.model.names)} markers only named, their offsets "
