@@ -96,9 +96,10 @@ def _leading_empty(data, n: int):
 
 def _default_against_plain(data, cfg):
     """The default fit, and plain least squares with the same limits and cleaning (what the
-    default was before the robust pipeline)."""
-    default = ikfit.run(data=data, config=cfg)
-    plain = ikfit.run(data=data, config=cfg.replace(solver=cfg.solver.plain()))
+    default was before the robust pipeline), both on the config's model as it is (no subject
+    calibration: the fitter against the fitter, on one model)."""
+    default = ikfit.run(data=data, config=cfg, self_calibrate=False)
+    plain = ikfit.run(data=data, config=cfg.replace(solver=cfg.solver.plain()), self_calibrate=False)
     return default, plain
 
 

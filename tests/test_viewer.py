@@ -374,7 +374,8 @@ C3D = ("c3d", "vicon370_gait-raw.c3d")  # Z up, mm: the README's `ikfit view ...
 @pytest.fixture(scope="module")
 def c3d_fit(tmp_path_factory, data_dir):
     """``ikfit run`` on a Z-up millimetre C3D (it picks plug-in-gait-lower, a millimetre
-    skeleton): the BVH and the marker RMS the summary printed."""
+    skeleton), on the preset's own figure (``--no-calibrate``, so that the preset's markers are
+    the fit's): the BVH and the marker RMS the summary printed."""
     import contextlib
     import io
 
@@ -383,7 +384,7 @@ def c3d_fit(tmp_path_factory, data_dir):
     out = tmp_path_factory.mktemp("c3d-fit") / "walk.bvh"
     text = io.StringIO()
     with contextlib.redirect_stdout(text):
-        assert main(["run", str(data_dir.joinpath(*C3D)), "-o", str(out)]) == 0
+        assert main(["run", str(data_dir.joinpath(*C3D)), "-o", str(out), "--no-calibrate"]) == 0
     assert "config     plug-in-gait-lower" in text.getvalue()
     return out, float(text.getvalue().split("\nmarker RMS")[1].split("mm")[0])
 
