@@ -45,20 +45,20 @@ def pytest_make_collect_report(collector):
         _skip_fails(report, collector.nodeid)
 
 
-@pytest.fixture(autouse=True)
-def _jax_cache_setting_stays_in_its_test():
-    """A test that calls the CLI in this process turns JAX's persistent compilation cache on
-    (``main`` does, as for a user); it is turned off again after that test, so later tests
-    compile as the library does by default. (Left on, jaxlib 0.10 aborted the whole process
-    when writing one x64 program of test_paper_problems to the cache after ~500 tests; the same
-    test alone, cache on, passes.)"""
-    before = jax.config.jax_compilation_cache_dir
-    yield
-    if jax.config.jax_compilation_cache_dir != before:
-        from jax._src import compilation_cache  # JAX latches "cache used" until reset
+def _folder_only(path=None):
+    """In this test process the CLI's ``enable_compilation_cache`` makes the folder but leaves
+    JAX's persistent cache off. Turned on in this long-lived process, jaxlib 0.10 crashed it
+    (abort, then segfault) while writing a program to the cache after ~500 tests, twice, at
+    different tests; each of those tests passes alone with the cache on. The cache itself is
+    tested where users meet it, in CLI subprocesses (test_scale)."""
+    folder = Path(path).expanduser() if path is not None else ikfit._cache.cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
 
-        jax.config.update("jax_compilation_cache_dir", before)
-        compilation_cache.reset_cache()
+
+import ikfit._cache  # noqa: E402
+
+ikfit._cache.enable_compilation_cache = _folder_only
 
 
 def _shared_data() -> Path:
