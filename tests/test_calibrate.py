@@ -75,13 +75,21 @@ def _thigh_error_deg(sk, q_true, q_fit):
     return np.degrees(np.arccos(np.clip(cos, -1, 1)))
 
 
-def test_calibration_on_the_trial_explains_the_markers_without_drifting(legs):
-    sk, true, nominal, q, p = legs
+@pytest.fixture(scope="module")
+def on_the_trial(legs):
+    """The nominal fit, the subject calibrated on the trial, and the fit with it (once)."""
+    sk, _, nominal, _, p = legs
     opts = SolverOptions(lock=LOCK)
     before = fit(MarkerModel.build(sk, nominal), p, options=opts)
     sub = calibrate(MarkerModel.build(sk, nominal), p, options=opts, n_frames=30,
                     fit_scales=False)  # fmt: skip
     after = fit(MarkerModel.build(sk, list(sub.markers)), p, options=opts)
+    return before, sub, after
+
+
+def test_calibration_on_the_trial_explains_the_markers_without_drifting(legs, on_the_trial):
+    sk, true, nominal, _, _ = legs
+    before, sub, after = on_the_trial
     assert after.rms_mm() < 0.5 * before.rms_mm()
     off = np.array([m.offset for m in sub.markers])
     nom = np.array([m.offset for m in nominal])
@@ -104,13 +112,9 @@ def test_calibration_on_the_trial_explains_the_markers_without_drifting(legs):
                    "against truth is 1.55 deg RMS calibrated against 1.39 deg nominal on this "
                    "noise-free trial (the segment spins the calibration frees trade with the "
                    "offsets); open, said in the issue's closing note")
-def test_calibration_on_the_trial_turns_the_thigh_as_it_truly_does(legs):
-    sk, _, nominal, q, p = legs
-    opts = SolverOptions(lock=LOCK)
-    before = fit(MarkerModel.build(sk, nominal), p, options=opts)
-    sub = calibrate(MarkerModel.build(sk, nominal), p, options=opts, n_frames=30,
-                    fit_scales=False)  # fmt: skip
-    after = fit(MarkerModel.build(sk, list(sub.markers)), p, options=opts)
+def test_calibration_on_the_trial_turns_the_thigh_as_it_truly_does(legs, on_the_trial):
+    sk, _, _, q, _ = legs
+    before, _, after = on_the_trial
     assert np.sqrt(np.mean(_thigh_error_deg(sk, q, after.channels) ** 2)) < np.sqrt(
         np.mean(_thigh_error_deg(sk, q, before.channels) ** 2)
     )
