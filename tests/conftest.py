@@ -47,10 +47,10 @@ def pytest_make_collect_report(collector):
 
 def _folder_only(path=None):
     """In this test process the CLI's ``enable_compilation_cache`` makes the folder but leaves
-    JAX's persistent cache off. Turned on in this long-lived process, jaxlib 0.10 crashed it
-    (abort, then segfault) while writing a program to the cache after ~500 tests, twice, at
-    different tests; each of those tests passes alone with the cache on. The cache itself is
-    tested where users meet it, in CLI subprocesses (test_scale)."""
+    JAX's persistent cache off: this process compiles thousands of programs, and writing each one
+    to disk is time the tests do not need. (With it on, jaxlib crashed this process twice after
+    ~500 tests, as it did later with it off: the memory-map limit, see the fixture below.) The
+    cache itself is tested where users meet it, in CLI subprocesses (test_scale)."""
     folder = Path(path).expanduser() if path is not None else ikfit._cache.cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
     return folder
@@ -59,6 +59,15 @@ def _folder_only(path=None):
 import ikfit._cache  # noqa: E402
 
 ikfit._cache.enable_compilation_cache = _folder_only
+
+
+@pytest.fixture(autouse=True)
+def _compiled_programs_within_the_map_limit():
+    """This one process compiles thousands of programs; XLA keeps each one's code in ~18 memory
+    maps, and at the kernel's limit (65,530) the next compile segfaulted (CI, ~530 tests in).
+    After each test the caches are dropped once the process is past 60 % of the limit."""
+    yield
+    ikfit._cache.release_compiled_if_crowded()
 
 
 def _shared_data() -> Path:

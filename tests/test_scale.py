@@ -144,3 +144,24 @@ def test_persistent_cache_second_run_does_not_compile(tmp_path):
     assert [name for name, status in second if status != "hit"] == [], second
     assert sorted(name for name, _ in second) == sorted(name for name, _ in first)
     assert (tmp_path / "a.bvh").read_text() == (tmp_path / "b.bvh").read_text()
+
+
+def test_compiled_programs_are_released_before_the_map_limit():
+    # Independent count: the kernel's own list of this process's memory maps. Each compiled
+    # XLA CPU program holds some; dropping JAX's caches must give them back, and the helper
+    # must leave the caches alone below its threshold.
+    import jax
+    import jax.numpy as jnp
+
+    from ikfit._cache import _map_counts, release_compiled_if_crowded
+
+    if _map_counts() is None:
+        pytest.skip("no /proc/self/maps here")
+    assert not release_compiled_if_crowded(share=1.0)
+    before = _map_counts()[0]
+    for n in range(1, 41):  # 40 programs, one per input length
+        jax.jit(lambda x: jnp.cumsum(jnp.sin(x)))(jnp.ones(n)).block_until_ready()
+    grown = _map_counts()[0]
+    assert grown > before + 40  # more than one map a program
+    assert release_compiled_if_crowded(share=0.0)
+    assert _map_counts()[0] < grown - 40

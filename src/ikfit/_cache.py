@@ -45,3 +45,40 @@ def enable_compilation_cache(path=None) -> Path:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return folder
+
+
+# Each program XLA's CPU backend compiles keeps ~18 memory maps (its code and data sections) for
+# as long as JAX's in-memory caches hold it: ~3,600 programs reach Linux's default limit of 65,530
+# maps a process (vm.max_map_count), and the next compile segfaults inside XLA (seen after ~530
+# tests in one pytest process). Past this share of the limit the in-memory caches are dropped;
+# the next call of a dropped program compiles it again (or loads it from the persistent cache).
+MAPS_SHARE = 0.6
+
+
+def _map_counts() -> tuple[int, int] | None:
+    """(memory maps this process holds, the kernel's limit), or None where /proc does not say."""
+    try:
+        with open("/proc/sys/vm/max_map_count") as f:
+            limit = int(f.read())
+        with open("/proc/self/maps", "rb") as f:
+            held = sum(1 for _ in f)
+    except (OSError, ValueError):
+        return None
+    return held, limit
+
+
+def release_compiled_if_crowded(share: float = MAPS_SHARE) -> bool:
+    """Drop JAX's in-memory compiled programs when this process holds more than ``share`` of the
+    kernel's memory-map limit, and say whether it did. Long-lived processes that compile many
+    different programs (a batch worker meeting many marker sets, a test session) call it between
+    jobs; a process that compiles a few programs never reaches it."""
+    counts = _map_counts()
+    if counts is None or counts[0] <= share * counts[1]:
+        return False
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
+    return True
