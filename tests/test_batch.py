@@ -16,6 +16,8 @@ from ikfit._demo import demo_markers
 from ikfit._errors import IkfitError
 from ikfit._kinematics import MarkerModel
 from ikfit._markers import MarkerData
+from ikfit._pipeline import RunOptions
+from ikfit.io._angles import read_angles
 from ikfit.io._bvh import read_bvh
 from ikfit.io._csv import write_csv
 from ikfit.io._trc import write_trc
@@ -159,7 +161,7 @@ def nominal(trials, tmp_path_factory):
     folder, _ = trials
     out = tmp_path_factory.mktemp("nominal")
     rows = batch([folder / "walk250.csv", folder / "walk300.csv"], out, workers=1,
-                 calibrate=False)  # fmt: skip
+                 options=RunOptions(calibrate=False))  # fmt: skip
     return rows, out
 
 
@@ -176,7 +178,7 @@ def test_process_pool_gives_the_same_bvh(nominal, trials, tmp_path):
     _, out = nominal
     folder, _ = trials
     pooled = batch([folder / "walk250.csv", folder / "walk300.csv"], tmp_path, workers=2,
-                   calibrate=False)  # fmt: skip
+                   options=RunOptions(calibrate=False))  # fmt: skip
     assert [r.status for r in pooled] == ["ok", "ok"]
     for name in ("walk250.bvh", "walk300.bvh"):
         assert_same_bvh(tmp_path / name, out / name)
@@ -193,7 +195,7 @@ def test_dask_cluster_gives_the_same_bvh(nominal, trials, tmp_path):
             [folder / "walk250.csv", folder / "broken.trc", folder / "walk300.csv"],
             tmp_path,
             scheduler=cluster.scheduler_address,
-            calibrate=False,
+            options=RunOptions(calibrate=False),
         )
     assert [r.status for r in got] == ["ok", "failed", "ok"]
     assert "not a marker file" in got[1].error
@@ -216,3 +218,29 @@ def test_cli_batch_exit_codes(in_process, nominal, trials, tmp_path, capsys):
     assert main(["batch", str(tmp_path / "nothing.trc"), "-o", str(out)]) == 2
     assert "input not found" in capsys.readouterr().err
     assert main(["batch", good, "-o", str(out), "-c", str(tmp_path / "no.toml")]) == 2
+
+
+def test_batch_takes_every_run_option_and_writes_the_extras(nominal, trials, tmp_path):
+    # The same trial through `ikfit run` and through `ikfit batch` with the same options must
+    # give the same BVH and the same joint-angle table; the options change the fit (a plain
+    # lsq fit without the low-pass differs from the nominal default's BVH).
+    folder, _ = trials
+    trial = folder / "walk300.csv"
+    opts = ["--no-calibrate", "--robust", "none", "--lowpass", "6", "--prior", "0.1"]
+    ran = tmp_path / "ran.bvh"
+    assert main(["run", str(trial), "-o", str(ran), "--angles", str(tmp_path / "ran.mot"),
+                 *opts]) == 0  # fmt: skip
+    out = tmp_path / "batch"
+    assert main(["batch", str(trial), "-o", str(out), "--workers", "1", *opts,
+                 "--angles", "mot", "--markers-out", "trc", "--report"]) == 0  # fmt: skip
+    assert_same_bvh(out / "walk300.bvh", ran)
+    a, b = (read_angles(p)[2] for p in (out / "walk300.mot", tmp_path / "ran.mot"))
+    np.testing.assert_allclose(a, b, atol=1e-3)
+    assert (out / "walk300.markers.trc").is_file() and (out / "walk300.html").is_file()
+    assert (out / "walk300.json").is_file()
+    channels = read_bvh(ran, unit="in").motion
+    nominal_channels = read_bvh(nominal[1] / "walk300.bvh", unit="in").motion
+    assert np.abs(channels - nominal_channels).max() > 0.1  # the options did something
+    assert main(["batch", str(trial), "-o", str(out), "--static", str(tmp_path / "no.c3d")]) == 2
+    with pytest.raises(IkfitError, match="angles 'xls'"):
+        batch([trial], out, extras={"angles": "xls"})

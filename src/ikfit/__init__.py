@@ -35,6 +35,7 @@ from ._kinematics import marker_positions as marker_positions
 from ._kinematics import model_markers as model_markers
 from ._markers import Marker as Marker
 from ._markers import MarkerData as MarkerData
+from ._pipeline import RunOptions as RunOptions
 from ._pipeline import RunResult as RunResult
 from ._pipeline import format_summary as format_summary
 from ._pipeline import prepare as prepare

@@ -149,12 +149,15 @@ def _config_file(config) -> Path | None:
 
 
 def run_trial(inp: str, out: str, config=None, cache: str | bool | None = None,
-              calibrate: bool | None = None) -> TrialRow:  # fmt: skip
+              options=None, extras: dict | None = None) -> TrialRow:  # fmt: skip
     """Convert one trial and describe it as a row; any error becomes a failed row (this is what
     a worker runs; ``cache``: a compilation cache folder to use, ``True`` for the worker's
-    default one, ``None`` to leave JAX's setting alone; ``calibrate``: ``run``'s
-    ``self_calibrate``, None for its default)."""
+    default one, ``None`` to leave JAX's setting alone; ``options``: the ``RunOptions`` of
+    every trial; ``extras``: the other outputs to write beside the BVH, see :func:`batch`)."""
     t0 = time.perf_counter()
+    from ._cache import release_compiled_if_crowded
+
+    release_compiled_if_crowded()  # a worker meeting many marker sets compiles many programs
     if cache is not None:
         from ._cache import enable_compilation_cache
 
@@ -162,13 +165,15 @@ def run_trial(inp: str, out: str, config=None, cache: str | bool | None = None,
             enable_compilation_cache(None if cache is True else cache)
         except IkfitError:
             pass  # no cache folder: the trial still runs, it only compiles
-    from ._pipeline import run
+    from ._pipeline import run, write_extras
 
     caught: list[str] = []
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always", IkfitWarning)
         try:
-            r = run(inp, config=config, output=out, self_calibrate=calibrate)
+            r = run(inp, config=config, output=out,
+                    **(options.run_kwargs() if options is not None else {}))  # fmt: skip
+            write_extras(r, **extra_paths(Path(out), extras or {}))
         except Exception as e:  # noqa: BLE001 - a trial's failure is reported, never fatal
             msg = (
                 str(e) if isinstance(e, IkfitError) else f"internal error: {type(e).__name__}: {e}"
@@ -198,6 +203,32 @@ def run_trial(inp: str, out: str, config=None, cache: str | bool | None = None,
     )
 
 
+EXTRA_FORMATS = {"angles": ("csv", "mot"), "markers_out": ("trc", "csv")}
+
+
+def extra_paths(bvh: Path, extras: dict) -> dict:
+    """``write_extras``' paths for one trial of a batch, beside its BVH: ``<trial>.csv`` or
+    ``.mot`` (angles), ``<trial>.markers.trc`` or ``.csv`` (fitted markers), ``<trial>.osim``,
+    ``<trial>.html`` (+ ``.json``, the report)."""
+    unknown = set(extras) - {"angles", "markers_out", "osim", "report"}
+    if unknown:
+        raise IkfitError(f"batch extras: unknown {', '.join(sorted(unknown))}")
+    paths = {}
+    for key, formats in EXTRA_FORMATS.items():
+        fmt = extras.get(key)
+        if fmt is None:
+            continue
+        if fmt not in formats:
+            raise IkfitError(f"batch extras: {key} {fmt!r} is not one of {', '.join(formats)}")
+        middle = ".markers" if key == "markers_out" else ""
+        paths[key] = bvh.with_suffix(f"{middle}.{fmt}")
+    if extras.get("osim"):
+        paths["osim"] = bvh.with_suffix(".osim")
+    if extras.get("report"):
+        paths["report"] = bvh.with_suffix(".html")
+    return paths
+
+
 def _messages(seen) -> tuple[str, ...]:
     return tuple(
         " ".join(str(w.message).split()) for w in seen if issubclass(w.category, IkfitWarning)
@@ -220,16 +251,21 @@ def batch(
     scheduler: str | None = None,
     force: bool = False,
     progress: Callable[[int, int, TrialRow], None] | None = None,
-    calibrate: bool | None = None,
+    options=None,
+    extras: dict | None = None,
 ) -> list[TrialRow]:
     """Convert every marker file of ``inputs`` (files, folders, globs) to ``out_dir/<stem>.bvh``;
     returns one row per trial in input order and writes them to ``out_dir/ikfit_batch.csv``.
 
     ``config``: a preset name, a TOML path or a Config for every trial (default: each trial's
     best-matching preset). ``progress(done, total, row)`` is called as each trial finishes (skipped
-    ones first). ``calibrate``: as ``ikfit run``'s ``--calibrate/--no-calibrate`` for every trial
-    (None: ``run``'s default, the subject identified from each trial). Bad arguments (no inputs, a bad config, an output folder that cannot be made)
-    raise IkfitError before any trial runs; a bad trial is a failed row.
+    ones first). ``options``: the ``ikfit.RunOptions`` of every trial (``ikfit run``'s options;
+    default: ``run``'s defaults, so each trial's subject model identified from the trial itself).
+    ``extras``: the other outputs :func:`ikfit._pipeline.write_extras` writes, per trial beside
+    its BVH: ``{"angles": "csv" | "mot", "markers_out": "trc" | "csv", "osim": bool,
+    "report": bool}`` (absent or None/False: not written; see :func:`extra_paths`). Bad
+    arguments (no inputs, a bad config or extra, a missing static trial, an output folder that
+    cannot be made) raise IkfitError before any trial runs; a bad trial is a failed row.
     """
     out_dir = Path(out_dir)
     if workers is not None and workers < 1:
@@ -237,6 +273,12 @@ def batch(
     if out_dir.exists() and not out_dir.is_dir():
         raise IkfitError("output folder is a file", path=out_dir)
     files = expand_inputs(inputs, exclude=out_dir)
+    extra_paths(out_dir / "trial.bvh", extras or {})  # a bad extra fails before any work
+    if options is not None and options.static is not None:
+        static = Path(options.static)
+        if not static.is_file():
+            raise IkfitError("static trial not found", path=static)
+        options = dataclasses.replace(options, static=str(static.resolve()))  # for any worker
     if config is not None:  # a bad config is a bad argument: fail before any work
         from ._pipeline import resolve_config
 
@@ -272,26 +314,26 @@ def batch(
         cache = _active_cache_dir()
         jobs = [(str(files[k]), str(outs[k]), cfg_arg) for k in todo]
         if scheduler is not None:
-            _run_dask(scheduler, todo, jobs, cache is not None, finished, calibrate)
+            _run_dask(scheduler, todo, jobs, cache is not None, finished, options, extras)
         elif (workers or 0) == 1 or len(todo) == 1 and workers is None:
             for k, job in zip(todo, jobs, strict=True):
-                finished(k, run_trial(*job, calibrate=calibrate))
+                finished(k, run_trial(*job, None, options, extras))
         else:
             n = min(workers or os.cpu_count() or 1, len(todo))
-            _run_pool(n, todo, jobs, cache, finished, calibrate)
+            _run_pool(n, todo, jobs, cache, finished, options, extras)
     result = [r for r in rows if r is not None]
     write_summary_csv(out_dir / SUMMARY_NAME, result)
     return result
 
 
-def _run_pool(n: int, todo, jobs, cache, finished, calibrate=None) -> None:
+def _run_pool(n: int, todo, jobs, cache, finished, options=None, extras=None) -> None:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
         futures = {
-            pool.submit(run_trial, *job, cache, calibrate): k
+            pool.submit(run_trial, *job, cache, options, extras): k
             for k, job in zip(todo, jobs, strict=True)
         }
         for fut in as_completed(futures):
@@ -304,7 +346,8 @@ def _run_pool(n: int, todo, jobs, cache, finished, calibrate=None) -> None:
             finished(k, row)
 
 
-def _run_dask(address: str, todo, jobs, cache: bool, finished, calibrate=None) -> None:
+def _run_dask(address: str, todo, jobs, cache: bool, finished, options=None,
+              extras=None) -> None:  # fmt: skip
     try:
         from dask.distributed import Client, as_completed
     except ImportError:
@@ -317,7 +360,7 @@ def _run_dask(address: str, todo, jobs, cache: bool, finished, calibrate=None) -
         raise IkfitError(f"cannot reach the Dask scheduler {address}: {e}") from None
     with client:
         futures = {
-            client.submit(run_trial, *job, True if cache else None, calibrate, pure=False): k
+            client.submit(run_trial, *job, True if cache else None, options, extras, pure=False): k
             for k, job in zip(todo, jobs, strict=True)
         }
         for fut in as_completed(list(futures)):

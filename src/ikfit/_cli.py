@@ -62,6 +62,29 @@ UNIT_HELP = ("the BVH's length unit (default: its preset's when the skeleton is 
              "preset's, in for paper and mm for the others; else cm)")  # fmt: skip
 
 
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    """The options of one conversion (``RunOptions``), the same for ``run`` and ``batch``."""
+    p.add_argument("--method", choices=("robust", "lsq", "analytic", "opensim"),
+                   help="override [solver] method: robust (default), lsq (plain least squares: "
+                        "no robust loss, cleaning or limits), analytic (the paper's), opensim "
+                        "(OpenSim's IK, if installed)")  # fmt: skip
+    p.add_argument("--rate", type=float, help="frame rate in Hz where the file has none")
+    p.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
+    p.add_argument("--subject", help="a subject calibration from `ikfit calibrate` (replaces -c)")
+    p.add_argument("--calibrate", action=argparse.BooleanOptionalAction, default=None,
+                   help="identify the subject's segment scales and marker offsets from the "
+                        "trial first (default: on for the robust and opensim methods, unless "
+                        "the config is a calibrated subject; --no-calibrate: the nominal model)")  # fmt: skip
+    p.add_argument("--static", metavar="FILE",
+                   help="identify the subject's model from this static trial instead")  # fmt: skip
+    p.add_argument("--robust", choices=("none", "huber", "cauchy"),
+                   help="robust marker loss (default: the config's, cauchy)")  # fmt: skip
+    p.add_argument("--lowpass", type=float, metavar="HZ",
+                   help="low-pass the markers first (0: off)")  # fmt: skip
+    p.add_argument("--prior", type=float, metavar="W",
+                   help="velocity prior toward the previous frame ([solver] prior, default 0.03)")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="ikfit", description="Motion-capture markers to BVH joint angles.")
     p.add_argument("--version", action="version", version=f"ikfit {__version__}")
@@ -74,25 +97,7 @@ def _parser() -> argparse.ArgumentParser:
         help="config TOML or preset name (default: the preset whose markers match the file best)",
     )
     r.add_argument("-o", "--output", help="output BVH (default: INPUT with .bvh)")
-    r.add_argument("--method", choices=("robust", "lsq", "analytic", "opensim"),
-                   help="override [solver] method: robust (default), lsq (plain least squares: "
-                        "no robust loss, cleaning or limits), analytic (the paper's), opensim "
-                        "(OpenSim's IK, if installed)")  # fmt: skip
-    r.add_argument("--rate", type=float, help="frame rate in Hz where the file has none")
-    r.add_argument("--up", choices=("x", "y", "z"), help="up axis of the marker file")
-    r.add_argument("--subject", help="a subject calibration from `ikfit calibrate` (replaces -c)")
-    r.add_argument("--calibrate", action=argparse.BooleanOptionalAction, default=None,
-                   help="identify the subject's segment scales and marker offsets from the "
-                        "trial first (default: on for the robust and opensim methods, unless "
-                        "the config is a calibrated subject; --no-calibrate: the nominal model)")  # fmt: skip
-    r.add_argument("--static", metavar="FILE",
-                   help="identify the subject's model from this static trial instead")  # fmt: skip
-    r.add_argument("--robust", choices=("none", "huber", "cauchy"),
-                   help="robust marker loss (default: the config's, cauchy)")  # fmt: skip
-    r.add_argument("--lowpass", type=float, metavar="HZ",
-                   help="low-pass the markers first (0: off)")  # fmt: skip
-    r.add_argument("--prior", type=float, metavar="W",
-                   help="velocity prior toward the previous frame ([solver] prior, default 0.03)")
+    _add_run_options(r)
     r.add_argument(
         "--angles", metavar="FILE", help="also write the joint angles (.csv or OpenSim .mot)"
     )
@@ -159,9 +164,15 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--workers", type=int, help="local worker processes (default: CPU count)")
     b.add_argument("--scheduler", help="Dask scheduler address tcp://HOST:PORT (shared files)")
     b.add_argument("--force", action="store_true", help="redo trials whose BVH is up to date")
-    b.add_argument("--calibrate", action=argparse.BooleanOptionalAction, default=None,
-                   help="as ikfit run's, for every trial (default: each trial's subject model "
-                        "identified from the trial itself)")  # fmt: skip
+    _add_run_options(b)  # as ikfit run's, for every trial
+    b.add_argument("--angles", choices=("csv", "mot"),
+                   help="also write each trial's joint angles (OUT/<trial>.csv or .mot)")
+    b.add_argument("--markers-out", choices=("trc", "csv"),
+                   help="also write each trial's fitted markers (OUT/<trial>.markers.trc/.csv)")
+    b.add_argument("--osim", action="store_true",
+                   help="also write each trial's OpenSim model (OUT/<trial>.osim)")
+    b.add_argument("--report", action="store_true",
+                   help="also write each trial's HTML quality report + JSON beside its BVH")
     return p
 
 
@@ -245,18 +256,34 @@ class _TrialProgress:
         self.stream.flush()
 
 
+def _config_and_options(args):
+    """The config argument and the ``RunOptions`` that ``run`` and ``batch`` share, from either
+    command's arguments."""
+    from ._pipeline import RunOptions
+
+    if args.subject and args.config:
+        raise IkfitError("--subject already holds a config; give one of -c and --subject")
+    options = RunOptions(method=args.method, rate=args.rate, up=args.up,
+                         calibrate=args.calibrate, static=args.static, robust=args.robust,
+                         prior=args.prior, lowpass_hz=args.lowpass)  # fmt: skip
+    return args.subject or args.config, options
+
+
 def _batch(args) -> int:
     from ._batch import SUMMARY_NAME, batch, format_table
 
+    config, options = _config_and_options(args)
     rows = batch(
         args.inputs,
         args.output,
-        config=args.config,
+        config=config,
         workers=args.workers,
         scheduler=args.scheduler,
         force=args.force,
         progress=_TrialProgress(),
-        calibrate=args.calibrate,
+        options=options,
+        extras={"angles": args.angles, "markers_out": args.markers_out, "osim": args.osim,
+                "report": args.report},  # fmt: skip
     )
     print(format_table(rows))
     print(f"summary    {Path(args.output) / SUMMARY_NAME}")
@@ -264,7 +291,9 @@ def _batch(args) -> int:
 
 
 def _run(args) -> int:
-    from ._pipeline import format_summary, run
+    import dataclasses
+
+    from ._pipeline import format_summary, run, write_extras
 
     if args.demo:  # the built-in walk, then the same run as for a file
         if args.input:
@@ -278,37 +307,17 @@ def _run(args) -> int:
                                 ("--osim", args.osim, (".osim",))):  # fmt: skip
         if value is not None and Path(value).suffix.lower() not in allowed:
             raise IkfitError(f"{opt} {value}: expected a {' or '.join(allowed)} file")
-    config = args.subject or args.config
-    if args.subject and args.config:
-        raise IkfitError("--subject already holds a config; give one of -c and --subject")
-    inp, rate = args.input, args.rate
+    config, options = _config_and_options(args)
+    inp = args.input
     if args.demo:
-        inp, rate = _demo_input(args.output), 60.0
-    result = run(
-        inp,
-        self_calibrate=args.calibrate,
-        config=config,
-        output=args.output,
-        method=args.method,
-        rate=rate,
-        up=args.up,
-        progress=_Progress(),
-        robust=args.robust,
-        prior=args.prior,
-        lowpass_hz=args.lowpass,
-        static=args.static,
-    )
+        inp, options = _demo_input(args.output), dataclasses.replace(options, rate=60.0)
+    result = run(inp, config=config, output=args.output, progress=_Progress(),
+                 **options.run_kwargs())  # fmt: skip
     print(format_summary(result))
-    from ._pipeline import write_extras
-
+    report = result.output.with_suffix(".html") if args.report else None
     for extra in write_extras(result, angles=args.angles, markers_out=args.markers_out,
-                              osim=args.osim):  # fmt: skip
+                              osim=args.osim, report=report):  # fmt: skip
         print(f"wrote      {extra}")
-    if args.report:
-        from ._report import write_report
-
-        for path in write_report(result, result.output.with_suffix(".html")):
-            print(f"wrote      {path}")
     return _verdict(result)
 
 

@@ -84,6 +84,29 @@ class RunResult:
         return not self.problems
 
 
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """How one capture is converted, beyond its input, config and output: what ``ikfit run``'s
+    options say, shared by :func:`run` (``run(path, **options.run_kwargs())``), ``ikfit batch``
+    (every trial) and the CLI, which builds it once from either command's arguments. None: the
+    config's or ``run``'s default. ``static`` is a static trial's path (for a batch: one subject's
+    trials, all calibrated from it)."""
+
+    method: str | None = None
+    rate: float | None = None
+    up: str | None = None
+    calibrate: bool | None = None  # run's ``self_calibrate``
+    static: str | None = None
+    robust: str | None = None
+    prior: float | None = None
+    lowpass_hz: float | None = None
+
+    def run_kwargs(self) -> dict:
+        kw = dataclasses.asdict(self)
+        kw["self_calibrate"] = kw.pop("calibrate")
+        return kw
+
+
 def resolve_config(config: Config | str | Path | None) -> Config:
     """A Config from an object, a preset name or a TOML path (default: the ``paper`` preset)."""
     if config is None:
@@ -705,12 +728,14 @@ def quality_lines(r: RunResult) -> list[str]:
     return out + ["rotations  " + r.rotations.describe()]
 
 
-def write_extras(r: RunResult, *, angles=None, markers_out=None, osim=None) -> list[Path]:
+def write_extras(r: RunResult, *, angles=None, markers_out=None, osim=None,
+                 report=None) -> list[Path]:  # fmt: skip
     """The other outputs labs open: the channel values as a joint-angle table (``.csv`` or
     OpenSim ``.mot``), the fitted model markers (``.trc`` or ``.csv``, mm, given the capture's
-    axes as read, so they overlay the input; a ``.trc`` is written turned Y up, its convention)
-    and the skeleton with its markers as an OpenSim model (``.osim``: the ``.mot``'s
-    coordinates, the fit's held channels locked, its limits)."""
+    axes as read, so they overlay the input; a ``.trc`` is written turned Y up, its convention),
+    the skeleton with its markers as an OpenSim model (``.osim``: the ``.mot``'s coordinates,
+    the fit's held channels locked, its limits) and the HTML quality report (its JSON beside).
+    Each is a path or None (not written)."""
     from .io._angles import write_angles_csv, write_mot
 
     written = []
@@ -743,6 +768,10 @@ def write_extras(r: RunResult, *, angles=None, markers_out=None, osim=None) -> l
         write_osim(o, r.skeleton, markers, held=held, limits=r.config.limits,
                    name=Path(r.output or o).stem, protect=protect)  # fmt: skip
         written.append(o)
+    if report is not None:
+        from ._report import write_report
+
+        written.extend(write_report(r, report))
     return written
 
 
