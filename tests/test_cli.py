@@ -208,3 +208,32 @@ def test_demo_takes_the_options_of_a_run(tmp_path, capsys):
     rms = float(text.split("\nmarker RMS")[1].split("mm")[0])
     assert report["frames"] == 300 and abs(report["marker_rms_mm"] - rms) < 0.01
     assert "config     paper" in text  # the demo's preset, as before
+
+
+_HEAVY = ("jax", "jaxlib", "equinox", "optimistix", "matplotlib")
+_IMPORTS = """
+import sys
+from ikfit._cli import main
+code = main(sys.argv[1:]) if sys.argv[1:] else (__import__("ikfit").preset_config("gait2354"), 0)
+print(sorted({m.split(".")[0] for m in sys.modules} & set(%r)))
+"""
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["--version"], ["inspect", "{trc}"], []])
+def test_commands_that_fit_nothing_import_no_jax(argv, tmp_path):
+    # A fresh interpreter (this test process has JAX loaded): what `ikfit --help`, `ikfit
+    # inspect FILE` and loading a config (no argv) leave in sys.modules. JAX's import is most of
+    # a fitting command's start-up (issue 16: these commands in <= 0.5 s).
+    import subprocess
+    import sys
+
+    from ikfit._demo import demo_markers
+    from ikfit.io._trc import write_trc
+
+    trc = tmp_path / "walk.trc"
+    write_trc(trc, demo_markers(n_frames=30)[0])
+    args = [a.format(trc=trc) for a in argv]
+    out = subprocess.run([sys.executable, "-c", _IMPORTS % (_HEAVY,), *args],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-400:]

@@ -3,70 +3,156 @@
 A differentiable forward-kinematics model of a BVH skeleton (JAX), fitted per frame by least
 squares (optimistix) inside one jitted ``lax.scan``; the seed paper's analytic solver as a
 baseline. The public API is flat: ``ikfit.read_bvh``, ``ikfit.fit``, ``ikfit.run`` ...
+
+Names are imported on first use (PEP 562), so ``import ikfit`` and the commands that fit nothing
+(``ikfit --help``, ``inspect``) import no JAX; a name's module is listed in ``_EXPORTS``.
 """
 
-from importlib.metadata import PackageNotFoundError, version
+from __future__ import annotations
 
-from ._batch import TrialRow as TrialRow
-from ._batch import batch as batch
-from ._cache import enable_compilation_cache as enable_compilation_cache
-from ._compare import METHODS as METHODS
-from ._compare import Comparison as Comparison
-from ._compare import Method as Method
-from ._compare import Trial as Trial
-from ._compare import compare as compare
-from ._compare import rows_to_csv as rows_to_csv
-from ._compare import rows_to_markdown as rows_to_markdown
-from ._compare import synth as synth
-from ._config import Config as Config
-from ._config import load_config as load_config
-from ._config import preset_config as preset_config
-from ._config import preset_names as preset_names
-from ._demo import demo_markers as demo_markers
-from ._errors import IkfitError as IkfitError
-from ._errors import IkfitWarning as IkfitWarning
-from ._inspect import format_inspection as format_inspection
-from ._inspect import marker_summary as marker_summary
-from ._kinematics import MarkerModel as MarkerModel
-from ._kinematics import Pose as Pose
-from ._kinematics import forward_kinematics as forward_kinematics
-from ._kinematics import marker_jacobian as marker_jacobian
-from ._kinematics import marker_positions as marker_positions
-from ._kinematics import model_markers as model_markers
-from ._markers import Marker as Marker
-from ._markers import MarkerData as MarkerData
-from ._pipeline import RunOptions as RunOptions
-from ._pipeline import RunResult as RunResult
-from ._pipeline import format_summary as format_summary
-from ._pipeline import prepare as prepare
-from ._pipeline import run as run
-from ._presets import preset_skeleton as preset_skeleton
-from ._render import plot_methods as plot_methods
-from ._skeleton import Skeleton as Skeleton
-from ._skeleton import make_skeleton as make_skeleton
-from .io._bvh import Bvh as Bvh
-from .io._bvh import format_bvh as format_bvh
-from .io._bvh import parse_bvh as parse_bvh
-from .io._bvh import read_bvh as read_bvh
-from .io._bvh import write_bvh as write_bvh
-from .io._c3d import read_c3d as read_c3d
-from .io._csv import read_csv as read_csv
-from .io._csv import write_csv as write_csv
-from .io._detect import detect_format as detect_format
-from .io._detect import read_markers as read_markers
-from .io._optitrack import read_motive_csv as read_motive_csv
-from .io._qualisys import read_qtm_tsv as read_qtm_tsv
-from .io._trc import read_trc as read_trc
-from .io._trc import write_trc as write_trc
-from .io._vicon_csv import read_vicon_csv as read_vicon_csv
-from .solvers._analytic import PAPER_MARKERS as PAPER_MARKERS
-from .solvers._analytic import AnalyticResult as AnalyticResult
-from .solvers._analytic import solve_analytic as solve_analytic
-from .solvers._fit_many import fit_many as fit_many
-from .solvers._least_squares import FitResult as FitResult
-from .solvers._least_squares import SolverOptions as SolverOptions
-from .solvers._least_squares import fit as fit
-from .solvers._normal_lm import NormalLevenbergMarquardt as NormalLevenbergMarquardt
+import importlib
+from importlib.metadata import PackageNotFoundError, version
+from typing import TYPE_CHECKING
+
+_EXPORTS = {
+    "TrialRow": "._batch",
+    "batch": "._batch",
+    "enable_compilation_cache": "._cache",
+    "METHODS": "._compare",
+    "Comparison": "._compare",
+    "Method": "._compare",
+    "Trial": "._compare",
+    "compare": "._compare",
+    "rows_to_csv": "._compare",
+    "rows_to_markdown": "._compare",
+    "synth": "._compare",
+    "Config": "._config",
+    "load_config": "._config",
+    "preset_config": "._config",
+    "preset_names": "._config",
+    "demo_markers": "._demo",
+    "IkfitError": "._errors",
+    "IkfitWarning": "._errors",
+    "format_inspection": "._inspect",
+    "marker_summary": "._inspect",
+    "MarkerModel": "._kinematics",
+    "Pose": "._kinematics",
+    "forward_kinematics": "._kinematics",
+    "marker_jacobian": "._kinematics",
+    "marker_positions": "._kinematics",
+    "model_markers": "._kinematics",
+    "Marker": "._markers",
+    "MarkerData": "._markers",
+    "RunOptions": "._pipeline",
+    "RunResult": "._pipeline",
+    "format_summary": "._pipeline",
+    "prepare": "._pipeline",
+    "run": "._pipeline",
+    "preset_skeleton": "._presets",
+    "plot_methods": "._render",
+    "Skeleton": "._skeleton",
+    "make_skeleton": "._skeleton",
+    "Bvh": ".io._bvh",
+    "format_bvh": ".io._bvh",
+    "parse_bvh": ".io._bvh",
+    "read_bvh": ".io._bvh",
+    "write_bvh": ".io._bvh",
+    "read_c3d": ".io._c3d",
+    "read_csv": ".io._csv",
+    "write_csv": ".io._csv",
+    "detect_format": ".io._detect",
+    "read_markers": ".io._detect",
+    "read_motive_csv": ".io._optitrack",
+    "read_qtm_tsv": ".io._qualisys",
+    "read_trc": ".io._trc",
+    "write_trc": ".io._trc",
+    "read_vicon_csv": ".io._vicon_csv",
+    "PAPER_MARKERS": ".solvers._analytic",
+    "AnalyticResult": ".solvers._analytic",
+    "solve_analytic": ".solvers._analytic",
+    "fit_many": ".solvers._fit_many",
+    "FitResult": ".solvers._least_squares",
+    "fit": ".solvers._least_squares",
+    "NormalLevenbergMarquardt": ".solvers._normal_lm",
+    "SolverOptions": ".solvers._options",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'ikfit' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module, __name__), name)
+    globals()[name] = value  # the next lookup is a plain attribute
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
+
+
+if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported eagerly
+    from ._batch import TrialRow as TrialRow
+    from ._batch import batch as batch
+    from ._cache import enable_compilation_cache as enable_compilation_cache
+    from ._compare import METHODS as METHODS
+    from ._compare import Comparison as Comparison
+    from ._compare import Method as Method
+    from ._compare import Trial as Trial
+    from ._compare import compare as compare
+    from ._compare import rows_to_csv as rows_to_csv
+    from ._compare import rows_to_markdown as rows_to_markdown
+    from ._compare import synth as synth
+    from ._config import Config as Config
+    from ._config import load_config as load_config
+    from ._config import preset_config as preset_config
+    from ._config import preset_names as preset_names
+    from ._demo import demo_markers as demo_markers
+    from ._errors import IkfitError as IkfitError
+    from ._errors import IkfitWarning as IkfitWarning
+    from ._inspect import format_inspection as format_inspection
+    from ._inspect import marker_summary as marker_summary
+    from ._kinematics import MarkerModel as MarkerModel
+    from ._kinematics import Pose as Pose
+    from ._kinematics import forward_kinematics as forward_kinematics
+    from ._kinematics import marker_jacobian as marker_jacobian
+    from ._kinematics import marker_positions as marker_positions
+    from ._kinematics import model_markers as model_markers
+    from ._markers import Marker as Marker
+    from ._markers import MarkerData as MarkerData
+    from ._pipeline import RunOptions as RunOptions
+    from ._pipeline import RunResult as RunResult
+    from ._pipeline import format_summary as format_summary
+    from ._pipeline import prepare as prepare
+    from ._pipeline import run as run
+    from ._presets import preset_skeleton as preset_skeleton
+    from ._render import plot_methods as plot_methods
+    from ._skeleton import Skeleton as Skeleton
+    from ._skeleton import make_skeleton as make_skeleton
+    from .io._bvh import Bvh as Bvh
+    from .io._bvh import format_bvh as format_bvh
+    from .io._bvh import parse_bvh as parse_bvh
+    from .io._bvh import read_bvh as read_bvh
+    from .io._bvh import write_bvh as write_bvh
+    from .io._c3d import read_c3d as read_c3d
+    from .io._csv import read_csv as read_csv
+    from .io._csv import write_csv as write_csv
+    from .io._detect import detect_format as detect_format
+    from .io._detect import read_markers as read_markers
+    from .io._optitrack import read_motive_csv as read_motive_csv
+    from .io._qualisys import read_qtm_tsv as read_qtm_tsv
+    from .io._trc import read_trc as read_trc
+    from .io._trc import write_trc as write_trc
+    from .io._vicon_csv import read_vicon_csv as read_vicon_csv
+    from .solvers._analytic import PAPER_MARKERS as PAPER_MARKERS
+    from .solvers._analytic import AnalyticResult as AnalyticResult
+    from .solvers._analytic import solve_analytic as solve_analytic
+    from .solvers._fit_many import fit_many as fit_many
+    from .solvers._least_squares import FitResult as FitResult
+    from .solvers._least_squares import fit as fit
+    from .solvers._normal_lm import NormalLevenbergMarquardt as NormalLevenbergMarquardt
+    from .solvers._options import SolverOptions as SolverOptions
 
 try:
     __version__ = version("ikfit")

@@ -51,17 +51,12 @@ from ._config import Config
 from ._errors import IkfitError
 from ._kinematics import MarkerModel, motion_poses
 from ._markers import Marker
-from ._metrics import _side_and_stem, find_legs
+from ._metrics import find_legs
 from ._skeleton import Skeleton, is_rotation
 from ._units import unit_scale
-from .solvers._least_squares import (
-    PLAIN_PRIOR,
-    SolverOptions,
-    fit,
-    frame_rows,
-    free_channels,
-    trial_chunk,
-)
+from .io._labels import side_and_stem
+from .solvers._least_squares import fit, frame_rows, free_channels, trial_chunk
+from .solvers._options import PLAIN_PRIOR, SolverOptions
 
 PRIOR_MM = 3.0  # one prior unit costs this marker error (mm) in every calibration frame
 SCALE_SIGMA = 0.10  # a segment's scale within about this of the figure's
@@ -101,7 +96,7 @@ class Subject:
 def _twin(name: str) -> str:
     """The name without its side, so Left/Right twins share a scale group (the side rules of
     ``ikfit._metrics``, the ones that find the legs)."""
-    side, stem = _side_and_stem(name)
+    side, stem = side_and_stem(name)
     return stem if side is not None else name
 
 

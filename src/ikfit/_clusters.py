@@ -3,7 +3,7 @@
 A Qualisys capture with four markers a segment (``R_THIGH_1`` ... ``R_THIGH_4``, ``L_SHANK_2``,
 ``PELVIS_1``) matches no preset's names, but its names say where each marker rides.
 ``propose(names)`` reads them: the side by the Left/Right rules that find a skeleton's legs
-(``ikfit._metrics._side_and_stem``: ``R_``, ``L.``, ``Right``, ``r_``, ``_R``, ``ThighL`` ...),
+(``ikfit.io._labels.side_and_stem``: ``R_``, ``L.``, ``Right``, ``r_``, ``_R``, ``ThighL`` ...),
 looked for before a trailing number too (``Shank_L3``); then the segment from what remains, by
 the table below: a **word** anywhere in it (``thigh`` in ``R.Thigh.Front``, the longest one when
 several are: ``forearm`` before ``arm``), else the whole remainder as a short **code** (``th`` in
@@ -34,8 +34,7 @@ from collections.abc import Iterable
 
 from ._config import Config, config_from_dict, config_toml, configs_dir, preset_config
 from ._markers import Marker
-from ._metrics import _side_and_stem
-from .io._labels import label_key
+from .io._labels import label_key, side_and_stem
 
 __all__ = ["MIN_SEGMENTS", "SEGMENTS", "Proposal", "place", "propose"]
 
@@ -110,8 +109,8 @@ def place(name: str) -> tuple[str | None, str | None]:
     segment), segment a key of ``SEGMENTS``; ``(side, None)`` when no segment is recognised
     and ``(None, segment)`` for a limb's segment named without a side (it cannot be placed)."""
     key = name.rsplit(":", 1)[-1].strip()  # no subject prefix
-    whole = _side_and_stem(key)  # C7, T10, FM1: the number is part of the code
-    side, stem = _side_and_stem(_NUMBER.sub("", key) or key)  # Shank_L3: the side before it
+    whole = side_and_stem(key)  # C7, T10, FM1: the number is part of the code
+    side, stem = side_and_stem(_NUMBER.sub("", key) or key)  # Shank_L3: the side before it
     side = side or whole[0]
     segment = next((s for w, s in _WORDS if w in stem), None)  # the longest word
     if segment is None:

@@ -43,7 +43,7 @@ from ._markers import Marker
 from ._presets import PRESETS, preset_skeleton
 from ._skeleton import Skeleton
 from ._units import normalize_unit
-from .solvers._least_squares import SolverOptions
+from .solvers._options import SolverOptions
 
 METHODS = ("robust", "lsq", "analytic", "opensim")
 """How a capture is fitted (``[solver] method``, ``ikfit run --method``, ``ikfit.Method``):

@@ -20,8 +20,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from ._errors import IkfitError
-from ._metrics import _side_and_stem
 from ._units import unit_scale
+from .io._labels import side_and_stem
 
 __all__ = [
     "ACCEL_GATE",
@@ -185,7 +185,7 @@ def candidate_pairs(
     ``first_frames`` frames where both are seen)."""
     names = list(names)
     pairs: set[tuple[int, int]] = set()
-    sides = [_side_and_stem(n) for n in names]
+    sides = [side_and_stem(n) for n in names]
     by_stem: dict[str, dict[str, int]] = {}
     for k, (side, stem) in enumerate(sides):
         if side is not None and stem:

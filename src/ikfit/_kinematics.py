@@ -20,7 +20,24 @@ from jaxtyping import Array, Float
 
 from ._markers import Marker
 from ._rotations import DEG
-from ._skeleton import Skeleton, channel_axis, is_rotation
+from ._skeleton import STATIC_FIELDS, Skeleton, channel_axis, is_rotation
+
+
+def _flatten_skeleton(s: Skeleton):
+    return (s.offsets,), tuple(getattr(s, f) for f in STATIC_FIELDS)
+
+
+def _unflatten_skeleton(static, leaves) -> Skeleton:
+    # Built without __init__: JAX and equinox unflatten with placeholders (None, tracers, an
+    # object()) as offsets, which the constructor's checks would refuse.
+    s = object.__new__(Skeleton)
+    for f, v in zip(STATIC_FIELDS, static, strict=True):
+        object.__setattr__(s, f, v)
+    object.__setattr__(s, "offsets", leaves[0])
+    return s
+
+
+jax.tree_util.register_pytree_node(Skeleton, _flatten_skeleton, _unflatten_skeleton)
 
 
 class Pose(eqx.Module):

@@ -21,7 +21,6 @@ Lengths are in the skeleton's unit unless a name ends in ``_mm``; angles in degr
 from __future__ import annotations
 
 import dataclasses
-import re
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -30,6 +29,7 @@ from ._errors import IkfitError
 from ._rotations import euler_to_matrix_np
 from ._skeleton import Skeleton, is_rotation
 from ._units import unit_scale
+from .io._labels import side_and_stem
 
 __all__ = [
     "LEG_THRESHOLD_FRACTION",
@@ -122,27 +122,8 @@ def segment_distance(p0, p1, q0, q1) -> np.ndarray:
 
 # -- finding the legs by name -------------------------------------------------------------------
 
-_SEP = r"[\s_.\-:]"
-_SIDE_PATTERNS = (
-    re.compile(rf"^(?i:(left|right)){_SEP}*"),  # Left Thigh, LeftUpLeg, right_knee
-    re.compile(rf"^([LRlr]){_SEP}+"),  # L_Thigh, r.knee
-    re.compile(r"^([LR])(?=[A-Z])"),  # LThigh, RKnee (a capital after the letter)
-    re.compile(rf"{_SEP}+(?i:(left|right|l|r))$"),  # Thigh_L, thigh.l, knee-right
-    re.compile(r"(?<=[a-z])(Left|Right|L|R)$"),  # ThighL, KneeRight
-)
 _THIGH = ("thigh", "upleg", "upperleg", "femur", "hip")
 _SHANK = ("shin", "shank", "tibia", "calf", "knee", "lowleg", "lowerleg", "crus", "leg")
-
-
-def _side_and_stem(name: str) -> tuple[str | None, str]:
-    """("left" / "right" / None, the name without its side marker, lower case, no separators)."""
-    for pattern in _SIDE_PATTERNS:
-        m = pattern.search(name)
-        if m:
-            side = "left" if m.group(1).lower().startswith("l") else "right"
-            stem = name[: m.start()] + name[m.end() :]
-            return side, re.sub(_SEP, "", stem).lower()
-    return None, re.sub(_SEP, "", name).lower()
 
 
 def _leading_child(skeleton: Skeleton, i: int, keywords: Sequence[str]) -> int | None:
@@ -152,7 +133,7 @@ def _leading_child(skeleton: Skeleton, i: int, keywords: Sequence[str]) -> int |
     if not kids:
         return None
     for k in kids:
-        if any(w in _side_and_stem(skeleton.names[k])[1] for w in keywords):
+        if any(w in side_and_stem(skeleton.names[k])[1] for w in keywords):
             return k
     joints = [k for k in kids if not skeleton.end_site[k]]
     return joints[0] if joints else kids[0]
@@ -173,7 +154,7 @@ def find_legs(skeleton: Skeleton) -> dict[str, list[tuple[str, str]]]:
     for side in ("left", "right"):
         cands = []
         for i, name in enumerate(skeleton.names):
-            s, stem = _side_and_stem(name)
+            s, stem = side_and_stem(name)
             if s != side or skeleton.end_site[i]:
                 continue
             rank = next((k for k, w in enumerate(_THIGH) if w in stem), None)
@@ -181,8 +162,8 @@ def find_legs(skeleton: Skeleton) -> dict[str, list[tuple[str, str]]]:
                 continue
             kids = skeleton.children(i)
             shank_child = any(
-                any(w in _side_and_stem(skeleton.names[k])[1] for w in _SHANK)
-                and not any(w in _side_and_stem(skeleton.names[k])[1] for w in _THIGH)
+                any(w in side_and_stem(skeleton.names[k])[1] for w in _SHANK)
+                and not any(w in side_and_stem(skeleton.names[k])[1] for w in _THIGH)
                 for k in kids
             )
             cands.append((not shank_child, rank, i))

@@ -18,9 +18,9 @@ Conventions (used everywhere in ikfit):
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
-import equinox as eqx
 import numpy as np
 
 from ._errors import IkfitError
@@ -40,21 +40,24 @@ def is_rotation(name: str) -> bool:
     return name.endswith("rotation")
 
 
-class Skeleton(eqx.Module):
+@dataclasses.dataclass(frozen=True, eq=False)
+class Skeleton:
     """A BVH hierarchy as flat arrays; see the module docstring for the conventions.
 
-    ``offsets`` is the only array leaf (so subject scaling can trace through it); names,
-    parents and channel orders are static metadata.
+    A JAX pytree (registered by ``ikfit._kinematics``, which every fitting path imports, so that
+    reading files and configs imports no JAX): ``offsets`` is the only array leaf (so subject
+    scaling can trace through it); names, parents, channel orders and the unit are static
+    metadata (:data:`STATIC_FIELDS`).
     """
 
-    names: tuple[str, ...] = eqx.field(static=True)
-    parents: tuple[int, ...] = eqx.field(static=True)
-    channels: tuple[tuple[str, ...], ...] = eqx.field(static=True)
-    end_site: tuple[bool, ...] = eqx.field(static=True)
+    names: tuple[str, ...]
+    parents: tuple[int, ...]
+    channels: tuple[tuple[str, ...], ...]
+    end_site: tuple[bool, ...]
     offsets: np.ndarray
-    unit: str = eqx.field(static=True, default="cm")
+    unit: str = "cm"
 
-    def __check_init__(self):
+    def __post_init__(self):
         n = len(self.names)
         if not (len(self.parents) == len(self.channels) == len(self.end_site) == n):
             raise IkfitError("skeleton: names, parents, channels and end_site differ in length")
@@ -159,6 +162,9 @@ class Skeleton(eqx.Module):
                 if not is_rotation(c):
                     q[self.channel_start[i] + k] = self.offsets[i][channel_axis(c)]
         return q
+
+
+STATIC_FIELDS = ("names", "parents", "channels", "end_site", "unit")
 
 
 def make_skeleton(

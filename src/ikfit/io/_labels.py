@@ -207,3 +207,26 @@ def select_markers(
             chosen.append(best)
     chosen.sort()
     return chosen, skipped, tuple(empty), tuple(duplicates)
+
+
+# -- left and right in a joint or marker name ----------------------------------------------------
+
+_SEP = r"[\s_.\-:]"
+_SIDE_PATTERNS = (
+    re.compile(rf"^(?i:(left|right)){_SEP}*"),  # Left Thigh, LeftUpLeg, right_knee
+    re.compile(rf"^([LRlr]){_SEP}+"),  # L_Thigh, r.knee
+    re.compile(r"^([LR])(?=[A-Z])"),  # LThigh, RKnee (a capital after the letter)
+    re.compile(rf"{_SEP}+(?i:(left|right|l|r))$"),  # Thigh_L, thigh.l, knee-right
+    re.compile(r"(?<=[a-z])(Left|Right|L|R)$"),  # ThighL, KneeRight
+)
+
+
+def side_and_stem(name: str) -> tuple[str | None, str]:
+    """("left" / "right" / None, the name without its side marker, lower case, no separators)."""
+    for pattern in _SIDE_PATTERNS:
+        m = pattern.search(name)
+        if m:
+            side = "left" if m.group(1).lower().startswith("l") else "right"
+            stem = name[: m.start()] + name[m.end() :]
+            return side, re.sub(_SEP, "", stem).lower()
+    return None, re.sub(_SEP, "", name).lower()

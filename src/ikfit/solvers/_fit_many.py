@@ -19,7 +19,8 @@ import numpy as np
 
 from .._errors import IkfitError
 from .._kinematics import MarkerModel
-from ._least_squares import FitResult, SolverOptions, _setup, drive
+from ._least_squares import FitResult, _setup, drive
+from ._options import SolverOptions
 
 
 def fit_many(

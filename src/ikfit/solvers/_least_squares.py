@@ -36,66 +36,7 @@ from .._skeleton import channel_axis, is_rotation
 from .._soft_tissue import slack_sqrt_weights
 from .._units import unit_scale
 from ._normal_lm import NormalLevenbergMarquardt
-
-SOLVERS = ("lm", "optx-lm", "gn", "dogleg")
-PLAIN_PRIOR = 1e-6  # plain least squares' velocity prior: only keeps every frame well posed
-
-
-@dataclasses.dataclass(frozen=True)
-class SolverOptions:
-    """How each frame is solved. Tolerances are in channel units (degrees, skeleton units)."""
-
-    solver: str = "lm"
-    max_steps: int = 30  # per frame after the first
-    first_max_steps: int = 300  # frame 0, from the analytic solution or a rigid alignment
-    rtol: float = 1e-3  # optimistix's stock solvers: relative step tolerance
-    atol: float = 1e-3  # ... and absolute (degrees, skeleton units)
-    # ikfit's solver stops, converged, when a Gauss-Newton step from its answer would move the
-    # markers less than this (mm, RMS per marker): an optimality test, see _normal_lm.
-    tol_mm: float = 0.05
-    # Velocity prior: pull toward the previous frame's pose, relative to the damping scale (a
-    # tenth of the figure per radian). 0.03 steadies channels a frame's markers barely determine
-    # (a wrist's twist between two hand markers), at ~0.04 mm of marker RMS on the demo;
-    # PLAIN_PRIOR (plain least squares, ``plain()``) only keeps the normal equations definite.
-    prior: float = 0.03
-    # A channel whose markers are mostly gone in a frame (gaps, jumps, swaps left out: less than
-    # `hold_below` of its marker leverage left) is held near its last pose by a prior `hold`
-    # times stronger than the damping scale, instead of following what little is left (a
-    # marker 10 mm off the joint turning a foot to its limit while the toe marker is missing).
-    hold: float = 100.0
-    hold_below: float = 0.05
-    dtype: str = "float32"  # "float64" for exact-recovery checks
-    lock: tuple[str, ...] = ()  # "Joint" (all its channels) or "Joint:Channel": held at rest
-    free_positions: tuple[str, ...] = ()  # non-root joints whose position channels are fitted
-    chunk: int = 2048  # frames per compiled scan (padded; the last chunk too)
-    robust: str = "cauchy"  # "none", "huber" or "cauchy": loss on each marker's distance
-    # Where the robust loss starts to discount: robust_adapt x the frame's median marker distance
-    # (the residuals this model has on this capture), never below robust_scale_mm; 0 for a
-    # fixed robust_scale_mm.
-    robust_scale_mm: float = 20.0
-    robust_adapt: float = 2.0
-    robust_rounds: int = 2  # reweighting rounds per frame (the first from the warm start)
-    limit_stiffness: float = 0.1  # penalty per degree beyond a limit, in figure heights
-    extrapolate: float = 1.0  # warm start: previous pose + this x the last frame's change
-    retries: int = 50  # frames that did not converge, solved again from a fresh start
-
-    def plain(self) -> SolverOptions:
-        """These options as plain least squares: no robust loss, the least prior."""
-        return dataclasses.replace(self, robust="none", prior=PLAIN_PRIOR)
-
-    def __post_init__(self):
-        if self.solver not in SOLVERS:
-            raise IkfitError(f"[solver] solver: {self.solver!r} is not one of {', '.join(SOLVERS)}")
-        if self.dtype not in ("float32", "float64"):
-            raise IkfitError(f"[solver] dtype: {self.dtype!r} is not float32 or float64")
-        if self.robust not in ("none", "huber", "cauchy"):
-            raise IkfitError(f"[solver] robust: {self.robust!r} is not none, huber or cauchy")
-        if self.robust_scale_mm <= 0 or self.robust_rounds < 1 or self.limit_stiffness <= 0:
-            raise IkfitError("[solver] robust_scale_mm, robust_rounds, limit_stiffness must be > 0")
-        if not self.robust_adapt >= 0 or not self.prior >= 0:
-            raise IkfitError("[solver] robust_adapt and prior must be >= 0")
-        if self.max_steps < 1 or self.first_max_steps < 1 or self.chunk < 1:
-            raise IkfitError("[solver] max_steps, first_max_steps and chunk must be positive")
+from ._options import SolverOptions
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
