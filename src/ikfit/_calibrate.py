@@ -49,7 +49,7 @@ from jaxtyping import Array
 
 from ._config import Config
 from ._errors import IkfitError
-from ._kinematics import MarkerModel, motion_poses
+from ._kinematics import MarkerModel, model_markers_batch, motion_poses
 from ._markers import Marker
 from ._metrics import find_legs
 from ._skeleton import Skeleton, is_rotation
@@ -562,7 +562,7 @@ def calibrate(
     ``chunk``: the compiled scan length of the pose fits (default: that of a fit of all of
     ``positions``; give the trial's when calibrating on a static one), so that they share the
     trial's compiled program."""
-    from .solvers._least_squares import _setup, model_markers_batch
+    from .solvers._least_squares import _setup
     from .solvers._schur_lm import SchurLevenbergMarquardt
 
     sk0 = model.skeleton

@@ -82,6 +82,7 @@ def synth(skeleton: Skeleton, channels: np.ndarray, markers: Sequence[Marker], *
     the *misplaced* nominal offsets (what a user would have), its truth the motion. ``config``:
     the config whose solver options (locked channels), limits and input settings the trial
     carries, e.g. the preset the markers come from (default: none of them)."""
+    from ._kinematics import model_markers_batch
     from ._synth_artifacts import (
         drop_gaps,
         misplace_offsets,
@@ -89,7 +90,6 @@ def synth(skeleton: Skeleton, channels: np.ndarray, markers: Sequence[Marker], *
         swap_markers,
         white_noise,
     )
-    from .solvers._least_squares import model_markers_batch
 
     mm = unit_scale(skeleton.unit, "mm")
     q = np.asarray(channels, dtype=float)

@@ -11,11 +11,9 @@ the paper's analytic solver can represent the motion exactly (up to the noise).
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from ._kinematics import MarkerModel, forward_kinematics, marker_positions
+from ._kinematics import MarkerModel, model_markers_batch, motion_poses
 from ._markers import MarkerData
 from ._presets import paper_skeleton
 from ._skeleton import Skeleton
@@ -89,8 +87,7 @@ def demo_channels(
     feet = [
         skeleton.index(f"{s} {j}") for s in ("Left", "Right") for j in ("Foot", "Toe", "Toe End")
     ]
-    fk = jax.jit(jax.vmap(lambda qq: forward_kinematics(skeleton, qq).positions))
-    pos = np.asarray(fk(jnp.asarray(q)))
+    pos = motion_poses(skeleton, q)[1]
     ankle_height = 2.6  # inches above the floor at the Foot joint when standing
     lowest = np.minimum(
         pos[:, feet[0::3], 1].min(1) - ankle_height, pos[:, feet[1::3] + feet[2::3], 1].min(1)
@@ -106,8 +103,7 @@ def demo_markers(
     skeleton = paper_skeleton()
     q = demo_channels(skeleton, n_frames, rate)
     model = MarkerModel.build(skeleton, list(PAPER_MARKERS))
-    fn = jax.jit(jax.vmap(lambda qq: marker_positions(model, forward_kinematics(skeleton, qq))))
-    p_bvh = np.asarray(fn(jnp.asarray(q)))  # skeleton units (in), Y up, facing +Z
+    p_bvh = model_markers_batch(model, q)  # skeleton units (in), Y up, facing +Z
     p_mm = p_bvh * unit_scale(skeleton.unit, "mm")
     # BVH (Y up, facing +Z) -> lab (Z up): the inverse of ikfit's Z-up conversion, so the lab
     # Y axis is BVH -Z; turn the subject so it faces lab +Y (a half turn about the vertical).

@@ -286,3 +286,20 @@ def motion_poses(skeleton: Skeleton, channels) -> tuple[np.ndarray, np.ndarray]:
     sk = eqx.tree_at(lambda s: s.offsets, skeleton, jnp.asarray(skeleton.offsets, q.dtype))
     rot, pos = _motion(sk, q)
     return np.asarray(rot, dtype=float), np.asarray(pos, dtype=float)
+
+
+@eqx.filter_jit
+def _motion_markers(model: MarkerModel, q):
+    return jax.vmap(lambda qq: model_markers(model, qq))(q)
+
+
+def model_markers_batch(model: MarkerModel, channels, dtype=None) -> np.ndarray:
+    """Model marker positions for every frame of ``channels`` (numpy in, numpy out), computed in
+    ``dtype`` where given (a fit's own, so that a figure fed back into a fit does not depend on
+    the caller's ``jax_enable_x64``), else JAX's default. Compiled once per model layout and
+    motion shape, like :func:`motion_poses` (offsets are arguments)."""
+    if dtype is not None:
+        model = jax.tree_util.tree_map(
+            lambda a: np.asarray(a, dtype) if isinstance(a, np.ndarray) and a.dtype.kind == "f"
+            else a, model)  # fmt: skip
+    return np.asarray(_motion_markers(model, jnp.asarray(channels, dtype)), dtype=float)

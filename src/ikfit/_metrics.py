@@ -88,8 +88,8 @@ def segment_distance(p0, p1, q0, q1) -> np.ndarray:
 
     The closed form of Ericson, *Real-Time Collision Detection* (2005), sec. 5.1.9: the closest
     points of the two infinite lines, clamped to the segments, each clamp followed by the other
-    segment's closest point to the clamped end. Degenerate segments (points) and parallel
-    segments are handled (for parallel ones any pair of closest points gives the same distance).
+    segment's closest point to the clamped end, and the four endpoint-to-segment distances.
+    Degenerate segments (points) and parallel segments are handled.
     """
     p0, p1, q0, q1 = (np.asarray(x, dtype=float) for x in (p0, p1, q0, q1))
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
@@ -117,7 +117,19 @@ def segment_distance(p0, p1, q0, q1) -> np.ndarray:
         s = np.where(a_ok & ~e_ok, np.clip(-c / np.where(a_ok, a, 1.0), 0.0, 1.0), s)
     c1 = p0 + d1 * s[..., None]
     c2 = q0 + d2 * t[..., None]
-    return np.linalg.norm(c1 - c2, axis=-1)
+    # Where the minimum is not between two interior points it is at an endpoint of one segment;
+    # nearly parallel segments (taken as parallel above) can meet at an end while the parallel
+    # branch's pair lies a rounding error apart (hypothesis found 6e-8 for 0).
+    ends = (_point_segment(p0, q0, d2, e), _point_segment(p1, q0, d2, e),
+            _point_segment(q0, p0, d1, a), _point_segment(q1, p0, d1, a))  # fmt: skip
+    return np.minimum(np.linalg.norm(c1 - c2, axis=-1), np.minimum.reduce(ends))
+
+
+def _point_segment(x, start, d, dd):
+    """Distance from points ``x`` to the segments ``start + u d`` (u in [0, 1]; ``dd`` = d.d)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.where(dd > 1e-300, np.clip(np.sum((x - start) * d, -1) / dd, 0.0, 1.0), 0.0)
+    return np.linalg.norm(start + d * u[..., None] - x, axis=-1)
 
 
 # -- finding the legs by name -------------------------------------------------------------------

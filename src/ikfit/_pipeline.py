@@ -19,7 +19,7 @@ from ._clusters import Proposal, propose
 from ._config import Config, load_config, method_config, preset_config, with_overrides
 from ._detect_preset import choose_preset
 from ._errors import IkfitError, IkfitWarning
-from ._kinematics import MarkerModel
+from ._kinematics import MarkerModel, model_markers_batch
 from ._markers import MarkerData
 from ._skeleton import Skeleton
 from ._units import METRES_PER_UNIT, unit_scale
@@ -31,7 +31,6 @@ from .solvers._least_squares import (
     fit,
     free_channels,
     held_channels,
-    model_markers_batch,
     optimality_mm,
 )
 

@@ -83,19 +83,11 @@ def _load(bvh, file_unit: str):
 
 def _world(skeleton: Skeleton, motion: np.ndarray):
     """(positions (frames, nodes, 3), root rotations (frames, 3, 3)) in the skeleton's unit."""
-    import jax
-    import jax.numpy as jnp
-
-    from ._kinematics import forward_kinematics
+    from ._kinematics import motion_poses
 
     root = next(i for i, p in enumerate(skeleton.parents) if p < 0)
-
-    def one(q):
-        pose = forward_kinematics(skeleton, q)
-        return pose.positions, pose.rotations[root]
-
-    pos, rot = jax.jit(jax.vmap(one))(jnp.asarray(motion))
-    return np.asarray(pos, dtype=float), np.asarray(rot, dtype=float)
+    rot, pos = motion_poses(skeleton, motion)
+    return pos, rot[:, root]
 
 
 def _model_marker_positions(model_markers, motion, n_frames) -> np.ndarray | None:
@@ -104,13 +96,9 @@ def _model_marker_positions(model_markers, motion, n_frames) -> np.ndarray | Non
     from ._kinematics import MarkerModel
 
     if isinstance(model_markers, MarkerModel):
-        import jax
-        import jax.numpy as jnp
+        from ._kinematics import model_markers_batch
 
-        from ._kinematics import model_markers as fk_markers
-
-        fn = jax.jit(jax.vmap(lambda q: fk_markers(model_markers, q)))
-        return np.asarray(fn(jnp.asarray(motion)), dtype=float)
+        return model_markers_batch(model_markers, motion)
     arr = np.asarray(model_markers, dtype=float)
     if arr.ndim != 3 or arr.shape[0] != n_frames or arr.shape[2] != 3:
         raise IkfitError(f"model_markers must be ({n_frames} frames, markers, 3), got {arr.shape}")

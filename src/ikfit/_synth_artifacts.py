@@ -1,7 +1,7 @@
 """Synthetic marker artefacts for the robust-fit benchmarks, reproducible by seed (numpy only).
 
 All start from clean model markers ``(frames, markers, 3)`` in skeleton units, BVH axes (what
-``ikfit.solvers._least_squares.model_markers_batch`` returns). Sizes are given in mm and turned
+``ikfit._kinematics.model_markers_batch`` returns). Sizes are given in mm and turned
 into the skeleton's unit with ``mm_per_unit`` (25.4 for inches, 10 for cm): every function that
 takes a size in mm takes it explicitly.
 

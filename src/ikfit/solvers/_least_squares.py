@@ -30,7 +30,13 @@ import optimistix as optx
 from jaxtyping import Array
 
 from .._errors import IkfitError
-from .._kinematics import MarkerModel, forward_kinematics, marker_jacobian, marker_positions
+from .._kinematics import (  # noqa: F401 - model_markers_batch: also imported from here
+    MarkerModel,
+    forward_kinematics,
+    marker_jacobian,
+    marker_positions,
+    model_markers_batch,
+)
 from .._rotations import matrix_to_euler
 from .._skeleton import channel_axis, is_rotation
 from .._soft_tissue import slack_sqrt_weights
@@ -567,21 +573,6 @@ _fit_chunk = eqx.filter_jit(_scan_chunk)
 
 
 @eqx.filter_jit
-def _markers_batch(model: MarkerModel, q):
-    return jax.vmap(lambda qq: marker_positions(model, forward_kinematics(model.skeleton, qq)))(q)
-
-
-def model_markers_batch(model: MarkerModel, channels: np.ndarray, dtype=None) -> np.ndarray:
-    """Model marker positions for every frame of ``channels`` (numpy in, numpy out), computed in
-    ``dtype`` where given (a fit's own, so that a figure fed back into a fit does not depend on
-    the caller's ``jax_enable_x64``), else JAX's default."""
-    if dtype is not None:
-        model = jax.tree_util.tree_map(
-            lambda a: np.asarray(a, dtype) if isinstance(a, np.ndarray) and a.dtype.kind == "f"
-            else a, model)  # fmt: skip
-    return np.asarray(_markers_batch(model, jnp.asarray(channels, dtype)), dtype=float)
-
-
 @eqx.filter_jit
 def _realigned(problem, y, base, measured, w):
     return _realign(problem, y, base, measured, w)
