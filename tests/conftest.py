@@ -14,6 +14,7 @@ from pathlib import Path
 
 import jax
 import pytest
+from hypothesis import settings
 
 # The CLI turns on JAX's persistent compilation cache; keep the tests' out of the user's folder.
 os.environ.setdefault("IKFIT_CACHE_DIR", tempfile.mkdtemp(prefix="ikfit-test-cache-"))
@@ -23,6 +24,13 @@ jax.config.update("jax_enable_x64", True)
 
 ROOT = Path(__file__).resolve().parents[1]
 CI = os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+
+# Under CI the property tests draw the same examples every run (a red CI names a change, not a
+# lucky draw); on a developer's machine they search afresh, and keep what they found in
+# .hypothesis/.
+settings.register_profile("ci", derandomize=True, database=None)
+if CI:
+    settings.load_profile("ci")
 
 
 def _skip_fails(report, where: str) -> None:
