@@ -20,7 +20,7 @@ class SolverOptions:
     max_steps: int = 30  # per frame after the first
     first_max_steps: int = 300  # frame 0, from the analytic solution or a rigid alignment
     rtol: float = 1e-3  # optimistix's stock solvers: relative step tolerance
-    atol: float = 1e-3  # ... and absolute (degrees, skeleton units)
+    atol: float = 1e-3  # ... and absolute (degrees, skeleton units); "lm" stops on tol_mm instead
     # ikfit's solver stops, converged, when a Gauss-Newton step from its answer would move the
     # markers less than this (mm, RMS per marker): an optimality test, see _normal_lm.
     tol_mm: float = 0.05
