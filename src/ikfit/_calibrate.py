@@ -56,7 +56,7 @@ from ._skeleton import Skeleton, is_rotation
 from ._units import unit_scale
 from .io._labels import side_and_stem
 from .solvers._least_squares import fit, frame_rows, free_channels, trial_chunk
-from .solvers._options import PLAIN_PRIOR, SolverOptions
+from .solvers._options import PLAIN_PRIOR, SolverOptions, channel_ref
 
 PRIOR_MM = 3.0  # one prior unit costs this marker error (mm) in every calibration frame
 SCALE_SIGMA = 0.10  # a segment's scale within about this of the figure's
@@ -127,7 +127,7 @@ def gauge_axes(
     hand) any way, a segment with two non-parallel ones (a thorax with neck and arms) not at
     all. Both j and the children G acts on need three free rotation channels to take it up.
     """
-    locked = {x.split(":", 1)[0] for x in lock}
+    locked = {channel_ref(x)[0] for x in lock}  # a joint with any channel locked
     carries = np.zeros(skeleton.n_nodes, dtype=bool)
     carries[list(joints)] = True
     below = skeleton.descendant_matrix() @ carries  # markers in each node's subtree

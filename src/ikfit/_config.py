@@ -43,7 +43,7 @@ from ._markers import Marker
 from ._presets import PRESETS, preset_skeleton
 from ._skeleton import Skeleton
 from ._units import normalize_unit
-from .solvers._options import SolverOptions
+from .solvers._options import SolverOptions, channel_ref
 
 METHODS = ("robust", "lsq", "analytic", "opensim")
 """How a capture is fitted (``[solver] method``, ``ikfit run --method``, ``ikfit.Method``):
@@ -224,7 +224,7 @@ def config_from_dict(doc: dict, *, path: Path | None = None) -> Config:
     except (TypeError, IkfitError) as e:
         raise IkfitError(str(e), path=where) from None
     for item in options.lock + options.free_positions:
-        joint, _, chan = item.partition(":")
+        joint, chan = channel_ref(item)
         if joint not in skeleton.names:
             raise IkfitError(f"[solver] {item!r}: the skeleton has no joint {joint!r}", path=where)
         if chan and chan not in skeleton.channels[skeleton.index(joint)]:

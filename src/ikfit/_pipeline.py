@@ -11,6 +11,7 @@ import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,6 +23,11 @@ from ._errors import IkfitError, IkfitWarning
 from ._kinematics import MarkerModel, model_markers_batch
 from ._markers import MarkerData
 from ._skeleton import Skeleton
+
+if TYPE_CHECKING:  # the types of RunResult's reports; their modules load where they are made
+    from ._calibrate import Subject
+    from ._detect_preset import PresetMatch
+    from ._metrics import LegReport, RotationReport
 from ._units import METRES_PER_UNIT, unit_scale
 from ._up_axis import UpGuess, resolve_up
 from .solvers._analytic import PAPER_MARKERS, solve_analytic
@@ -65,11 +71,12 @@ class RunResult:
     input: Path | None
     output: Path | None
     seconds: float
-    chosen: object = None  # the PresetMatch when the config was chosen automatically
-    legs: object = None  # LegReport of the written motion (None: no recognisable legs)
-    rotations: object = None  # RotationReport of the written motion
+    # the PresetMatch (or, for markers only named, the Proposal) when the config was chosen
+    chosen: PresetMatch | Proposal | None = None
+    legs: LegReport | None = None  # of the written motion (None: no recognisable legs)
+    rotations: RotationReport | None = None  # of the written motion
     problems: tuple[str, ...] = ()  # why the fit is implausible (fit_problems); () when fine
-    subject: object = None  # the Subject identified from the data (None: not calibrated here)
+    subject: Subject | None = None  # identified from the data (None: not calibrated here)
     calibration: str = ""  # where the skeleton and markers came from, for the summary
 
     @property

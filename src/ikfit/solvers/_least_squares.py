@@ -42,7 +42,7 @@ from .._skeleton import channel_axis, is_rotation
 from .._soft_tissue import slack_sqrt_weights
 from .._units import unit_scale
 from ._normal_lm import NormalLevenbergMarquardt
-from ._options import SolverOptions
+from ._options import SolverOptions, channel_ref
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -173,7 +173,7 @@ def _held_at_rest(model: MarkerModel, options: SolverOptions) -> np.ndarray:
     unless ``free_positions`` names the joint, or the joint is the body root), and what the body
     root takes over from a chain above it (see ``body_root``)."""
     sk = model.skeleton
-    locks = {tuple(x.split(":", 1)) if ":" in x else (x, None) for x in options.lock}
+    locks = {channel_ref(x) for x in options.lock}
     for joint, _ in locks:
         sk.index(joint)  # unknown joints are an error, named
     _, taken, freed = _rigid_roles(model)

@@ -12,6 +12,13 @@ SOLVERS = ("lm", "optx-lm", "gn", "dogleg")
 PLAIN_PRIOR = 1e-6  # plain least squares' velocity prior: only keeps every frame well posed
 
 
+def channel_ref(item: str) -> tuple[str, str | None]:
+    """``"Joint"`` -> ``("Joint", None)`` (all its channels), ``"Joint:Channel"`` -> ``("Joint",
+    "Channel")``: how ``lock`` and ``free_positions`` name what they hold or free."""
+    joint, _, chan = item.partition(":")
+    return joint, chan or None
+
+
 @dataclasses.dataclass(frozen=True)
 class SolverOptions:
     """How each frame is solved. Tolerances are in channel units (degrees, skeleton units)."""
