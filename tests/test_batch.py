@@ -241,6 +241,12 @@ def test_batch_takes_every_run_option_and_writes_the_extras(nominal, trials, tmp
     channels = read_bvh(ran, unit="in").motion
     nominal_channels = read_bvh(nominal[1] / "walk300.bvh", unit="in").motion
     assert np.abs(channels - nominal_channels).max() > 0.1  # the options did something
+    # Resuming: an extra asked for now that the folder lacks redoes the trial, once.
+    again = [batch([trial], out, workers=1, extras={"angles": "csv"},
+                   options=RunOptions(calibrate=False, robust="none", lowpass_hz=6, prior=0.1))
+             for _ in range(2)]  # fmt: skip
+    assert [rows[0].status for rows in again] == ["ok", "skipped"]
+    assert (out / "walk300.csv").is_file()
     assert main(["batch", str(trial), "-o", str(out), "--static", str(tmp_path / "no.c3d")]) == 2
     with pytest.raises(IkfitError, match="angles 'xls'"):
         batch([trial], out, extras={"angles": "xls"})

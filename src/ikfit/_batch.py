@@ -17,7 +17,8 @@ enable_compilation_cache`, as the CLI does), local workers use the same folder a
 workers their own default one, so only the first worker to meet a kind of trial compiles it.
 
 Resuming: a trial whose output BVH is newer than its input (and than the config file, when one is
-given) is skipped (``status="skipped"``) unless ``force``. The summary is written to
+given), and whose extra outputs asked for exist, is skipped (``status="skipped"``) unless
+``force``. The summary is written to
 ``OUT_DIR/ikfit_batch.csv`` (atomically) after every batch.
 """
 
@@ -295,7 +296,8 @@ def batch(
     todo = []
     done = 0
     for k, (inp, out) in enumerate(zip(files, outs, strict=True)):
-        if not force and up_to_date(inp, out, cfg_file):
+        wanted = extra_paths(out, extras or {}).values()  # an extra asked for now is made
+        if not force and up_to_date(inp, out, cfg_file) and all(p.is_file() for p in wanted):
             rows[k] = TrialRow(str(inp), str(out), "skipped")
             done += 1
             if progress:
