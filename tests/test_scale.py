@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -103,9 +104,11 @@ import json, sys
 from jax import monitoring
 import ikfit._cache
 ikfit._cache.MIN_COMPILE_SECONDS = 0.0
-seen, programs = [], []
+seen, programs, traced = [], [], []
 monitoring.register_event_listener(lambda event, **kw: seen.append(event))
 def on_duration(event, duration, **kw):
+    if event == "/jax/core/compile/jaxpr_trace_duration":
+        traced.append(str(kw.get("fun_name", "")))
     if event == "/jax/core/compile/backend_compile_duration":
         status = ("hit" if "/jax/compilation_cache/cache_hits" in seen else
                   "written" if "/jax/compilation_cache/cache_misses" in seen else "compiled")
@@ -115,35 +118,52 @@ monitoring.register_event_duration_secs_listener(on_duration)
 from ikfit._cli import main
 code = main(sys.argv[1:])
 print("PROGRAMS " + json.dumps(programs))
+print("TRACED " + json.dumps(traced))
 sys.exit(code)
 """
 
 
-def _compiled_programs(cache, csv, out) -> list[tuple[str, str]]:
+def _compiled_programs(cache, csv, out, **env_extra) -> tuple[list[tuple[str, str]], list[str]]:
+    """(every program compiled, with its cache status; every function traced) by ``ikfit run``."""
     env = {**os.environ, "IKFIT_CACHE_DIR": str(cache), "JAX_PLATFORMS": "cpu",
-           "PYTHONPATH": str(ROOT / "src")}  # fmt: skip
+           "PYTHONPATH": str(ROOT / "src"), **env_extra}  # fmt: skip
     r = subprocess.run(
         [sys.executable, "-c", _CACHE_REPORT, "run", str(csv), "-o", str(out)],
         env=env, capture_output=True, text=True, timeout=600, check=True,
     )  # fmt: skip
-    line = next(ln for ln in r.stdout.splitlines() if ln.startswith("PROGRAMS "))
-    return [tuple(p) for p in json.loads(line[len("PROGRAMS ") :])]
+    lines = {ln.split(" ", 1)[0]: json.loads(ln.split(" ", 1)[1])
+             for ln in r.stdout.splitlines() if ln.startswith(("PROGRAMS ", "TRACED "))}  # fmt: skip
+    return [tuple(p) for p in lines["PROGRAMS"]], lines["TRACED"]
 
 
 def test_persistent_cache_second_run_does_not_compile(tmp_path):
     """Counted, not timed: the first run compiles the scan and writes it to the cache; the second
-    process loads every program the first one wrote and compiles none of them again."""
+    process loads every program the first one wrote and compiles none of them again, and traces
+    none of the fit's or the calibration's functions (their exported programs are read instead:
+    ``ikfit._exported``), with the same BVH as a run with neither cache."""
     data, _ = demo_markers()
     write_csv(tmp_path / "walk.csv", data)
     cache = tmp_path / "cache"
-    first = _compiled_programs(cache, tmp_path / "walk.csv", tmp_path / "a.bvh")
+    first, traced_first = _compiled_programs(cache, tmp_path / "walk.csv", tmp_path / "a.bvh")
     written = [name for name, status in first if status == "written"]
     assert any("_scan_chunk" in name for name in written), first
-    assert any(cache.iterdir())
-    second = _compiled_programs(cache, tmp_path / "walk.csv", tmp_path / "b.bvh")
+    exported = list((cache / "exported").iterdir())
+    assert len(exported) >= 3, exported
+    second, traced = _compiled_programs(cache, tmp_path / "walk.csv", tmp_path / "b.bvh")
     assert [name for name, status in second if status != "hit"] == [], second
-    assert sorted(name for name, _ in second) == sorted(name for name, _ in first)
+    assert not Counter(name for name, _ in second) - Counter(name for name, _ in first)
+    hot = ("_scan_chunk", "_joint_solve", "_leverage", "_motion")
+    assert [f for f in traced_first if f.startswith(hot)], traced_first
+    assert [f for f in traced if f.startswith(hot) and not f.endswith("_exported")] == [], traced
+    assert sorted((cache / "exported").iterdir()) == sorted(exported)  # nothing new written
     assert (tmp_path / "a.bvh").read_text() == (tmp_path / "b.bvh").read_text()
+    # the same answer without either cache: the exported programs compute what the traced do
+    plain = tmp_path / "plain"
+    _, traced_plain = _compiled_programs(plain, tmp_path / "walk.csv", tmp_path / "c.bvh",
+                                         IKFIT_CACHE="off")  # fmt: skip
+    assert not plain.exists()
+    assert "_scan_chunk" in traced_plain and "_scan_chunk_exported" not in traced_plain
+    assert (tmp_path / "c.bvh").read_text() == (tmp_path / "a.bvh").read_text()
 
 
 def test_compiled_programs_are_released_before_the_map_limit():

@@ -44,6 +44,9 @@ def enable_compilation_cache(path=None) -> Path:
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    from . import _exported
+
+    _exported.keep_in(folder)  # and the traced programs beside, so a repeat run skips tracing
     return folder
 
 
@@ -80,5 +83,8 @@ def release_compiled_if_crowded(share: float = MAPS_SHARE) -> bool:
     import jax
 
     jax.clear_caches()
+    from . import _exported
+
+    _exported.forget()
     gc.collect()
     return True

@@ -49,6 +49,7 @@ from jaxtyping import Array
 
 from ._config import Config
 from ._errors import IkfitError
+from ._exported import filter_jit
 from ._kinematics import MarkerModel, model_markers_batch, motion_poses
 from ._markers import Marker
 from ._metrics import find_legs
@@ -488,6 +489,20 @@ def _joint_fn(y, args):
     return (r_b, r_s), ((j_b, b_b, joint.prior_c), None)
 
 
+@filter_jit
+def _joint_solve(solver, y, args, max_steps: int):
+    """One joint solve (``_joint_fn``): the poses and parameters it ends at, and its steps."""
+    sol = optx.least_squares(_joint_fn, solver, y, args, has_aux=True, max_steps=max_steps,
+                             throw=False)  # fmt: skip
+    return sol.value, sol.stats["num_steps"]
+
+
+@filter_jit
+def _subject_of(joint: _Joint, p):
+    """``joint.subject(p)``'s skeleton OFFSETs, marker offsets and turned nominals, compiled."""
+    return joint.subject(p)[:3]
+
+
 def _prior_rows(n_g, n_j, precision, n_samples, frames, mm_unit, fit_scales, fit_offsets):
     """(C, c0): the priors as rows ``C p - c0`` (module docstring; one unit costs PRIOR_MM of
     marker error in every frame)."""
@@ -632,11 +647,9 @@ def calibrate(
     steps = 0
     for _ in range(iterations):
         w = np.sqrt(_robust_weights(residual) * w_marker[None, :] * valid)
-        sol = optx.least_squares(_joint_fn, solver, y, (joint, cast(meas0), cast(w)),
-                                 has_aux=True, max_steps=max_steps, throw=False)  # fmt: skip
-        y = sol.value
-        steps += int(sol.stats["num_steps"])
-        offsets_sk, marker_off, turned, _, _ = joint.subject(y[1])
+        y, n_steps = _joint_solve(solver, y, (joint, cast(meas0), cast(w)), max_steps)
+        steps += int(n_steps)
+        offsets_sk, marker_off, turned = _subject_of(joint, y[1])
         current = MarkerModel(sk0.with_offsets(np.asarray(offsets_sk, float)), model.joints,
                               np.asarray(marker_off, float), model.names)  # fmt: skip
         q = np.asarray(s.base, float)[None].repeat(len(pick), 0)

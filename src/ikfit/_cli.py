@@ -5,8 +5,10 @@ wrote its outputs but the fit cannot be trusted (non-converged frames beyond a t
 implausible marker RMS, a unit mismatch: ``ikfit._pipeline.fit_problems``; each said on one
 line); 2 for bad input (one line, ``ikfit: error: ...``; nothing is written); 130 when
 interrupted. ``ikfit batch`` exits 0 when every trial converted or was up to date, 1 when some
-trials failed or were implausible (each reported in the table), 2 on bad arguments. ``run`` and ``batch`` turn on JAX's persistent
-compilation cache (``ikfit._cache``; ``IKFIT_CACHE_DIR`` moves it).
+trials failed or were implausible (each reported in the table), 2 on bad arguments. ``run``,
+``batch`` and ``calibrate`` keep compiled programs across processes (JAX's persistent
+compilation cache and the exported programs beside it: ``ikfit._cache``, ``ikfit._exported``);
+``IKFIT_CACHE_DIR`` moves them, ``IKFIT_CACHE=off`` turns both off.
 """
 
 from __future__ import annotations
@@ -188,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         warnings.simplefilter("always", IkfitWarning)
         warnings.showwarning = _show_warning
         try:
-            if args.command in ("run", "batch"):
+            if args.command in ("run", "batch", "calibrate"):
                 _enable_cache()
             if args.command == "batch":
                 return _batch(args)
@@ -228,6 +230,8 @@ def _one_line(message: str) -> str:
 
 
 def _enable_cache() -> None:
+    if os.environ.get("IKFIT_CACHE", "").strip().lower() in ("off", "0", "no", "false"):
+        return
     from ._cache import enable_compilation_cache
 
     try:

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ._exported import filter_jit
 from ._markers import Marker
 from ._rotations import DEG
 from ._skeleton import STATIC_FIELDS, Skeleton, channel_axis, is_rotation
@@ -271,7 +272,7 @@ def model_markers(model: MarkerModel, q: Float[Array, " channels"]) -> Float[Arr
     return marker_positions(model, forward_kinematics(model.skeleton, q))
 
 
-@eqx.filter_jit
+@filter_jit
 def _motion(skeleton: Skeleton, q):
     pose = jax.vmap(lambda qq: forward_kinematics(skeleton, qq))(q)
     return pose.rotations, pose.positions
@@ -288,7 +289,7 @@ def motion_poses(skeleton: Skeleton, channels) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(rot, dtype=float), np.asarray(pos, dtype=float)
 
 
-@eqx.filter_jit
+@filter_jit
 def _motion_markers(model: MarkerModel, q):
     return jax.vmap(lambda qq: model_markers(model, qq))(q)
 

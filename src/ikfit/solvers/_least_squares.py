@@ -30,6 +30,7 @@ import optimistix as optx
 from jaxtyping import Array
 
 from .._errors import IkfitError
+from .._exported import filter_jit
 from .._kinematics import (  # noqa: F401 - model_markers_batch: also imported from here
     MarkerModel,
     forward_kinematics,
@@ -227,7 +228,7 @@ def channel_leverage(model: MarkerModel, q: np.ndarray, free: np.ndarray) -> np.
     return np.asarray(_leverage(model, q, tuple(int(c) for c in free)))
 
 
-@eqx.filter_jit
+@filter_jit
 def _leverage(model: MarkerModel, q, free: tuple[int, ...]):
     pose = forward_kinematics(model.skeleton, q)
     p = marker_positions(model, pose)
@@ -255,6 +256,9 @@ class _Static:
 
     def __eq__(self, other):
         return isinstance(other, _Static) and np.array_equal(self.a, other.a)
+
+    def __reduce__(self):  # by value, without the process's hash (``ikfit._exported``'s keys)
+        return (_Static, (self.a,))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -569,11 +573,10 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
     return (y_last, v_last, seen_last), q, p, ok, steps, at_limit
 
 
-_fit_chunk = eqx.filter_jit(_scan_chunk)
+_fit_chunk = filter_jit(_scan_chunk)  # eqx.filter_jit, its program kept across processes
 
 
-@eqx.filter_jit
-@eqx.filter_jit
+@filter_jit
 def _realigned(problem, y, base, measured, w):
     return _realign(problem, y, base, measured, w)
 
@@ -913,7 +916,7 @@ def _device_rows(rows, cast):
     return tuple(jnp.asarray(r) if r.dtype == bool else cast(r) for r in rows)
 
 
-@eqx.filter_jit
+@filter_jit
 def _fit_chunks(solver, fn, max_steps, problem, base, y_start, rows, robust):
     """``_scan_chunk`` over a leading trials axis of ``base``, ``y_start`` and ``rows``; the
     solver and the problem are shared (``fit_many``)."""

@@ -1,0 +1,170 @@
+"""Compiled programs kept across processes as serialized ``jax.export`` programs, so that a repeat
+run skips tracing and lowering, not only XLA's compile.
+
+JAX's persistent compilation cache (``ikfit._cache``) is keyed on the lowered program, so every
+process still traces the Python code and lowers it to StableHLO before it can look the compiled
+program up: for a fit's scan that is ~2-3 s of a whole ``ikfit run`` (2026-12-18, this machine:
+the gait2354 walk's first chunk, 3.3 s through the persistent cache, 1.0 s from its exported
+program). :func:`filter_jit` is ``eqx.filter_jit`` (arrays traced, everything else static) that,
+while the persistent cache is on (:func:`keep_in`; the CLI and batch workers turn it on), looks a
+call up by a key of everything the traced program depends on, and otherwise exports the program
+once and writes it beside the compilation cache (``exported/``). Calling a deserialized program
+lowers only the call to it, whose compile the persistent cache then finds.
+
+The key (:func:`program_key`) is the SHA-256 of: the function's name; the static part of the
+arguments, pickled (an equinox module's static fields, the solver's settings, numpy arrays held
+as static data: by value); each traced leaf's path, shape, dtype and weak type; the source of
+ikfit's modules and the versions of ikfit, JAX, jaxlib, equinox, lineax, optimistix and numpy;
+JAX's x64 flag and the backend. Anything whose pickle is not the same in every process (a lambda, a set,
+an object without a value-based pickle) gives no key, and the call runs as plain
+``eqx.filter_jit``: a program is only ever looked up by what fully determines it.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import pickle
+import pickletools
+import tempfile
+from collections.abc import Callable
+from importlib import metadata
+from pathlib import Path
+
+import equinox as eqx
+import jax
+from jax import export
+
+_FOLDER: Path | None = None
+_UNORDERED = {"EMPTY_SET", "ADDITEMS", "FROZENSET"}  # pickle opcodes of sets
+_PROGRAMS: dict[str, Callable | None] = {}  # key -> the jitted call of its program (None: none)
+
+
+def keep_in(folder: Path | None) -> None:
+    """Keep exported programs in ``folder`` (None: keep none; :func:`filter_jit` is then plain
+    ``eqx.filter_jit``)."""
+    global _FOLDER
+    _FOLDER = None if folder is None else Path(folder)
+
+
+@functools.cache
+def _environment() -> bytes:
+    """What every key shares: ikfit's source and the versions of what traces and lowers it."""
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    for dist in ("ikfit", "jax", "jaxlib", "equinox", "lineax", "optimistix", "numpy"):
+        try:
+            h.update(f"{dist}={metadata.version(dist)};".encode())
+        except metadata.PackageNotFoundError:
+            h.update(f"{dist}=?;".encode())
+    return h.digest()
+
+
+def program_key(fun: Callable, args: tuple) -> str | None:
+    """The key of ``fun(*args)``'s traced program (module docstring), None where the arguments'
+    static part has no pickle that is the same in every process."""
+    dynamic, static = eqx.partition(args, eqx.is_array)
+    try:
+        blob = pickle.dumps(static, protocol=5)
+    except Exception:  # noqa: BLE001 -- a lambda, a local class ...: no key, plain jit
+        return None
+    if any(op.name in _UNORDERED for op, _, _ in pickletools.genops(blob)):
+        return None  # a set's pickle follows its iteration order, which hashing randomises
+    h = hashlib.sha256(_environment())
+    h.update(f"{fun.__module__}.{fun.__qualname__};".encode())
+    h.update(blob)
+    for path, leaf in jax.tree_util.tree_flatten_with_path(dynamic)[0]:
+        weak = bool(getattr(leaf, "weak_type", False))
+        h.update(f"{jax.tree_util.keystr(path)}:{leaf.shape}:{leaf.dtype}:{weak};".encode())
+    h.update(f"x64={jax.config.jax_enable_x64};{jax.default_backend()}".encode())
+    return h.hexdigest()
+
+
+def _export(fun, args):
+    dynamic, static = eqx.partition(args, eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dynamic)
+
+    def flat(*xs):
+        return fun(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static))
+
+    flat.__name__ = flat.__qualname__ = fun.__name__
+
+    avals = [jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=bool(getattr(x, "weak_type", False)))
+             for x in leaves]  # fmt: skip
+    return export.export(jax.jit(flat))(*avals)
+
+
+def _write(path: Path, data: bytes) -> None:
+    """All or nothing: a temporary file beside, renamed (a crash leaves no half program)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".exported")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _program(key: str, fun, args) -> Callable | None:
+    """The jitted call of ``key``'s program: read from the folder, else exported and written;
+    None where it cannot be exported (the caller runs plain jit)."""
+    path = _FOLDER / "exported" / f"{key}.exported"
+    exported = None
+    try:
+        exported = export.deserialize(bytearray(path.read_bytes()))
+    except FileNotFoundError:
+        pass
+    except Exception:  # noqa: BLE001 -- a damaged or foreign file: export it afresh
+        path.unlink(missing_ok=True)
+    if exported is None:
+        try:
+            exported = _export(fun, args)
+            data = exported.serialize()
+        except Exception:  # noqa: BLE001 -- a host callback, an unexportable primitive ...
+            return None
+        try:
+            _write(path, bytes(data))
+        except OSError:
+            pass  # a read-only cache folder: this process still uses the program
+
+    def program(*xs):
+        return exported.call(*xs)
+
+    program.__name__ = program.__qualname__ = f"{fun.__name__}_exported"  # for JAX's logs
+    return jax.jit(program)
+
+
+def filter_jit(fun: Callable) -> Callable:
+    """``eqx.filter_jit(fun)`` (positional arguments), its programs kept across processes while
+    :func:`keep_in` names a folder (module docstring)."""
+    jitted = eqx.filter_jit(fun)
+    if "<" in fun.__qualname__:  # a lambda or a nested function: its name is no key
+        return jitted
+
+    @functools.wraps(fun)
+    def call(*args):
+        if _FOLDER is None:
+            return jitted(*args)
+        key = program_key(fun, args)
+        if key is None:
+            return jitted(*args)
+        if key not in _PROGRAMS:
+            _PROGRAMS[key] = _program(key, fun, args)
+        program = _PROGRAMS[key]
+        if program is None:
+            return jitted(*args)
+        return program(*jax.tree_util.tree_leaves(eqx.filter(args, eqx.is_array)))
+
+    call.jitted = jitted  # the plain path, for tests that compare the two
+    return call
+
+
+def forget() -> None:
+    """Drop this process's loaded programs (``ikfit._cache.release_compiled_if_crowded``)."""
+    _PROGRAMS.clear()
