@@ -310,3 +310,26 @@ def test_marker_jacobian_jits_with_the_model_as_an_argument(cmu, cmu_markers):
     q = jnp.asarray(cmu.motion[10])
     auto = jax.jacfwd(lambda q: model_markers(cmu_markers, q))(q)
     np.testing.assert_allclose(analytic(cmu_markers, q), auto, rtol=0, atol=1e-10)
+
+
+def test_whole_motion_fk_in_chunks_matches_the_reference(cmu, cmu_markers, monkeypatch):
+    """``motion_poses`` / ``model_markers_batch`` run fixed-length chunks (the last padded):
+    every frame, the last chunk's included, is the independent 4x4 reference's."""
+    import ikfit._kinematics as kin
+
+    monkeypatch.setattr(kin, "MOTION_CHUNK", 16)
+    sk = cmu.skeleton
+    q = cmu.motion[:37]  # 16 + 16 + 5 frames
+    rot, pos = kin.motion_poses(sk, q)
+    none, pos_only = kin.motion_poses(sk, q, rotations=False)
+    assert rot.shape == (37, sk.n_nodes, 3, 3) and none is None
+    np.testing.assert_array_equal(pos_only, pos)
+    for f in (0, 15, 16, 31, 32, 36):
+        world, _, _ = reference_fk(sk, q[f])
+        np.testing.assert_allclose(pos[f], world[:, :3, 3], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(rot[f], world[:, :3, :3], rtol=0, atol=1e-9)
+    model = cmu_markers
+    batch = kin.model_markers_batch(model, q)
+    for f in (0, 20, 36):
+        np.testing.assert_allclose(batch[f], model_markers(model, jnp.asarray(q[f])), atol=1e-9)
+    assert kin.motion_poses(sk, q[:0])[1].shape == (0, sk.n_nodes, 3)

@@ -159,9 +159,10 @@ def run_trial(inp: str, out: str, config=None, cache: str | bool | None = None,
     from ._cache import release_compiled_if_crowded
 
     release_compiled_if_crowded()  # a worker meeting many marker sets compiles many programs
-    if cache is not None:
-        from ._cache import enable_compilation_cache
+    if cache is not None:  # a worker process (or the CLI's): set up as ikfit run sets up
+        from ._cache import enable_compilation_cache, return_freed_memory
 
+        return_freed_memory()
         try:
             enable_compilation_cache(None if cache is True else cache)
         except IkfitError:

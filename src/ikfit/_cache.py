@@ -88,3 +88,24 @@ def release_compiled_if_crowded(share: float = MAPS_SHARE) -> bool:
     _exported.forget()
     gc.collect()
     return True
+
+
+# glibc's malloc serves an allocation below its mmap threshold from the heap, and raises that
+# threshold (up to 32 MiB) each time a larger block is freed: a fit's many 1-30 MiB numpy
+# temporaries (per-chunk inputs, diagnostics over the whole trial) then stay in the heap after
+# they are freed and the process's resident memory grows with the trial. A fixed threshold of
+# 1 MiB gives every such block back to the system when it is freed (measured 2026-12-18, a
+# 40,000-frame run of 40 markers: peak RSS 838-858 -> 718-732 MiB, the same time).
+MMAP_THRESHOLD_BYTES = 1 << 20
+
+
+def return_freed_memory() -> bool:
+    """Fix glibc's mmap threshold at ``MMAP_THRESHOLD_BYTES`` for this process (see above);
+    False where the C library is not glibc (nothing changed)."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        return bool(libc.mallopt(-3, MMAP_THRESHOLD_BYTES))  # M_MMAP_THRESHOLD
+    except (OSError, AttributeError):
+        return False

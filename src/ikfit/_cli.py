@@ -230,9 +230,11 @@ def _one_line(message: str) -> str:
 
 
 def _enable_cache() -> None:
+    from ._cache import enable_compilation_cache, return_freed_memory
+
+    return_freed_memory()  # a long trial's temporaries go back to the system (ikfit._cache)
     if os.environ.get("IKFIT_CACHE", "").strip().lower() in ("off", "0", "no", "false"):
         return
-    from ._cache import enable_compilation_cache
 
     try:
         enable_compilation_cache()

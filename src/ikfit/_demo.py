@@ -87,7 +87,7 @@ def demo_channels(
     feet = [
         skeleton.index(f"{s} {j}") for s in ("Left", "Right") for j in ("Foot", "Toe", "Toe End")
     ]
-    pos = motion_poses(skeleton, q)[1]
+    pos = motion_poses(skeleton, q, rotations=False)[1]
     ankle_height = 2.6  # inches above the floor at the Foot joint when standing
     lowest = np.minimum(
         pos[:, feet[0::3], 1].min(1) - ankle_height, pos[:, feet[1::3] + feet[2::3], 1].min(1)

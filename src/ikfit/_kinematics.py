@@ -278,15 +278,46 @@ def _motion(skeleton: Skeleton, q):
     return pose.rotations, pose.positions
 
 
-def motion_poses(skeleton: Skeleton, channels) -> tuple[np.ndarray, np.ndarray]:
+# Frames per call of a whole-motion function: its device memory and temporaries stay bounded
+# however long the trial, and trials of any length past it share one compiled program (shorter
+# ones: the next power of two, at least 16).
+MOTION_CHUNK = 4096
+
+
+def _by_chunks(fn, channels: np.ndarray, dtype, outs: tuple[tuple[int, ...], ...]):
+    """``fn(q)`` (a compiled function of (chunk, channels) frames returning arrays with a leading
+    frames axis, shapes ``outs`` after it) over ``channels`` in chunks of fixed length (the last
+    padded with rest frames), filled into float64 numpy arrays allocated once."""
+    n = len(channels)
+    size = min(MOTION_CHUNK, 1 << max(int(np.ceil(np.log2(max(n, 1)))), 4))
+    result = tuple(np.empty((n, *shape)) for shape in outs)
+    for start in range(0, n, size):
+        part = channels[start : start + size]
+        if len(part) < size:
+            part = np.concatenate([part, np.zeros((size - len(part), channels.shape[1]))])
+        got = fn(jnp.asarray(part, dtype))
+        k = min(size, n - start)
+        for out, arr in zip(result, got, strict=True):
+            out[start : start + k] = np.asarray(arr)[:k]
+    return result
+
+
+def motion_poses(skeleton: Skeleton, channels, rotations: bool = True
+                 ) -> tuple[np.ndarray | None, np.ndarray]:  # fmt: skip
     """Forward kinematics of a whole motion, numpy in and out: ``(R_world_node (frames, nodes,
-    3, 3), p_world (frames, nodes, 3))`` for ``channels`` (frames, channels). One compiled
-    function for every caller: it is cached by the skeleton's layout and the motion's shape,
-    and the offsets are an argument (a scaled skeleton compiles nothing new)."""
-    q = jnp.asarray(np.asarray(channels, dtype=float))
-    sk = eqx.tree_at(lambda s: s.offsets, skeleton, jnp.asarray(skeleton.offsets, q.dtype))
-    rot, pos = _motion(sk, q)
-    return np.asarray(rot, dtype=float), np.asarray(pos, dtype=float)
+    3, 3), p_world (frames, nodes, 3))`` for ``channels`` (frames, channels); ``rotations=False``:
+    ``(None, p_world)``, without the rotations' 72 bytes a node a frame. One compiled function
+    for every caller: it is cached by the skeleton's layout and the chunk length
+    (``MOTION_CHUNK``), and the offsets are an argument (a scaled skeleton compiles nothing
+    new)."""
+    q = np.asarray(channels, dtype=float)
+    dtype = jnp.asarray(q[:0]).dtype  # JAX's default float
+    sk = eqx.tree_at(lambda s: s.offsets, skeleton, jnp.asarray(skeleton.offsets, dtype))
+    n = skeleton.n_nodes
+    if not rotations:
+        (pos,) = _by_chunks(lambda c: _motion(sk, c)[1:], q, dtype, ((n, 3),))
+        return None, pos
+    return _by_chunks(lambda c: _motion(sk, c), q, dtype, ((n, 3, 3), (n, 3)))
 
 
 @filter_jit
@@ -303,4 +334,8 @@ def model_markers_batch(model: MarkerModel, channels, dtype=None) -> np.ndarray:
         model = jax.tree_util.tree_map(
             lambda a: np.asarray(a, dtype) if isinstance(a, np.ndarray) and a.dtype.kind == "f"
             else a, model)  # fmt: skip
-    return np.asarray(_motion_markers(model, jnp.asarray(channels, dtype)), dtype=float)
+    q = np.asarray(channels, dtype=float)
+    dtype = jnp.asarray(q[:0], dtype).dtype
+    (out,) = _by_chunks(lambda c: (_motion_markers(model, c),), q, dtype,
+                        ((len(model.joints), 3),))  # fmt: skip
+    return out

@@ -65,7 +65,7 @@ def _fk_batch(skeleton: Skeleton, channels: np.ndarray, what: str) -> np.ndarray
         raise IkfitError(
             f"motion must be (frames, {skeleton.n_channels} channels), got {np.shape(channels)}"
         )
-    rotations, positions = motion_poses(skeleton, q)
+    rotations, positions = motion_poses(skeleton, q, rotations=what != "positions")
     return positions if what == "positions" else rotations
 
 

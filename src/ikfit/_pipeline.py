@@ -283,12 +283,16 @@ def calibrated(data: MarkerData, prepared: Prepared, config: Config, *,
                       "model is used", IkfitWarning, stacklevel=3)  # fmt: skip
         return config, prepared, None
     config = subject.config(config)
-    with warnings.catch_warnings():  # what the data's first preparation said stays said once
-        warnings.simplefilter("ignore", IkfitWarning)
-        again = prepare(data, config, up=prepared.up)
-    # the subject's config holds the markers the file has: those it lacks stay reported
-    return config, dataclasses.replace(again, up_guess=prepared.up_guess,
-                                       missing=prepared.missing), subject  # fmt: skip
+    # The subject's config differs from the nominal one only in its skeleton's OFFSETs and the
+    # markers' offsets (same markers, unit, input settings): the trial as prepared (selected,
+    # cleaned, filtered, converted) stands, with the subject's model; the markers it lacks
+    # stay reported.
+    rows = {m.name: m for m in config.markers}
+    rows = [rows[name] for name in prepared.model.names]
+    again = dataclasses.replace(prepared, model=MarkerModel.build(config.skeleton, rows),
+                                weights=np.array([m.weight for m in rows]),
+                                slack_mm=np.array([m.slack_mm for m in rows]))  # fmt: skip
+    return config, again, subject
 
 
 def self_calibrated(data: MarkerData, prepared: Prepared, config: Config
