@@ -1,7 +1,7 @@
 """Long captures in flat memory: peak resident memory and speed of ``ikfit.run`` (fit + streaming
 BVH write) on a synthetic capture of the paper skeleton with 40 markers at 120 Hz.
 
-    python benchmarks/bench_long.py [--frames 43200 86400] [--full]
+    python benchmarks/bench_long.py [--frames 43200 86400] [--full] [--cache DIR]
 
 Each size runs in its own subprocess (``resource.getrusage`` maxrss of that process); ``--full``
 adds the 1-hour capture (432,000 frames). The markers are made in memory (``run(data=...)``), so
@@ -32,6 +32,11 @@ def child(frames: int, out: str) -> None:
 
     import ikfit
     from bench_batch import problem  # the same 40 markers
+    from ikfit._cache import return_freed_memory
+
+    return_freed_memory()  # as ikfit run / batch / calibrate set the process up
+    if os.environ.get("BENCH_LONG_CACHE"):  # --cache: the compiled programs of an earlier run
+        ikfit.enable_compilation_cache(os.environ["BENCH_LONG_CACHE"])
     from ikfit._demo import demo_channels
     from ikfit.solvers._least_squares import model_markers_batch
 
@@ -61,17 +66,20 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, nargs="+", default=[43200, 86400])
     ap.add_argument("--full", action="store_true", help="also the 1-hour capture, 432,000 frames")
+    ap.add_argument("--cache", help="keep compiled programs in this folder (as ikfit run does); "
+                    "a second invocation then measures warm processes")  # fmt: skip
     ap.add_argument("--child", type=int)
     ap.add_argument("--out", default="/tmp/ikfit_bench_long.bvh")
     a = ap.parse_args()
     if a.child:
         return child(a.child, a.out)
     sizes = [*a.frames, *([432000] if a.full else [])]
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT / "src")}
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT / "src"),
+           **({"BENCH_LONG_CACHE": a.cache} if a.cache else {})}  # fmt: skip
     print(f"# {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"load {os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d')}")  # fmt: skip
     print(f"# command: python benchmarks/bench_long.py --frames {' '.join(map(str, a.frames))}"
-          + (" --full" if a.full else ""))  # fmt: skip
+          + (" --full" if a.full else "") + (f" --cache {a.cache}" if a.cache else ""))  # fmt: skip
     # frames/s after the first chunk: FitResult.steady_fps, the frames of the chunks after the
     # first over their time (the first chunk's call, compile s, compiles and runs its 2,048 rows)
     print(

@@ -210,6 +210,27 @@ def test_clean_demo_has_no_abnormal_rotation(paper):
     assert "0/300 frames with a jump" in rep.describe()
 
 
+def test_orientation_steps_in_blocks_match_scipy(paper, monkeypatch):
+    """The frame-to-frame orientation step is computed in blocks of frames on long trials: every
+    step, across block edges too, is the angle scipy gives between the two frames' rotations."""
+    from scipy.spatial.transform import Rotation
+
+    import ikfit._metrics as metrics
+
+    sk, q = paper
+    q = q + np.random.default_rng(5).normal(scale=4.0, size=q.shape)  # steps of a few degrees
+    whole = abnormal_rotations(sk, q).orientation_step_deg
+    monkeypatch.setattr(metrics, "FRAME_BLOCK", 7)
+    rep = abnormal_rotations(sk, q)
+    np.testing.assert_array_equal(rep.orientation_step_deg, whole)
+    j = rep.joints.index(sk.names[1])
+    chans = [c for c in sk.channels[1] if c.endswith("rotation")]
+    cols = [sk.channel_index(sk.names[1], c) for c in chans]
+    r = Rotation.from_euler("".join(c[0] for c in chans), q[:, cols], degrees=True)  # intrinsic
+    expected = np.degrees((r[:-1].inv() * r[1:]).magnitude())
+    np.testing.assert_allclose(rep.orientation_step_deg[1:, j], expected, atol=1e-6)
+
+
 def test_a_360_wrap_is_a_jump_and_a_wrap(paper):
     sk, q = paper
     q = q.copy()

@@ -364,6 +364,9 @@ class RotationReport:
         )
 
 
+FRAME_BLOCK = 8192  # frames a block when a whole-trial figure needs (frames, 3, 3) temporaries
+
+
 def _rotation_angle_deg(r: np.ndarray) -> np.ndarray:
     """Angle of rotation matrices (..., 3, 3) in degrees, stable near 0 and 180."""
     cos = (np.trace(r, axis1=-2, axis2=-1) - 1.0) / 2.0
@@ -415,11 +418,12 @@ def abnormal_rotations(
         col_joint[ks] = len(joints)
         joints.append(name)
         order = "".join(c[0] for c in rchans)
-        mats = euler_to_matrix_np(rot[:, ks], order)
         d = np.zeros(n)
-        if n > 1:
+        for start in range(0, n - 1, FRAME_BLOCK):  # bounded temporaries on long trials
+            stop = min(n, start + FRAME_BLOCK + 1)
+            mats = euler_to_matrix_np(rot[start:stop, ks], order)
             rel = np.swapaxes(mats[:-1], -1, -2) @ mats[1:]
-            d[1:] = _rotation_angle_deg(rel)
+            d[start + 1 : stop] = _rotation_angle_deg(rel)
         ostep.append(d)
     ostep_arr = np.stack(ostep, axis=1) if ostep else np.zeros((n, 0))
     representation = jumps & (ostep_arr[:, col_joint] <= jump_deg) if cols else np.zeros_like(jumps)
