@@ -73,7 +73,7 @@ def test_a_damaged_program_file_is_exported_again(kept):
     again = fit(model, p, options=options, limits=limits)
     np.testing.assert_array_equal(again.channels, first.channels)
     assert all(f.read_bytes() != b"not a program" for f in files)
-    assert not list(kept.glob(".tmp-*"))  # no half-written file left
+    assert not list(kept.glob(".*.tmp"))  # no half-written file left
 
 
 def _chunk_key(options):

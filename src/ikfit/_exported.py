@@ -24,10 +24,8 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import os
 import pickle
 import pickletools
-import tempfile
 from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
@@ -35,6 +33,9 @@ from pathlib import Path
 import equinox as eqx
 import jax
 from jax import export
+
+from ._atomic import atomic_write
+from ._errors import IkfitError
 
 _FOLDER: Path | None = None
 _UNORDERED = {"EMPTY_SET", "ADDITEMS", "FROZENSET"}  # pickle opcodes of sets
@@ -98,19 +99,6 @@ def _export(fun, args):
     return export.export(jax.jit(flat))(*avals)
 
 
-def _write(path: Path, data: bytes) -> None:
-    """All or nothing: a temporary file beside, renamed (a crash leaves no half program)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".exported")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _program(key: str, fun, args) -> Callable | None:
     """The jitted call of ``key``'s program: read from the folder, else exported and written;
     None where it cannot be exported (the caller runs plain jit)."""
@@ -128,9 +116,11 @@ def _program(key: str, fun, args) -> Callable | None:
             data = exported.serialize()
         except Exception:  # noqa: BLE001 -- a host callback, an unexportable primitive ...
             return None
-        try:
-            _write(path, bytes(data))
-        except OSError:
+        try:  # all or nothing: a crash leaves no half-written program
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_write(path, mode="wb") as f:
+                f.write(bytes(data))
+        except (OSError, IkfitError):
             pass  # a read-only cache folder: this process still uses the program
 
     def program(*xs):
@@ -160,8 +150,6 @@ def filter_jit(fun: Callable) -> Callable:
         if program is None:
             return jitted(*args)
         return program(*jax.tree_util.tree_leaves(eqx.filter(args, eqx.is_array)))
-
-    call.jitted = jitted  # the plain path, for tests that compare the two
     return call
 
 
