@@ -108,10 +108,6 @@ def test_calibration_on_the_trial_explains_the_markers_without_drifting(legs, on
     assert np.linalg.norm(off - tru, axis=1).mean() < 0.7 * np.linalg.norm(nom - tru, axis=1).mean()
 
 
-@pytest.mark.xfail(strict=True, reason="measured 2026-12-18: the thigh's orientation error "
-                   "against truth is 1.55 deg RMS calibrated against 1.39 deg nominal on this "
-                   "noise-free trial (the segment spins the calibration frees trade with the "
-                   "offsets); open, said in the issue's closing note")
 def test_calibration_on_the_trial_turns_the_thigh_as_it_truly_does(legs, on_the_trial):
     sk, _, _, q, _ = legs
     before, _, after = on_the_trial
@@ -180,3 +176,72 @@ def test_calibration_on_the_trial_through_run_and_compare(legs):
     by = {r["method"]: r for r in rows}
     assert by["calibrated"]["marker_rms_mm"] == pytest.approx(calibrated.fit.rms_mm(), rel=0.05)
     assert by["calibrated"]["marker_rms_mm"] < 0.5 * by["lsq"]["marker_rms_mm"]
+
+
+def test_knee_axis_rows_are_zero_for_a_hinge_and_their_jacobian_is_the_derivative():
+    """The joint solve holds a knee to its flexion axis (``knee_rows``): zero for any turn about
+    the axis, whatever the channel order, non-zero off it; the Jacobian against jax.jacfwd of
+    the rows through forward kinematics (an independent derivative)."""
+    import jax
+    import jax.numpy as jnp
+
+    from ikfit._calibrate import hinge_channels, knee_rows
+    from ikfit._kinematics import forward_kinematics
+    from ikfit._rotations import euler_to_matrix_np, matrix_to_euler_np
+
+    sk = preset_config("plug-in-gait-lower").skeleton
+    _, _, knees = hinge_channels(sk)
+    assert len(knees) == 2
+    node, axis = next(iter(knees.items()))
+    rot = [int(sk.channel_start[node]) + k for k, c in enumerate(sk.channels[node])]
+    free = list(range(sk.n_channels))
+    spec = ((node, int(sk.parents[node]), tuple(rot), tuple(rot)),)
+    axes = jnp.asarray(axis[None])
+
+    def rows(q):
+        return knee_rows(spec, axes, 1.0, forward_kinematics(sk, q), len(free))
+
+    rng = np.random.default_rng(0)
+    q = rng.normal(scale=20.0, size=sk.n_channels)
+    # a pure turn about the axis, written in the knee's own Euler channels
+    order = "".join(c[0] for c in sk.channels[node])
+    angle = np.radians(55.0)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    hinge = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+    q[rot] = matrix_to_euler_np(hinge, order)[0]
+    np.testing.assert_allclose(euler_to_matrix_np(q[rot], order), hinge, atol=1e-9)
+    r, _ = rows(jnp.asarray(q))
+    assert np.abs(np.asarray(r)).max() < 1e-9
+    off = min(range(3), key=lambda k: abs(axis["XYZ".index(order[k].upper())]))
+    q[rot[off]] += 5.0  # a turn about another axis: off the hinge
+    r, jac = rows(jnp.asarray(q))
+    assert np.abs(np.asarray(r)).max() > 1e-3
+    ref = jax.jacfwd(lambda x: rows(x)[0])(jnp.asarray(q))
+    np.testing.assert_allclose(np.asarray(jac), np.asarray(ref), atol=1e-9)
+
+
+def test_landmark_turns_undo_a_turn_of_a_pelvis_and_leave_long_bones_alone():
+    """``landmark_turns``: a segment without a long bone (the paper's Hip: thighs and abdomen
+    hang from it) whose calibrated landmarks are its nominal ones turned and shifted gets the
+    turn back; a thigh (one long bone), a segment with tracking markers only, or with fewer
+    than 3 landmarks is not turned."""
+    from ikfit._calibrate import _turn_markers, landmark_turns
+
+    sk = preset_config("paper").skeleton
+    rng = np.random.default_rng(5)
+    nodes = ["Hip"] * 3 + ["Left Thigh"] * 3 + ["Right Thigh"] + ["Chest"] * 2
+    nominal = rng.normal(scale=60 * MM, size=(len(nodes), 3))
+    markers = [Marker(f"m{k}", j, tuple(o))
+               for k, (j, o) in enumerate(zip(nodes, nominal, strict=True))]  # fmt: skip
+    joints = [sk.index(j) for j in nodes]
+    turn = _rotation(np.array([0.0, 0.0, 1.0]), np.radians(8.7))
+    offsets = nominal @ turn.T + np.array([3.0, -2.0, 1.0]) * MM
+    turns = landmark_turns(sk, joints, markers, offsets, nominal)
+    assert set(turns) == {sk.index("Hip")}
+    np.testing.assert_allclose(turns[sk.index("Hip")], turn.T, atol=1e-9)
+    back = _turn_markers(offsets, joints, turns)
+    centred = lambda a: a - a.mean(axis=0)  # noqa: E731
+    np.testing.assert_allclose(centred(back[:3]), centred(nominal[:3]), atol=1e-9)
+    np.testing.assert_array_equal(back[3:], offsets[3:])
+    tracking = [dataclasses.replace(m, tracking=True) if m.joint == "Hip" else m for m in markers]
+    assert landmark_turns(sk, joints, tracking, offsets, nominal) == {}

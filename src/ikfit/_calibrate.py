@@ -21,12 +21,17 @@ markers reweighted by their residuals (Cauchy). What pins them (learnt from AddB
   a thigh wand sits around the thigh is placement, not anatomy) and are held more loosely
   otherwise; markers **only named** (``estimated``) start at the middle of their segment's bone
   and are found from the data.
-- **Hinge-like knees** during calibration: a knee's ab/adduction and twist are pulled toward 0
-  (``hinge_channels``), so marker misplacement goes into offsets, not into joint angles, and the
-  knee's flexion axis pins the spin of the thigh and shank frames; the flexion zero is the
-  skeleton's own, the long axes through the joint centres (the OFFSETs' directions are never
-  changed, only their lengths). This is right for gait-lab knees and wrong for a subject whose
-  knees truly twist or ab/adduct by tens of degrees (benchmarks/README.md, issue 14).
+- **Hinge-like knees** during calibration: each knee's rotation is held to its flexion axis --
+  the lateral axis made perpendicular to the leg's bones (``hinge_channels``), so a leg whose
+  bones slant at rest flexes about the tilted axis its skeleton implies, whatever the knee's
+  channel order -- so marker misplacement goes into offsets, not into joint angles, and the
+  knee's axis pins the spin of the thigh and shank frames; the flexion zero is the skeleton's
+  own, the long axes through the joint centres (a long bone's OFFSET direction is never changed,
+  only its length). This is right for gait-lab knees and wrong for a subject whose knees truly
+  move off that axis by tens of degrees (benchmarks/README.md, issue 14).
+- **Segments without a long bone** (a pelvis: hips and trunk hang from it) are turned at the
+  end to their bony landmarks (``landmark_turns``): their frame is what their landmarks define,
+  as in every gait model, not what the optimiser drifted to.
 - The spins are held loosely (``SPIN_SIGMA_DEG`` one prior unit), so a segment whose marker
   frame the data cannot orient stays near nominal (:func:`gauge_axes` names those segments).
 
@@ -53,6 +58,7 @@ from ._exported import filter_jit
 from ._kinematics import MarkerModel, model_markers_batch, motion_poses
 from ._markers import Marker
 from ._metrics import find_legs
+from ._rotations import DEG
 from ._skeleton import Skeleton, is_rotation
 from ._units import unit_scale
 from .io._labels import side_and_stem
@@ -189,6 +195,58 @@ def remove_gauge(offsets, nominal, joints, gauges, weight) -> np.ndarray:
     return out
 
 
+def landmark_turns(skeleton: Skeleton, joints, markers, offsets, nominal) -> dict[int, np.ndarray]:
+    """The turn that brings each landmark-defined segment's frame back to its bony landmarks:
+    ``{node: R}``, R the rotation (weighted Kabsch, about the landmarks' centroid) that best
+    takes the calibrated ``offsets`` of the node's landmarks onto their ``nominal`` placement.
+
+    A segment with no long bone (:func:`_bone_axis`: several children carrying markers, as a
+    pelvis has with its hips and trunk, or none) has no joint-centre line to define its
+    orientation: gait models define it by its landmarks (the pelvis by the ASIS and PSIS or
+    sacrum). Calibration may find its joint centres elsewhere relative to those landmarks,
+    which is what it is for, but the frame turned with them as a whole (a walk barely tilts the
+    pelvis, so the pelvis tilt and the hips' flexion zero trade off freely) is the gauge the
+    landmarks pin: on the gait2354 walk the self-calibrated pelvis markers turned 8.7 deg about
+    the hip axis and every hip flexion moved -8 deg against OpenSim's. Turning the frame (its
+    markers' offsets and its children's OFFSETs by R; the poses take R^T up, so every marker and
+    joint centre stays where it is in the room) restores the landmarks' definition. Segments with
+    fewer than 3 non-collinear landmarks (``tracking`` and ``estimated`` markers are none) are
+    left as they are."""
+    carries = np.zeros(skeleton.n_nodes, dtype=bool)
+    carries[list(joints)] = True
+    joints = np.asarray(joints)
+    out: dict[int, np.ndarray] = {}
+    for node in sorted(set(joints.tolist())):
+        if _bone_axis(skeleton, node, carries) is not None:
+            continue
+        idx = [k for k in np.flatnonzero(joints == node)
+               if not markers[k].tracking and not markers[k].estimated and markers[k].stiffness > 0]  # fmt: skip
+        if len(idx) < 3:
+            continue
+        w = np.array([markers[k].stiffness * markers[k].weight for k in idx], dtype=float)
+        a = np.asarray(offsets, float)[idx]
+        b = np.asarray(nominal, float)[idx]
+        a = a - np.average(a, axis=0, weights=w)
+        b = b - np.average(b, axis=0, weights=w)
+        sv = np.linalg.svd(b, compute_uv=False)
+        if sv[1] < 1e-3 * max(sv[0], 1e-12):  # collinear: no orientation
+            continue
+        u, _, vt = np.linalg.svd((a * w[:, None]).T @ b)
+        rot = vt.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T))]) @ u.T  # R a ~ b
+        out[node] = rot
+    return out
+
+
+def _turn_markers(offsets, joints, turns) -> np.ndarray:
+    """``offsets`` with the markers of each node in ``turns`` turned by its R."""
+    out = np.array(offsets, dtype=float)
+    joints = np.asarray(joints)
+    for node, rot in turns.items():
+        idx = np.flatnonzero(joints == node)
+        out[idx] = out[idx] @ rot.T
+    return out
+
+
 def _rest_axis_channel(skeleton: Skeleton, node: int, direction: np.ndarray):
     """(index, channel) of the node's rotation channel whose axis at rest (its own X, Y or Z:
     every rest rotation is the identity) lies closest to ``direction``; None without any."""
@@ -198,7 +256,9 @@ def _rest_axis_channel(skeleton: Skeleton, node: int, direction: np.ndarray):
     return max(chans, key=lambda kc: abs(direction["XYZ".index(kc[1][0])]))
 
 
-def hinge_channels(skeleton: Skeleton) -> tuple[list[int], dict[int, np.ndarray]]:
+def hinge_channels(
+    skeleton: Skeleton,
+) -> tuple[list[int], dict[int, np.ndarray], dict[int, np.ndarray]]:
     """What calibration holds near zero, and the segments whose marker frames may turn for it.
 
     Channels: each knee's (``find_legs``: the joint the shank hangs from) rotation channels but
@@ -208,19 +268,27 @@ def hinge_channels(skeleton: Skeleton) -> tuple[list[int], dict[int, np.ndarray]
     turns by 20-40 degrees, measured from the foot's own markers. Segments: ``{node: unit axis
     in its frame}`` -- the thigh and shank about their bones, the foot about the shank's --
     whose markers turn together as the priors pull (the frames' spin is what the knee's axis
-    and the foot's progression pin). Empty where the legs are not found."""
+    and the foot's progression pin). Knees: ``{knee node: unit axis in the thigh's frame}``,
+    each knee's flexion axis -- the lateral axis made perpendicular to the leg's bones (their
+    mean rest direction) -- which the joint solve holds the knee's rotation to (``_Joint``: a
+    knee that keeps this axis is a hinge about it, whatever its channels' order). A leg whose
+    bones slant at rest (CMU's, 20 degrees in the frontal plane) flexes about that tilted axis,
+    which its Euler channels show as ab/adduction and twist that follow the flexion; the channel
+    priors, meant for the first poses only, hold those at 0. Empty where the legs are not
+    found."""
     try:
         legs = find_legs(skeleton)
     except IkfitError:
-        return [], {}
+        return [], {}, {}
     rest = skeleton.rest_positions()
     hips = [skeleton.index(legs[side][0][0]) for side in ("left", "right")]
     lateral = rest[hips[0]] - rest[hips[1]]
     if np.linalg.norm(lateral) < 1e-9:
-        return [], {}
+        return [], {}, {}
     lateral = lateral / np.linalg.norm(lateral)
     channels: list[int] = []
     spins: dict[int, np.ndarray] = {}
+    knees: dict[int, np.ndarray] = {}
     for side in ("left", "right"):
         (thigh, knee_name), (_, ankle_name) = legs[side]
         knee, ankle = skeleton.index(knee_name), skeleton.index(ankle_name)
@@ -236,10 +304,15 @@ def hinge_channels(skeleton: Skeleton) -> tuple[list[int], dict[int, np.ndarray]
             twist = _rest_axis_channel(skeleton, ankle, shank_axis)
             if twist is not None:
                 channels.append(int(start[ankle]) + twist[0])
-            spins[skeleton.index(thigh)] = thigh_axis / np.linalg.norm(thigh_axis)
+            thigh_axis = thigh_axis / np.linalg.norm(thigh_axis)
+            spins[skeleton.index(thigh)] = thigh_axis
             spins[knee] = shank_axis
             spins[ankle] = shank_axis
-    return channels, spins
+            bone = thigh_axis + shank_axis
+            axis = lateral - (lateral @ bone) * bone / max(bone @ bone, 1e-12)
+            if flex is not None and sum(is_rotation(c) for c in skeleton.channels[knee]) == 3:
+                knees[knee] = axis / np.linalg.norm(axis)
+    return channels, spins, knees
 
 
 def _pick(valid: np.ndarray, n: int) -> np.ndarray:
@@ -397,7 +470,9 @@ class _Joint(eqx.Module):
 
     (``n_m`` its nominal placement, turned by its segment's spin), the skeleton's OFFSETs at
     ``s_g * base``; the frames' rows are the fitter's own (``frame_rows``: weighted markers, the
-    limits and the hinge priors as soft limits), the priors' rows are linear in ``p``."""
+    limits and the ankles' hinge priors as soft limits), then each held knee's axis rows,
+    ``knee_k * (L a - a)`` with L the knee's rotation in its thigh's frame and ``a`` its flexion
+    axis (zero exactly when the knee turns about ``a``); the priors' rows are linear in ``p``."""
 
     problem: Any  # the fitter's _Problem, its model's offsets replaced in every evaluation
     base_channels: Array  # (channels,) the frame vector outside the fitted channels
@@ -407,6 +482,10 @@ class _Joint(eqx.Module):
     prior_c: Array  # (Q, P): the priors' rows, C p - c0
     prior_c0: Array  # (Q,)
     moving: Array  # (P,) 1 where a parameter is fitted, 0 where it is held (fit_scales ...)
+    knee_axes: Array  # (H, 3) each held knee's flexion axis in its thigh's frame
+    knee_k: float = eqx.field(static=True)  # a knee row's weight: per radian of axis tilt
+    knees: tuple[tuple[int, int, tuple[int, ...], tuple[int, ...]], ...] = eqx.field(static=True)
+    # per held knee: (node, thigh node, its rotation channels' places in y, their channels)
     node_group: tuple[int, ...] = eqx.field(static=True)  # per node: its scale group, -1
     marker_spin: tuple[int, ...] = eqx.field(static=True)  # per marker: its spin, -1
     pairs: tuple[tuple[int, int, int, int], ...] = eqx.field(static=True)  # (m, node, parent, g)
@@ -463,6 +542,9 @@ def _joint_fn(y, args):
 
     def frame(q, meas, w):
         r, jac, pose = frame_rows(q, (problem, joint.base_channels, meas, w))
+        if joint.knees:
+            r_k, j_k = knee_rows(joint.knees, joint.knee_axes, joint.knee_k, pose, jac.shape[1])
+            r, jac = jnp.concatenate([r, r_k]), jnp.concatenate([jac, j_k])
         rot_j = pose.rotations[jm]  # (M, 3, 3)
         # d marker / d p, (M, 3, P), weighted like the rows
         d = jnp.zeros((n_m, 3, n_p), q.dtype)
@@ -487,6 +569,25 @@ def _joint_fn(y, args):
     r_b, j_b, b_b = jax.vmap(frame)(blocks, measured, w_sqrt)
     r_s = joint.prior_c @ p - joint.prior_c0
     return (r_b, r_s), ((j_b, b_b, joint.prior_c), None)
+
+
+def knee_rows(knees, axes, k: float, pose, n_free: int):
+    """The held knees' axis rows (3 a knee; ``knees`` as ``_Joint.knees``, ``axes`` their
+    flexion axes, ``k`` the rows' weight) and their Jacobian in the free channels: with R_t,
+    R_k the thigh's and the shank's world rotations, ``v = R_t^T R_k a - a``; a knee channel of
+    world axis w turns R_k a by ``w x R_k a`` per radian, and the thigh's channels turn both
+    alike (v depends on the knee's own channels only)."""
+    rows, jacs = [], []
+    for h, (node, parent, places, chans) in enumerate(knees):
+        a = axes[h]
+        ra = pose.rotations[node] @ a
+        rt = pose.rotations[parent]
+        rows.append(k * (rt.T @ ra - a))
+        j = jnp.zeros((3, n_free), ra.dtype)
+        for place, chan in zip(places, chans, strict=True):
+            j = j.at[:, place].set(k * DEG * (rt.T @ jnp.cross(pose.channel_axes[chan], ra)))
+        jacs.append(j)
+    return jnp.concatenate(rows), jnp.concatenate(jacs)
 
 
 @filter_jit
@@ -571,8 +672,8 @@ def calibrate(
     ``stiffness``, ``slack_mm``, ``tracking`` and ``estimated`` are used and kept (default: the
     model's, landmarks of stiffness 1). ``stiffness`` (``{name: value}``) overrides the markers'
     own. ``hinge``: hold the knees hinge-like and the feet's progression near zero while
-    calibrating, their segments free to spin (``hinge_channels``). ``gauge`` turns the markers
-    of other segments the data cannot orient back toward nominal (``gauge_axes``).
+    calibrating, their segments free to spin (``hinge_channels``). ``gauge``: turn each segment
+    without a long bone (a pelvis) to its bony landmarks at the end (``landmark_turns``).
     Non-estimated offsets stay within ``cap_mm`` of nominal (scaled with the figure).
     ``chunk``: the compiled scan length of the pose fits (default: that of a fit of all of
     ``positions``; give the trial's when calibrating on a static one), so that they share the
@@ -594,9 +695,20 @@ def calibrate(
     mm_unit = unit_scale("mm", sk0.unit)
     groups = scale_groups(sk0, symmetric)
     w_marker = np.array([m.weight for m in markers], dtype=float)
-    held, spins = hinge_channels(sk0) if hinge else ([], {})
-    free = set(free_channels(model, options).tolist())
-    priors = {c: HINGE_MM_PER_DEG * mm_unit for c in held if c in free}
+    held, spins, knees = hinge_channels(sk0) if hinge else ([], {}, {})
+    free_list = free_channels(model, options).tolist()
+    free = set(free_list)
+    priors = {c: HINGE_MM_PER_DEG * mm_unit for c in held if c in free}  # the first poses'
+    knee_rows = []  # the joint solve holds these knees by their axis, not their channels
+    for node, axis in knees.items():
+        start_k = int(sk0.channel_start[node])
+        rot = [start_k + k for k, c in enumerate(sk0.channels[node])
+               if is_rotation(c) and start_k + k in free]  # fmt: skip
+        if rot:
+            knee_rows.append((node, int(sk0.parents[node]),
+                              tuple(free_list.index(c) for c in rot), tuple(rot), axis))  # fmt: skip
+    in_rows = {c for row in knee_rows for c in row[3]}
+    joint_priors = {c: k for c, k in priors.items() if c not in in_rows}
     spins = {k: v for k, v in spins.items() if k in set(model.joints)} if fit_offsets else {}
     estimated = np.array([m.estimated for m in markers])
     # The frames' first poses: the nominal model, each frame afresh (a marker only named weighs
@@ -609,7 +721,7 @@ def calibrate(
     nominal_model = _subject_model(sk0, groups, np.ones(len(groups)), markers, nominal)
     first = fit(nominal_model, meas, weights=w_first, options=opts, limits=limits,
                 independent=True, starts=start, priors=priors, chunk=chunk)  # fmt: skip
-    s = _setup(nominal_model, meas, w_marker, None, opts, limits, None, priors=priors)
+    s = _setup(nominal_model, meas, w_marker, None, opts, limits, None, priors=joint_priors)
     spin_nodes = sorted(spins)
     node_group = [-1] * sk0.n_nodes
     for g, idx in enumerate(groups):
@@ -628,7 +740,10 @@ def calibrate(
                              np.ones(len(spin_nodes)), np.full(3 * len(markers), float(fit_offsets))])  # fmt: skip
     joint = _Joint(s.problem, cast(s.base), cast(sk0.offsets), cast(nominal),
                    cast(np.array([spins[k] for k in spin_nodes]).reshape(-1, 3)), cast(c),
-                   cast(c0), cast(moving), tuple(node_group),
+                   cast(c0), cast(moving),
+                   cast(np.array([row[4] for row in knee_rows]).reshape(-1, 3)),
+                   HINGE_MM_PER_DEG * mm_unit / DEG, tuple(row[:4] for row in knee_rows),
+                   tuple(node_group),
                    tuple(spin_nodes.index(j) if j in spins else -1 for j in model.joints),
                    tuple(pairs), len(groups))  # fmt: skip
     scale_q = s.solver.scale
@@ -663,9 +778,11 @@ def calibrate(
     norm = np.linalg.norm(delta, axis=1, keepdims=True)
     offsets = np.where(estimated[:, None], offsets,
                        target + delta * np.minimum(1.0, cap_mm * mm_unit / np.maximum(norm, 1e-12)))  # fmt: skip
+    turns = landmark_turns(sk0, model.joints, markers, offsets, target) if gauge else {}
+    offsets = _turn_markers(offsets, model.joints, turns)
     rows = [dataclasses.replace(m, offset=tuple(map(float, o)), estimated=False)
             for m, o in zip(markers, offsets, strict=True)]  # fmt: skip
-    result = _subject_model(sk0, groups, scales, rows, offsets)
+    result = _subject_model(sk0, groups, scales, rows, offsets, turns)
     # Both models judged alike: their frames' poses fitted again without the calibration's priors
     later = dataclasses.replace(opts, first_max_steps=opts.max_steps)
     q_fit = np.asarray(s.base, float)[None].repeat(len(pick), 0)
@@ -680,10 +797,15 @@ def calibrate(
                    nominal_rms_mm=nominal_fit.rms_mm())  # fmt: skip
 
 
-def _subject_model(sk0: Skeleton, groups, scales, markers, offsets) -> MarkerModel:
+def _subject_model(sk0: Skeleton, groups, scales, markers, offsets, turns=None) -> MarkerModel:
+    """The subject's model: ``sk0``'s OFFSETs scaled by their groups', the children's of each
+    node in ``turns`` ({node: R}) turned by R (that node's frame turned to its landmarks)."""
     new_off = np.array(sk0.offsets, dtype=float)
     for g, idx in enumerate(groups):
         new_off[idx] = sk0.offsets[idx] * scales[g]
+    for node, rot in (turns or {}).items():
+        kids = list(sk0.children(node))
+        new_off[kids] = new_off[kids] @ rot.T
     rows = [dataclasses.replace(m, offset=tuple(map(float, o)))
             for m, o in zip(markers, offsets, strict=True)]  # fmt: skip
     return MarkerModel.build(sk0.with_offsets(new_off), rows)
