@@ -167,7 +167,8 @@ def gait2354_reference():
         sk = r.skeleton
         for coord, joint in (("hip_flexion_r", "femur_r"), ("knee_angle_r", "tibia_r"),
                              ("ankle_angle_r", "talus_r"), ("hip_flexion_l", "femur_l"),
-                             ("knee_angle_l", "tibia_l"), ("ankle_angle_l", "talus_l")):  # fmt: skip
+                             ("knee_angle_l", "tibia_l"), ("ankle_angle_l", "talus_l"),
+                             ("pelvis_tilt", "pelvis")):  # fmt: skip
             ours = np.interp(t_ref, t, r.fit.channels[:, sk.channel_index(joint, "Zrotation")])
             cor, rms, off = _stats(ours, ref[:, labels.index(coord)])
             print(f"| {name} | {coord} | {cor:.3f} | {rms:.1f} | {off:+.1f} |")

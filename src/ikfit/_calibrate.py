@@ -696,18 +696,13 @@ def calibrate(
     groups = scale_groups(sk0, symmetric)
     w_marker = np.array([m.weight for m in markers], dtype=float)
     held, spins, knees = hinge_channels(sk0) if hinge else ([], {}, {})
-    free_list = free_channels(model, options).tolist()
-    free = set(free_list)
+    free = set(free_channels(model, options).tolist())
     priors = {c: HINGE_MM_PER_DEG * mm_unit for c in held if c in free}  # the first poses'
-    knee_rows = []  # the joint solve holds these knees by their axis, not their channels
-    for node, axis in knees.items():
-        start_k = int(sk0.channel_start[node])
-        rot = [start_k + k for k, c in enumerate(sk0.channels[node])
-               if is_rotation(c) and start_k + k in free]  # fmt: skip
-        if rot:
-            knee_rows.append((node, int(sk0.parents[node]),
-                              tuple(free_list.index(c) for c in rot), tuple(rot), axis))  # fmt: skip
-    in_rows = {c for row in knee_rows for c in row[3]}
+    knee_channels = {node: [int(sk0.channel_start[node]) + k
+                            for k, c in enumerate(sk0.channels[node]) if is_rotation(c)]
+                     for node in knees}  # fmt: skip
+    # the joint solve holds these knees by their axis rows, not by priors on their channels
+    in_rows = {c for chans in knee_channels.values() for c in chans}
     joint_priors = {c: k for c, k in priors.items() if c not in in_rows}
     spins = {k: v for k, v in spins.items() if k in set(model.joints)} if fit_offsets else {}
     estimated = np.array([m.estimated for m in markers])
@@ -722,6 +717,13 @@ def calibrate(
     first = fit(nominal_model, meas, weights=w_first, options=opts, limits=limits,
                 independent=True, starts=start, priors=priors, chunk=chunk)  # fmt: skip
     s = _setup(nominal_model, meas, w_marker, None, opts, limits, None, priors=joint_priors)
+    y_place = {int(c): k for k, c in enumerate(s.free)}  # a channel's place in a frame's y
+    knee_rows = []
+    for node, axis in knees.items():
+        rot = [c for c in knee_channels[node] if c in y_place]
+        if rot:
+            knee_rows.append((node, int(sk0.parents[node]), tuple(y_place[c] for c in rot),
+                              tuple(rot), axis))  # fmt: skip
     spin_nodes = sorted(spins)
     node_group = [-1] * sk0.n_nodes
     for g, idx in enumerate(groups):
