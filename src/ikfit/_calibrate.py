@@ -718,11 +718,11 @@ def calibrate(
                 independent=True, starts=start, priors=priors, chunk=chunk)  # fmt: skip
     s = _setup(nominal_model, meas, w_marker, None, opts, limits, None, priors=joint_priors)
     y_place = {int(c): k for k, c in enumerate(s.free)}  # a channel's place in a frame's y
-    knee_rows = []
+    held_knees = []
     for node, axis in knees.items():
         rot = [c for c in knee_channels[node] if c in y_place]
         if rot:
-            knee_rows.append((node, int(sk0.parents[node]), tuple(y_place[c] for c in rot),
+            held_knees.append((node, int(sk0.parents[node]), tuple(y_place[c] for c in rot),
                               tuple(rot), axis))  # fmt: skip
     spin_nodes = sorted(spins)
     node_group = [-1] * sk0.n_nodes
@@ -743,8 +743,8 @@ def calibrate(
     joint = _Joint(s.problem, cast(s.base), cast(sk0.offsets), cast(nominal),
                    cast(np.array([spins[k] for k in spin_nodes]).reshape(-1, 3)), cast(c),
                    cast(c0), cast(moving),
-                   cast(np.array([row[4] for row in knee_rows]).reshape(-1, 3)),
-                   HINGE_MM_PER_DEG * mm_unit / DEG, tuple(row[:4] for row in knee_rows),
+                   cast(np.array([row[4] for row in held_knees]).reshape(-1, 3)),
+                   HINGE_MM_PER_DEG * mm_unit / DEG, tuple(row[:4] for row in held_knees),
                    tuple(node_group),
                    tuple(spin_nodes.index(j) if j in spins else -1 for j in model.joints),
                    tuple(pairs), len(groups))  # fmt: skip
