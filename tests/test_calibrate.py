@@ -1,5 +1,5 @@
 """Calibration without drift: the rotations of a segment's markers that data cannot see (its
-gauge) are removed toward nominal, and each marker's stiffness comes from its config row."""
+gauge) stay near nominal, and each marker's stiffness comes from its config row."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ikfit._calibrate import _rotation, calibrate, gauge_axes, remove_gauge
+from ikfit._calibrate import calibrate, gauge_axes
 from ikfit._config import preset_config
 from ikfit._demo import demo_channels
 from ikfit._kinematics import MarkerModel
@@ -19,6 +19,12 @@ from ikfit.solvers._least_squares import SolverOptions, fit, model_markers_batch
 MM = 1 / 25.4  # the paper skeleton is in inches
 LOCK = ("Abdomen", "Left Collar", "Right Collar")
 LEGS = ["Hip", "Left Thigh", "Left Shin", "Left Foot", "Right Thigh", "Right Shin", "Right Foot"]
+
+
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues: the turn by ``angle`` radians about unit ``axis``."""
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
 
 
 @pytest.fixture(scope="module")
@@ -51,21 +57,6 @@ def test_gauge_axes_are_the_bone_axes_and_free_leaves():
     assert sk.index("Hip") not in axes
     # a locked joint cannot take the rotation up
     assert sk.index("Left Shin") not in gauge_axes(sk, joints, lock=("Left Shin:Yrotation",))
-
-
-def test_remove_gauge_undoes_an_unseen_spin_and_nothing_else():
-    sk = preset_config("paper").skeleton
-    node = sk.index("Left Thigh")
-    axis = gauge_axes(sk, [node, sk.index("Left Shin")])[node]
-    rng = np.random.default_rng(0)
-    nominal = rng.normal(size=(3, 3))
-    spun = nominal @ _rotation(axis, 0.4).T
-    out = remove_gauge(spun, nominal, [node] * 3, {node: axis}, np.ones(3))
-    np.testing.assert_allclose(out, nominal, atol=1e-12)
-    # a change the data does see (along the bone) stays
-    moved = spun + 0.3 * axis
-    out = remove_gauge(moved, nominal, [node] * 3, {node: axis}, np.ones(3))
-    np.testing.assert_allclose(out, nominal + 0.3 * axis, atol=1e-12)
 
 
 def _thigh_error_deg(sk, q_true, q_fit):
@@ -206,8 +197,7 @@ def test_knee_axis_rows_are_zero_for_a_hinge_and_their_jacobian_is_the_derivativ
     # a pure turn about the axis, written in the knee's own Euler channels
     order = "".join(c[0] for c in sk.channels[node])
     angle = np.radians(55.0)
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    hinge = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+    hinge = _rotation(axis, angle)
     q[rot] = matrix_to_euler_np(hinge, order)[0]
     np.testing.assert_allclose(euler_to_matrix_np(q[rot], order), hinge, atol=1e-9)
     r, _ = rows(jnp.asarray(q))

@@ -62,7 +62,7 @@ from ._rotations import DEG
 from ._skeleton import Skeleton, is_rotation
 from ._units import unit_scale
 from .io._labels import side_and_stem
-from .solvers._least_squares import fit, frame_rows, free_channels, trial_chunk
+from .solvers._least_squares import _kabsch, fit, frame_rows, free_channels, trial_chunk
 from .solvers._options import PLAIN_PRIOR, SolverOptions, channel_ref
 
 PRIOR_MM = 3.0  # one prior unit costs this marker error (mm) in every calibration frame
@@ -160,41 +160,6 @@ def gauge_axes(
     return out
 
 
-def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
-
-
-def remove_gauge(offsets, nominal, joints, gauges, weight) -> np.ndarray:
-    """``offsets`` with the markers of each node in ``gauges`` (see :func:`gauge_axes`) turned
-    together by the unseen rotation that best brings them back to ``nominal`` (least squares,
-    weighted by ``weight``, each marker's stiffness). The poses refitted after take the rotation
-    up, so the data is explained as before, but the segment frame cannot drift."""
-    out = np.array(offsets, dtype=float)
-    joints = np.asarray(joints)
-    for node, axis in gauges.items():
-        idx = np.flatnonzero(joints == node)
-        o, n, w = out[idx], np.asarray(nominal)[idx], np.asarray(weight, dtype=float)[idx]
-        if axis is not None:
-            o_p = o - np.outer(o @ axis, axis)
-            n_p = n - np.outer(n @ axis, axis)
-            sin = np.sum(w * (np.cross(o_p, n_p) @ axis))
-            cos = np.sum(w * np.sum(o_p * n_p, axis=1))
-            rot = _rotation(axis, float(np.arctan2(sin, cos)))
-        elif np.linalg.matrix_rank(o, tol=1e-9 * max(np.abs(o).max(), 1e-12)) >= 2:
-            u, _, vt = np.linalg.svd((o * w[:, None]).T @ n)  # Kabsch about the joint
-            rot = vt.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T))]) @ u.T
-        else:  # one direction: the smallest turn onto nominal's
-            a, b = (w @ o), (w @ n)
-            cross = np.cross(a, b)
-            if np.linalg.norm(cross) < 1e-12:
-                continue
-            rot = _rotation(cross / np.linalg.norm(cross),
-                            float(np.arctan2(np.linalg.norm(cross), a @ b)))  # fmt: skip
-        out[idx] = o @ rot.T
-    return out
-
-
 def landmark_turns(skeleton: Skeleton, joints, markers, offsets, nominal) -> dict[int, np.ndarray]:
     """The turn that brings each landmark-defined segment's frame back to its bony landmarks:
     ``{node: R}``, R the rotation (weighted Kabsch, about the landmarks' centroid) that best
@@ -224,16 +189,12 @@ def landmark_turns(skeleton: Skeleton, joints, markers, offsets, nominal) -> dic
         if len(idx) < 3:
             continue
         w = np.array([markers[k].stiffness * markers[k].weight for k in idx], dtype=float)
-        a = np.asarray(offsets, float)[idx]
         b = np.asarray(nominal, float)[idx]
-        a = a - np.average(a, axis=0, weights=w)
-        b = b - np.average(b, axis=0, weights=w)
-        sv = np.linalg.svd(b, compute_uv=False)
+        sv = np.linalg.svd(b - np.average(b, axis=0, weights=w), compute_uv=False)
         if sv[1] < 1e-3 * max(sv[0], 1e-12):  # collinear: no orientation
             continue
-        u, _, vt = np.linalg.svd((a * w[:, None]).T @ b)
-        rot = vt.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T))]) @ u.T  # R a ~ b
-        out[node] = rot
+        rot, _, _ = _kabsch(np.asarray(offsets, float)[idx], b, w)  # R a ~ b about the centroids
+        out[node] = np.asarray(rot, dtype=float)
     return out
 
 
@@ -437,10 +398,6 @@ def _linear_solve(model, channels, measured, weights, groups, base, nominal, pre
         lhs[sl, sl] += precision[m] * unit * frames * (1e12 if not fit_offsets else 1.0)
     x = np.linalg.solve(lhs, rhs)
     return x[:n_g], x[n_g : n_g + n_j], x[n_g + n_j :].reshape(n_m, 3)
-
-
-def _spin(axis: np.ndarray, angle: float) -> np.ndarray:
-    return _rotation(axis, angle)
 
 
 def _initial_offsets(skeleton: Skeleton, model: MarkerModel, markers) -> np.ndarray:

@@ -287,7 +287,7 @@ MOTION_CHUNK = 4096
 def _by_chunks(fn, channels: np.ndarray, dtype, outs: tuple[tuple[int, ...], ...]):
     """``fn(q)`` (a compiled function of (chunk, channels) frames returning arrays with a leading
     frames axis, shapes ``outs`` after it) over ``channels`` in chunks of fixed length (the last
-    padded with rest frames), filled into float64 numpy arrays allocated once."""
+    padded with zero frames, their results dropped), filled into float64 numpy arrays allocated once."""
     n = len(channels)
     size = min(MOTION_CHUNK, 1 << max(int(np.ceil(np.log2(max(n, 1)))), 4))
     result = tuple(np.empty((n, *shape)) for shape in outs)
