@@ -181,4 +181,51 @@ def test_a_channel_whose_markers_are_gone_is_held_not_drifted():
     # degrees per frame: no jump when it returns (without the hold, the velocity prior alone
     # still lets it jump ~26 degrees)
     assert out[100.0][1] < 5.0 < 15.0 < out[0.0][1]
-    assert out[100.0][0] < 0.5 * out[0.0][0]
+    # the worst error over the gap: 18.4 against 36.7 degrees (18.3 / 38.0 before each marker's
+    # robust scale learnt its typical distance)
+    assert out[100.0][0] < 0.6 * out[0.0][0]
+
+
+def test_a_marker_the_model_always_misses_is_averaged_and_a_wild_one_still_discounted():
+    """Each marker's robust scale learns its own typical distance (``_typical_update``): after
+    300 rows at 80 mm (the others at 10 mm) that marker weighs in like the rest instead of being
+    discounted in every row; a jump of that marker to 400 mm is still discounted, and so is a
+    marker lying 500 mm off for as long (beyond the 100 mm cap: fallen off)."""
+    import types
+
+    import jax.numpy as jnp
+
+    from ikfit.solvers._least_squares import _robust_weights, _typical_update
+
+    memory = 120
+    robust = ("cauchy", 2, 20.0, 2.0, memory, 100.0)  # kind, rounds, floor, adapt, memory, cap
+    present = jnp.ones(10, dtype=bool)
+    # the model's markers at the origin, the measured ones d away: only the distances matter
+    problem = types.SimpleNamespace(markers=lambda y, base: jnp.zeros((10, 3)), has_slack=False)
+
+    def cauchy(d, typical):
+        measured = jnp.zeros((10, 3)).at[:, 0].set(d)
+        w_sqrt, dist, scale = _robust_weights(robust, problem, None, None, measured,
+                                              jnp.ones(10), typical)  # fmt: skip
+        assert np.allclose(dist, d, atol=1e-4)
+        return w_sqrt**2, scale
+
+    d = jnp.array([10.0] * 8 + [80.0, 500.0])
+    typical, seen = jnp.zeros(10), jnp.zeros(10)
+    w_first, _ = cauchy(d, typical)
+    for _ in range(300):
+        _, scale = cauchy(d, typical)
+        typical, seen = _typical_update(typical, seen, d, scale, present, memory)
+    w, _ = cauchy(d, typical)
+    # 80 mm: discounted (0.06), then weighed in (its scale 2 x 80 mm, capped at 100: 0.61)
+    assert float(w_first[8]) < 0.06 and float(w[8]) > 0.6
+    assert float(abs(typical[8] - 80.0)) < 1.0 and int(seen[0]) == memory
+    jump = d.at[8].set(400.0)
+    assert float(cauchy(jump, typical)[0][8]) < 0.1
+    assert float(w[9]) < 0.05  # 500 mm for 300 rows: still an outlier
+    # a plain mean while fewer than `memory` rows were seen; absent markers keep theirs
+    t1, n1 = _typical_update(jnp.zeros(2), jnp.zeros(2), jnp.array([6.0, 6.0]),
+                             jnp.array([20.0, 20.0]), jnp.array([True, False]), memory)  # fmt: skip
+    t2, n2 = _typical_update(t1, n1, jnp.array([12.0, 6.0]), jnp.array([20.0, 20.0]),
+                             jnp.array([True, False]), memory)  # fmt: skip
+    assert np.allclose(t2, [9.0, 0.0]) and np.allclose(n2, [2.0, 0.0])

@@ -372,6 +372,7 @@ def fit_prepared(
         limits=config.limits,
         progress=progress,
         slack_mm=prepared.slack_mm,
+        rate=prepared.rate,
     )
     return dataclasses.replace(result, method=f"{method}/{result.method}"), model.skeleton
 

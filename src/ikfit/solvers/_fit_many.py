@@ -32,12 +32,13 @@ def fit_many(
     q_inits: Sequence[np.ndarray | None] | None = None,
     limits: dict | None = None,
     slack_mm: Sequence[float] | np.ndarray | None = None,
+    rate: float | None = None,
 ) -> list[FitResult]:
     """Fit each array of ``positions`` (each (frames, markers, 3), skeleton units, BVH axes, NaN
     gaps, columns in ``model.names`` order; lengths may differ) as :func:`fit` would -- the same
     problem (limits, slack, fresh starts, retries), through the same chunk loop
     (``ikfit.solvers._least_squares.drive``) -- all in one vmapped scan. ``weights``, ``limits``
-    and ``slack_mm`` are shared; ``q_inits`` gives each trial's frame-0 start (default: a rigid
+    ``slack_mm`` and ``rate`` are shared; ``q_inits`` gives each trial's frame-0 start (default: a rigid
     alignment of the body root). ``seconds`` and ``compile_seconds`` of each result are the
     whole batch's."""
     t0 = time.perf_counter()
@@ -48,7 +49,7 @@ def fit_many(
     inits = list(q_inits) if q_inits is not None else [None] * len(positions)
     if len(inits) != len(positions):
         raise IkfitError(f"fit_many: {len(inits)} q_inits for {len(positions)} trials")
-    setups = [_setup(model, p, weights, q, options, limits, slack_mm)
+    setups = [_setup(model, p, weights, q, options, limits, slack_mm, rate=rate)
               for p, q in zip(positions, inits, strict=True)]  # fmt: skip
     outs, compile_s, _ = drive(setups, options)
     seconds = time.perf_counter() - t0

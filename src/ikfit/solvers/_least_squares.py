@@ -425,33 +425,58 @@ def _median_present(d, present):
     return jnp.where(n > 0, 0.5 * (lo + hi), 0.0)
 
 
-def _robust_weights(robust: tuple, problem, y, base, measured, w_sqrt):
+def _robust_weights(robust: tuple, problem, y, base, measured, w_sqrt, typical):
     """IRLS weights (sqrt) per marker at pose ``y``: Huber ``min(1, c / d)``, Cauchy
     ``1 / (1 + (d / c)^2)`` (none for ``kind == "none"``), times each marker's soft-tissue slack
     weight (``ikfit._soft_tissue``) where the problem has slack, times the marker's own weight
-    (zero for gaps).
+    (zero for gaps). Returns ``(weights, d, c)``: the weights, each marker's distance at ``y``
+    and its scale (skeleton units).
 
-    ``robust = (kind, rounds, floor, adapt)``: the scale ``c`` is ``max(floor, adapt x the
-    median distance of the frame's markers at y)``, so it follows the residuals this model
-    actually has -- a nominal skeleton that misses every marker by 40 mm is not discounted
-    whole, while a marker far beyond what the others leave still is -- and it is large where
-    ``y`` predicts the frame badly (the first frame, one after a gap), where the loss then acts
-    as plain least squares until the pose is found (graduated non-convexity, frame by frame).
+    ``robust = (kind, rounds, floor, adapt, memory, cap)``: the scale ``c`` is ``max(floor,
+    adapt x the median distance of the frame's markers at y)``, so it follows the residuals
+    this model actually has -- a nominal skeleton that misses every marker by 40 mm is not
+    discounted whole, while a marker far beyond what the others leave still is -- and it is
+    large where ``y`` predicts the frame badly (the first frame, one after a gap), where the
+    loss then acts as plain least squares until the pose is found (graduated non-convexity,
+    frame by frame). With a ``memory``, a marker's own scale is at least ``adapt x typical``
+    (its running typical distance, ``_typical_update``), never above ``cap``: a marker this
+    model always misses by some way (an acromion on a rigid trunk, 60-80 mm off in OpenSim's
+    own IK of the gait2354 walk) is averaged like the rest instead of discounted as an outlier
+    in every frame -- which turned that trunk 5-8 degrees away from OpenSim's -- while a marker
+    that leaves its own usual distance is still discounted, and one that has fallen off (far
+    beyond ``cap``) still is.
     """
-    kind, _, floor, adapt = robust
+    kind, _, floor, adapt, memory, cap = robust
     p = problem.markers(y, base)
     d = jnp.sqrt(jnp.sum((p - measured) ** 2, axis=1) + 1e-12)
     w_sqrt = w_sqrt * slack_sqrt_weights(d, problem.slack) if problem.has_slack else w_sqrt
     if kind == "none":
-        return w_sqrt
-    scale = floor
+        return w_sqrt, d, jnp.full_like(d, jnp.inf)
+    scale = jnp.full_like(d, floor)
     if adapt:
-        scale = jnp.maximum(floor, adapt * _median_present(d, w_sqrt > 0))
+        scale = jnp.maximum(scale, adapt * _median_present(d, w_sqrt > 0))
+        if memory:
+            scale = jnp.maximum(scale, jnp.minimum(adapt * typical, cap))
     if kind == "huber":
         w = jnp.minimum(1.0, scale / d)
     else:
         w = 1.0 / (1.0 + (d / scale) ** 2)
-    return w_sqrt * jnp.sqrt(w)
+    return w_sqrt * jnp.sqrt(w), d, scale
+
+
+# A marker's running typical distance counts each frame's distance clipped to this many times
+# the marker's scale (an outlier moves it little), over at most ``memory`` rows.
+TYPICAL_CLIP = 3.0
+
+
+def _typical_update(typical, seen, d, scale, present, memory):
+    """Each present marker's running mean distance (``typical``, over the last ~``memory`` rows
+    it was present in; ``seen`` counts them, up to ``memory``), with this row's distance ``d``
+    clipped to ``TYPICAL_CLIP x scale``: a plain mean while a marker has been seen less than
+    ``memory`` times, an exponential one after."""
+    n = jnp.where(present, jnp.minimum(seen + 1.0, memory), seen)
+    step = jnp.where(present, 1.0 / jnp.maximum(n, 1.0), 0.0)
+    return typical + step * (jnp.minimum(d, TYPICAL_CLIP * scale) - typical), n
 
 
 def _kabsch(a, b, w):
@@ -510,17 +535,21 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
     ``given``: the row starts from ``start`` (free channels) instead of the previous row's pose,
     its velocity prior centred there (frames that are no sequence: calibration's).
 
-    ``robust = (kind, rounds, floor, adapt)``: with a robust loss or soft-tissue slack each
-    frame is solved ``rounds`` times, reweighting the markers by their distance (iteratively
-    reweighted least squares, ``_robust_weights``); the first weights come from the warm start,
-    so a marker that jumps away from where the previous pose predicts it is discounted from the
-    first step. A frame has converged when the last round's solve is optimal.
+    ``robust = (kind, rounds, floor, adapt, memory, cap)``: with a robust loss or soft-tissue
+    slack each frame is solved ``rounds`` times, reweighting the markers by their distance
+    (iteratively reweighted least squares, ``_robust_weights``); the first weights come from the
+    warm start, so a marker that jumps away from where the previous pose predicts it is
+    discounted from the first step. A frame has converged when the last round's solve is optimal.
+
+    The carry ``y_start = (pose, velocity, seen, typical, n_typical)``: the previous row's free
+    channels and their change, whether it saw every marker, and each marker's running typical
+    distance and how many rows it counts (``_typical_update``; zeros at the start).
     """
-    kind, rounds, _, _ = robust
+    kind, rounds, _, _, memory, _ = robust
     irls = kind != "none" or problem.has_slack
 
     def body(carry, row):
-        y_prev, v_prev, seen_prev = carry
+        y_prev, v_prev, seen_prev, typical, n_typical = carry
         meas, w, fresh, again, given, start = row
         y_prev = jnp.where(given, start, y_prev)
         y_prev = jax.lax.cond(fresh, lambda y: _realign(problem, y, base, meas, w),
@@ -544,12 +573,17 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
             # one compiled solve inside a loop over the rounds (compile time grows with every
             # copy of the solver's loop in the graph)
             def round_(_, c):
-                y, _ok, steps = c
-                y, ok, st = solve(y, _robust_weights(robust, problem, y, base, meas, w))
-                return y, ok, steps + st
+                y, _ok, steps, _d, _c = c
+                w_eff, d, scale = _robust_weights(robust, problem, y, base, meas, w, typical)
+                y, ok, st = solve(y, w_eff)
+                return y, ok, steps + st, d, scale
 
-            y, ok, steps = jax.lax.fori_loop(0, rounds, round_,
-                                             (y, jnp.array(False), jnp.array(0)))  # fmt: skip
+            zero = jnp.zeros_like(typical)
+            y, ok, steps, d, scale = jax.lax.fori_loop(
+                0, rounds, round_, (y, jnp.array(False), jnp.array(0), zero, zero))
+            if memory:  # the distances the last round weighed, after the first round's solve
+                typical, n_typical = _typical_update(typical, n_typical, d, scale,
+                                                     (w > 0) & ~fresh, memory)  # fmt: skip
         else:
             y, ok, steps = solve(y, w)
         # Continuity: a rotation is the same pose 360 degrees on, so take the turn nearest the
@@ -560,17 +594,14 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
         at_limit = hard & ((y >= problem.upper - 1e-3) | (y <= problem.lower + 1e-3))
         y = jnp.where(hard, jnp.clip(y, problem.lower, problem.upper), y)
         v_new = jnp.where(fresh | again | given, 0.0, y - y_prev)
-        return (y, v_new, seen), (y, ok, steps, at_limit)
+        return (y, v_new, seen, typical, n_typical), (y, ok, steps, at_limit)
 
-    y0, v0, seen0 = y_start
-    (y_last, v_last, seen_last), (ys, ok, steps, at_limit) = jax.lax.scan(
-        body, (y0, v0, seen0), rows
-    )
+    last, (ys, ok, steps, at_limit) = jax.lax.scan(body, y_start, rows)
     q = jax.vmap(problem.full, in_axes=(0, None))(ys, base)
     p = jax.vmap(
         lambda qq: marker_positions(problem.model, forward_kinematics(problem.model.skeleton, qq))
     )(q)
-    return (y_last, v_last, seen_last), q, p, ok, steps, at_limit
+    return last, q, p, ok, steps, at_limit
 
 
 _fit_chunk = filter_jit(_scan_chunk)  # eqx.filter_jit, its program kept across processes
@@ -674,12 +705,18 @@ class _Setup:
     w_sqrt: np.ndarray  # (markers,) square roots of the marker weights
     repeat: int  # passes over a fresh frame (see _Plan)
     plan: _Plan
-    robust: tuple  # (kind, rounds, floor scale in skeleton units, adapt): static for the scan
+    robust: tuple  # (kind, rounds, floor, adapt, memory rows, cap; skeleton units): static
     starts: np.ndarray | None = None  # (frames, free) each frame's given start (independent)
 
-    def start(self, cast):
-        """The scan's initial carry: the first row's start, zero velocity, nothing seen yet."""
-        return (cast(self.y0), cast(np.zeros(self.free.size)), jnp.asarray(False))
+    def start(self, cast, y=None, typical=None):
+        """The scan's initial carry (``_scan_chunk``): the first row's start (or ``y``), zero
+        velocity, nothing seen yet, the markers' typical distances (``typical = (distances,
+        counts)`` from an earlier scan of the trial, or none yet)."""
+        n_markers = self.positions.shape[1]
+        if typical is None:
+            typical = (cast(np.zeros(n_markers)), cast(np.zeros(n_markers)))
+        y = cast(self.y0) if y is None else y
+        return (y, cast(np.zeros(self.free.size)), jnp.asarray(False), *typical)
 
     @property
     def n_rows(self) -> int:
@@ -710,7 +747,7 @@ class _Setup:
 
 
 def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=None, *,
-           independent=False, starts=None, priors=None) -> _Setup:  # fmt: skip
+           independent=False, starts=None, priors=None, rate=None) -> _Setup:  # fmt: skip
     positions = np.asarray(positions, dtype=float)
     n_frames, n_markers = positions.shape[:2]
     if n_markers != len(model.names):
@@ -774,9 +811,14 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
         jnp.asarray(hard),
     )
     solver, fn = _make_solver(options, channel_scale(model, free), dtype, unit_scale("mm", sk.unit))
+    # each marker's typical distance remembered over robust_memory_s of the trial (its rows;
+    # none without a frame rate, or without a robust loss)
+    memory = 0
+    if rate is not None and options.robust != "none" and options.robust_memory_s > 0:
+        memory = max(1, round(options.robust_memory_s * rate))
     robust = (options.robust, options.robust_rounds,
-              options.robust_scale_mm * unit_scale("mm", sk.unit),
-              float(options.robust_adapt))  # fmt: skip
+              options.robust_scale_mm * unit_scale("mm", sk.unit), float(options.robust_adapt),
+              memory, options.robust_cap_mm * unit_scale("mm", sk.unit))  # fmt: skip
     # A fresh frame needs many steps (from a rigid alignment or the analytic solution); rather
     # than compile a second solver for it, the scan sees it `repeat` times, each pass
     # warm-started from the last, so one compiled chunk serves the whole trial.
@@ -885,6 +927,7 @@ def fit(
     starts: np.ndarray | None = None,
     priors: dict[int, float] | None = None,
     chunk: int | None = None,
+    rate: float | None = None,
 ) -> FitResult:
     """Fit every frame of ``positions`` ((frames, markers, 3), skeleton units, BVH axes, NaN gaps,
     columns in ``model.names`` order). ``q_init`` is frame 0's starting point (the analytic
@@ -896,7 +939,9 @@ def fit(
     tying it to the row before. ``priors`` (``{channel index: weight}``, skeleton units per
     degree): a soft pull of those channels toward 0 in place of their limits (calibration's
     hinge-like knees). ``chunk``: rows per compiled scan (default ``chunk_length``): another
-    fit's, to share its compiled program.
+    fit's, to share its compiled program. ``rate`` (frames per second): with it, the robust loss
+    learns each marker's typical distance over ``options.robust_memory_s`` of the trial
+    (``_robust_weights``); without it, every frame is weighed on its own.
 
     A frame has converged when its solve ends at an optimum (``NormalLevenbergMarquardt``'s
     test); frames with fewer than ``MIN_MARKERS`` markers (``FitResult.sparse``) are held, not
@@ -907,7 +952,7 @@ def fit(
     filled as each chunk finishes; ``model_markers`` is kept in the solve's dtype."""
     t0 = time.perf_counter()
     s = _setup(model, positions, weights, q_init, options, limits, slack_mm,
-               independent=independent, starts=starts, priors=priors)  # fmt: skip
+               independent=independent, starts=starts, priors=priors, rate=rate)  # fmt: skip
     (out,), compile_s, steady = drive([s], options, progress=progress, chunk=chunk)
     return out.result(model, options, time.perf_counter() - t0, compile_s, steady)
 
@@ -973,34 +1018,35 @@ def drive(setups: Sequence[_Setup], options: SolverOptions, *, progress=None,
                 continue  # this trial ended in an earlier chunk
             # the warm start for the next chunk is the last real row, not the padding (padding
             # rows have no markers: carry the last real row, at rest)
-            carry[k] = y_next if n == chunk else (
-                cast(np.asarray(q[n - 1])[s.free]), cast(np.zeros(s.free.size)),
-                jnp.asarray(False))  # fmt: skip
+            carry[k] = y_next if n == chunk else s.start(
+                cast, cast(np.asarray(q[n - 1])[s.free]), y_next[3:])
             out.put(done, frames, q, p, ok, st, lim)
         del answers
         done += chunk
         if progress:
             progress(sum(int(s.plan.last[:done].sum()) for s in setups),
                      sum(s.positions.shape[0] for s in setups))  # fmt: skip
-    for s, out, base in zip(setups, outs, bases, strict=True):
-        _retry(s, out, options, base, chunk, cast)
+    for s, out, base, last in zip(setups, outs, bases, carry, strict=True):
+        _retry(s, out, options, base, chunk, cast, last[3:])
         out.finish()
     steady = steady_frames / steady_s if steady_frames and steady_s > 0 else None
     return outs, compile_s, steady
 
 
-def _retry(s: _Setup, out: _Outputs, options: SolverOptions, base, chunk: int, cast) -> None:
+def _retry(s: _Setup, out: _Outputs, options: SolverOptions, base, chunk: int, cast,
+           typical) -> None:  # fmt: skip
     """Frames (with markers) that did not converge are solved again from a fresh start (the rest
     pose realigned rigidly onto the frame, ``repeat`` passes), fed to the same compiled scan (no
     new compilation), and the new solution kept when it converged and fits the markers at least
-    as well. At most ``options.retries``."""
+    as well. At most ``options.retries``. ``typical``: the markers' typical distances at the end
+    of the trial's scan (``_Setup.start``)."""
     bad = np.flatnonzero(~out.converged & ~out.sparse)[: options.retries]
     y_rest = cast(s.rest)
     for f in bad:
         plan = _Plan.single(int(f), min(s.repeat, chunk))
         n = plan.n_rows
         rows, frames = s.chunk_inputs(0, chunk, n, plan)
-        start = (y_rest, cast(np.zeros(s.free.size)), jnp.asarray(False))
+        start = s.start(cast, y_rest, typical)
         _, q, p, ok, st, lim = _fit_chunk(s.solver, s.fn, options.max_steps, s.problem, base,
                                           start, _device_rows(rows, cast), s.robust)  # fmt: skip
         k = n - 1

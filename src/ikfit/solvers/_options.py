@@ -52,6 +52,11 @@ class SolverOptions:
     # fixed robust_scale_mm.
     robust_scale_mm: float = 20.0
     robust_adapt: float = 2.0
+    # ... and, for each marker, at least robust_adapt x its own typical distance over the last
+    # robust_memory_s of the trial (needs the frame rate: fit(rate=...); 0 for none), never
+    # above robust_cap_mm: what the model always misses is averaged, what leaves it discounted.
+    robust_memory_s: float = 2.0
+    robust_cap_mm: float = 100.0
     robust_rounds: int = 2  # reweighting rounds per frame (the first from the warm start)
     limit_stiffness: float = 0.1  # penalty per degree beyond a limit, in figure heights
     extrapolate: float = 1.0  # warm start: previous pose + this x the last frame's change
@@ -70,7 +75,9 @@ class SolverOptions:
             raise IkfitError(f"[solver] robust: {self.robust!r} is not none, huber or cauchy")
         if self.robust_scale_mm <= 0 or self.robust_rounds < 1 or self.limit_stiffness <= 0:
             raise IkfitError("[solver] robust_scale_mm, robust_rounds, limit_stiffness must be > 0")
-        if not self.robust_adapt >= 0 or not self.prior >= 0:
-            raise IkfitError("[solver] robust_adapt and prior must be >= 0")
+        if not self.robust_adapt >= 0 or not self.prior >= 0 or not self.robust_memory_s >= 0:
+            raise IkfitError("[solver] robust_adapt, robust_memory_s and prior must be >= 0")
+        if not self.robust_cap_mm > 0:
+            raise IkfitError("[solver] robust_cap_mm must be > 0")
         if self.max_steps < 1 or self.first_max_steps < 1 or self.chunk < 1:
             raise IkfitError("[solver] max_steps, first_max_steps and chunk must be positive")
