@@ -455,8 +455,8 @@ def _robust_weights(robust: tuple, problem, y, base, measured, w_sqrt, typical):
     scale = jnp.full_like(d, floor)
     if adapt:
         scale = jnp.maximum(scale, adapt * _median_present(d, w_sqrt > 0))
-        if memory:
-            scale = jnp.maximum(scale, jnp.minimum(adapt * typical, cap))
+        own = jnp.maximum(scale, jnp.minimum(adapt * typical, cap))
+        scale = jnp.where(memory > 0, own, scale)
     if kind == "huber":
         w = jnp.minimum(1.0, scale / d)
     else:
@@ -474,7 +474,7 @@ def _typical_update(typical, seen, d, scale, present, memory):
     it was present in; ``seen`` counts them, up to ``memory``), with this row's distance ``d``
     clipped to ``TYPICAL_CLIP x scale``: a plain mean while a marker has been seen less than
     ``memory`` times, an exponential one after."""
-    n = jnp.where(present, jnp.minimum(seen + 1.0, memory), seen)
+    n = jnp.where(present, jnp.minimum(seen + 1.0, jnp.maximum(memory, 1.0)), seen)
     step = jnp.where(present, 1.0 / jnp.maximum(n, 1.0), 0.0)
     return typical + step * (jnp.minimum(d, TYPICAL_CLIP * scale) - typical), n
 
@@ -581,9 +581,9 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
             zero = jnp.zeros_like(typical)
             y, ok, steps, d, scale = jax.lax.fori_loop(
                 0, rounds, round_, (y, jnp.array(False), jnp.array(0), zero, zero))
-            if memory:  # the distances the last round weighed, after the first round's solve
-                typical, n_typical = _typical_update(typical, n_typical, d, scale,
-                                                     (w > 0) & ~fresh, memory)  # fmt: skip
+            # the distances the last round weighed, after the first round's solve
+            typical, n_typical = _typical_update(typical, n_typical, d, scale,
+                                                 (w > 0) & ~fresh, memory)  # fmt: skip
         else:
             y, ok, steps = solve(y, w)
         # Continuity: a rotation is the same pose 360 degrees on, so take the turn nearest the
@@ -705,7 +705,9 @@ class _Setup:
     w_sqrt: np.ndarray  # (markers,) square roots of the marker weights
     repeat: int  # passes over a fresh frame (see _Plan)
     plan: _Plan
-    robust: tuple  # (kind, rounds, floor, adapt, memory rows, cap; skeleton units): static
+    # (kind, rounds, floor, adapt, memory rows, cap; skeleton units): static but the memory, an
+    # array (0: off), so fits with and without a rate (calibration's) share one compiled scan
+    robust: tuple
     starts: np.ndarray | None = None  # (frames, free) each frame's given start (independent)
 
     def start(self, cast, y=None, typical=None):
@@ -818,7 +820,7 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
         memory = max(1, round(options.robust_memory_s * rate))
     robust = (options.robust, options.robust_rounds,
               options.robust_scale_mm * unit_scale("mm", sk.unit), float(options.robust_adapt),
-              memory, options.robust_cap_mm * unit_scale("mm", sk.unit))  # fmt: skip
+              jnp.asarray(memory, dtype), options.robust_cap_mm * unit_scale("mm", sk.unit))  # fmt: skip
     # A fresh frame needs many steps (from a rigid alignment or the analytic solution); rather
     # than compile a second solver for it, the scan sees it `repeat` times, each pass
     # warm-started from the last, so one compiled chunk serves the whole trial.
