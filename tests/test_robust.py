@@ -44,7 +44,8 @@ def test_a_hyperextended_knee_is_held_at_its_limit_and_flagged(paper):
     assert not hits[("Left Shin", "Xrotation")] & set(range(0, 15))  # only where it was needed
 
 
-def test_one_wild_marker_does_not_wreck_the_pose_with_a_robust_loss(paper):
+@pytest.mark.parametrize("rate", [None, 60.0])  # with a rate, each marker's scale learns its own
+def test_one_wild_marker_does_not_wreck_the_pose_with_a_robust_loss(paper, rate):
     cfg, model, q = paper
     p = model_markers_batch(model, q)
     rng = np.random.default_rng(0)
@@ -54,7 +55,7 @@ def test_one_wild_marker_does_not_wreck_the_pose_with_a_robust_loss(paper):
     bad[30:35, k] += np.array([0.0, 0.0, 120.0 * MM])  # 12 cm off for 5 frames
     plain = fit(model, bad, options=SolverOptions(lock=cfg.solver.lock), limits=cfg.limits)
     opts = SolverOptions(lock=cfg.solver.lock, robust="cauchy", robust_scale_mm=5.0)  # 5x noise
-    robust = fit(model, bad, options=opts, limits=cfg.limits)
+    robust = fit(model, bad, options=opts, limits=cfg.limits, rate=rate)
     clean = fit(model, p, options=SolverOptions(lock=cfg.solver.lock), limits=cfg.limits)
     others = [i for i in range(len(model.names)) if i != k]
 
