@@ -27,16 +27,13 @@ import numpy as np
 
 import ikfit
 from ikfit._calibrate import calibrate
-from ikfit._kinematics import MarkerModel
+from ikfit._fit.channels import channel_limits
+from ikfit._fit.driver import fit
+from ikfit._fit.options import SolverOptions
+from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit._metrics import joint_positions
 from ikfit._pipeline import fit_prepared, prepare, read_input
 from ikfit._synth_artifacts import drop_gaps, misplace_offsets, soft_tissue_artifact, white_noise
-from ikfit.solvers._least_squares import (
-    SolverOptions,
-    channel_limits,
-    fit,
-    model_markers_batch,
-)
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("IKFIT_SHARED_DATA", ROOT.parent / "shared" / "data"))

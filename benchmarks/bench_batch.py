@@ -20,8 +20,8 @@ import numpy as np
 
 import ikfit
 from ikfit._demo import demo_channels
-from ikfit.solvers._fit_many import fit_many
-from ikfit.solvers._least_squares import fit, model_markers_batch
+from ikfit._fit.driver import fit, fit_many
+from ikfit._kinematics import model_markers_batch
 
 
 def problem(n_markers: int):

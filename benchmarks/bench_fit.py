@@ -27,8 +27,16 @@ import jax.numpy as jnp
 import numpy as np
 
 import ikfit
-from ikfit._kinematics import MarkerModel, forward_kinematics, marker_jacobian, marker_positions
-from ikfit.solvers._least_squares import SolverOptions, fit, free_channels, model_markers_batch
+from ikfit._fit.channels import free_channels
+from ikfit._fit.driver import fit
+from ikfit._fit.options import SolverOptions
+from ikfit._kinematics import (
+    MarkerModel,
+    forward_kinematics,
+    marker_jacobian,
+    marker_positions,
+    model_markers_batch,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -83,10 +91,10 @@ def time_scipy(model, p, lock, frames):
     from scipy.optimize import least_squares
 
     free = free_channels(model, SolverOptions(lock=lock))
-    from ikfit.solvers._least_squares import locked_channels
+    from ikfit._fit.channels import locked_channels
 
     base = np.asarray(
-        ikfit.solvers._least_squares.rigid_root_guess(model, p[0], np.isfinite(p[0]).all(1))
+        ikfit._fit.scan.rigid_root_guess(model, p[0], np.isfinite(p[0]).all(1))
     )
     held = locked_channels(model, SolverOptions(lock=lock))
     base[held] = model.skeleton.zero_frame()[held]  # as ikfit holds them

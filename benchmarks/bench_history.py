@@ -64,7 +64,8 @@ def child(spec: dict) -> None:
     from ikfit._skeleton import Skeleton
 
     try:
-        from ikfit.solvers._least_squares import SolverOptions, fit
+        from ikfit._fit.driver import fit
+        from ikfit._fit.options import SolverOptions
     except ImportError:
         fit = None
     takes_mask = "mask" in inspect.signature(marker_jacobian).parameters

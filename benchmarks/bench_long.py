@@ -38,7 +38,7 @@ def child(frames: int, out: str) -> None:
     if os.environ.get("BENCH_LONG_CACHE"):  # --cache: the compiled programs of an earlier run
         ikfit.enable_compilation_cache(os.environ["BENCH_LONG_CACHE"])
     from ikfit._demo import demo_channels
-    from ikfit.solvers._least_squares import model_markers_batch
+    from ikfit._kinematics import model_markers_batch
 
     cfg, model = problem(40)
     markers = cfg.markers

@@ -35,12 +35,13 @@ from pathlib import Path
 import numpy as np
 
 import ikfit
-from ikfit._kinematics import MarkerModel
+from ikfit._fit.channels import free_channels, held_channels
+from ikfit._fit.driver import fit
+from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit._opensim import fit_opensim
 from ikfit._pipeline import prepare, read_input
 from ikfit._units import unit_scale
 from ikfit.io._angles import read_angles
-from ikfit.solvers._least_squares import fit, free_channels, held_channels, model_markers_batch
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("IKFIT_SHARED_DATA", ROOT.parent / "shared" / "data"))

@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 
 from ikfit._errors import IkfitError
-from ikfit._kinematics import MarkerModel, model_markers
-from ikfit._presets import paper_skeleton
-from ikfit._rotations import euler_to_matrix_np
-from ikfit._skeleton import Skeleton
-from ikfit.solvers._analytic import (
+from ikfit._fit.analytic import (
     PAPER_MARKERS,
     solve_analytic,
     solve_two_angles,
     two_angle_solutions,
 )
+from ikfit._kinematics import MarkerModel, model_markers
+from ikfit._presets import paper_skeleton
+from ikfit._rotations import euler_to_matrix_np
+from ikfit._skeleton import Skeleton
 
 SIDES = ("Left", "Right")
 NOISE_2MM_IN = 0.2 / 2.54  # 2 mm in the paper figure's inches

@@ -14,14 +14,13 @@ from ikfit._cli import main
 from ikfit._config import preset_config
 from ikfit._demo import demo_markers
 from ikfit._errors import IkfitError
-from ikfit._kinematics import MarkerModel
+from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit._markers import MarkerData
 from ikfit._pipeline import RunOptions
 from ikfit.io._angles import read_angles
 from ikfit.io._bvh import read_bvh
 from ikfit.io._csv import write_csv
 from ikfit.io._trc import write_trc
-from ikfit.solvers._least_squares import model_markers_batch
 
 # The markers of OpenSim's gait2354 walk: the preset's, less the knee and ankle markers that only
 # its static trial carries (the batch warns that those are missing).

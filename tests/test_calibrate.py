@@ -11,10 +11,11 @@ import pytest
 from ikfit._calibrate import calibrate, gauge_axes
 from ikfit._config import preset_config
 from ikfit._demo import demo_channels
-from ikfit._kinematics import MarkerModel
+from ikfit._fit.driver import fit
+from ikfit._fit.options import SolverOptions
+from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit._markers import Marker
 from ikfit._metrics import joint_rotations
-from ikfit.solvers._least_squares import SolverOptions, fit, model_markers_batch
 
 MM = 1 / 25.4  # the paper skeleton is in inches
 LOCK = ("Abdomen", "Left Collar", "Right Collar")

@@ -9,9 +9,8 @@ import ikfit
 from ikfit._cli import main
 from ikfit._compare import METHODS, Method, compare, rows_to_csv, rows_to_markdown, synth
 from ikfit._demo import demo_channels
-from ikfit._kinematics import MarkerModel
+from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit._units import unit_scale
-from ikfit.solvers._least_squares import model_markers_batch
 
 
 @pytest.fixture(scope="module")

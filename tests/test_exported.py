@@ -16,10 +16,10 @@ import pytest
 from ikfit import _exported
 from ikfit._config import preset_config
 from ikfit._demo import demo_channels
-from ikfit._kinematics import MarkerModel
-from ikfit.solvers import _least_squares as lsq
-from ikfit.solvers._least_squares import fit, model_markers_batch
-from ikfit.solvers._options import SolverOptions
+from ikfit._fit import driver as lsq
+from ikfit._fit.driver import fit
+from ikfit._fit.options import SolverOptions
+from ikfit._kinematics import MarkerModel, model_markers_batch
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -110,7 +110,7 @@ _KEY = """
 import sys
 sys.path.insert(0, {tests!r})
 from test_exported import _chunk_key
-from ikfit.solvers._options import SolverOptions
+from ikfit._fit.options import SolverOptions
 print(_chunk_key(SolverOptions()))
 """
 

@@ -10,18 +10,15 @@ import jax
 import numpy as np
 import pytest
 
-import ikfit.solvers._least_squares as lsq
+import ikfit._fit.driver as lsq
 from ikfit._config import preset_config
 from ikfit._demo import demo_channels
-from ikfit._kinematics import MarkerModel
+from ikfit._fit.analytic import PAPER_MARKERS, solve_analytic
+from ikfit._fit.channels import free_channels
+from ikfit._fit.driver import fit
+from ikfit._fit.options import SolverOptions
+from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit._pipeline import Prepared, analytic_applies
-from ikfit.solvers._analytic import PAPER_MARKERS, solve_analytic
-from ikfit.solvers._least_squares import (
-    SolverOptions,
-    fit,
-    free_channels,
-    model_markers_batch,
-)
 
 # Plain least squares (no robust loss, the least velocity prior): the problem the analytic
 # solver and optimistix's stock solvers solve, so their optima can be compared.

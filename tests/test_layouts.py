@@ -15,11 +15,11 @@ import ikfit
 from ikfit._compare import observed_joints
 from ikfit._config import preset_config
 from ikfit._demo import demo_channels
+from ikfit._fit.channels import body_root, free_channels
 from ikfit._kinematics import MarkerModel
 from ikfit._metrics import joint_positions
 from ikfit._synth_layouts import in_unit, resample, with_dummy_root, with_position_channels
 from ikfit._units import unit_scale
-from ikfit.solvers._least_squares import body_root, free_channels
 
 DATA = Path(os.environ.get("IKFIT_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 CMU = DATA / "bvh" / "cmu_131_01.bvh"

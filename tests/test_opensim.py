@@ -17,7 +17,9 @@ import pytest
 
 import ikfit
 from ikfit._cli import main
-from ikfit._kinematics import MarkerModel
+from ikfit._fit.channels import free_channels, held_channels
+from ikfit._fit.driver import fit, optimality_mm
+from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit._opensim import (
     channels_from_mot,
     coordinate_names,
@@ -31,13 +33,6 @@ from ikfit._opensim import (
 from ikfit._units import unit_scale
 from ikfit.io._angles import read_angles
 from ikfit.io._trc import write_trc
-from ikfit.solvers._least_squares import (
-    fit,
-    free_channels,
-    held_channels,
-    model_markers_batch,
-    optimality_mm,
-)
 
 
 def _cmu(data_dir):

@@ -11,12 +11,11 @@ import pytest
 
 from ikfit._config import preset_config
 from ikfit._demo import demo_channels
-from ikfit._kinematics import MarkerModel
+from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit._markers import MarkerData
 from ikfit._metrics import abnormal_rotations, leg_intersections
 from ikfit._pipeline import fit_prepared, prepare
 from ikfit._synth_artifacts import drop_gaps, soft_tissue_artifact, swap_markers, white_noise
-from ikfit.solvers._least_squares import model_markers_batch
 
 MM_PER_IN = 25.4
 

@@ -18,12 +18,12 @@ import pytest
 from ikfit._config import configs_dir, preset_config, preset_names
 from ikfit._detect_preset import MIN_COVERAGE, choose_preset, match_presets, preset_marker_names
 from ikfit._errors import IkfitError
+from ikfit._fit.driver import fit
 from ikfit._kinematics import MarkerModel
 from ikfit._markers import MarkerData
 from ikfit._up_axis import detect_up, guess_up
 from ikfit.io._detect import read_markers
 from ikfit.io._trc import read_trc
-from ikfit.solvers._least_squares import fit
 
 ROOT = Path(__file__).resolve().parents[1]
 NEW = ("plug-in-gait-lower", "plug-in-gait", "helen-hayes", "gait2354")

@@ -13,6 +13,7 @@ Image = pytest.importorskip("PIL.Image", reason="Pillow (a matplotlib dependency
 
 from ikfit._demo import demo_markers  # noqa: E402
 from ikfit._errors import IkfitError  # noqa: E402
+from ikfit._fit.analytic import PAPER_MARKERS, solve_analytic  # noqa: E402
 from ikfit._kinematics import MarkerModel, model_markers  # noqa: E402
 from ikfit._presets import paper_skeleton  # noqa: E402
 from ikfit._render import (  # noqa: E402
@@ -25,7 +26,6 @@ from ikfit._render import (  # noqa: E402
     render_strip,
 )
 from ikfit.io._bvh import Bvh, write_bvh  # noqa: E402
-from ikfit.solvers._analytic import PAPER_MARKERS, solve_analytic  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,9 @@ from ikfit._calibrate import calibrate, scale_groups
 from ikfit._config import config_from_dict, preset_config
 from ikfit._demo import demo_channels
 from ikfit._errors import IkfitError
-from ikfit._kinematics import MarkerModel
-from ikfit.solvers._least_squares import SolverOptions, fit, model_markers_batch
+from ikfit._fit.driver import fit
+from ikfit._fit.options import SolverOptions
+from ikfit._kinematics import MarkerModel, model_markers_batch
 
 MM = 1 / 25.4  # the paper skeleton is in inches
 
@@ -196,7 +197,7 @@ def test_a_marker_the_model_always_misses_is_averaged_and_a_wild_one_still_disco
 
     import jax.numpy as jnp
 
-    from ikfit.solvers._least_squares import _robust_weights, _typical_update
+    from ikfit._fit.robust import _robust_weights, _typical_update
 
     memory = 120
     robust = ("cauchy", 2, 20.0, 2.0, memory, 100.0)  # kind, rounds, floor, adapt, memory, cap

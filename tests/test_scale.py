@@ -18,11 +18,10 @@ from jax import monitoring
 import ikfit.io._bvh as bvh_io
 from ikfit._config import preset_config
 from ikfit._demo import demo_channels, demo_markers
-from ikfit._kinematics import MarkerModel
+from ikfit._fit.driver import fit, fit_many
+from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit.io._bvh import format_bvh, read_bvh, write_bvh
 from ikfit.io._csv import write_csv
-from ikfit.solvers._fit_many import fit_many
-from ikfit.solvers._least_squares import fit, model_markers_batch
 
 ROOT = Path(__file__).resolve().parents[1]
 _COMPILES: list[str] = []

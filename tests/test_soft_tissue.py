@@ -11,11 +11,12 @@ import pytest
 from ikfit._config import config_from_dict, preset_config
 from ikfit._demo import demo_channels
 from ikfit._errors import IkfitError
-from ikfit._kinematics import MarkerModel
+from ikfit._fit.driver import fit
+from ikfit._fit.options import SolverOptions
+from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit._markers import Marker
 from ikfit._metrics import joint_rotations
 from ikfit._soft_tissue import slack_cost, slack_sqrt_weights
-from ikfit.solvers._least_squares import SolverOptions, fit, model_markers_batch
 
 MM = 1 / 25.4  # the paper skeleton is in inches
 

@@ -7,8 +7,9 @@ import pytest
 
 from ikfit._demo import demo_channels
 from ikfit._errors import IkfitError
+from ikfit._fit.analytic import PAPER_MARKERS
 from ikfit._gaps_swaps import Swap, detect_swaps, gap_report
-from ikfit._kinematics import MarkerModel
+from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit._metrics import joint_rotations
 from ikfit._presets import paper_skeleton
 from ikfit._synth_artifacts import (
@@ -18,8 +19,6 @@ from ikfit._synth_artifacts import (
     swap_markers,
     white_noise,
 )
-from ikfit.solvers._analytic import PAPER_MARKERS
-from ikfit.solvers._least_squares import model_markers_batch
 
 MM_PER_IN = 25.4
 

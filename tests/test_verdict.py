@@ -18,12 +18,13 @@ import ikfit
 from ikfit._cli import EXIT_IMPLAUSIBLE, main
 from ikfit._config import preset_config
 from ikfit._demo import demo_markers
-from ikfit._kinematics import MarkerModel
+from ikfit._fit.driver import fit, optimality_mm
+from ikfit._fit.normal_lm import NormalLevenbergMarquardt
+from ikfit._fit.options import SolverOptions
+from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit._synth_artifacts import misplace_offsets
 from ikfit._units import unit_scale
 from ikfit.io._csv import write_csv
-from ikfit.solvers._least_squares import SolverOptions, fit, model_markers_batch, optimality_mm
-from ikfit.solvers._normal_lm import NormalLevenbergMarquardt
 
 DATA = Path(os.environ.get("IKFIT_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 PLAIN = dict(robust="none", prior=1e-6)

@@ -24,12 +24,12 @@ import pytest
 
 from ikfit._demo import demo_markers
 from ikfit._errors import IkfitError
+from ikfit._fit.analytic import PAPER_MARKERS
 from ikfit._kinematics import MarkerModel, forward_kinematics, marker_positions
 from ikfit._presets import paper_skeleton
 from ikfit._skeleton import make_skeleton
 from ikfit._viewer import read_result_flags, viewer_html, write_viewer
 from ikfit.io._bvh import Bvh, read_bvh
-from ikfit.solvers._analytic import PAPER_MARKERS
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARGS = [
@@ -415,7 +415,7 @@ def test_view_puts_a_z_up_mm_captures_markers_on_the_figure(browser, c3d_fit, tm
     the page draws the markers on the figure, where ``ikfit run`` fitted them."""
     from ikfit._cli import main
     from ikfit._config import preset_config
-    from ikfit.solvers._least_squares import model_markers_batch
+    from ikfit._kinematics import model_markers_batch
 
     bvh_path, run_rms = c3d_fit
     html = tmp_path / "walk.html"

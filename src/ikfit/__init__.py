@@ -67,14 +67,14 @@ _EXPORTS = {
     "read_trc": ".io._trc",
     "write_trc": ".io._trc",
     "read_vicon_csv": ".io._vicon_csv",
-    "PAPER_MARKERS": ".solvers._analytic",
-    "AnalyticResult": ".solvers._analytic",
-    "solve_analytic": ".solvers._analytic",
-    "fit_many": ".solvers._fit_many",
-    "FitResult": ".solvers._least_squares",
-    "fit": ".solvers._least_squares",
-    "NormalLevenbergMarquardt": ".solvers._normal_lm",
-    "SolverOptions": ".solvers._options",
+    "PAPER_MARKERS": "._fit.analytic",
+    "AnalyticResult": "._fit.analytic",
+    "solve_analytic": "._fit.analytic",
+    "fit_many": "._fit.driver",
+    "FitResult": "._fit.result",
+    "fit": "._fit.driver",
+    "NormalLevenbergMarquardt": "._fit.normal_lm",
+    "SolverOptions": "._fit.options",
 }
 __all__ = sorted(_EXPORTS)
 
@@ -111,6 +111,14 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported e
     from ._demo import demo_markers as demo_markers
     from ._errors import IkfitError as IkfitError
     from ._errors import IkfitWarning as IkfitWarning
+    from ._fit.analytic import PAPER_MARKERS as PAPER_MARKERS
+    from ._fit.analytic import AnalyticResult as AnalyticResult
+    from ._fit.analytic import solve_analytic as solve_analytic
+    from ._fit.driver import fit as fit
+    from ._fit.driver import fit_many as fit_many
+    from ._fit.normal_lm import NormalLevenbergMarquardt as NormalLevenbergMarquardt
+    from ._fit.options import SolverOptions as SolverOptions
+    from ._fit.result import FitResult as FitResult
     from ._inspect import format_inspection as format_inspection
     from ._inspect import marker_summary as marker_summary
     from ._kinematics import MarkerModel as MarkerModel
@@ -145,14 +153,6 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported e
     from .io._trc import read_trc as read_trc
     from .io._trc import write_trc as write_trc
     from .io._vicon_csv import read_vicon_csv as read_vicon_csv
-    from .solvers._analytic import PAPER_MARKERS as PAPER_MARKERS
-    from .solvers._analytic import AnalyticResult as AnalyticResult
-    from .solvers._analytic import solve_analytic as solve_analytic
-    from .solvers._fit_many import fit_many as fit_many
-    from .solvers._least_squares import FitResult as FitResult
-    from .solvers._least_squares import fit as fit
-    from .solvers._normal_lm import NormalLevenbergMarquardt as NormalLevenbergMarquardt
-    from .solvers._options import SolverOptions as SolverOptions
 
 try:
     __version__ = version("ikfit")

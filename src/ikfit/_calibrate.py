@@ -7,7 +7,7 @@ frames, in the trial's compiled program), then solves for everything at once: th
 ``n_frames`` frames spread over the trial and the subject's parameters -- a scale factor per
 segment (shared by Left/Right twins when ``symmetric``), a spin of each thigh, shank and foot
 marker frame about its bone, and every marker's offset -- in one block Levenberg-Marquardt solve
-(``solvers/_schur_lm.SchurLevenbergMarquardt``: the poses are independent blocks coupled only
+(``_fit/schur_lm.SchurLevenbergMarquardt``: the poses are independent blocks coupled only
 through the shared parameters, solved by their Schur complement), a few times, each with the
 markers reweighted by their residuals (Cauchy). What pins them (learnt from AddBiomechanics and gait-lab practice):
 
@@ -55,6 +55,11 @@ from jaxtyping import Array
 from ._config import Config
 from ._errors import IkfitError
 from ._exported import filter_jit
+from ._fit.channels import free_channels
+from ._fit.driver import fit, trial_chunk
+from ._fit.options import PLAIN_PRIOR, SolverOptions, channel_ref
+from ._fit.problem import frame_rows
+from ._fit.scan import _kabsch
 from ._kinematics import MarkerModel, model_markers_batch, motion_poses
 from ._markers import Marker
 from ._metrics import find_legs
@@ -62,8 +67,6 @@ from ._rotations import DEG
 from ._skeleton import Skeleton, is_rotation
 from ._units import unit_scale
 from .io._labels import side_and_stem
-from .solvers._least_squares import _kabsch, fit, frame_rows, free_channels, trial_chunk
-from .solvers._options import PLAIN_PRIOR, SolverOptions, channel_ref
 
 PRIOR_MM = 3.0  # one prior unit costs this marker error (mm) in every calibration frame
 SCALE_SIGMA = 0.10  # a segment's scale within about this of the figure's
@@ -621,7 +624,7 @@ def calibrate(
     """Calibrate scales and marker offsets on a spread of ``n_frames`` frames of ``positions``
     ((frames, markers, 3), skeleton units, Y up; a static trial or the trial itself), jointly
     with their poses: one compiled block Levenberg-Marquardt solve
-    (:class:`~ikfit.solvers._schur_lm.SchurLevenbergMarquardt`) over the frames' poses and the
+    (:class:`~ikfit._fit.schur_lm.SchurLevenbergMarquardt`) over the frames' poses and the
     subject's parameters, ``iterations`` times, each with the markers reweighted by their
     residuals (a Cauchy loss, its scale twice the median distance).
 
@@ -635,8 +638,8 @@ def calibrate(
     ``chunk``: the compiled scan length of the pose fits (default: that of a fit of all of
     ``positions``; give the trial's when calibrating on a static one), so that they share the
     trial's compiled program."""
-    from .solvers._least_squares import _setup
-    from .solvers._schur_lm import SchurLevenbergMarquardt
+    from ._fit.driver import _setup
+    from ._fit.schur_lm import SchurLevenbergMarquardt
 
     sk0 = model.skeleton
     pick = _pick(np.isfinite(positions).all(axis=2), n_frames)

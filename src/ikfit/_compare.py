@@ -161,7 +161,7 @@ class Comparison(list):
         sk = t.config.skeleton
         labels = sk.channel_labels()
         if channels is None:
-            from .solvers._least_squares import free_channels
+            from ._fit.channels import free_channels
 
             ref = t.truth if t.truth is not None else next(iter(curves.values()))
             fitted = set(free_channels(MarkerModel.build(sk, list(t.config.markers)),

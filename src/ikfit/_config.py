@@ -39,11 +39,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ._errors import IkfitError
+from ._fit.options import SolverOptions, channel_ref
 from ._markers import Marker
 from ._presets import PRESETS, preset_skeleton
 from ._skeleton import Skeleton
 from ._units import normalize_unit
-from .solvers._options import SolverOptions, channel_ref
 
 METHODS = ("robust", "lsq", "analytic", "opensim")
 """How a capture is fitted (``[solver] method``, ``ikfit run --method``, ``ikfit.Method``):

@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._fit.analytic import PAPER_MARKERS
 from ._kinematics import MarkerModel, model_markers_batch, motion_poses
 from ._markers import MarkerData
 from ._presets import paper_skeleton
 from ._skeleton import Skeleton
 from ._units import unit_scale, up_rotation
-from .solvers._analytic import PAPER_MARKERS
 
 SPEED_KMH = 5.6
 RATE = 60.0

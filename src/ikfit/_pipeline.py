@@ -28,17 +28,12 @@ if TYPE_CHECKING:  # the types of RunResult's reports; their modules load where 
     from ._calibrate import Subject
     from ._detect_preset import PresetMatch
     from ._metrics import LegReport, RotationReport
+from ._fit.analytic import PAPER_MARKERS, solve_analytic
+from ._fit.channels import channel_limits, free_channels, held_channels
+from ._fit.driver import fit, optimality_mm
+from ._fit.result import FitResult
 from ._units import METRES_PER_UNIT, unit_scale
 from ._up_axis import UpGuess, resolve_up
-from .solvers._analytic import PAPER_MARKERS, solve_analytic
-from .solvers._least_squares import (
-    FitResult,
-    channel_limits,
-    fit,
-    free_channels,
-    held_channels,
-    optimality_mm,
-)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -271,7 +266,7 @@ def calibrated(data: MarkerData, prepared: Prepared, config: Config, *,
     calibrated model fits its frames worse than the nominal one, the nominal one is kept
     (warned about, Subject None)."""
     from ._calibrate import calibrate
-    from .solvers._least_squares import trial_chunk
+    from ._fit.driver import trial_chunk
 
     source = static if static is not None else prepared
     subject = calibrate(source.model, source.positions, options=config.solver,

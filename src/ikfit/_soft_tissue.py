@@ -13,7 +13,7 @@ counts fully), then growing only linearly: value and slope are continuous at ``s
 marker that slides on pulls on the pose with a constant force ``2 s_m`` instead of ``2 d`` (one
 sliding three times its slack pulls a third as hard as a rigid marker would). It is a Huber loss
 with a per-marker scale, minimised by iteratively reweighted least squares inside each frame's
-solve (``ikfit.solvers._least_squares``): the weight ``rho'(d) / 2d`` is 1 inside the slack and
+solve (``ikfit._fit.driver``): the weight ``rho'(d) / 2d`` is 1 inside the slack and
 ``s_m / d`` beyond. The tail is linear, not logarithmic, on purpose: the cost stays convex in
 the residual, so a frame that starts far off (frame 0, from a rigid alignment) is pulled in
 rather than left where its markers looked like sliding skin (with a redescending tail such

@@ -14,7 +14,7 @@ only. The normal matrix is then block-arrow,
 
 and the damped step is solved by its Schur complement: ``S = V - sum W_k^T U_k^-1 W_k``, one
 P x P Cholesky and K small n x n ones (vmapped), instead of one dense (K n + P)^2 solve. The
-control is :class:`~ikfit.solvers._normal_lm.NormalLevenbergMarquardt`'s: accept a step only if
+control is :class:`~ikfit._fit.normal_lm.NormalLevenbergMarquardt`'s: accept a step only if
 it lowers the cost (else ten times the damping), damping scaled per unknown (``scale_blocks``,
 ``scale_shared``), and stop on a certificate of optimality: the step just computed would move
 the block rows by less than ``atol`` (RMS per row triple, the residuals' unit), its motion

@@ -1,5 +1,5 @@
 """How each frame is solved: :class:`SolverOptions`, plain data (no JAX), so that loading a
-config (``ikfit._config``) imports no solver. The solver (``ikfit.solvers._least_squares``) reads
+config (``ikfit._config``) imports no solver. The solver (``ikfit._fit.driver``) reads
 them; the errors name the ``[solver]`` section of a config, where users set them."""
 
 from __future__ import annotations

@@ -1,0 +1,142 @@
+"""Which channels a fit varies and how far: free, held and locked channels, the body root (where
+the rigid motion lives), joint limits as per-channel bounds, and each channel's scale."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from .._exported import filter_jit
+from .._kinematics import MarkerModel, forward_kinematics, marker_jacobian, marker_positions
+from .._skeleton import is_rotation
+from .options import SolverOptions, channel_ref
+
+
+def body_root(model: MarkerModel) -> int:
+    """The node whose channels carry the body's rigid motion (``rigid_root_guess`` aligns it).
+
+    Usually the skeleton's root. Vendor exports often put a static dummy root at the origin
+    (``joint_Root``, six channels, zero in every frame) above the pelvis, whose position
+    channels then carry the motion: fitting the dummy's rotation and the pelvis's together is
+    redundant (a turn about a pivot metres away is a turn of the pelvis plus a translation), and
+    that ill-posed direction stalls a solver. So, from the root of the markers' tree, walk down
+    while the node carries no marker itself and exactly one of its children has markers below
+    it; the node reached (which carries a marker, or where the body branches) is the body root.
+    """
+    sk = model.skeleton
+    if not model.joints:
+        return 0
+    carries = np.zeros(sk.n_nodes, dtype=bool)
+    carries[list(model.joints)] = True
+    below = sk.descendant_matrix().astype(int) @ carries.astype(int)  # markers in each subtree
+    node = sk.ancestors(int(model.joints[0]))[-1]
+    while not carries[node]:
+        kids = [c for c in sk.children(node) if below[c]]
+        if len(kids) != 1:
+            break
+        node = kids[0]
+    return int(node)
+
+
+def _rigid_roles(model: MarkerModel) -> tuple[int, set[int], set[int]]:
+    """(body root, channels held at rest because the body root takes their motion over,
+    non-root position channels fitted because they are the body root's).
+
+    Above a body root with three rotation channels, the chain's rotations are held at rest;
+    when the body root has three position channels they carry the translation and the chain's
+    positions are held at rest too (its OFFSET or position channels at their rest values);
+    else the root's position channels keep it."""
+    sk = model.skeleton
+    e = body_root(model)
+    held: set[int] = set()
+    freed: set[int] = set()
+    chain = sk.ancestors(e)[1:]
+    if not chain:
+        return e, held, freed
+    start = sk.channel_start
+    own = list(sk.channels[e])
+    has_rot = sum(is_rotation(c) for c in own) == 3
+    has_pos = sum(not is_rotation(c) for c in own) == 3
+    for node in chain:
+        for k, c in enumerate(sk.channels[node]):
+            if (is_rotation(c) and has_rot) or (not is_rotation(c) and has_pos):
+                held.add(int(start[node]) + k)
+    if has_pos:
+        freed.update(int(start[e]) + k for k, c in enumerate(own) if not is_rotation(c))
+    return e, held, freed
+
+
+def _held_at_rest(model: MarkerModel, options: SolverOptions) -> np.ndarray:
+    """(channels,) bool: held at rest by the fit, whatever the markers see: locked channels
+    ("Joint" or "Joint:Channel"), position channels of non-root joints (kept at their OFFSET
+    unless ``free_positions`` names the joint, or the joint is the body root), and what the body
+    root takes over from a chain above it (see ``body_root``)."""
+    sk = model.skeleton
+    locks = {channel_ref(x) for x in options.lock}
+    for joint, _ in locks:
+        sk.index(joint)  # unknown joints are an error, named
+    _, taken, freed = _rigid_roles(model)
+    held = np.zeros(sk.n_channels, dtype=bool)
+    for idx, (joint, chan) in enumerate(sk.channel_labels()):
+        node = sk.index(joint)
+        fixed_position = (
+            not is_rotation(chan)
+            and sk.parents[node] >= 0
+            and joint not in options.free_positions
+            and idx not in freed
+        )
+        held[idx] = (joint, None) in locks or (joint, chan) in locks or fixed_position
+        held[idx] |= idx in taken
+    return held
+
+
+def free_channels(model: MarkerModel, options: SolverOptions = SolverOptions()) -> np.ndarray:
+    """Indices of the channels the fit varies: those that move some marker, less those held at
+    rest (``_held_at_rest``: locked ones, non-root positions, a dummy root's)."""
+    moves = model.channel_mask().any(axis=0)
+    return np.flatnonzero(moves & ~_held_at_rest(model, options)).astype(np.int64)
+
+
+def held_channels(model: MarkerModel, options: SolverOptions = SolverOptions()) -> np.ndarray:
+    """Indices of the channels the fit does not vary (all but ``free_channels``)."""
+    return np.setdiff1d(np.arange(model.skeleton.n_channels), free_channels(model, options))
+
+
+def locked_channels(model: MarkerModel, options: SolverOptions) -> np.ndarray:
+    """Indices held at rest (``_held_at_rest``), whether or not a marker sees them."""
+    return np.flatnonzero(_held_at_rest(model, options)).astype(np.int64)
+
+
+def channel_limits(skeleton, limits: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) per channel from ``{joint: {channel: (lo, hi)}}`` (BVH channel values,
+    degrees for rotations); -inf / +inf where there is no limit."""
+    lower = np.full(skeleton.n_channels, -np.inf)
+    upper = np.full(skeleton.n_channels, np.inf)
+    for joint, chans in limits.items():
+        for chan, (lo, hi) in chans.items():
+            c = skeleton.channel_index(joint, chan)
+            lower[c], upper[c] = float(lo), float(hi)
+    return lower, upper
+
+
+def channel_leverage(model: MarkerModel, q: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """(markers, free) how much each marker sees each free channel at pose ``q``: the squared
+    norm of d(marker)/d(channel) (skeleton units per degree or per unit), numpy."""
+    q = jnp.asarray(np.asarray(q, dtype=float))
+    return np.asarray(_leverage(model, q, tuple(int(c) for c in free)))
+
+
+@filter_jit
+def _leverage(model: MarkerModel, q, free: tuple[int, ...]):
+    pose = forward_kinematics(model.skeleton, q)
+    p = marker_positions(model, pose)
+    jac = marker_jacobian(model, pose, p, mask=model.channel_mask(), channels=np.asarray(free))
+    return jnp.sum(jac**2, axis=1)  # (M, free)
+
+
+def channel_scale(model: MarkerModel, free: np.ndarray) -> np.ndarray:
+    """Typical marker motion per unit of each free channel (a tenth of the figure's height per
+    radian for rotations, 1 for positions): the damping and prior act evenly on all channels."""
+    lever = max(model.skeleton.height(), 1e-9) / 10.0
+    rot = np.array([is_rotation(c) for _, c in model.skeleton.channel_labels()])[free]
+    return np.where(rot, lever * np.pi / 180.0, 1.0)

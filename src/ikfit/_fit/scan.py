@@ -1,0 +1,175 @@
+"""The scan over a trial's rows: one compiled ``lax.scan`` of per-frame solves, each
+warm-started from the row before (velocity extrapolation, IRLS rounds, wraps, limits), and the
+rigid realignment a fresh frame starts from."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._exported import filter_jit
+from .._kinematics import MarkerModel, forward_kinematics, marker_positions
+from .._rotations import matrix_to_euler
+from .channels import free_channels
+from .options import SolverOptions
+from .problem import _align_layout, _Problem, _solve_frame, _Static
+from .robust import _robust_weights, _typical_update
+
+
+def _kabsch(a, b, w):
+    """Rotation R and centroids (ca, cb) that best map points ``a`` onto ``b`` (weights ``w``,
+    (n,)): ``b ~ R (a - ca) + cb``. R is the identity with fewer than three points or points on a
+    line (the turn about it is not seen)."""
+    n = jnp.sum(w)
+    ca = (w @ a) / jnp.maximum(n, 1e-12)
+    cb = (w @ b) / jnp.maximum(n, 1e-12)
+    h = ((a - ca) * w[:, None]).T @ (b - cb)
+    u, sv, vt = jnp.linalg.svd(h)
+    d = jnp.sign(jnp.linalg.det(vt.T @ u.T))
+    rot = vt.T @ jnp.diag(jnp.stack([1.0, 1.0, d]).astype(a.dtype)) @ u.T
+    seen = (jnp.sum(w > 0) >= 3) & (sv[1] > 1e-6 * jnp.maximum(sv[0], 1e-30))
+    return jnp.where(seen, rot, jnp.eye(3, dtype=a.dtype)), ca, cb
+
+
+def _realign(problem: _Problem, y, base, measured, w_sqrt):
+    """``y`` with the body root turned and moved as one rigid body onto the frame's markers (a
+    Kabsch alignment of the pose's own model markers, about the body root's origin): how a frame
+    that starts afresh -- the first, or the first after markers were gone -- begins, keeping the
+    limbs as they were. Channels outside the fit stay."""
+    a = problem.align
+    if a is None:
+        return y
+    pose = forward_kinematics(problem.model.skeleton, problem.full(y, base))
+    p = marker_positions(problem.model, pose)
+    present = (w_sqrt > 0).astype(y.dtype)
+    rot, ca, cb = _kabsch(p, measured, present)
+    eye = jnp.eye(3, dtype=y.dtype)
+    r_parent = pose.rotations[a.parent] if a.parent >= 0 else eye
+    if a.order and any(k >= 0 for k in a.rot):
+        angles = matrix_to_euler(r_parent.T @ rot @ pose.rotations[a.node], a.order)
+        for k, idx in enumerate(a.rot):
+            if idx >= 0:
+                y = y.at[idx].set(angles[k])
+    origin = rot @ (pose.positions[a.node] - ca) + cb  # the body root's new origin, world
+    new_pos = pose.positions[a.pos_node] + (origin - pose.positions[a.node])
+    if a.pos_parent >= 0:  # position channels are in the parent's frame
+        new_pos = pose.rotations[a.pos_parent].T @ (new_pos - pose.positions[a.pos_parent])
+    for axis, idx in enumerate(a.pos):
+        if idx >= 0:
+            y = y.at[idx].set(new_pos[axis])
+    return y  # with no marker present: unchanged (the centroids and the turn are trivial)
+
+
+def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
+    """One scan over a chunk of scan rows, warm start carried from row to row (``_fit_chunk``
+    compiles it; ``ikfit._fit.driver`` vmaps it over trials).
+
+    ``rows = (measured, w_sqrt, fresh, again, given, start)`` per row: the frame's markers and
+    weights (zero for gaps and padding); ``fresh``: the frame starts afresh (the first frame,
+    the first after a run of frames with fewer than three markers): the held pose is first
+    realigned rigidly onto its markers (``_realign``); ``again``: another pass over the previous
+    row's frame (a fresh frame gets several, see ``_Plan``), started from that row's answer;
+    ``given``: the row starts from ``start`` (free channels) instead of the previous row's pose,
+    its velocity prior centred there (frames that are no sequence: calibration's).
+
+    ``robust = (kind, rounds, floor, adapt, memory, cap)``: with a robust loss or soft-tissue
+    slack each frame is solved ``rounds`` times, reweighting the markers by their distance
+    (iteratively reweighted least squares, ``_robust_weights``); the first weights come from the
+    warm start, so a marker that jumps away from where the previous pose predicts it is
+    discounted from the first step. A frame has converged when the last round's solve is optimal.
+
+    The carry ``y_start = (pose, velocity, seen, typical, n_typical)``: the previous row's free
+    channels and their change, whether it saw every marker, and each marker's running typical
+    distance and how many rows it counts (``_typical_update``; zeros at the start).
+    """
+    kind, rounds, _, _, memory, _ = robust
+    irls = kind != "none" or problem.has_slack
+
+    def body(carry, row):
+        y_prev, v_prev, seen_prev, typical, n_typical = carry
+        meas, w, fresh, again, given, start = row
+        y_prev = jnp.where(given, start, y_prev)
+        y_prev = jax.lax.cond(fresh, lambda y: _realign(problem, y, base, meas, w),
+                              lambda y: y, y_prev)  # fmt: skip
+        # Warm start: constant-velocity extrapolation while this frame and the last two saw
+        # every marker (fewer steps per frame); otherwise the previous pose itself, so a segment
+        # whose markers are gone is held where it was, not carried on.
+        seen = jnp.all(w > 0)
+        # ... and only for channels moving less than 15 degrees (or units) a frame: a jump in the
+        # data must not be carried on
+        v = jnp.where(jnp.abs(v_prev) < 15.0, v_prev, 0.0)
+        y = jnp.where(seen & seen_prev & ~fresh & ~again & ~given,
+                      y_prev + problem.extrapolate * v, y_prev)  # fmt: skip
+        hold = problem.hold_weights(w)
+
+        def solve(y, w_eff):
+            return _solve_frame(solver, fn, max_steps, y, (problem, base, meas, w_eff), y_prev,
+                                hold)  # fmt: skip
+
+        if irls:
+            # one compiled solve inside a loop over the rounds (compile time grows with every
+            # copy of the solver's loop in the graph)
+            def round_(_, c):
+                y, _ok, steps, _d, _c = c
+                w_eff, d, scale = _robust_weights(robust, problem, y, base, meas, w, typical)
+                y, ok, st = solve(y, w_eff)
+                return y, ok, steps + st, d, scale
+
+            zero = jnp.zeros_like(typical)
+            y, ok, steps, d, scale = jax.lax.fori_loop(
+                0, rounds, round_, (y, jnp.array(False), jnp.array(0), zero, zero))
+            # the distances the last round weighed, after the first round's solve
+            typical, n_typical = _typical_update(typical, n_typical, d, scale,
+                                                 (w > 0) & ~fresh, memory)  # fmt: skip
+        else:
+            y, ok, steps = solve(y, w)
+        # Continuity: a rotation is the same pose 360 degrees on, so take the turn nearest the
+        # previous frame (no wraps in the output, and no spin carried into the next warm start).
+        rot = np.asarray(problem.rotation, dtype=bool) if problem.rotation else False
+        y = jnp.where(rot, y - 360.0 * jnp.round((y - y_prev) / 360.0), y)
+        hard = True if problem.hard is None else problem.hard
+        at_limit = hard & ((y >= problem.upper - 1e-3) | (y <= problem.lower + 1e-3))
+        y = jnp.where(hard, jnp.clip(y, problem.lower, problem.upper), y)
+        v_new = jnp.where(fresh | again | given, 0.0, y - y_prev)
+        return (y, v_new, seen, typical, n_typical), (y, ok, steps, at_limit)
+
+    last, (ys, ok, steps, at_limit) = jax.lax.scan(body, y_start, rows)
+    q = jax.vmap(problem.full, in_axes=(0, None))(ys, base)
+    p = jax.vmap(
+        lambda qq: marker_positions(problem.model, forward_kinematics(problem.model.skeleton, qq))
+    )(q)
+    return last, q, p, ok, steps, at_limit
+
+
+_fit_chunk = filter_jit(_scan_chunk)  # eqx.filter_jit, its program kept across processes
+
+
+@filter_jit
+def _realigned(problem, y, base, measured, w):
+    return _realign(problem, y, base, measured, w)
+
+
+def rigid_root_guess(model: MarkerModel, measured: np.ndarray, valid: np.ndarray,
+                     options: SolverOptions | None = None) -> np.ndarray:  # fmt: skip
+    """A frame vector with every channel at rest except the body root's (``body_root``: the
+    skeleton's root, or the pelvis below a static dummy root): its rotation and position from a
+    rigid (Kabsch) alignment of the rest-pose markers to one frame of measured markers
+    ((markers, 3), skeleton units, BVH axes; ``valid`` (markers,) bool), turning about the body
+    root's own origin (``_realign``, the same alignment a fresh frame of the fit starts from).
+    With fewer than 3 markers only the position is aligned (centroids)."""
+    options = options or SolverOptions()
+    sk = model.skeleton
+    q = sk.zero_frame()
+    free = free_channels(model, options)
+    if free.size == 0:
+        return q
+    problem = _Problem(model, _Static(model.channel_mask()), tuple(int(c) for c in free),
+                       jnp.zeros(free.size), jnp.zeros(free.size), jnp.zeros(free.size), False,
+                       align=_align_layout(model, free))  # fmt: skip
+    valid = np.asarray(valid, dtype=bool)
+    meas = np.where(valid[:, None], np.asarray(measured, dtype=float), 0.0)
+    y = _realigned(problem, jnp.asarray(q[free]), jnp.asarray(q), jnp.asarray(meas),
+                   jnp.asarray(valid.astype(float)))  # fmt: skip
+    q[free] = np.asarray(y, dtype=float)
+    return q
