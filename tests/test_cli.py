@@ -145,7 +145,7 @@ def test_inspect_prints_the_table(demo, capsys):
 
 def test_robust_prior_lowpass_and_method_flags_reach_the_fit_with_any_config(tmp_path, capsys,
                                                                           monkeypatch):  # fmt: skip
-    import ikfit._pipeline as pipeline
+    import ikfit._pipeline.runner as pipeline  # where run looks fit_prepared up
 
     assert main(["run", "--demo", "-o", str(tmp_path / "demo.bvh")]) == 0
     seen = []

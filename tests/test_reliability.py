@@ -837,7 +837,7 @@ import os, sys, time
 sys.path.insert(0, {src!r})
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 mode, argv = sys.argv[1], sys.argv[2:]
-import ikfit._pipeline as pipeline
+import ikfit._pipeline.runner as pipeline
 real_fdopen, real_fit = os.fdopen, pipeline.fit_prepared
 
 class HalfWritten:

@@ -179,8 +179,14 @@ class Comparison(list):
 
 def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None) -> Comparison:
     """Every trial fitted with every method: one row per (method, trial); see ``Comparison``."""
-    from ._metrics import abnormal_rotations, find_legs, joint_positions, leg_intersections
-    from ._pipeline import calibrates_by_default, fit_prepared, prepare, self_calibrated
+    from ._metrics import abnormal_rotations, joint_positions
+    from ._pipeline import (
+        calibrates_by_default,
+        fit_prepared,
+        measure_problems,
+        prepare,
+        self_calibrated,
+    )
 
     methods = dict(METHODS if methods is None else methods)
     rows = Comparison(trials=trials)
@@ -210,14 +216,8 @@ def compare(trials: Sequence[Trial], methods: Mapping[str, Method] | None = None
                    "limit_hit_frames": int(res.at_limit.any(axis=1).sum())
                    if res.at_limit is not None else 0,
                    "not_converged": int((~res.converged).sum())}  # fmt: skip
-            try:
-                find_legs(sk)
-                row["leg_intersection_frames"] = leg_intersections(
-                    sk, res.channels
-                ).n_frames_flagged
-            except IkfitError:
-                row["leg_intersection_frames"] = None
-            rot = abnormal_rotations(sk, res.channels, limits=trial.config.limits)
+            legs, rot = measure_problems(sk, res.channels, trial.config.limits)  # as run's
+            row["leg_intersection_frames"] = None if legs is None else legs.n_frames_flagged
             row["abnormal_rotation_frames"] = rot.n_frames_flagged
             row["rotation_jumps"] = rot.n_real_jumps  # > 30 deg between frames, wraps aside
             row["outside_limit_samples"] = rot.n_out_of_limits

@@ -30,8 +30,7 @@ from .._errors import IkfitError
 from .._markers import MarkerData
 from .._units import normalize_unit
 from ._labels import classify_non_markers, select_markers, strip_prefixes
-from ._tabular import read_lines
-from ._text import gaps_to_nan, is_number, parse_rate, parse_row, split_cells
+from ._tabular import check_rate, gaps_to_nan, is_number, parse_row, read_lines, split_cells
 
 _WHAT = "an OptiTrack Motive CSV export (Format Version metadata row, Type/Name/ID rows, data)"
 _ROW_LABELS = ("Type", "Name", "ID", "Parent")
@@ -53,7 +52,7 @@ def read_motive_csv(
     rate_key = next((k for k in ("Export Frame Rate", "Capture Frame Rate") if k in meta_kv), None)
     if rate_key is None:
         raise IkfitError("metadata row has no 'Export Frame Rate'", path=path, line=1)
-    rate = parse_rate(meta_kv[rate_key], path=path, line=1, field=rate_key)
+    rate = check_rate(meta_kv[rate_key], path, line=1, what=rate_key)
     if "Length Units" not in meta_kv:
         raise IkfitError("metadata row has no 'Length Units'", path=path, line=1)
     unit = normalize_unit(meta_kv["Length Units"], path=path, field="Length Units")

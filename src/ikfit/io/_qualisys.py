@@ -33,8 +33,7 @@ import numpy as np
 from .._errors import IkfitError
 from .._markers import MarkerData
 from ._labels import classify_non_markers, select_markers
-from ._tabular import read_lines
-from ._text import gaps_to_nan, is_number, parse_rate, parse_row, split_cells
+from ._tabular import check_rate, gaps_to_nan, is_number, parse_row, read_lines, split_cells
 
 _WHAT = "a QTM 3D TSV export (NO_OF_FRAMES, FREQUENCY, MARKER_NAMES ... then data)"
 _KEY = re.compile(r"^[A-Z][A-Z0-9_]*$")
@@ -73,7 +72,7 @@ def read_qtm_tsv(
             raise IkfitError(f"{key} has no value", path=path, line=key_line[key])
         return header[key][0]
 
-    rate = parse_rate(one("FREQUENCY"), path=path, line=key_line["FREQUENCY"], field="FREQUENCY")
+    rate = check_rate(one("FREQUENCY"), path, line=key_line["FREQUENCY"], what="FREQUENCY")
     try:
         n_frames_header = int(one("NO_OF_FRAMES"))
     except ValueError:

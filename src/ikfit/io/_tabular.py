@@ -1,4 +1,5 @@
-"""What the TRC and plain-CSV formats share: reading lines, parsing cells, gaps, rates.
+"""What the text formats share (TRC, plain CSV, and the Vicon, QTM and Motive exports): reading
+lines, splitting and parsing cells, gaps, rates.
 
 Numbers: a cell is a float; an empty cell or ``NaN`` is a gap; ``Inf`` and anything that is not a
 number are errors naming the file, the line and the column. A marker's X/Y/Z triple is a gap as a
@@ -92,6 +93,41 @@ def parse_number(cell: str, *, path, line: int, what: str, decimal_comma: bool =
             line=line,
         )
     return value
+
+
+def split_cells(line: str, sep: str) -> list[str]:
+    return [c.strip() for c in line.split(sep)]
+
+
+def is_number(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
+
+
+def parse_row(
+    cells: list[str], columns: list[int], *, path, line: int, column_names: list[str]
+) -> np.ndarray:
+    """Floats from ``cells`` at ``columns`` (``parse_number`` each; a missing cell is a gap),
+    errors naming the column by its 1-based number and name."""
+    return np.array([
+        parse_number(cells[j] if j < len(cells) else "", path=path, line=line,
+                     what=f"column {j + 1} ({column_names[k]})")
+        for k, j in enumerate(columns)
+    ], dtype=float)  # fmt: skip
+
+
+def gaps_to_nan(positions: np.ndarray, *, zeros_are_gaps: bool) -> np.ndarray:
+    """A sample with any NaN coordinate (or, optionally, exactly (0, 0, 0)) becomes all NaN
+    (the vendor exports' gap rules; ``normalize_gaps`` is the TRC's and plain CSV's)."""
+    pos = np.array(positions, dtype=float)
+    gap = np.isnan(pos).any(axis=-1)
+    if zeros_are_gaps:
+        gap |= (pos == 0.0).all(axis=-1)
+    pos[gap] = np.nan
+    return pos
 
 
 def parse_frame_number(cell: str, *, path, line: int) -> int:

@@ -34,8 +34,7 @@ from .._errors import IkfitError
 from .._markers import MarkerData
 from .._units import normalize_unit
 from ._labels import classify_non_markers, select_markers, strip_prefixes
-from ._tabular import read_lines
-from ._text import gaps_to_nan, is_number, parse_rate, parse_row, split_cells
+from ._tabular import check_rate, gaps_to_nan, is_number, parse_row, read_lines, split_cells
 
 _WHAT = "a Vicon CSV export with a Trajectories block"
 
@@ -64,7 +63,7 @@ def read_vicon_csv(
         return split_cells(lines[i], ",")
 
     rate_cells = row(start + 1, "the frame rate below 'Trajectories'")
-    rate = parse_rate(rate_cells[0], path=path, line=start + 2, field="Trajectories rate")
+    rate = check_rate(rate_cells[0], path, line=start + 2, what="Trajectories rate")
     names_row = row(start + 2, "the row of marker names")
     header = row(start + 3, "the 'Frame,Sub Frame,X,Y,Z' row")
     if header[0] not in ("Frame", "Field #"):

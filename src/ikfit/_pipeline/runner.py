@@ -1,0 +1,182 @@
+"""``run``: one capture converted -- read, prepare, calibrate, fit, judge, write -- as the CLI,
+``ikfit batch`` and scripts call it (``RunOptions``), and what it did (``RunResult``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+from .._calibrate import Subject
+from .._clusters import Proposal
+from .._config import Config, method_config, with_overrides
+from .._detect_preset import PresetMatch
+from .._errors import IkfitError, IkfitWarning
+from .._fit.result import FitResult
+from .._markers import MarkerData
+from .._metrics import LegReport, RotationReport
+from .._skeleton import Skeleton
+from .calibration import calibrated, calibrates_by_default
+from .diagnostics import fit_problems, measure_problems, unit_mismatch
+from .inputs import Prepared, choose_config, prepare, read_input, resolve_config
+from .methods import fit_prepared
+from .outputs import write_result_bvh
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RunResult:
+    """What ``run`` did: the fit, where it wrote, and what a summary needs."""
+
+    fit: FitResult
+    skeleton: Skeleton  # the skeleton written to the BVH
+    data: MarkerData
+    prepared: Prepared
+    config: Config
+    input: Path | None
+    output: Path | None
+    seconds: float
+    # the PresetMatch (or, for markers only named, the Proposal) when the config was chosen
+    chosen: PresetMatch | Proposal | None = None
+    legs: LegReport | None = None  # of the written motion (None: no recognisable legs)
+    rotations: RotationReport | None = None  # of the written motion
+    problems: tuple[str, ...] = ()  # why the fit is implausible (fit_problems); () when fine
+    subject: Subject | None = None  # identified from the data (None: not calibrated here)
+    calibration: str = ""  # where the skeleton and markers came from, for the summary
+
+    @property
+    def rate(self) -> float:
+        return self.prepared.rate
+
+    @property
+    def ok(self) -> bool:
+        """The verdict: False when the fit is implausible (see ``problems``). Its outputs are
+        written all the same, for inspection; ``ikfit run`` then exits with EXIT_IMPLAUSIBLE."""
+        return not self.problems
+
+
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """How one capture is converted, beyond its input, config and output: what ``ikfit run``'s
+    options say, shared by :func:`run` (``run(path, **options.run_kwargs())``), ``ikfit batch``
+    (every trial) and the CLI, which builds it once from either command's arguments. None: the
+    config's or ``run``'s default. ``static`` is a static trial's path (for a batch: one subject's
+    trials, all calibrated from it)."""
+
+    method: str | None = None
+    rate: float | None = None
+    up: str | None = None
+    calibrate: bool | None = None  # run's ``self_calibrate``
+    static: str | None = None
+    robust: str | None = None
+    prior: float | None = None
+    lowpass_hz: float | None = None
+
+    def run_kwargs(self) -> dict:
+        kw = dataclasses.asdict(self)
+        kw["self_calibrate"] = kw.pop("calibrate")
+        return kw
+
+
+def run(
+    input_path=None,
+    *,
+    config: Config | str | Path | None = None,
+    output=None,
+    method: str | None = None,
+    rate: float | None = None,
+    up: str | None = None,
+    data: MarkerData | None = None,
+    self_calibrate: bool | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    robust: str | None = None,
+    prior: float | None = None,
+    lowpass_hz: float | None = None,
+    static=None,
+) -> RunResult:
+    """Convert one capture: read ``input_path`` (or use ``data``), fit, write ``output`` (BVH;
+    default: the input with ``.bvh``; ``None`` with ``data`` writes nothing).
+
+    ``config``: a Config, preset name or TOML path; default: the preset whose marker names match
+    best, else the markers placed by their names (``choose_config``: a cluster set, whose
+    markers are only named). ``method`` (default: the config's, ``robust``) is one of
+    ``ikfit._config.METHODS``; ``robust``, ``prior`` and ``lowpass_hz`` override the config's
+    (chosen or given).
+
+    The subject's model (segment scales, marker offsets) is identified from the data first
+    (``calibrated``): from ``static`` (a static trial's path or MarkerData) when given, else from
+    the trial itself -- by default for the robust and OpenSim methods on a config that is not a
+    subject's already (``calibrates_by_default``), and always for markers placed by name (they
+    have no offsets to fit with until calibration finds them); ``self_calibrate`` True or False
+    forces it on or off. The result's ``ok`` / ``problems`` say whether the fit is plausible; an
+    implausible fit is still written (for inspection) and warned about."""
+    t0 = time.perf_counter()
+    chosen = None
+    if config is None:  # the preset whose marker names match best (else by name), and say why
+        if data is None:
+            if input_path is None:
+                raise IkfitError("no input file given")
+            data = read_input(input_path, None, rate=rate)
+        cfg, chosen = choose_config(data)
+    else:
+        cfg = resolve_config(config)
+    if data is None:
+        if input_path is None:
+            raise IkfitError("no input file given")
+        data = read_input(input_path, cfg, rate=rate)
+    inp = Path(input_path) if input_path is not None else None
+    out = Path(output) if output is not None else (inp.with_suffix(".bvh") if inp else None)
+    if out is not None and inp is not None and out.resolve() == inp.resolve():
+        raise IkfitError(f"output {out} is the input file; choose another output path")
+    if out is not None and not out.parent.resolve().is_dir():
+        what = "is a file, not a folder" if out.parent.exists() else "does not exist"
+        raise IkfitError(f"output folder {out.parent} {what}", path=out)
+    cfg = with_overrides(cfg, robust=robust, prior=prior, lowpass_hz=lowpass_hz)
+    anatomical = cfg.limits  # what the result is scored against, whatever the method enforces
+    cfg = method_config(cfg, method)
+    prepared = prepare(data, cfg, up=up)
+    subject, calibration = None, "nominal (the preset's figure)" if not cfg.calibrated else \
+        "the config's (a calibrated subject)"  # fmt: skip
+    named = [m.name for m in cfg.markers if m.estimated and m.name in set(prepared.model.names)]
+    if static is not None:
+        static_data = static if isinstance(static, MarkerData) else read_input(static, cfg,
+                                                                               rate=rate)  # fmt: skip
+        static_prep = prepare(static_data, cfg, up=up)
+        cfg, prepared, subject = calibrated(data, prepared, cfg, static=static_prep)
+        where = f"the static trial {static_data.source or ''}".rstrip()
+    elif (self_calibrate or isinstance(chosen, Proposal)
+          or (self_calibrate is None and calibrates_by_default(cfg))):  # fmt: skip
+        if unit_mismatch(prepared):  # scales would absorb part of it and hide the cause
+            calibration = ("nominal: not calibrated, the markers' size is unlike the "
+                           "skeleton's (see the verdict)")  # fmt: skip
+        else:
+            cfg, prepared, subject = calibrated(data, prepared, cfg)
+            where = "the trial itself"
+    if subject is not None:
+        calibration = f"calibrated on {where}, {subject.describe()}" + (
+            f"; {len(named)} of {len(prepared.model.names)} markers only named, their offsets "
+            "estimated" if named else "")  # fmt: skip
+    result, skeleton = fit_prepared(prepared, cfg, progress=progress)
+    problems = fit_problems(prepared, result, data)
+    for message in problems:
+        warnings.warn(message, IkfitWarning, stacklevel=2)
+    if out is not None:
+        write_result_bvh(out, skeleton, result, prepared.rate, protect=(inp,))
+    legs, rotations = measure_problems(skeleton, result.channels, anatomical)
+    return RunResult(
+        chosen=chosen,
+        legs=legs,
+        rotations=rotations,
+        fit=result,
+        skeleton=skeleton,
+        data=data,
+        prepared=prepared,
+        config=cfg,
+        input=inp,
+        output=out,
+        seconds=time.perf_counter() - t0,
+        problems=problems,
+        subject=subject,
+        calibration=calibration,
+    )
