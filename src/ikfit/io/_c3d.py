@@ -32,8 +32,8 @@ from .._markers import MarkerData
 from ._labels import (
     DECLARED_GROUPS,
     classify_non_markers,
+    labelled_points,
     reason_for_group,
-    select_markers,
     strip_prefixes,
 )
 
@@ -176,36 +176,17 @@ def read_c3d(
     if residuals.size:
         gap |= residuals[0].T < 0
     pos[gap] = np.nan
-    n_valid = (~gap).sum(axis=0)
-
-    chosen, skipped, empty, duplicates = select_markers(
-        labels, n_valid, non_markers, keep_non_markers=keep_non_markers, source=str(path)
+    manufacturer = " ".join(
+        str(v[0]).strip()
+        for g in ("MANUFACTURER",)
+        for k in ("COMPANY", "Company", "SOFTWARE", "Software")
+        if (v := _param(params, g, k)) is not None and len(v)
     )
-
-    meta = {
-        "format": "c3d",
-        "skipped": skipped,
-        "empty": tuple(empty),
-        "duplicates": tuple(duplicates),
-        "labels_in_file": tuple(raw_labels),
-        "manufacturer": " ".join(
-            str(v[0]).strip()
-            for g in ("MANUFACTURER",)
-            for k in ("COMPANY", "Company", "SOFTWARE", "Software")
-            if (v := _param(params, g, k)) is not None and len(v)
-        ),
-    }
-    return MarkerData(
-        names=tuple(labels[i] for i in chosen),
-        positions=pos[:, chosen],
-        rate=rate,
-        unit=unit,
-        up=up,
-        first_frame=first_frame,
-        source=str(path),
-        events=_events(params),
-        meta=meta,
-    )
+    return labelled_points(
+        labels, pos, non_markers, keep_non_markers=keep_non_markers, source=str(path),
+        rate=rate, unit=unit, up=up, first_frame=first_frame, events=_events(params),
+        meta={"format": "c3d", "labels_in_file": tuple(raw_labels), "manufacturer": manufacturer},
+    )  # fmt: skip
 
 
 def _header_frames(path: Path) -> int | None:

@@ -28,7 +28,10 @@ import re
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
 
+import numpy as np
+
 from .._errors import IkfitWarning
+from .._markers import MarkerData
 
 DECLARED_GROUPS = (
     "ANGLES",
@@ -199,7 +202,7 @@ def select_markers(
                 f"{where}label {name!r} appears {len(idx)} times; kept the copy with "
                 f"{int(n_valid[best])} valid frames (the others have {others})",
                 IkfitWarning,
-                stacklevel=3,
+                stacklevel=4,  # the reader's caller (reader -> labelled_points -> here)
             )
         if n_valid[best] == 0:
             empty.append(name)
@@ -207,6 +210,23 @@ def select_markers(
             chosen.append(best)
     chosen.sort()
     return chosen, skipped, tuple(empty), tuple(duplicates)
+
+
+def labelled_points(labels: Sequence[str], positions: np.ndarray, non_markers: Mapping[int, str],
+                    *, keep_non_markers: bool = False, source: str = "", meta: dict,
+                    skipped: Mapping[str, str] | None = None, **fields) -> MarkerData:  # fmt: skip
+    """A reader's MarkerData from every labelled point of a file (``positions``: (frames,
+    points, 3), NaN gaps): the points ``select_markers`` keeps, valid samples counted from
+    ``positions``; ``meta`` gains ``skipped`` (after the reader's own ``skipped``), ``empty`` and
+    ``duplicates``; ``fields`` are MarkerData's others (rate, unit, up, first_frame ...)."""
+    n_valid = np.isfinite(positions).all(axis=2).sum(axis=0)
+    chosen, dropped, empty, duplicates = select_markers(
+        labels, n_valid, non_markers, keep_non_markers=keep_non_markers, source=source
+    )
+    meta = {**meta, "skipped": {**(skipped or {}), **dropped}, "empty": empty,
+            "duplicates": duplicates}  # fmt: skip
+    return MarkerData(names=tuple(labels[i] for i in chosen), positions=positions[:, chosen],
+                      source=source, meta=meta, **fields)  # fmt: skip
 
 
 # -- left and right in a joint or marker name ----------------------------------------------------

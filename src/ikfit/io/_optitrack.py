@@ -29,7 +29,7 @@ import numpy as np
 from .._errors import IkfitError
 from .._markers import MarkerData
 from .._units import normalize_unit
-from ._labels import classify_non_markers, select_markers, strip_prefixes
+from ._labels import classify_non_markers, labelled_points, strip_prefixes
 from ._tabular import check_rate, gaps_to_nan, is_number, parse_row, read_lines, split_cells
 
 _WHAT = "an OptiTrack Motive CSV export (Format Version metadata row, Type/Name/ID rows, data)"
@@ -138,30 +138,10 @@ def read_motive_csv(
 
     pos = gaps_to_nan(np.stack(data).reshape(len(data), len(raw_names), 3), zeros_are_gaps=False)
     labels = strip_prefixes(raw_names, source=str(path)) if strip_prefix else raw_names
-    n_valid = np.isfinite(pos).all(axis=2).sum(axis=0)
-    chosen, skipped_markers, empty, duplicates = select_markers(
-        labels,
-        n_valid,
-        classify_non_markers(labels),
-        keep_non_markers=keep_non_markers,
-        source=str(path),
-    )
-    skipped.update(skipped_markers)
-    return MarkerData(
-        names=tuple(labels[j] for j in chosen),
-        positions=pos[:, chosen],
-        rate=rate,
-        unit=unit,
-        up=up,
-        first_frame=frames[0],
-        source=str(path),
-        meta={
-            "format": "motive-csv",
-            "skipped": skipped,
-            "empty": empty,
-            "duplicates": duplicates,
-            "labels_in_file": tuple(raw_names),
-            "take": meta_kv.get("Take Name", ""),
-            "format_version": meta_kv.get("Format Version", ""),
-        },
-    )
+    return labelled_points(
+        labels, pos, classify_non_markers(labels), keep_non_markers=keep_non_markers,
+        source=str(path), skipped=skipped, rate=rate, unit=unit, up=up, first_frame=frames[0],
+        meta={"format": "motive-csv", "labels_in_file": tuple(raw_names),
+              "take": meta_kv.get("Take Name", ""),
+              "format_version": meta_kv.get("Format Version", "")},
+    )  # fmt: skip

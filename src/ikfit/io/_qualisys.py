@@ -32,7 +32,7 @@ import numpy as np
 
 from .._errors import IkfitError
 from .._markers import MarkerData
-from ._labels import classify_non_markers, select_markers
+from ._labels import classify_non_markers, labelled_points
 from ._tabular import check_rate, gaps_to_nan, is_number, parse_row, read_lines, split_cells
 
 _WHAT = "a QTM 3D TSV export (NO_OF_FRAMES, FREQUENCY, MARKER_NAMES ... then data)"
@@ -158,31 +158,12 @@ def read_qtm_tsv(
         raise IkfitError("no data rows", path=path)
 
     pos = gaps_to_nan(np.stack(rows).reshape(len(rows), n, 3), zeros_are_gaps=True)
-    n_valid = np.isfinite(pos).all(axis=2).sum(axis=0)
-    chosen, skipped, empty, duplicates = select_markers(
-        names,
-        n_valid,
-        classify_non_markers(names),
-        keep_non_markers=keep_non_markers,
-        source=str(path),
-    )
-    return MarkerData(
-        names=tuple(names[j] for j in chosen),
-        positions=pos[:, chosen],
-        rate=rate,
-        unit="mm",
-        up=up,
-        first_frame=frames[0] if frames else 1,
-        source=str(path),
+    return labelled_points(
+        names, pos, classify_non_markers(names), keep_non_markers=keep_non_markers,
+        source=str(path), rate=rate, unit="mm", up=up, first_frame=frames[0] if frames else 1,
         events=tuple(sorted(events, key=lambda e: e[1])),
-        meta={
-            "format": "qtm-tsv",
-            "skipped": skipped,
-            "empty": empty,
-            "duplicates": duplicates,
-            "labels_in_file": tuple(names),
-            "trajectory_types": tuple(header.get("TRAJECTORY_TYPES", ())),
-            "cameras": header.get("NO_OF_CAMERAS", [""])[0],
-            "time_stamp": " ".join(header.get("TIME_STAMP", [])),
-        },
-    )
+        meta={"format": "qtm-tsv", "labels_in_file": tuple(names),
+              "trajectory_types": tuple(header.get("TRAJECTORY_TYPES", ())),
+              "cameras": header.get("NO_OF_CAMERAS", [""])[0],
+              "time_stamp": " ".join(header.get("TIME_STAMP", []))},
+    )  # fmt: skip

@@ -33,7 +33,7 @@ import numpy as np
 from .._errors import IkfitError
 from .._markers import MarkerData
 from .._units import normalize_unit
-from ._labels import classify_non_markers, select_markers, strip_prefixes
+from ._labels import classify_non_markers, labelled_points, strip_prefixes
 from ._tabular import check_rate, gaps_to_nan, is_number, parse_row, read_lines, split_cells
 
 _WHAT = "a Vicon CSV export with a Trajectories block"
@@ -140,26 +140,9 @@ def read_vicon_csv(
 
     pos = gaps_to_nan(np.stack(rows).reshape(len(rows), len(raw_names), 3), zeros_are_gaps=True)
     names = strip_prefixes(raw_names, source=str(path)) if strip_prefix else raw_names
-    non_markers = classify_non_markers(names)
-    n_valid = np.isfinite(pos).all(axis=2).sum(axis=0)
-    chosen, skipped, empty, duplicates = select_markers(
-        names, n_valid, non_markers, keep_non_markers=keep_non_markers, source=str(path)
-    )
     layout = "nexus2" if header[0] == "Frame" else "workstation"
-    return MarkerData(
-        names=tuple(names[i] for i in chosen),
-        positions=pos[:, chosen],
-        rate=rate,
-        unit=unit,
-        up=up,
-        first_frame=frames[0],
-        source=str(path),
-        meta={
-            "format": "vicon-csv",
-            "layout": layout,
-            "skipped": skipped,
-            "empty": empty,
-            "duplicates": duplicates,
-            "labels_in_file": tuple(raw_names),
-        },
-    )
+    return labelled_points(
+        names, pos, classify_non_markers(names), keep_non_markers=keep_non_markers,
+        source=str(path), rate=rate, unit=unit, up=up, first_frame=frames[0],
+        meta={"format": "vicon-csv", "layout": layout, "labels_in_file": tuple(raw_names)},
+    )  # fmt: skip
