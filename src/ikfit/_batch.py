@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_write
+from ._config import Config
 from ._errors import IkfitError, IkfitWarning
 
 SUMMARY_NAME = "ikfit_batch.csv"
@@ -139,7 +140,6 @@ def up_to_date(inp: Path, out: Path, config_path: Path | None) -> bool:
 
 def _config_file(config) -> Path | None:
     """The TOML file behind a config argument (None for a preset name or an in-memory Config)."""
-    from ._config import Config
 
     if config is None:
         return None

@@ -52,14 +52,15 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array
 
-from ._config import Config
+from ._config import Config, config_toml
 from ._errors import IkfitError
 from ._exported import filter_jit
 from ._fit.channels import free_channels
-from ._fit.driver import fit, trial_chunk
+from ._fit.driver import _setup, fit, trial_chunk
 from ._fit.options import PLAIN_PRIOR, SolverOptions, channel_ref
 from ._fit.problem import frame_rows
 from ._fit.scan import _kabsch
+from ._fit.schur_lm import SchurLevenbergMarquardt
 from ._kinematics import MarkerModel, model_markers_batch, motion_poses
 from ._markers import Marker
 from ._metrics import find_legs
@@ -638,8 +639,6 @@ def calibrate(
     ``chunk``: the compiled scan length of the pose fits (default: that of a fit of all of
     ``positions``; give the trial's when calibrating on a static one), so that they share the
     trial's compiled program."""
-    from ._fit.driver import _setup
-    from ._fit.schur_lm import SchurLevenbergMarquardt
 
     sk0 = model.skeleton
     pick = _pick(np.isfinite(positions).all(axis=2), n_frames)
@@ -776,7 +775,6 @@ def _subject_model(sk0: Skeleton, groups, scales, markers, offsets, turns=None) 
 def subject_toml(subject: Subject, base: Config, bvh_name: str) -> str:
     """A complete config for the subject: its skeleton BVH (written beside), calibrated markers,
     and the base config's [input], [solver] and [limits]."""
-    from ._config import config_toml
 
     header = ["ikfit subject calibration: use with  ikfit run TRIAL --subject THIS.toml",
               f"from config {base.name or base.path}; marker RMS on the calibration frames "

@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from ._atomic import atomic_write
 from ._config import Config, method_config
 from ._errors import IkfitError
 from ._kinematics import MarkerModel
@@ -250,7 +251,6 @@ def rows_to_markdown(rows: Sequence[dict], columns: Sequence[str] | None = None)
 
 
 def rows_to_csv(rows: Sequence[dict], path) -> None:
-    from ._atomic import atomic_write
 
     cols = list(dict.fromkeys(c for r in rows for c in r))
     with atomic_write(path) as f:

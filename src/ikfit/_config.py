@@ -44,6 +44,7 @@ from ._markers import Marker
 from ._presets import PRESETS, preset_skeleton
 from ._skeleton import Skeleton
 from ._units import normalize_unit
+from .io._bvh import read_bvh
 
 METHODS = ("robust", "lsq", "analytic", "opensim")
 """How a capture is fitted (``[solver] method``, ``ikfit run --method``, ``ikfit.Method``):
@@ -270,7 +271,6 @@ def _skeleton(sec: dict, path: Path | None, where) -> Skeleton:
         if "unit" in sec and normalize_unit(sec["unit"], path=where) != skeleton.unit:
             raise IkfitError(f"[skeleton] unit: preset {name!r} is in {skeleton.unit}", path=where)
         return skeleton
-    from .io._bvh import read_bvh
 
     unit = normalize_unit(sec.get("unit", "cm"), path=where, field="[skeleton] unit")
     bvh = Path(sec["bvh"])

@@ -36,11 +36,14 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 
+from ._atomic import atomic_write
 from ._errors import IkfitError
 from ._kinematics import MarkerModel
-from ._markers import Marker
+from ._markers import Marker, MarkerData
 from ._skeleton import Skeleton, channel_axis, is_rotation
 from ._units import unit_scale
+from .io._angles import read_angles
+from .io._trc import write_trc
 
 _AXES = ((1, 0, 0), (0, 1, 0), (0, 0, 1))
 
@@ -159,7 +162,6 @@ def write_osim(path, skeleton: Skeleton, markers: Sequence[Marker], *, protect=(
                **kwargs) -> None:  # fmt: skip
     """``osim_model_text(skeleton, markers, **kwargs)`` to ``path`` (atomically; never over a
     path in ``protect``)."""
-    from ._atomic import atomic_write
 
     with atomic_write(path, protect=protect) as f:
         f.write(osim_model_text(skeleton, markers, **kwargs))
@@ -217,9 +219,6 @@ def fit_opensim(model: MarkerModel, positions: np.ndarray, rate: float, *, weigh
     ``folder`` (``trial.trc``, ``model.osim``, ``trial_ik.mot``, the marker errors)."""
     import tempfile
 
-    from ._markers import MarkerData
-    from .io._angles import read_angles
-    from .io._trc import write_trc
 
     sk = model.skeleton
     positions = np.asarray(positions, dtype=float)

@@ -18,6 +18,7 @@ import numpy as np
 
 from ._errors import IkfitError
 from ._markers import Marker
+from ._metrics import joint_rotations
 from ._skeleton import Skeleton, is_rotation
 
 __all__ = [
@@ -65,7 +66,6 @@ def soft_tissue_artifact(
     or ``{joint name: mm}`` (joints left out get none); 10-20 mm is what bone-pin studies measure
     on the thigh and shank (Leardini et al. 2005).
     """
-    from ._metrics import joint_rotations
 
     q = np.asarray(channels, dtype=float)
     if not mm_per_unit > 0:
