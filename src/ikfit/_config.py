@@ -222,8 +222,8 @@ def config_from_dict(doc: dict, *, path: Path | None = None) -> Config:
             sol[key] = tuple(sol[key])
     try:
         options = SolverOptions(**sol)
-    except (TypeError, IkfitError) as e:
-        raise IkfitError(str(e), path=where) from None
+    except (TypeError, IkfitError) as e:  # the options name their field; here it is [solver]'s
+        raise IkfitError(str(e).replace("SolverOptions: ", "[solver] ", 1), path=where) from None
     for item in options.lock + options.free_positions:
         joint, chan = channel_ref(item)
         if joint not in skeleton.names:

@@ -175,7 +175,7 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
         raise IkfitError("fit: no frames to fit")
     dtype = jnp.float64 if options.dtype == "float64" else jnp.float32
     if dtype == jnp.float64 and not jax.config.jax_enable_x64:
-        raise IkfitError("[solver] dtype float64 needs jax_enable_x64 (set JAX_ENABLE_X64=1)")
+        raise IkfitError("SolverOptions: dtype float64 needs jax_enable_x64 (set JAX_ENABLE_X64=1)")
     sk = model.skeleton
     w = np.ones(n_markers) if weights is None else np.asarray(weights, dtype=float)
     valid = np.isfinite(positions).all(axis=2)

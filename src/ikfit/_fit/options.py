@@ -1,6 +1,7 @@
 """How each frame is solved: :class:`SolverOptions`, plain data (no JAX), so that loading a
 config (``ikfit._config``) imports no solver. The solver (``ikfit._fit.driver``) reads
-them; the errors name the ``[solver]`` section of a config, where users set them."""
+them. Their errors name the field (``SolverOptions: robust: ...``); the config loader says
+``[solver]`` instead, where a TOML sets them."""
 
 from __future__ import annotations
 
@@ -10,6 +11,10 @@ from .._errors import IkfitError
 
 SOLVERS = ("lm", "optx-lm", "gn", "dogleg")
 PLAIN_PRIOR = 1e-6  # plain least squares' velocity prior: only keeps every frame well posed
+
+
+def _bad(message: str) -> IkfitError:
+    return IkfitError("SolverOptions: " + message)  # the config loader says "[solver] " instead
 
 
 def channel_ref(item: str) -> tuple[str, str | None]:
@@ -68,16 +73,16 @@ class SolverOptions:
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
-            raise IkfitError(f"[solver] solver: {self.solver!r} is not one of {', '.join(SOLVERS)}")
+            raise _bad(f"solver: {self.solver!r} is not one of {', '.join(SOLVERS)}")
         if self.dtype not in ("float32", "float64"):
-            raise IkfitError(f"[solver] dtype: {self.dtype!r} is not float32 or float64")
+            raise _bad(f"dtype: {self.dtype!r} is not float32 or float64")
         if self.robust not in ("none", "huber", "cauchy"):
-            raise IkfitError(f"[solver] robust: {self.robust!r} is not none, huber or cauchy")
+            raise _bad(f"robust: {self.robust!r} is not none, huber or cauchy")
         if self.robust_scale_mm <= 0 or self.robust_rounds < 1 or self.limit_stiffness <= 0:
-            raise IkfitError("[solver] robust_scale_mm, robust_rounds, limit_stiffness must be > 0")
+            raise _bad("robust_scale_mm, robust_rounds, limit_stiffness must be > 0")
         if not self.robust_adapt >= 0 or not self.prior >= 0 or not self.robust_memory_s >= 0:
-            raise IkfitError("[solver] robust_adapt, robust_memory_s and prior must be >= 0")
+            raise _bad("robust_adapt, robust_memory_s and prior must be >= 0")
         if not self.robust_cap_mm > 0:
-            raise IkfitError("[solver] robust_cap_mm must be > 0")
+            raise _bad("robust_cap_mm must be > 0")
         if self.max_steps < 1 or self.first_max_steps < 1 or self.chunk < 1:
-            raise IkfitError("[solver] max_steps, first_max_steps and chunk must be positive")
+            raise _bad("max_steps, first_max_steps and chunk must be positive")
