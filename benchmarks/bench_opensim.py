@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import ikfit
-from ikfit._fit.channels import free_channels, held_channels
+from ikfit._fit.channels import fixed_channels, free_channels
 from ikfit._fit.driver import fit
 from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit._opensim import fit_opensim
@@ -87,7 +87,7 @@ def one_trial(name, cfg, data, tmp: Path, time_range=None, have_opensim=True) ->
         return row
     folder = tmp / re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")
     q_os, seconds = fit_opensim(model, positions, prep.rate, weights=prep.weights,
-                                held=held_channels(model, cfg.solver), limits=cfg.limits,
+                                locked=fixed_channels(model, cfg.solver), limits=cfg.limits,
                                 folder=folder)  # fmt: skip
     row.update(opensim_fps=n / seconds,
                opensim_rms=float(np.nanmean(frame_rms_mm(model, q_os, positions))),

@@ -17,7 +17,8 @@ import pytest
 
 import ikfit
 from ikfit._cli import main
-from ikfit._fit.channels import free_channels, held_channels
+from ikfit._compare import default_markers
+from ikfit._fit.channels import fixed_channels, free_channels
 from ikfit._fit.driver import fit, optimality_mm
 from ikfit._kinematics import MarkerModel, model_markers_batch
 from ikfit._opensim import (
@@ -37,14 +38,14 @@ from ikfit.io._trc import write_trc
 
 def _cmu(data_dir):
     bvh = ikfit.read_bvh(data_dir / "bvh" / "cmu_131_01.bvh", unit="cm")
-    return bvh.skeleton, ikfit._compare.default_markers(bvh.skeleton, seed=1)
+    return bvh.skeleton, default_markers(bvh.skeleton, seed=1)
 
 
 def test_model_text_has_a_body_per_joint_a_coordinate_per_channel_and_every_marker():
     cfg = ikfit.preset_config("paper")
     sk = cfg.skeleton
-    held = [3, 4]
-    root = ET.fromstring(osim_model_text(sk, cfg.markers, held=held, limits=cfg.limits))
+    fixed = [3, 4]
+    root = ET.fromstring(osim_model_text(sk, cfg.markers, locked=fixed, limits=cfg.limits))
     model = root.find("Model")
     joints = [n for n, e in zip(sk.names, sk.end_site, strict=True) if not e]
     bodies = [b.get("name") for b in model.iter("Body")]
@@ -52,7 +53,7 @@ def test_model_text_has_a_body_per_joint_a_coordinate_per_channel_and_every_mark
     coords = model.findall(".//Coordinate")
     assert [c.get("name") for c in coords] == coordinate_names(sk)
     locked = [c.get("name") for c in coords if c.findtext("locked") == "true"]
-    assert locked == [coordinate_names(sk)[i] for i in held]
+    assert locked == [coordinate_names(sk)[i] for i in fixed]
     # a limit becomes a clamped range in radians
     ((joint, chans),) = [(j, c) for j, c in cfg.limits.items() if c][:1]
     chan, (lo, hi) = next(iter(chans.items()))
@@ -167,9 +168,9 @@ def test_opensim_ik_and_ikfit_reach_the_same_optimum_on_the_same_trc(tmp_path):
     res = fit(again.model, again.positions, weights=again.weights, options=cfg.solver.plain(),
               limits=cfg.limits)  # fmt: skip
     free = free_channels(again.model, cfg.solver)
-    held = held_channels(again.model, cfg.solver)
+    locked = fixed_channels(again.model, cfg.solver)
     osim_path = tmp_path / "demo.osim"
-    write_osim(osim_path, cfg.skeleton, cfg.markers, held=held, limits=cfg.limits)
+    write_osim(osim_path, cfg.skeleton, cfg.markers, locked=locked, limits=cfg.limits)
     t0 = time.perf_counter()
     mot, seconds = run_opensim_ik(osim_path, trc, tmp_path / "out",
                                   weights={m.name: m.weight for m in cfg.markers},
@@ -190,7 +191,7 @@ def test_opensim_ik_and_ikfit_reach_the_same_optimum_on_the_same_trc(tmp_path):
     # the same pose: ikfit's default tolerances are this close to OpenSim's optimum.
     assert abs(rms(q_os) - rms(res.channels)) < 1e-3  # mm, of ~0.5 mm of noise
     assert np.abs(q_os[:, free] - res.channels[:, free]).max() < 0.05  # degrees
-    np.testing.assert_array_equal(q_os[:, held], 0.0)  # locked in OpenSim as ikfit holds them
+    np.testing.assert_array_equal(q_os[:, locked], 0.0)  # locked in OpenSim, fixed in ikfit
     # ikfit's optimality test, on an optimum another solver found: it passes (and 3 degrees off
     # one channel, it does not)
     gn = optimality_mm(again.model, again.positions, q_os, weights=again.weights,

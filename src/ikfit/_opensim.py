@@ -75,16 +75,16 @@ def _axis(name: str, coord: str | None, axis) -> str:
             f"<axis>{_vec(axis)}</axis>{fn}</TransformAxis>")  # fmt: skip
 
 
-def osim_model_text(skeleton: Skeleton, markers: Sequence[Marker], *, held: Sequence[int] = (),
+def osim_model_text(skeleton: Skeleton, markers: Sequence[Marker], *, locked: Sequence[int] = (),
                     limits: Mapping | None = None, name: str = "ikfit") -> str:  # fmt: skip
     """The OpenSim 4 model (XML text) of ``skeleton`` with ``markers``; see the module docstring.
 
-    ``held``: channel indices to lock at 0 (what ikfit's fit holds: ``locked_channels`` and the
-    channels no marker moves). ``limits``: ``{joint: {channel: (lo_deg, hi_deg)}}``, clamped.
+    ``locked``: channel indices to lock at 0 (what ikfit's fit does not vary: ``fixed_channels``,
+    the locked ones and those no marker moves). ``limits``: ``{joint: {channel: (lo_deg, hi_deg)}}``, clamped.
     """
     m_per_unit = unit_scale(skeleton.unit, "m")
     coords = coordinate_names(skeleton)
-    held = set(int(i) for i in held)
+    locked = set(int(i) for i in locked)
     limits = limits or {}
     hosting = {m.joint for m in markers}
     bodies, joints = [], []
@@ -125,10 +125,10 @@ def osim_model_text(skeleton: Skeleton, markers: Sequence[Marker], *, held: Sequ
                 )
             else:
                 lo, hi, clamped = np.radians(lo), np.radians(hi), "true"
-            locked = "true" if start + k in held else "false"
+            is_locked = "true" if start + k in locked else "false"
             coord_xml.append(f'<Coordinate name="{cn}"><default_value>0</default_value>'
                              f"<range>{_vec((lo, hi))}</range><clamped>{clamped}</clamped>"
-                             f"<locked>{locked}</locked></Coordinate>")  # fmt: skip
+                             f"<locked>{is_locked}</locked></Coordinate>")  # fmt: skip
             if rotation:
                 rot.append((cn, channel_axis(c)))
             else:
@@ -210,10 +210,10 @@ def import_opensim():
 
 
 def fit_opensim(model: MarkerModel, positions: np.ndarray, rate: float, *, weights,
-                held: Sequence[int] = (), limits: Mapping | None = None, accuracy: float = 1e-5,
+                locked: Sequence[int] = (), limits: Mapping | None = None, accuracy: float = 1e-5,
                 folder=None) -> tuple[np.ndarray, float]:  # fmt: skip
     """OpenSim's IK on ikfit's problem: ``positions`` (frames, markers, 3; skeleton units, Y up,
-    NaN gaps) go to a TRC (mm), the model to an ``.osim`` with ``held`` channels locked and
+    NaN gaps) go to a TRC (mm), the model to an ``.osim`` with the ``locked`` channels locked and
     ``limits`` clamped, markers weighted by ``weights``; returns (channels (frames, C) as BVH
     values, seconds of the tool's run). The files go to a temporary folder, or stay in
     ``folder`` (``trial.trc``, ``model.osim``, ``trial_ik.mot``, the marker errors)."""
@@ -231,7 +231,7 @@ def fit_opensim(model: MarkerModel, positions: np.ndarray, rate: float, *, weigh
         mm = unit_scale(sk.unit, "mm")
         write_trc(trc, MarkerData(model.names, positions * mm, rate, unit="mm", up="y"))
         osim_path = folder / "model.osim"
-        write_osim(osim_path, sk, model.markers(), held=held, limits=limits)
+        write_osim(osim_path, sk, model.markers(), locked=locked, limits=limits)
         w = {n: float(x) for n, x in zip(model.names, np.asarray(weights), strict=True) if x > 0}
         mot, seconds = run_opensim_ik(osim_path, trc, folder, weights=w, accuracy=accuracy)
         labels, _, values = read_angles(mot)

@@ -3,7 +3,7 @@ that ``ikfit._fit.options`` (all a config needs) imports no JAX; each concept is
 
 - ``options``: ``SolverOptions`` (tolerances, cost terms, execution) -- numpy only;
 - ``result``: ``FitResult``, what every method returns;
-- ``channels``: which channels a fit varies (free, held, locked; the body root) and their limits;
+- ``channels``: which channels a fit varies (free, fixed, locked; the body root) and their limits;
 - ``problem``: one frame's residual and exact Jacobian, and the optimistix solver for it;
 - ``normal_lm``, ``schur_lm``: solvers composed from optimistix's parts (a frame; calibration's
   poses and subject together);

@@ -1,4 +1,4 @@
-"""Which channels a fit varies and how far: free, held and locked channels, the body root (where
+"""Which channels a fit varies and how far: free, fixed and locked channels, the body root (where
 the rigid motion lives), joint limits as per-channel bounds, and each channel's scale."""
 
 from __future__ import annotations
@@ -39,20 +39,20 @@ def body_root(model: MarkerModel) -> int:
 
 
 def _rigid_roles(model: MarkerModel) -> tuple[int, set[int], set[int]]:
-    """(body root, channels held at rest because the body root takes their motion over,
+    """(body root, channels fixed at rest because the body root takes their motion over,
     non-root position channels fitted because they are the body root's).
 
-    Above a body root with three rotation channels, the chain's rotations are held at rest;
+    Above a body root with three rotation channels, the chain's rotations are fixed at rest;
     when the body root has three position channels they carry the translation and the chain's
-    positions are held at rest too (its OFFSET or position channels at their rest values);
+    positions are fixed at rest too (its OFFSET or position channels at their rest values);
     else the root's position channels keep it."""
     sk = model.skeleton
     e = body_root(model)
-    held: set[int] = set()
+    taken: set[int] = set()
     freed: set[int] = set()
     chain = sk.ancestors(e)[1:]
     if not chain:
-        return e, held, freed
+        return e, taken, freed
     start = sk.channel_start
     own = list(sk.channels[e])
     has_rot = sum(is_rotation(c) for c in own) == 3
@@ -60,14 +60,14 @@ def _rigid_roles(model: MarkerModel) -> tuple[int, set[int], set[int]]:
     for node in chain:
         for k, c in enumerate(sk.channels[node]):
             if (is_rotation(c) and has_rot) or (not is_rotation(c) and has_pos):
-                held.add(int(start[node]) + k)
+                taken.add(int(start[node]) + k)
     if has_pos:
         freed.update(int(start[e]) + k for k, c in enumerate(own) if not is_rotation(c))
-    return e, held, freed
+    return e, taken, freed
 
 
-def _held_at_rest(model: MarkerModel, options: SolverOptions) -> np.ndarray:
-    """(channels,) bool: held at rest by the fit, whatever the markers see: locked channels
+def _at_rest(model: MarkerModel, options: SolverOptions) -> np.ndarray:
+    """(channels,) bool: fixed at rest by the fit, whatever the markers see: locked channels
     ("Joint" or "Joint:Channel"), position channels of non-root joints (kept at their OFFSET
     unless ``free_positions`` names the joint, or the joint is the body root), and what the body
     root takes over from a chain above it (see ``body_root``)."""
@@ -76,7 +76,7 @@ def _held_at_rest(model: MarkerModel, options: SolverOptions) -> np.ndarray:
     for joint, _ in locks:
         sk.index(joint)  # unknown joints are an error, named
     _, taken, freed = _rigid_roles(model)
-    held = np.zeros(sk.n_channels, dtype=bool)
+    rest = np.zeros(sk.n_channels, dtype=bool)
     for idx, (joint, chan) in enumerate(sk.channel_labels()):
         node = sk.index(joint)
         fixed_position = (
@@ -85,26 +85,27 @@ def _held_at_rest(model: MarkerModel, options: SolverOptions) -> np.ndarray:
             and joint not in options.free_positions
             and idx not in freed
         )
-        held[idx] = (joint, None) in locks or (joint, chan) in locks or fixed_position
-        held[idx] |= idx in taken
-    return held
+        rest[idx] = (joint, None) in locks or (joint, chan) in locks or fixed_position
+        rest[idx] |= idx in taken
+    return rest
 
 
 def free_channels(model: MarkerModel, options: SolverOptions = SolverOptions()) -> np.ndarray:
-    """Indices of the channels the fit varies: those that move some marker, less those held at
-    rest (``_held_at_rest``: locked ones, non-root positions, a dummy root's)."""
+    """Indices of the channels the fit varies: those that move some marker, less those fixed at
+    rest (``_at_rest``: locked ones, non-root positions, a dummy root's)."""
     moves = model.channel_mask().any(axis=0)
-    return np.flatnonzero(moves & ~_held_at_rest(model, options)).astype(np.int64)
+    return np.flatnonzero(moves & ~_at_rest(model, options)).astype(np.int64)
 
 
-def held_channels(model: MarkerModel, options: SolverOptions = SolverOptions()) -> np.ndarray:
-    """Indices of the channels the fit does not vary (all but ``free_channels``)."""
+def fixed_channels(model: MarkerModel, options: SolverOptions = SolverOptions()) -> np.ndarray:
+    """Indices of the channels the fit does not vary, "fixed" (all but ``free_channels``: the
+    locked ones and those no marker moves)."""
     return np.setdiff1d(np.arange(model.skeleton.n_channels), free_channels(model, options))
 
 
 def locked_channels(model: MarkerModel, options: SolverOptions) -> np.ndarray:
-    """Indices held at rest (``_held_at_rest``), whether or not a marker sees them."""
-    return np.flatnonzero(_held_at_rest(model, options)).astype(np.int64)
+    """Indices fixed at rest (``_at_rest``: "locked"), whether or not a marker sees them."""
+    return np.flatnonzero(_at_rest(model, options)).astype(np.int64)
 
 
 def channel_limits(skeleton, limits: dict) -> tuple[np.ndarray, np.ndarray]:

@@ -193,8 +193,8 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
     # Channels outside the fit: locked ones and non-root positions at rest, the rest (channels no
     # marker moves) as the initial guess has them.
     base = q0.copy()
-    held = locked_channels(model, options)
-    base[held] = sk.zero_frame()[held]
+    locked = locked_channels(model, options)
+    base[locked] = sk.zero_frame()[locked]
     base[free] = 0.0
 
     cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731

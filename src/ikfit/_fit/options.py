@@ -48,7 +48,7 @@ class SolverOptions:
     hold: float = 100.0
     hold_below: float = 0.05
     dtype: str = "float32"  # "float64" for exact-recovery checks
-    lock: tuple[str, ...] = ()  # "Joint" (all its channels) or "Joint:Channel": held at rest
+    lock: tuple[str, ...] = ()  # "Joint" (all its channels) or "Joint:Channel": fixed at rest
     free_positions: tuple[str, ...] = ()  # non-root joints whose position channels are fitted
     chunk: int = 2048  # frames per compiled scan (padded; the last chunk too)
     robust: str = "cauchy"  # "none", "huber" or "cauchy": loss on each marker's distance

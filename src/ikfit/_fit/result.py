@@ -22,7 +22,7 @@ class FitResult:
     steps: np.ndarray  # (frames,) solver steps taken
     free: np.ndarray  # indices of the fitted channels
     method: str = "lm"  # how it was solved: "lm+cauchy"; run() prefixes the method, "robust/..."
-    at_limit: np.ndarray | None = None  # (frames, channels) bool: held at a joint limit
+    at_limit: np.ndarray | None = None  # (frames, channels) bool: on a joint limit
     retried: np.ndarray | None = None  # frames solved again from a fresh start (not converged)
     seconds: float = 0.0  # wall time of the fit, compilation included
     compile_seconds: float = 0.0
@@ -66,7 +66,7 @@ class FitResult:
         return out
 
     def limit_hits(self) -> list[tuple[str, str, np.ndarray]]:
-        """(joint, channel, frames) for every channel held at a joint limit in some frame."""
+        """(joint, channel, frames) for every channel on a joint limit in some frame."""
         if self.at_limit is None:
             return []
         labels = self.model.skeleton.channel_labels()

@@ -13,7 +13,7 @@ import numpy as np
 from .._config import Config
 from .._errors import IkfitError
 from .._fit.analytic import PAPER_MARKERS, solve_analytic
-from .._fit.channels import channel_limits, free_channels, held_channels
+from .._fit.channels import channel_limits, fixed_channels, free_channels
 from .._fit.driver import fit, optimality_mm
 from .._fit.result import FitResult
 from .._kinematics import MarkerModel, model_markers_batch
@@ -64,7 +64,7 @@ def fit_prepared(
     if method == "opensim":
         channels, seconds = fit_opensim(model, prepared.positions, prepared.rate,
                                         weights=prepared.weights,
-                                        held=held_channels(model, config.solver),
+                                        locked=fixed_channels(model, config.solver),
                                         limits=config.limits)  # fmt: skip
         lo, hi = channel_limits(model.skeleton, config.limits)
         at_limit = (channels >= hi - 1e-3) | (channels <= lo + 1e-3)

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .._atomic import atomic_write
-from .._fit.channels import held_channels
+from .._fit.channels import fixed_channels
 from .._fit.result import FitResult
 from .._kinematics import MarkerModel
 from .._markers import MarkerData
@@ -38,7 +38,7 @@ def write_extras(r: RunResult, *, angles=None, markers_out=None, osim=None,
     OpenSim ``.mot``), the fitted model markers (``.trc`` or ``.csv``, mm, given the capture's
     axes as read, so they overlay the input; a ``.trc`` is written turned Y up, its convention),
     the skeleton with its markers as an OpenSim model (``.osim``: the ``.mot``'s coordinates,
-    the fit's held channels locked, its limits) and the HTML quality report (its JSON beside).
+    the channels the fit does not vary locked, its limits) and the HTML quality report (its JSON beside).
     Each is a path or None (not written)."""
     written = []
     protect = (r.input,)
@@ -60,8 +60,8 @@ def write_extras(r: RunResult, *, angles=None, markers_out=None, osim=None,
         model = MarkerModel.build(r.skeleton, r.prepared.model.markers())
         markers = [dataclasses.replace(mk, weight=float(w))
                    for mk, w in zip(model.markers(), r.prepared.weights, strict=True)]  # fmt: skip
-        held = held_channels(model, r.config.solver)
-        write_osim(o, r.skeleton, markers, held=held, limits=r.config.limits,
+        locked = fixed_channels(model, r.config.solver)
+        write_osim(o, r.skeleton, markers, locked=locked, limits=r.config.limits,
                    name=Path(r.output or o).stem, protect=protect)  # fmt: skip
         written.append(o)
     if report is not None:
