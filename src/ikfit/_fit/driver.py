@@ -51,7 +51,7 @@ from .channels import (
 )
 from .options import SolverOptions
 from .problem import _align_layout, _make_solver, _Problem, _Static
-from .result import FitResult
+from .result import FitResult, residual_mm
 from .scan import _fit_chunk, _scan_chunk
 
 MIN_MARKERS = 3  # fewer markers than this in a frame: the pose is held, not fitted
@@ -300,8 +300,7 @@ class _Outputs:
         lim = np.zeros((at.size, self.channels.shape[1]), dtype=bool)
         lim[:, self.s.free] = np.asarray(at_limit)[:n][keep]
         self.at_limit[at] = lim
-        dist = np.linalg.norm(p_np - self.s.positions[at], axis=-1) * self.to_mm
-        self.residual_mm[at] = np.where(self.s.valid[at], dist, np.nan)
+        self.residual_mm[at] = residual_mm(p_np, self.s.positions[at], self.to_mm)
 
     def finish(self) -> None:
         """Frames before the first with enough markers hold that frame's pose (the rows before
@@ -470,15 +469,14 @@ def _retry(s: _Setup, out: _Outputs, options: SolverOptions, base, chunk: int, c
                                           start, _device_rows(rows, cast), s.robust)  # fmt: skip
         k = n - 1
         p_k = np.asarray(p[k], dtype=float)
-        v = s.valid[f]
-        dist = np.linalg.norm(p_k - s.positions[f], axis=-1) * out.to_mm
-        new_rms = np.sqrt(np.mean(dist[v] ** 2))
+        dist = residual_mm(p_k, s.positions[f], out.to_mm)
+        new_rms = np.sqrt(np.nanmean(dist**2))
         old_rms = np.sqrt(np.nanmean(out.residual_mm[f] ** 2))
         out.steps[f] += int(np.asarray(st)[:n].sum())
         if bool(ok[k]) and new_rms <= old_rms + 1e-9:
             out.channels[f] = np.asarray(q[k])
             out.model_markers[f] = p_k
-            out.residual_mm[f] = np.where(v, dist, np.nan)
+            out.residual_mm[f] = dist
             out.converged[f] = True
             lim_row = np.zeros(out.channels.shape[1], dtype=bool)
             lim_row[s.free] = np.asarray(lim[k])

@@ -76,3 +76,11 @@ class FitResult:
     def worst_markers(self, n: int = 3) -> list[tuple[str, float]]:
         items = [(k, v) for k, v in self.marker_rms_mm().items() if np.isfinite(v)]
         return sorted(items, key=lambda kv: -kv[1])[:n]
+
+
+def residual_mm(model_markers: np.ndarray, measured: np.ndarray, to_mm: float) -> np.ndarray:
+    """(..., markers) distance of each model marker from its measured one, in mm (``to_mm``:
+    the skeleton's unit in mm); NaN where the measured marker is missing. ``FitResult``'s
+    residuals, however the channels were found."""
+    dist = np.linalg.norm(model_markers - measured, axis=-1) * to_mm
+    return np.where(np.isfinite(measured).all(axis=-1), dist, np.nan)

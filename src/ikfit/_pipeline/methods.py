@@ -15,7 +15,7 @@ from .._errors import IkfitError
 from .._fit.analytic import PAPER_MARKERS, solve_analytic
 from .._fit.channels import channel_limits, fixed_channels, free_channels
 from .._fit.driver import fit, optimality_mm
-from .._fit.result import FitResult
+from .._fit.result import FitResult, residual_mm
 from .._kinematics import MarkerModel, model_markers_batch
 from .._opensim import fit_opensim
 from .._presets import paper_skeleton
@@ -114,8 +114,7 @@ def _result_from_channels(model: MarkerModel, channels, prepared: Prepared, meth
     """A FitResult for channel values found by another solver (the paper's, OpenSim's): model
     markers and residuals measured the way ikfit's fitter measures its own."""
     p = model_markers_batch(model, channels)
-    dist = np.linalg.norm(p - prepared.positions, axis=2) * unit_scale(model.skeleton.unit, "mm")
-    dist = np.where(np.isfinite(prepared.positions).all(axis=2), dist, np.nan)
+    dist = residual_mm(p, prepared.positions, unit_scale(model.skeleton.unit, "mm"))
     return FitResult(model=model, channels=channels, model_markers=p, residual_mm=dist,
                      converged=np.asarray(converged), steps=np.zeros(len(channels), dtype=int),
                      free=np.asarray(free), method=method, seconds=seconds,
