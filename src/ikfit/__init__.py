@@ -10,9 +10,10 @@ Names are imported on first use (PEP 562), so ``import ikfit`` and the commands 
 
 from __future__ import annotations
 
-import importlib
 from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING
+
+from ._lazy import attach
 
 _EXPORTS = {
     "TrialRow": "._batch",
@@ -76,20 +77,9 @@ _EXPORTS = {
     "NormalLevenbergMarquardt": "._fit.normal_lm",
     "SolverOptions": "._fit.options",
 }
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'ikfit' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module, __name__), name)
-    globals()[name] = value  # the next lookup is a plain attribute
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+# public sub-namespaces, imported on first use too: ikfit.io (readers and writers), ikfit.research
+# (compare, synthetic trials, the paper's metrics), ikfit.viz (pictures, viewer, report)
+__getattr__, __dir__, __all__ = attach(__name__, _EXPORTS, ("io", "research", "viz"))
 
 
 if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported eagerly
