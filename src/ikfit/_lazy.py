@@ -32,3 +32,8 @@ def attach(package: str, exports: Mapping[str, str], submodules: tuple[str, ...]
         return sorted(set(vars(sys.modules[package])) | set(exports) | set(submodules))
 
     return __getattr__, __dir__, sorted(exports)
+
+
+def by_module(groups: Mapping[str, tuple[str, ...]]) -> dict[str, str]:
+    """``{module: (name, ...)}`` as ``attach``'s ``{name: module}``."""
+    return {name: module for module, names in groups.items() for name in names}

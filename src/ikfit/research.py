@@ -6,31 +6,21 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from ._lazy import attach
+from ._lazy import attach, by_module
 
-_EXPORTS = {
-    "METHODS": "._compare",
-    "Comparison": "._compare",
-    "Method": "._compare",
-    "Trial": "._compare",
-    "compare": "._compare",
-    "default_markers": "._compare",
-    "rows_to_csv": "._compare",
-    "rows_to_markdown": "._compare",
-    "synth": "._compare",
-    "drop_gaps": "._synth_artifacts",
-    "misplace_offsets": "._synth_artifacts",
-    "soft_tissue_artifact": "._synth_artifacts",
-    "swap_markers": "._synth_artifacts",
-    "white_noise": "._synth_artifacts",
-    "LegReport": "._metrics",
-    "RotationReport": "._metrics",
-    "abnormal_rotations": "._metrics",
-    "find_legs": "._metrics",
-    "joint_positions": "._metrics",
-    "joint_rotations": "._metrics",
-    "leg_intersections": "._metrics",
-}
+_EXPORTS = by_module({
+    "._compare": (
+        "METHODS", "Comparison", "Method", "Trial", "compare", "default_markers", "rows_to_csv",
+        "rows_to_markdown", "synth",
+    ),
+    "._synth_artifacts": (
+        "drop_gaps", "misplace_offsets", "soft_tissue_artifact", "swap_markers", "white_noise",
+    ),
+    "._metrics": (
+        "LegReport", "RotationReport", "abnormal_rotations", "find_legs", "joint_positions",
+        "joint_rotations", "leg_intersections",
+    ),
+})
 __getattr__, __dir__, __all__ = attach(__name__, _EXPORTS)
 
 if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported eagerly

@@ -6,21 +6,16 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from ._lazy import attach
+from ._lazy import attach, by_module
 
-_EXPORTS = {
-    "plot_angles": "._render",
-    "plot_gaps": "._render",
-    "plot_methods": "._render",
-    "plot_residuals": "._render",
-    "render_animation": "._render",
-    "render_strip": "._render",
-    "viewer_html": "._viewer",
-    "viewer_server": "._viewer",
-    "write_viewer": "._viewer",
-    "report_html": "._report",
-    "write_report": "._report",
-}
+_EXPORTS = by_module({
+    "._render": (
+        "plot_angles", "plot_gaps", "plot_methods", "plot_residuals", "render_animation",
+        "render_strip",
+    ),
+    "._viewer": ("viewer_html", "viewer_server", "write_viewer"),
+    "._report": ("report_html", "write_report"),
+})
 __getattr__, __dir__, __all__ = attach(__name__, _EXPORTS)
 
 if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported eagerly

@@ -6,28 +6,19 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from .._lazy import attach
+from .._lazy import attach, by_module
 
-_EXPORTS = {
-    "Bvh": "._bvh",
-    "format_bvh": "._bvh",
-    "parse_bvh": "._bvh",
-    "read_bvh": "._bvh",
-    "write_bvh": "._bvh",
-    "read_c3d": "._c3d",
-    "read_csv": "._csv",
-    "write_csv": "._csv",
-    "read_trc": "._trc",
-    "write_trc": "._trc",
-    "read_vicon_csv": "._vicon_csv",
-    "read_qtm_tsv": "._qualisys",
-    "read_motive_csv": "._optitrack",
-    "detect_format": "._detect",
-    "read_markers": "._detect",
-    "read_angles": "._angles",
-    "write_angles_csv": "._angles",
-    "write_mot": "._angles",
-}
+_EXPORTS = by_module({
+    "._bvh": ("Bvh", "format_bvh", "parse_bvh", "read_bvh", "write_bvh"),
+    "._c3d": ("read_c3d",),
+    "._csv": ("read_csv", "write_csv"),
+    "._trc": ("read_trc", "write_trc"),
+    "._vicon_csv": ("read_vicon_csv",),
+    "._qualisys": ("read_qtm_tsv",),
+    "._optitrack": ("read_motive_csv",),
+    "._detect": ("detect_format", "read_markers"),
+    "._angles": ("read_angles", "write_angles_csv", "write_mot"),
+})
 __getattr__, __dir__, __all__ = attach(__name__, _EXPORTS)
 
 if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported eagerly
