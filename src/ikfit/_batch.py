@@ -140,7 +140,6 @@ def up_to_date(inp: Path, out: Path, config_path: Path | None) -> bool:
 
 def _config_file(config) -> Path | None:
     """The TOML file behind a config argument (None for a preset name or an in-memory Config)."""
-
     if config is None:
         return None
     if isinstance(config, Config):

@@ -639,7 +639,6 @@ def calibrate(
     ``chunk``: the compiled scan length of the pose fits (default: that of a fit of all of
     ``positions``; give the trial's when calibrating on a static one), so that they share the
     trial's compiled program."""
-
     sk0 = model.skeleton
     pick = _pick(np.isfinite(positions).all(axis=2), n_frames)
     meas = positions[pick]
@@ -775,7 +774,6 @@ def _subject_model(sk0: Skeleton, groups, scales, markers, offsets, turns=None) 
 def subject_toml(subject: Subject, base: Config, bvh_name: str) -> str:
     """A complete config for the subject: its skeleton BVH (written beside), calibrated markers,
     and the base config's [input], [solver] and [limits]."""
-
     header = ["ikfit subject calibration: use with  ikfit run TRIAL --subject THIS.toml",
               f"from config {base.name or base.path}; marker RMS on the calibration frames "
               f"{subject.rms_mm:.2f} mm", "segment scale factors: " + ", ".join(

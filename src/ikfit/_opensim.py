@@ -162,7 +162,6 @@ def write_osim(path, skeleton: Skeleton, markers: Sequence[Marker], *, protect=(
                **kwargs) -> None:  # fmt: skip
     """``osim_model_text(skeleton, markers, **kwargs)`` to ``path`` (atomically; never over a
     path in ``protect``)."""
-
     with atomic_write(path, protect=protect) as f:
         f.write(osim_model_text(skeleton, markers, **kwargs))
 
@@ -218,7 +217,6 @@ def fit_opensim(model: MarkerModel, positions: np.ndarray, rate: float, *, weigh
     values, seconds of the tool's run). The files go to a temporary folder, or stay in
     ``folder`` (``trial.trc``, ``model.osim``, ``trial_ik.mot``, the marker errors)."""
     import tempfile
-
 
     sk = model.skeleton
     positions = np.asarray(positions, dtype=float)

@@ -66,7 +66,6 @@ def soft_tissue_artifact(
     or ``{joint name: mm}`` (joints left out get none); 10-20 mm is what bone-pin studies measure
     on the thigh and shank (Leardini et al. 2005).
     """
-
     q = np.asarray(channels, dtype=float)
     if not mm_per_unit > 0:
         raise IkfitError(f"mm_per_unit must be positive, got {mm_per_unit}")
