@@ -5,6 +5,9 @@ and importing JAX (`python -c "import jax"`), the cost these commands should not
     python benchmarks/bench_startup.py [--repeat 5]
 
 Prints seconds per command and its ratio to the `import jax` baseline measured in the same run.
+`view` and `render` read the demo's BVH and markers (written first, by `ikfit run --demo`, not
+timed); `render` also draws, so matplotlib's import and the drawing are in its figure, and
+`import matplotlib.pyplot` is printed beside it.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import argparse
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -37,6 +41,10 @@ def main() -> None:
     trc = DATA / "opensim-gait2354" / "subject01_walk1.trc"
     c3d = DATA / "c3d" / "vicon370_gait-raw.c3d"
     py = sys.executable
+    tmp = Path(tempfile.mkdtemp(prefix="bench-startup-"))
+    demo = tmp / "demo.bvh"  # a BVH and its markers to draw (made once, by a fit; not timed)
+    subprocess.run([ikfit, "run", "--demo", "-o", str(demo)], check=True, stdout=subprocess.DEVNULL)
+    drawn = ["--markers", str(demo.with_suffix(".csv"))]
     rows = [
         ("python -c pass", [py, "-c", "pass"]),
         ("python -c 'import jax'", [py, "-c", "import jax"]),
@@ -44,6 +52,11 @@ def main() -> None:
         ("ikfit --version", [ikfit, "--version"]),
         (f"ikfit inspect {trc.name}", [ikfit, "inspect", str(trc)]),
         (f"ikfit inspect {c3d.name}", [ikfit, "inspect", str(c3d)]),
+        ("ikfit view demo.bvh --markers demo.csv", [ikfit, "view", str(demo), *drawn,
+                                                    "-o", str(tmp / "v.html")]),
+        ("ikfit render demo.bvh --strip 6 (draws)", [ikfit, "render", str(demo), *drawn,
+                                                     "--strip", "6", "-o", str(tmp / "s.png")]),
+        ("python -c 'import matplotlib.pyplot'", [py, "-c", "import matplotlib.pyplot"]),
         ("python -c 'ikfit.preset_config(\"gait2354\")'",
          [py, "-c", "import ikfit; ikfit.preset_config('gait2354')"]),
     ]  # fmt: skip

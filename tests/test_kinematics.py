@@ -313,11 +313,13 @@ def test_marker_jacobian_jits_with_the_model_as_an_argument(cmu, cmu_markers):
 
 
 def test_whole_motion_fk_in_chunks_matches_the_reference(cmu, cmu_markers, monkeypatch):
-    """``motion_poses`` / ``model_markers_batch`` run fixed-length chunks (the last padded):
-    every frame, the last chunk's included, is the independent 4x4 reference's."""
+    """``motion_poses`` / ``model_markers_batch`` (numpy, ``ikfit._fk``) run chunks of
+    ``MOTION_CHUNK`` frames: every frame, the last (short) chunk's included, is the independent
+    4x4 reference's, and the markers are the traced JAX model's."""
+    import ikfit._fk as fk
     import ikfit._kinematics as kin
 
-    monkeypatch.setattr(kin, "MOTION_CHUNK", 16)
+    monkeypatch.setattr(fk, "MOTION_CHUNK", 16)
     sk = cmu.skeleton
     q = cmu.motion[:37]  # 16 + 16 + 5 frames
     rot, pos = kin.motion_poses(sk, q)
@@ -333,3 +335,33 @@ def test_whole_motion_fk_in_chunks_matches_the_reference(cmu, cmu_markers, monke
     for f in (0, 20, 36):
         np.testing.assert_allclose(batch[f], model_markers(model, jnp.asarray(q[f])), atol=1e-9)
     assert kin.motion_poses(sk, q[:0])[1].shape == (0, sk.n_nodes, 3)
+
+
+def test_numpy_forward_kinematics_matches_the_reference_over_many_frames(synthetic):
+    """The arithmetic the fit traces in jax.numpy, run in numpy over a batch of frames (what
+    render and the metrics use, with no JAX): transforms and channel axes are the independent
+    reference's for every frame of the batch, six-channel joints and sliders included."""
+    from ikfit._fk import world_transforms
+
+    q = np.random.default_rng(5).uniform(-180.0, 180.0, (2, 4, synthetic.n_channels))
+    rot, pos, axes, origins = world_transforms(synthetic, q)
+    assert rot.shape == (2, 4, synthetic.n_nodes, 3, 3) and axes.shape == (2, 4, q.shape[-1], 3)
+    for i, j in np.ndindex(2, 4):
+        world, ref_axes, ref_origins = reference_fk(synthetic, q[i, j])
+        np.testing.assert_allclose(pos[i, j], world[:, :3, 3], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(rot[i, j], world[:, :3, :3], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(axes[i, j], ref_axes, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(origins[i, j], ref_origins, rtol=0, atol=1e-9)
+
+
+def test_whole_motion_markers_in_a_fits_dtype(cmu, cmu_markers):
+    """``model_markers_batch(..., dtype)`` computes in that dtype: float32 agrees with float64 to
+    float32's precision (micrometres on a figure in inches), not exactly."""
+    import ikfit._kinematics as kin
+
+    q = cmu.motion[:50]
+    wide = kin.model_markers_batch(cmu_markers, q)
+    narrow = kin.model_markers_batch(cmu_markers, q, np.float32)
+    assert wide.dtype == narrow.dtype == np.float64
+    err = np.abs(narrow - wide).max()
+    assert 0 < err < 1e-4 * np.abs(wide).max()

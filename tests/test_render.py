@@ -163,6 +163,37 @@ def test_strip_has_n_labelled_figures(demo, tmp_path):
         render_strip(bvh, out, n=20, start=290)
 
 
+def test_render_from_the_shell_imports_no_jax(demo, tmp_path):
+    """``ikfit render`` fits nothing: a fresh interpreter draws the strip with numpy forward
+    kinematics (``ikfit._fk``) and leaves JAX unloaded (issue 16: commands that fit nothing do
+    not pay for JAX's import), and the strip shows the figures it would with JAX loaded."""
+    import subprocess
+    import sys
+
+    from ikfit.io._csv import write_csv
+
+    bvh, data, _ = demo
+    write_bvh(tmp_path / "walk.bvh", bvh.skeleton, bvh.motion, bvh.frame_time)
+    write_csv(tmp_path / "walk.csv", data)
+    code = ("import sys; from ikfit._cli import main; code = main(sys.argv[1:]); "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'jax', 'jaxlib', 'equinox'}))")
+    out = subprocess.run([sys.executable, "-c", code, "render", str(tmp_path / "walk.bvh"),
+                          "--markers", str(tmp_path / "walk.csv"), "--strip", "6",
+                          "-o", str(tmp_path / "s.png")],
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-400:]
+    img = rgb(str(tmp_path / "s.png"))
+    assert_shows_figure(img)
+    assert count_figures(img) == 6
+    # the same command in this process (JAX loaded here) draws the same picture
+    from ikfit._cli import main
+
+    assert main(["render", str(tmp_path / "walk.bvh"), "--markers", str(tmp_path / "walk.csv"),
+                 "--strip", "6", "-o", str(tmp_path / "here.png")]) == 0  # fmt: skip
+    assert np.abs(img - rgb(str(tmp_path / "here.png"))).max() == 0
+
+
 def test_angles_shade_the_limits(demo, tmp_path):
     bvh, _, _ = demo
     labels = bvh.skeleton.channel_labels()

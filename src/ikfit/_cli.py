@@ -190,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         warnings.simplefilter("always", IkfitWarning)
         warnings.showwarning = _show_warning
         try:
-            if args.command in ("run", "batch", "calibrate", "render"):  # the ones that compile
+            if args.command in ("run", "batch", "calibrate"):  # the ones that compile
                 _enable_cache()
             if args.command == "batch":
                 return _batch(args)

@@ -26,6 +26,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from ._errors import IkfitError
+from ._fk import motion_poses
 from ._rotations import euler_to_matrix_np
 from ._skeleton import Skeleton, is_rotation
 from ._units import unit_scale
@@ -58,8 +59,6 @@ The threshold sits there, so a flag is unambiguous; ``min_distance`` gives the m
 
 
 def _fk_batch(skeleton: Skeleton, channels: np.ndarray, what: str) -> np.ndarray:
-    from ._kinematics import motion_poses
-
     q = np.asarray(channels, dtype=float)
     if q.ndim != 2 or q.shape[1] != skeleton.n_channels:
         raise IkfitError(
@@ -71,7 +70,7 @@ def _fk_batch(skeleton: Skeleton, channels: np.ndarray, what: str) -> np.ndarray
 
 def joint_positions(skeleton: Skeleton, channels: np.ndarray) -> np.ndarray:
     """World position of every node (joints and End Sites) for every frame: (frames, nodes, 3),
-    skeleton units, BVH axes. Uses :func:`ikfit._kinematics.forward_kinematics` under ``vmap``."""
+    skeleton units, BVH axes (``ikfit._fk.motion_poses``)."""
     return _fk_batch(skeleton, channels, "positions")
 
 

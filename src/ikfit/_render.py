@@ -34,6 +34,7 @@ import contextlib
 import math
 import os
 import shutil
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -41,6 +42,7 @@ import numpy as np
 
 from ._atomic import atomic_path, atomic_write
 from ._errors import IkfitError
+from ._fk import model_markers_batch, motion_poses
 from ._markers import MarkerData
 from ._skeleton import Skeleton, is_rotation
 from ._units import normalize_unit, unit_scale
@@ -83,8 +85,6 @@ def _load(bvh, file_unit: str):
 
 def _world(skeleton: Skeleton, motion: np.ndarray):
     """(positions (frames, nodes, 3), root rotations (frames, 3, 3)) in the skeleton's unit."""
-    from ._kinematics import motion_poses
-
     root = next(i for i, p in enumerate(skeleton.parents) if p < 0)
     rot, pos = motion_poses(skeleton, motion)
     return pos, rot[:, root]
@@ -93,11 +93,8 @@ def _world(skeleton: Skeleton, motion: np.ndarray):
 def _model_marker_positions(model_markers, motion, n_frames) -> np.ndarray | None:
     if model_markers is None:
         return None
-    from ._kinematics import MarkerModel
-
-    if isinstance(model_markers, MarkerModel):
-        from ._kinematics import model_markers_batch
-
+    kinematics = sys.modules.get("ikfit._kinematics")  # a MarkerModel exists only once it is loaded
+    if kinematics is not None and isinstance(model_markers, kinematics.MarkerModel):
         return model_markers_batch(model_markers, motion)
     arr = np.asarray(model_markers, dtype=float)
     if arr.ndim != 3 or arr.shape[0] != n_frames or arr.shape[2] != 3:

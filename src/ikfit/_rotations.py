@@ -5,33 +5,20 @@ order ``"ZXY"``) has the local rotation ``R = R_A(a) @ R_B(b) @ R_C(c)``: intrin
 angles in degrees, right-handed, acting on column vectors. ``R_X``, ``R_Y``, ``R_Z`` are the
 matrices of the paper's equations 6-8.
 
-The JAX functions here are trace-safe (used inside the fit); the numpy functions are for readers,
-the analytic solver and post-processing.
+The numpy functions are for readers, the analytic solver and post-processing; ``matrix_to_euler``
+is their trace-safe JAX twin (used inside the fit). The module loads no JAX.
 """
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 import numpy as np
 
 DEG = np.pi / 180.0
 
 
-def axis_rotation(axis: int, angle_rad):
-    """JAX: 3x3 rotation about X (0), Y (1) or Z (2) by ``angle_rad`` (right-hand rule)."""
-    c, s = jnp.cos(angle_rad), jnp.sin(angle_rad)
-    o, z = jnp.ones_like(c), jnp.zeros_like(c)
-    if axis == 0:
-        rows = ((o, z, z), (z, c, -s), (z, s, c))
-    elif axis == 1:
-        rows = ((c, z, s), (z, o, z), (-s, z, c))
-    else:
-        rows = ((c, -s, z), (s, c, z), (z, z, o))
-    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
-
-
 def axis_rotation_np(axis: int, angle_rad) -> np.ndarray:
-    """numpy twin of :func:`axis_rotation` (broadcasts over leading dimensions)."""
+    """numpy: 3x3 rotation about X (0), Y (1) or Z (2) by ``angle_rad`` (right-hand rule),
+    broadcast over leading dimensions."""
     a = np.asarray(angle_rad, dtype=float)
     c, s = np.cos(a), np.sin(a)
     o, z = np.ones_like(c), np.zeros_like(c)
@@ -69,6 +56,8 @@ def matrix_to_euler_np(rot, order: str) -> tuple[np.ndarray, np.ndarray]:
 def matrix_to_euler(rot, order: str):
     """JAX twin of :func:`matrix_to_euler_np`: the first triple only, degrees in (-180, 180],
     trace-safe (used inside the fit to realign a pose)."""
+    import jax.numpy as jnp  # traced inside the fit only; this module loads no JAX
+
     first, _ = _matrix_to_euler(jnp, rot, order)
     return 180.0 - jnp.mod(180.0 - first, 360.0)
 
