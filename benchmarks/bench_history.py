@@ -17,7 +17,8 @@ markers a joint, 62 markers):
 
 The commits are the changes the README's list names (``git log`` says what each did):
 89a2697 (the first FK: an einsum over gathered rotations), 2152efd (fusible FK: broadcast sums),
-2df51ad (FK batched by tree level), and the working tree. Ratios are against the first row of
+2df51ad (FK batched by tree level), 537f48c (the last before ``_fk``: rotations from cos/sin
+tables, parents from the level above), and the working tree. Ratios are against the first row of
 each problem. Stock optimistix LM against ikfit's composed LM is ``bench_fit.py``'s ikfit/optx
 column.
 """
@@ -40,6 +41,7 @@ COMMITS = [
     ("89a2697", "first FK (einsum over gathered rotations)"),
     ("2152efd", "fusible FK (broadcast sums), composed LM"),
     ("2df51ad", "FK batched by tree level"),
+    ("537f48c", "before _fk (level arrays grown by concatenation, rotations by select)"),
     ("working tree", "now"),
 ]
 PAPER_MARKERS = [("LSHO", "Left Shoulder"), ("RSHO", "Right Shoulder"), ("LTHI", "Left Thigh"),
