@@ -365,3 +365,28 @@ def test_whole_motion_markers_in_a_fits_dtype(cmu, cmu_markers):
     assert wide.dtype == narrow.dtype == np.float64
     err = np.abs(narrow - wide).max()
     assert 0 < err < 1e-4 * np.abs(wide).max()
+
+
+def test_kabsch_recovers_a_known_turn_in_numpy_and_jax_alike():
+    """``_rotations.kabsch`` (the fit's rigid realignment in JAX, calibration's landmark turns in
+    numpy): points turned by a known rotation (scipy's) and moved come back to that rotation and
+    those centroids, in both namespaces; a zero weight drops a point; points on a line, or fewer
+    than three, give the identity (the turn about the line is not seen)."""
+    from ikfit._rotations import kabsch
+
+    rng = np.random.default_rng(4)
+    truth = Rotation.from_rotvec([0.3, -1.1, 0.5]).as_matrix()
+    a = rng.normal(size=(6, 3))
+    b = (a - a.mean(0)) @ truth.T + np.array([1.0, 2.0, 3.0])
+    b[5] += 10.0  # an outlier, weighted out below
+    w = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 0.0])
+    for xp in (np, jnp):
+        rot, ca, cb = kabsch(xp, xp.asarray(a), xp.asarray(b), xp.asarray(w))
+        np.testing.assert_allclose(np.asarray(rot), truth, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(ca), a[:5].mean(0), atol=1e-12)
+        np.testing.assert_allclose(np.asarray(cb), b[:5].mean(0), atol=1e-9)
+        line = np.outer(np.arange(4.0), [1.0, 2.0, 0.5])
+        rot, _, _ = kabsch(xp, xp.asarray(line), xp.asarray(line @ truth.T), xp.ones(4))
+        np.testing.assert_allclose(np.asarray(rot), np.eye(3), atol=0)
+        rot, _, _ = kabsch(xp, xp.asarray(a), xp.asarray(b), xp.asarray([1.0, 1.0, 0, 0, 0, 0]))
+        np.testing.assert_allclose(np.asarray(rot), np.eye(3), atol=0)

@@ -150,6 +150,10 @@ def test_persistent_cache_second_run_does_not_compile(tmp_path):
     assert len(exported) >= 3, exported
     second, traced = _compiled_programs(cache, tmp_path / "walk.csv", tmp_path / "b.bvh")
     assert [name for name, status in second if status != "hit"] == [], second
+    # and every program it loads is one of the fit's or the calibration's exported programs: no
+    # one-op program (a cast, a copy, a slice of a device array) compiled per shape and dtype,
+    # each ~20 ms with its lowering whatever the cache holds (``_fit.problem.to_device``)
+    assert [name for name, _ in second if not name.rstrip(")").endswith("_exported")] == [], second
     assert not Counter(name for name, _ in second) - Counter(name for name, _ in first)
     hot = ("_scan_chunk", "_joint_solve", "_leverage", "_motion")
     assert [f for f in traced_first if f.startswith(hot)], traced_first

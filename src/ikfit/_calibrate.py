@@ -58,13 +58,12 @@ from ._exported import filter_jit
 from ._fit.channels import free_channels
 from ._fit.driver import _setup, fit, trial_chunk
 from ._fit.options import PLAIN_PRIOR, SolverOptions, channel_ref
-from ._fit.problem import frame_rows
-from ._fit.scan import _kabsch
+from ._fit.problem import frame_rows, to_device
 from ._fit.schur_lm import SchurLevenbergMarquardt
 from ._kinematics import MarkerModel, model_markers_batch, motion_poses
 from ._markers import Marker
 from ._metrics import find_legs
-from ._rotations import DEG
+from ._rotations import DEG, kabsch
 from ._skeleton import Skeleton, is_rotation
 from ._units import unit_scale
 from .io._labels import side_and_stem
@@ -197,7 +196,7 @@ def landmark_turns(skeleton: Skeleton, joints, markers, offsets, nominal) -> dic
         sv = np.linalg.svd(b - np.average(b, axis=0, weights=w), compute_uv=False)
         if sv[1] < 1e-3 * max(sv[0], 1e-12):  # collinear: no orientation
             continue
-        rot, _, _ = _kabsch(np.asarray(offsets, float)[idx], b, w)  # R a ~ b about the centroids
+        rot, _, _ = kabsch(np, np.asarray(offsets, float)[idx], b, w)  # R a ~ b about the centroids
         out[node] = np.asarray(rot, dtype=float)
     return out
 
@@ -695,7 +694,7 @@ def calibrate(
     n_samples = int(np.isfinite(meas).all(axis=2).sum())
     c, c0 = _prior_rows(len(groups), len(spin_nodes), precision, n_samples, len(pick), mm_unit,
                         fit_scales, fit_offsets)  # fmt: skip
-    cast = lambda a: jnp.asarray(a, s.dtype)  # noqa: E731
+    cast = to_device(s.dtype)
     moving = np.concatenate([np.full(len(groups), float(fit_scales)),
                              np.ones(len(spin_nodes)), np.full(3 * len(markers), float(fit_offsets))])  # fmt: skip
     joint = _Joint(s.problem, cast(s.base), cast(sk0.offsets), cast(nominal),
@@ -731,7 +730,7 @@ def calibrate(
         q[:, s.free] = np.asarray(y[0], float)
         residual = np.where(valid, np.linalg.norm(model_markers_batch(current, q, s.dtype) - meas,
                                                   axis=2) / mm_unit, np.nan)  # fmt: skip
-    scales = np.clip(np.asarray(y[1][: len(groups)], float), *scale_range)
+    scales = np.clip(np.asarray(y[1], float)[: len(groups)], *scale_range)
     offsets = np.asarray(marker_off, float)
     target = np.asarray(turned, float) * (scales.mean() if len(groups) else 1.0)
     delta = offsets - target

@@ -79,6 +79,23 @@ def _matrix_to_euler(xp, r, order: str):
     return first, second
 
 
+def kabsch(xp, a, b, w):
+    """Rotation R and centroids (ca, cb) that best map points ``a`` onto ``b`` (n, 3), weights
+    ``w`` (n,): ``b ~ R (a - ca) + cb`` (weighted least squares; a proper rotation, det +1). R is
+    the identity with fewer than three weighted points or points on a line (the turn about it is
+    not seen). ``xp``: numpy, or jax.numpy where traced (the fit's rigid realignment)."""
+    n = xp.sum(w)
+    ca = (w @ a) / xp.maximum(n, 1e-12)
+    cb = (w @ b) / xp.maximum(n, 1e-12)
+    h = ((a - ca) * w[:, None]).T @ (b - cb)
+    u, sv, vt = xp.linalg.svd(h)
+    d = xp.sign(xp.linalg.det(vt.T @ u.T))
+    one = xp.ones_like(d)
+    rot = vt.T @ xp.diag(xp.stack([one, one, d]).astype(a.dtype)) @ u.T
+    seen = (xp.sum(w > 0) >= 3) & (sv[1] > 1e-6 * xp.maximum(sv[0], 1e-30))
+    return xp.where(seen, rot, xp.eye(3, dtype=a.dtype)), ca, cb
+
+
 def wrap180(angles_deg):
     """Angles to (-180, 180]."""
     a = np.asarray(angles_deg, dtype=float)

@@ -3,6 +3,7 @@ the rigid motion lives), joint limits as per-channel bounds, and each channel's 
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -123,7 +124,7 @@ def channel_limits(skeleton, limits: dict) -> tuple[np.ndarray, np.ndarray]:
 def channel_leverage(model: MarkerModel, q: np.ndarray, free: np.ndarray) -> np.ndarray:
     """(markers, free) how much each marker sees each free channel at pose ``q``: the squared
     norm of d(marker)/d(channel) (skeleton units per degree or per unit), numpy."""
-    q = jnp.asarray(np.asarray(q, dtype=float))
+    q = jax.device_put(np.asarray(q, dtype=float))  # on the host: nothing compiled (to_device)
     return np.asarray(_leverage(model, q, tuple(int(c) for c in free)))
 
 

@@ -50,7 +50,7 @@ from .channels import (
     locked_channels,
 )
 from .options import SolverOptions
-from .problem import _align_layout, _make_solver, _Problem, _Static
+from .problem import _align_layout, _make_solver, _Problem, _Static, to_device
 from .result import FitResult, residual_mm
 from .scan import _fit_chunk, _scan_chunk
 
@@ -135,7 +135,7 @@ class _Setup:
         if typical is None:
             typical = (cast(np.zeros(n_markers)), cast(np.zeros(n_markers)))
         y = cast(self.y0) if y is None else y
-        return (y, cast(np.zeros(self.free.size)), jnp.asarray(False), *typical)
+        return (y, cast(np.zeros(self.free.size)), jax.device_put(np.asarray(False)), *typical)
 
     @property
     def n_rows(self) -> int:
@@ -197,7 +197,7 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
     base[locked] = sk.zero_frame()[locked]
     base[free] = 0.0
 
-    cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
+    cast = to_device(dtype)
     model_d = eqx.tree_at(
         lambda m: (m.offsets, m.skeleton.offsets), model, (cast(model.offsets), cast(sk.offsets))
     )
@@ -227,7 +227,7 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
         float(options.hold),
         float(options.hold_below),
         _align_layout(model, free),
-        jnp.asarray(hard),
+        jax.device_put(hard),
     )
     solver, fn = _make_solver(options, channel_scale(model, free), dtype, unit_scale("mm", sk.unit))
     # each marker's typical distance remembered over robust_memory_s of the trial (its rows;
@@ -237,7 +237,7 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
         memory = max(1, round(options.robust_memory_s * rate))
     robust = (options.robust, options.robust_rounds,
               options.robust_scale_mm * unit_scale("mm", sk.unit), float(options.robust_adapt),
-              jnp.asarray(memory, dtype), options.robust_cap_mm * unit_scale("mm", sk.unit))  # fmt: skip
+              cast(memory), options.robust_cap_mm * unit_scale("mm", sk.unit))  # fmt: skip
     # A fresh frame needs many steps (from a rigid alignment or the analytic solution); rather
     # than compile a second solver for it, the scan sees it `repeat` times, each pass
     # warm-started from the last, so one compiled chunk serves the whole trial.
@@ -376,7 +376,7 @@ def fit(
 
 
 def _device_rows(rows, cast):
-    return tuple(jnp.asarray(r) if r.dtype == bool else cast(r) for r in rows)
+    return tuple(jax.device_put(r) if r.dtype == bool else cast(r) for r in rows)
 
 
 @filter_jit
@@ -397,7 +397,7 @@ def drive(setups: Sequence[_Setup], options: SolverOptions, *, progress=None,
     each padded with zero-weight rows to the longest. Returns (outputs per trial, compile
     seconds: the first chunk's call, frames/s of the chunks after the first or None)."""
     s0 = setups[0]
-    cast = lambda a: jnp.asarray(a, s0.dtype)  # noqa: E731
+    cast = to_device(s0.dtype)
     total = max(s.n_rows for s in setups)
     chunk = chunk or chunk_length(total, options)
     outs = [_Outputs(s, s.problem.model.skeleton.n_channels) for s in setups]
@@ -437,7 +437,7 @@ def drive(setups: Sequence[_Setup], options: SolverOptions, *, progress=None,
             # the warm start for the next chunk is the last real row, not the padding (padding
             # rows have no markers: carry the last real row, at rest)
             carry[k] = y_next if n == chunk else s.start(
-                cast, cast(np.asarray(q[n - 1])[s.free]), y_next[3:])
+                cast, cast(np.asarray(q)[n - 1, s.free]), y_next[3:])  # host-side: no slice compiled
             out.put(done, frames, q, p, ok, st, lim)
         del answers
         done += chunk
@@ -502,7 +502,7 @@ def optimality_mm(model: MarkerModel, positions: np.ndarray, channels: np.ndarra
     (OpenSim's) by the test ikfit's own frames must pass."""
     opts = dataclasses.replace(options.plain(), solver="lm")
     s = _setup(model, positions, weights, None, opts, limits)
-    cast = lambda a: jnp.asarray(a, s.dtype)  # noqa: E731
+    cast = to_device(s.dtype)
     meas = np.where(s.valid[..., None], s.positions, 0.0)
     ws = s.w_sqrt[None, :] * s.valid
     ys = np.asarray(channels, dtype=float)[:, s.free]

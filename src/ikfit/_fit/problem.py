@@ -5,6 +5,7 @@ optimistix solver that solves it (``_make_solver``, ``_solve_frame``)."""
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import equinox as eqx
 import jax
@@ -49,6 +50,21 @@ class _Align:
     pos_node: int  # the node whose position channels carry the translation
     pos_parent: int
     pos: tuple[int, int, int]  # free-vector index of its X, Y, Z position channel
+
+
+def to_device(dtype) -> Callable:
+    """``a -> a`` as a device array of ``dtype``, converted on the host. ``jnp.asarray(a,
+    dtype)`` of a numpy array of another dtype, a Python scalar or a 0-d array runs a one-op XLA
+    program compiled per shape and dtype (a cast or a copy, ~20 ms each with its lowering: half
+    a second of a calibrated run whose fit programs all come from the cache);
+    ``jax.device_put`` of a numpy array compiles nothing."""
+
+    def cast(a):
+        if isinstance(a, jax.Array):
+            return a if a.dtype == dtype else a.astype(dtype)
+        return jax.device_put(np.asarray(a, dtype))
+
+    return cast
 
 
 def _align_layout(model: MarkerModel, free: np.ndarray) -> _Align:
@@ -164,8 +180,8 @@ def _make_solver(options: SolverOptions, scale: np.ndarray, dtype, tol_unit: flo
         return NormalLevenbergMarquardt(
             rtol=options.rtol,
             atol=options.tol_mm * tol_unit,
-            scale=jnp.asarray(scale, dtype),
-            prior=jnp.asarray(options.prior, dtype),  # an argument: a new prior compiles nothing
+            scale=to_device(dtype)(scale),
+            prior=to_device(dtype)(options.prior),  # an argument: a new prior compiles nothing
         ), _residual_and_jacobian
     if options.solver == "optx-lm":
         return optx.LevenbergMarquardt(**tol, norm=optx.rms_norm), _stock_fn

@@ -10,26 +10,11 @@ import numpy as np
 
 from .._exported import filter_jit
 from .._kinematics import MarkerModel, forward_kinematics, marker_positions
-from .._rotations import matrix_to_euler
+from .._rotations import kabsch, matrix_to_euler
 from .channels import free_channels
 from .options import SolverOptions
 from .problem import _align_layout, _Problem, _solve_frame, _Static
 from .robust import _robust_weights, _typical_update
-
-
-def _kabsch(a, b, w):
-    """Rotation R and centroids (ca, cb) that best map points ``a`` onto ``b`` (weights ``w``,
-    (n,)): ``b ~ R (a - ca) + cb``. R is the identity with fewer than three points or points on a
-    line (the turn about it is not seen)."""
-    n = jnp.sum(w)
-    ca = (w @ a) / jnp.maximum(n, 1e-12)
-    cb = (w @ b) / jnp.maximum(n, 1e-12)
-    h = ((a - ca) * w[:, None]).T @ (b - cb)
-    u, sv, vt = jnp.linalg.svd(h)
-    d = jnp.sign(jnp.linalg.det(vt.T @ u.T))
-    rot = vt.T @ jnp.diag(jnp.stack([1.0, 1.0, d]).astype(a.dtype)) @ u.T
-    seen = (jnp.sum(w > 0) >= 3) & (sv[1] > 1e-6 * jnp.maximum(sv[0], 1e-30))
-    return jnp.where(seen, rot, jnp.eye(3, dtype=a.dtype)), ca, cb
 
 
 def _realign(problem: _Problem, y, base, measured, w_sqrt):
@@ -43,7 +28,7 @@ def _realign(problem: _Problem, y, base, measured, w_sqrt):
     pose = forward_kinematics(problem.model.skeleton, problem.full(y, base))
     p = marker_positions(problem.model, pose)
     present = (w_sqrt > 0).astype(y.dtype)
-    rot, ca, cb = _kabsch(p, measured, present)
+    rot, ca, cb = kabsch(jnp, p, measured, present)
     eye = jnp.eye(3, dtype=y.dtype)
     r_parent = pose.rotations[a.parent] if a.parent >= 0 else eye
     if a.order and any(k >= 0 for k in a.rot):
