@@ -219,20 +219,26 @@ print(sorted({m.split(".")[0] for m in sys.modules} & set(%r)))
 """
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["--version"], ["inspect", "{trc}"], []])
+@pytest.mark.parametrize("argv", [["--help"], ["--version"], ["inspect", "{trc}"], [],
+                                  ["view", "{bvh}", "--markers", "{trc}", "-o", "{html}"]])  # fmt: skip
 def test_commands_that_fit_nothing_import_no_jax(argv, tmp_path):
     # A fresh interpreter (this test process has JAX loaded): what `ikfit --help`, `ikfit
-    # inspect FILE` and loading a config (no argv) leave in sys.modules. JAX's import is most of
-    # a fitting command's start-up (issue 16: these commands in <= 0.5 s).
+    # inspect FILE`, `ikfit view` and loading a config (no argv) leave in sys.modules. JAX's
+    # import is most of a fitting command's start-up (issue 16: these commands in <= 0.5 s).
+    # (`ikfit render` needs matplotlib: test_render checks it loads no JAX.)
     import subprocess
     import sys
 
     from ikfit._demo import demo_markers
+    from ikfit._presets import paper_skeleton
+    from ikfit.io._bvh import write_bvh
     from ikfit.io._trc import write_trc
 
-    trc = tmp_path / "walk.trc"
+    trc, bvh, html = tmp_path / "walk.trc", tmp_path / "walk.bvh", tmp_path / "walk.html"
     write_trc(trc, demo_markers(n_frames=30)[0])
-    args = [a.format(trc=trc) for a in argv]
+    sk = paper_skeleton()
+    write_bvh(bvh, sk, np.zeros((30, sk.n_channels)), 1 / 60)
+    args = [a.format(trc=trc, bvh=bvh, html=html) for a in argv]
     out = subprocess.run([sys.executable, "-c", _IMPORTS % (_HEAVY,), *args],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert out.returncode == 0, out.stderr
