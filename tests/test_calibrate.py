@@ -236,3 +236,31 @@ def test_landmark_turns_undo_a_turn_of_a_pelvis_and_leave_long_bones_alone():
     np.testing.assert_array_equal(back[3:], offsets[3:])
     tracking = [dataclasses.replace(m, tracking=True) if m.joint == "Hip" else m for m in markers]
     assert landmark_turns(sk, joints, tracking, offsets, nominal) == {}
+
+
+def test_pose_fits_share_the_trials_scan_unless_it_is_mostly_padding(legs, monkeypatch):
+    """The pose fits of ~n_frames independent frames (5 passes each) run the trial's compiled
+    scan when its chunk is at most SHARED_SCAN_MAX times what they need (one program fewer to
+    compile), and a scan of their own length when a long trial's chunk would be mostly padding;
+    either way the subject is the same (the padding rows come after the real ones)."""
+    import ikfit._calibrate as cal
+
+    sk, _, nominal, _, p = legs
+    opts = SolverOptions(lock=LOCK)
+    model = MarkerModel.build(sk, nominal)
+    seen = []
+
+    def spy(*args, chunk=None, **kw):
+        seen.append(chunk)
+        return fit(*args, chunk=chunk, **kw)
+
+    monkeypatch.setattr(cal, "fit", spy)
+    kw = dict(options=opts, n_frames=12, iterations=1, fit_scales=False)
+    own = 64  # 12 frames x 5 passes = 60 rows
+    shared = calibrate(model, p, chunk=cal.SHARED_SCAN_MAX * own, **kw)
+    assert seen == [cal.SHARED_SCAN_MAX * own] * 3
+    seen.clear()
+    alone = calibrate(model, p, chunk=2 * cal.SHARED_SCAN_MAX * own, **kw)
+    assert seen == [own] * 3
+    np.testing.assert_allclose([m.offset for m in alone.markers],
+                               [m.offset for m in shared.markers], rtol=0, atol=1e-4 * MM)  # fmt: skip

@@ -56,7 +56,7 @@ from ._config import Config, config_toml
 from ._errors import IkfitError
 from ._exported import filter_jit
 from ._fit.channels import free_channels
-from ._fit.driver import _setup, fit, trial_chunk
+from ._fit.driver import _setup, chunk_length, fit, trial_chunk
 from ._fit.options import PLAIN_PRIOR, SolverOptions, channel_ref
 from ._fit.problem import frame_rows, to_device
 from ._fit.schur_lm import SchurLevenbergMarquardt
@@ -600,6 +600,14 @@ def _prior_rows(n_g, n_j, precision, n_samples, frames, mm_unit, fit_scales, fit
     return np.concatenate(rows), np.concatenate(rhs)
 
 
+# The pose fits below solve ~40 independent frames, a few passes each (256 rows). They share the
+# trial's compiled scan where its chunk is at most this many times theirs: one program less to
+# compile (0.5-3 s cold, ~0.2 s to load warm). Past it the padding costs more than that compile:
+# a 3,976-frame full-body trial's 2,048-row chunk ran mostly padding in each of the three fits,
+# ~6 s of a warm 19 s run (benchmarks/README.md, 2026-12-19).
+SHARED_SCAN_MAX = 4
+
+
 def calibrate(
     model: MarkerModel,
     positions: np.ndarray,
@@ -637,7 +645,8 @@ def calibrate(
     Non-estimated offsets stay within ``cap_mm`` of nominal (scaled with the figure).
     ``chunk``: the compiled scan length of the pose fits (default: that of a fit of all of
     ``positions``; give the trial's when calibrating on a static one), so that they share the
-    trial's compiled program."""
+    trial's compiled program -- unless it is more than ``SHARED_SCAN_MAX`` times the length
+    these frames need (a long trial's): then they run a scan of their own length."""
     sk0 = model.skeleton
     pick = _pick(np.isfinite(positions).all(axis=2), n_frames)
     meas = positions[pick]
@@ -667,7 +676,9 @@ def calibrate(
     # nothing there, where its offset is a guess, unless too few others remain).
     opts = dataclasses.replace(options, prior=PLAIN_PRIOR,
                                first_max_steps=5 * options.max_steps)  # fmt: skip
+    own = chunk_length(len(pick) * int(np.ceil(opts.first_max_steps / opts.max_steps)), opts)
     chunk = chunk or trial_chunk(len(positions), options)
+    chunk = own if chunk > SHARED_SCAN_MAX * own else chunk
     w_first = w_marker * np.where(estimated & ((~estimated).sum() >= 3), 0.0, 1.0)
     start = None if q_init is None else np.repeat(np.asarray(q_init, float)[None], len(pick), 0)
     nominal_model = _subject_model(sk0, groups, np.ones(len(groups)), markers, nominal)
