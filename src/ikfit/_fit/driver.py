@@ -143,8 +143,9 @@ class _Setup:
 
     def chunk_inputs(self, start: int, length: int, n: int, plan: _Plan | None = None):
         """Scan rows ``start:start+n`` of ``plan`` (default: the trial's), padded with
-        zero-weight rows to ``length``: ``(measured (zeros at gaps), weights, fresh, again)``,
-        and the frame index of each of the ``n`` rows."""
+        zero-weight rows to ``length``: ``(measured (zeros at gaps), weights, fresh, again,
+        given, start, real)`` (``real``: False on the padding, which the scan skips), and the
+        frame index of each of the ``n`` rows."""
         plan = plan or self.plan
         frames = plan.frame[start : start + n]
         n_markers = self.positions.shape[1]
@@ -162,7 +163,8 @@ class _Setup:
         if plan.given is not None and self.starts is not None:
             given[:n] = plan.given[start : start + n]
             begin[:n] = self.starts[frames]
-        return (meas, ws, fresh, again, given, begin), frames
+        real = np.arange(length) < n
+        return (meas, ws, fresh, again, given, begin, real), frames
 
 
 def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=None, *,

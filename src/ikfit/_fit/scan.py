@@ -50,8 +50,11 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
     """One scan over a chunk of scan rows, warm start carried from row to row (``_fit_chunk``
     compiles it; ``ikfit._fit.driver`` vmaps it over trials).
 
-    ``rows = (measured, w_sqrt, fresh, again, given, start)`` per row: the frame's markers and
-    weights (zero for gaps and padding); ``fresh``: the frame starts afresh (the first frame,
+    ``rows = (measured, w_sqrt, fresh, again, given, start, real)`` per row: the frame's
+    markers and weights (zero for gaps and padding); ``real``: False on the padding that fills a
+    chunk (the last chunk of a trial, a retry's single frame, calibration's frames), which is
+    skipped (``lax.cond``: on the CPU only the taken branch runs, so a mostly padded chunk costs
+    its real rows; vmapped over trials both run) and leaves the carry as it was; ``fresh``: the frame starts afresh (the first frame,
     the first after a run of frames with fewer than three markers): the held pose is first
     realigned rigidly onto its markers (``_realign``); ``again``: another pass over the previous
     row's frame (a fresh frame gets several, see ``_Plan``), started from that row's answer;
@@ -72,6 +75,13 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
     irls = kind != "none" or problem.has_slack
 
     def body(carry, row):
+        *data, real = row
+        shapes = jax.eval_shape(step, carry, tuple(data))[1]
+        skipped = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+        skipped = (carry[0], *skipped[1:])  # a padding row answers the pose it was given
+        return jax.lax.cond(real, step, lambda c, _: (c, skipped), carry, tuple(data))
+
+    def step(carry, row):
         y_prev, v_prev, seen_prev, typical, n_typical = carry
         meas, w, fresh, again, given, start = row
         y_prev = jnp.where(given, start, y_prev)
