@@ -71,7 +71,6 @@ class Layout:
             np.searchsorted(self.levels[d - 1], parents[lv]) if d else np.full(lv.size, -1)
             for d, lv in enumerate(self.levels)
         ]
-        self.is_rotation = np.array([is_rotation(c) for ch in skeleton.channels for c in ch], bool)
 
 
 _LAYOUTS: dict[int, tuple[Skeleton, Layout]] = {}

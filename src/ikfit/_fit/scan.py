@@ -54,7 +54,8 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
     markers and weights (zero for gaps and padding); ``real``: False on the padding that fills a
     chunk (the last chunk of a trial, a retry's single frame, calibration's frames), which is
     skipped (``lax.cond``: on the CPU only the taken branch runs, so a mostly padded chunk costs
-    its real rows; vmapped over trials both run) and leaves the carry as it was; ``fresh``: the frame starts afresh (the first frame,
+    its real rows; vmapped over trials both run) and leaves the carry as it was; ``fresh``: the
+    frame starts afresh (the first frame,
     the first after a run of frames with fewer than three markers): the held pose is first
     realigned rigidly onto its markers (``_realign``); ``again``: another pass over the previous
     row's frame (a fresh frame gets several, see ``_Plan``), started from that row's answer;
@@ -76,9 +77,8 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
 
     def body(carry, row):
         *data, real = row
-        shapes = jax.eval_shape(step, carry, tuple(data))[1]
-        skipped = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-        skipped = (carry[0], *skipped[1:])  # a padding row answers the pose it was given
+        y = carry[0]  # a padding row answers the pose it was given: not converged, no steps
+        skipped = (y, jnp.zeros((), bool), jnp.zeros((), jnp.int32), jnp.zeros(y.shape, bool))
         return jax.lax.cond(real, step, lambda c, _: (c, skipped), carry, tuple(data))
 
     def step(carry, row):
@@ -127,7 +127,7 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
         at_limit = hard & ((y >= problem.upper - 1e-3) | (y <= problem.lower + 1e-3))
         y = jnp.where(hard, jnp.clip(y, problem.lower, problem.upper), y)
         v_new = jnp.where(fresh | again | given, 0.0, y - y_prev)
-        return (y, v_new, seen, typical, n_typical), (y, ok, steps, at_limit)
+        return (y, v_new, seen, typical, n_typical), (y, ok, steps.astype(jnp.int32), at_limit)
 
     last, (ys, ok, steps, at_limit) = jax.lax.scan(body, y_start, rows)
     q = jax.vmap(problem.full, in_axes=(0, None))(ys, base)
