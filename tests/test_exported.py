@@ -62,6 +62,17 @@ def test_exported_fit_is_the_traced_fit_and_is_read_back(kept):
     assert np.nanmedian(traced.residual_mm) < 3.0
 
 
+def test_a_program_compiles_once_whatever_its_inputs_came_from(kept):
+    """A chunk fed the last chunk's carry (a program's results) and one fed fresh host arrays
+    reach the same compiled program: no second lowering and cache load per program."""
+    model, p, options, limits = _trial(n=60)
+    options = dataclasses.replace(options, chunk=16)  # several chunks, the carry passed on
+    fit(model, p, options=options, limits=limits)
+    loaded = [f for f in _exported._PROGRAMS.values() if f is not None]
+    assert loaded
+    assert [f._cache_size() for f in loaded] == [1] * len(loaded)
+
+
 def test_a_damaged_program_file_is_exported_again(kept):
     model, p, options, limits = _trial()
     first = fit(model, p, options=options, limits=limits)

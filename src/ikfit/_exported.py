@@ -149,8 +149,18 @@ def filter_jit(fun: Callable) -> Callable:
         program = _PROGRAMS[key]
         if program is None:
             return jitted(*args)
-        return program(*jax.tree_util.tree_leaves(eqx.filter(args, eqx.is_array)))
+        return program(*_committed(jax.tree_util.tree_leaves(eqx.filter(args, eqx.is_array))))
     return call
+
+
+def _committed(leaves: list) -> list:
+    """``leaves`` all committed to the default device. A jitted call compiles once per pattern
+    of committed and uncommitted arguments (``jax.device_put`` without a device gives the
+    second, a deserialized program's results the first), so a fit's chunk fed the last chunk's
+    carry, or a calibration solve fed the last solve's answer, compiled its program a second time
+    -- each a lowering and a persistent-cache load (0.15-0.28 s on the full body, 2026-12-19)."""
+    device = jax.config.jax_default_device or jax.devices()[0]
+    return jax.device_put(leaves, device)
 
 
 def forget() -> None:

@@ -467,21 +467,22 @@ def _retry(s: _Setup, out: _Outputs, options: SolverOptions, base, chunk: int, c
         n = plan.n_rows
         rows, frames = s.chunk_inputs(0, chunk, n, plan)
         start = s.start(cast, y_rest, typical)
-        _, q, p, ok, st, lim = _fit_chunk(s.solver, s.fn, options.max_steps, s.problem, base,
-                                          start, _device_rows(rows, cast), s.robust)  # fmt: skip
+        answer = _fit_chunk(s.solver, s.fn, options.max_steps, s.problem, base, start,
+                            _device_rows(rows, cast), s.robust)  # fmt: skip
+        q, p, ok, st, lim = (np.asarray(a) for a in answer[1:])  # host-side: no slice compiled
         k = n - 1
-        p_k = np.asarray(p[k], dtype=float)
+        p_k = p[k].astype(float)
         dist = residual_mm(p_k, s.positions[f], out.to_mm)
         new_rms = np.sqrt(np.nanmean(dist**2))
         old_rms = np.sqrt(np.nanmean(out.residual_mm[f] ** 2))
-        out.steps[f] += int(np.asarray(st)[:n].sum())
+        out.steps[f] += int(st[:n].sum())
         if bool(ok[k]) and new_rms <= old_rms + 1e-9:
-            out.channels[f] = np.asarray(q[k])
+            out.channels[f] = q[k]
             out.model_markers[f] = p_k
             out.residual_mm[f] = dist
             out.converged[f] = True
             lim_row = np.zeros(out.channels.shape[1], dtype=bool)
-            lim_row[s.free] = np.asarray(lim[k])
+            lim_row[s.free] = lim[k]
             out.at_limit[f] = lim_row
         out.retried.append(int(f))
 
