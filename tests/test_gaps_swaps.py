@@ -168,6 +168,32 @@ def test_a_swap_to_the_end_and_two_swaps(demo):
         detect_swaps(n, p, demo.rate, pairs=[("LANK", "LHEE")])
 
 
+@pytest.mark.parametrize("window", [1, 2, 5, 64])
+def test_swaps_do_not_depend_on_the_window_judged_at_once(window, monkeypatch):
+    """Planted swaps of every left/right pair, back to back, overlapping, one from frame 2 and one
+    to the end, with noise and gaps: found exactly, whatever the window (1 is a frame at a time:
+    the loop it stands for)."""
+    import ikfit._gaps_swaps as gs
+
+    d = demo_markers(noise_mm=1.0)[0]
+    n, p = d.names, d.positions.copy()
+    planted = [("LSHO", "RSHO", 2, 30), ("LSHO", "RSHO", 30, 33), ("LKNE", "RKNE", 20, 90),
+               ("LANK", "RANK", 61, 62), ("LANK", "RANK", 63, 64), ("LTOE", "RTOE", 240, 300)]  # fmt: skip
+    for a, b, start, stop in planted:
+        i, j = n.index(a), n.index(b)
+        p[start:stop, [i, j]] = p[start:stop, [j, i]]
+    p[150:160, n.index("LKNE")] = np.nan
+    monkeypatch.setattr(gs, "SWAP_WINDOW", window)
+    got = detect_swaps(n, p, d.rate)
+    monkeypatch.setattr(gs, "SWAP_WINDOW", 256)
+    assert got == detect_swaps(n, p, d.rate)
+    # the swap back to back with another, and the one-frame ones, read as where labels trade
+    assert Swap("LKNE", "RKNE", 20, 90) in got and Swap("LTOE", "RTOE", 240, 300) in got
+    undone = apply_swaps(p, n, got)
+    seen = np.isfinite(undone)
+    np.testing.assert_allclose(undone[seen], d.positions[seen])
+
+
 def test_a_jump_is_not_a_swap(demo):
     p = demo.positions.copy()
     p[150, demo.names.index("LKNE")] += 60.0

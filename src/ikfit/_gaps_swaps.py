@@ -162,6 +162,9 @@ def detect_jumps(
 # -- swaps --------------------------------------------------------------------------------------
 
 
+SWAP_WINDOW = 256  # frames judged at once by detect_swaps (any length gives the same swaps)
+
+
 @dataclasses.dataclass(frozen=True)
 class Swap:
     """Markers ``a`` and ``b`` carry each other's labels in frames ``start`` to ``stop - 1``."""
@@ -196,11 +199,11 @@ def candidate_pairs(
     if positions is not None:
         p = _check_positions(positions)
         m = p.shape[1]
+        seen = np.isfinite(p).all(axis=2).T  # (markers, frames), once for every pair
         dist = np.full((m, m), np.inf)
         for i in range(m):
             for j in range(i + 1, m):
-                both = np.isfinite(p[:, i]).all(1) & np.isfinite(p[:, j]).all(1)
-                idx = np.flatnonzero(both)[:first_frames]
+                idx = np.flatnonzero(seen[i] & seen[j])[:first_frames]
                 if idx.size:
                     d = np.median(np.linalg.norm(p[idx, i] - p[idx, j], axis=-1))
                     dist[i, j] = dist[j, i] = d
@@ -256,26 +259,38 @@ def detect_swaps(
     ci = p[:, ii].copy()  # relabelled tracks, filled as we go
     cj = p[:, jj].copy()
     found: list[Swap] = []
-    for t in range(n):
-        oi, oj = p[t, ii], p[t, jj]
-        if t >= 2:
-            pi = 2 * ci[t - 1] - ci[t - 2]
-            pj = 2 * cj[t - 1] - cj[t - 2]
-            ai = np.where(swapped[:, None], oj, oi)  # labelling in force
-            aj = np.where(swapped[:, None], oi, oj)
-            ei, ej = np.linalg.norm(ai - pi, axis=-1), np.linalg.norm(aj - pj, axis=-1)
-            fi, fj = np.linalg.norm(aj - pi, axis=-1), np.linalg.norm(ai - pj, axis=-1)
-            keep, other = ei + ej, fi + fj
-            with np.errstate(invalid="ignore"):
-                flip = (fi < ei) & (fj < ej) & (other < ratio * keep) & (keep - other > margin)
-            for k in np.flatnonzero(flip):
-                if swapped[k]:
-                    found.append(Swap(names[ii[k]], names[jj[k]], int(starts[k]), t))
-                else:
-                    starts[k] = t
-            swapped ^= flip
-        ci[t] = np.where(swapped[:, None], oj, oi)
-        cj[t] = np.where(swapped[:, None], oi, oj)
+    # Frame by frame in effect, a window at a time in fact: the window's frames are judged at
+    # once under the labelling in force, and the first frame where a pair flips ends the window
+    # (the frames after it were judged from the labelling it changes). The same arithmetic as a
+    # loop over frames, without one numpy call per frame and pair set.
+    t0 = 2
+    while t0 < n:
+        t1 = min(n, t0 + SWAP_WINDOW)
+        oi, oj = p[t0:t1, ii], p[t0:t1, jj]
+        ci[t0:t1] = np.where(swapped[:, None], oj, oi)  # the labelling in force
+        cj[t0:t1] = np.where(swapped[:, None], oi, oj)
+        ai, aj = ci[t0:t1], cj[t0:t1]
+        pi = 2 * ci[t0 - 1 : t1 - 1] - ci[t0 - 2 : t1 - 2]  # constant-velocity predictions
+        pj = 2 * cj[t0 - 1 : t1 - 1] - cj[t0 - 2 : t1 - 2]
+        ei, ej = np.linalg.norm(ai - pi, axis=-1), np.linalg.norm(aj - pj, axis=-1)
+        fi, fj = np.linalg.norm(aj - pi, axis=-1), np.linalg.norm(ai - pj, axis=-1)
+        keep, other = ei + ej, fi + fj
+        with np.errstate(invalid="ignore"):
+            flip = (fi < ei) & (fj < ej) & (other < ratio * keep) & (keep - other > margin)
+        hits = np.flatnonzero(flip.any(axis=1))
+        if not hits.size:
+            t0 = t1
+            continue
+        t = t0 + int(hits[0])
+        for k in np.flatnonzero(flip[hits[0]]):
+            if swapped[k]:
+                found.append(Swap(names[ii[k]], names[jj[k]], int(starts[k]), t))
+            else:
+                starts[k] = t
+        swapped ^= flip[hits[0]]
+        ci[t] = np.where(swapped[:, None], p[t, jj], p[t, ii])
+        cj[t] = np.where(swapped[:, None], p[t, ii], p[t, jj])
+        t0 = t + 1
     for k in np.flatnonzero(swapped):
         found.append(Swap(names[ii[k]], names[jj[k]], int(starts[k]), n))
     return sorted(found, key=lambda s: (s.start, s.a, s.b))

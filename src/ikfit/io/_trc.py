@@ -191,6 +191,7 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
     # Data rows.
     width = 3 * n_markers
     coords, times, time_cells, time_rows, frames, line_numbers = [], [], [], [], [], []
+    cells: list[list[str]] = []  # each row's coordinate cells, to name an infinite one
     for number, line in enumerate(lines[5:], start=6):
         if not line.strip():
             continue
@@ -236,7 +237,10 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
                 )
             values = values + [""] * (width - len(values))  # trailing markers left out: gaps
         coords.append(_floats(values, names, path, number))
+        cells.append(values)
         line_numbers.append(number)
+    coords = np.array(coords, dtype=float).reshape(len(coords), width)
+    _no_infinity(coords, cells, names, path, line_numbers)
 
     n_rows = len(coords)
     if n_rows != n_frames_header:
@@ -244,7 +248,7 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
         if abs(n_rows - n_frames_header) > 1:
             raise IkfitError(message, path=path, line=3)
         warnings.warn(f"{path}:3: {message}; using the rows", IkfitWarning, stacklevel=2)
-    positions = np.array(coords, dtype=float).reshape(n_rows, n_markers, 3)
+    positions = coords.reshape(n_rows, n_markers, 3)
     if n_rows > 1 and frames != list(range(frames[0], frames[0] + n_rows)):
         i = next(i for i in range(1, n_rows) if frames[i] != frames[i - 1] + 1)
         warnings.warn(
@@ -296,14 +300,23 @@ def _count(cell: str, key: str, path) -> int:
 
 
 def _floats(values: list[str], names, path, number: int) -> list[float]:
+    """A data row's coordinates (an empty cell: NaN); text raises here, with the cell named,
+    an infinity later (``_no_infinity``: one check of the whole array, not one a cell)."""
     try:
-        out = [float(v) if v.strip() else math.nan for v in values]
+        return [float(v) if v.strip() else math.nan for v in values]
     except ValueError:
-        out = None
-    if out is None or any(math.isinf(v) for v in out):
-        for j, v in enumerate(values):  # slow path: find the cell and say which one
-            parse_number(v, path=path, line=number, what=f"marker {names[j // 3]!r} {'XYZ'[j % 3]}")
-    return out
+        _cell_error(values, names, path, number)
+
+
+def _cell_error(values: list[str], names, path, number: int):
+    for j, v in enumerate(values):  # the slow path: find the cell and say which one
+        parse_number(v, path=path, line=number, what=f"marker {names[j // 3]!r} {'XYZ'[j % 3]}")
+
+
+def _no_infinity(coords: np.ndarray, rows: list[list[str]], names, path, line_numbers):
+    bad = np.flatnonzero(np.isinf(coords).any(axis=1))
+    if bad.size:
+        _cell_error(rows[bad[0]], names, path, line_numbers[bad[0]])
 
 
 def write_trc(path, data: MarkerData, *, precision: int = 5, protect=()) -> None:
