@@ -249,3 +249,33 @@ def test_batch_takes_every_run_option_and_writes_the_extras(nominal, trials, tmp
     assert main(["batch", str(trial), "-o", str(out), "--static", str(tmp_path / "no.c3d")]) == 2
     with pytest.raises(IkfitError, match="angles 'xls'"):
         batch([trial], out, extras={"angles": "xls"})
+
+
+def test_workers_and_the_cli_start_with_one_blas_thread_unless_told(monkeypatch):
+    """OpenBLAS's spinning threads slowed two batch workers on two cores 4-20x (ikfit._blas):
+    spawned workers, and a fresh `ikfit` process, get one thread; a user's setting is kept, and
+    the caller's own environment is left as it was."""
+    import multiprocessing
+    import subprocess
+    import sys
+    from concurrent.futures import ProcessPoolExecutor
+
+    from ikfit import _batch
+
+    def in_worker():
+        ctx = multiprocessing.get_context("spawn")
+        with _batch._worker_environment(), ProcessPoolExecutor(1, mp_context=ctx) as pool:
+            return pool.submit(os.getenv, "OPENBLAS_NUM_THREADS").result()
+
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    assert in_worker() == "1"
+    assert "OPENBLAS_NUM_THREADS" not in os.environ
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "3")
+    assert in_worker() == "3"
+    code = "import os, sys, ikfit._cli; print(os.environ['OPENBLAS_NUM_THREADS'], 'numpy' in sys.modules)"
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.split() == ["1", "False"]  # set before numpy loads: it reads it then
+    out = subprocess.run([sys.executable, "-c", code], env=dict(env, OPENBLAS_NUM_THREADS="2"),
+                         capture_output=True, text=True)  # fmt: skip
+    assert out.stdout.split() == ["2", "False"]

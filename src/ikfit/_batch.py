@@ -24,6 +24,7 @@ given), and whose extra outputs asked for exist, is skipped (``status="skipped"`
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import glob
@@ -328,12 +329,27 @@ def batch(
     return result
 
 
+@contextlib.contextmanager
+def _worker_environment():
+    """The environment spawned workers start with: one OpenBLAS thread (``ikfit._blas``: a
+    worker's spinning BLAS threads slowed the others' trials 4-20x on two cores), unless set."""
+    from ._blas import VARIABLE, one_thread
+
+    before = os.environ.get(VARIABLE)
+    one_thread()
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(VARIABLE, None)
+
+
 def _run_pool(n: int, todo, jobs, cache, finished, options=None, extras=None) -> None:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
+    with _worker_environment(), ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
         futures = {
             pool.submit(run_trial, *job, cache, options, extras): k
             for k, job in zip(todo, jobs, strict=True)

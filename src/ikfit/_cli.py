@@ -21,7 +21,10 @@ import warnings
 from pathlib import Path
 
 from . import __version__
+from ._blas import one_thread
 from ._errors import IkfitError, IkfitWarning
+
+one_thread()  # before anything loads numpy (ikfit._blas); batch workers inherit it
 
 PROGRESS_MIN_FRAMES = 2000
 EXIT_IMPLAUSIBLE = 3  # outputs written, but the fit is implausible (see the module docstring)

@@ -64,12 +64,15 @@ def _chol_solve(a, b):
 
 
 def _blocks_solve(u, w, g):
-    """``U_k^-1 W_k`` and ``U_k^-1 g_k`` for every block: one batched Cholesky and one batched
-    solve of the joined right-hand sides. Two batched LAPACK solves that XLA's CPU runtime may run
-    side by side deadlock on a small machine (jaxlib 0.10: each waits in ``ParallelBatchMap`` for
-    work queued on the thread pool that both of them hold), so there is one chain of them only."""
+    """``U_k^-1 W_k`` and ``U_k^-1 g_k`` for every block: a Cholesky and a solve of the joined
+    right-hand sides, block after block (``lax.map``), not as one batched LAPACK call. Batched
+    calls share their batch out over a thread pool (``ParallelBatchMap``): two of them side by
+    side deadlocked on a small machine (jaxlib 0.10), and with the CPU shared by other processes
+    they waited longer (40 blocks of 96 x 96, 100 solves, two busy processes on the 2 cores,
+    ``OPENBLAS_NUM_THREADS=1``: 0.84 s batched, 0.65 s one by one; alone 0.57 and 0.51 s;
+    2026-12-19). The same answers either way (the same LAPACK routine per block)."""
     rhs = jnp.concatenate([w, g[:, :, None]], axis=2)  # (K, n, P + 1)
-    x = jax.vmap(_chol_solve)(u, rhs)
+    x = jax.lax.map(lambda ur: _chol_solve(*ur), (u, rhs))
     return x[:, :, :-1], x[:, :, -1]
 
 
