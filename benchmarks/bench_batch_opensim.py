@@ -9,8 +9,9 @@ The trials: the gait2354 walk of ``../shared/data`` (151 frames, 41 markers, 60 
 of fresh noise each (seed k) and the first k % 8 frames dropped (so they are not one file
 twenty times, yet share one marker set and one compiled length bucket), written as TRC files to
 a temporary folder (never into the project). Prints frames/s of each batch, their ratio, and
-per trial the fit's first-chunk seconds (``compile_seconds`` in the batch's CSV: a compile or a
-cache load), to show that each worker compiles once.
+per trial the seconds its fit spent making its program ready (``compile_seconds`` in the
+batch's CSV: tracing, lowering, a compile or a cache load; 0 where the worker had it already),
+to show that each worker compiles once.
 """
 
 from __future__ import annotations
@@ -93,7 +94,7 @@ def main():
               f"cold: {osim / runs[0][1]:.1f}x")
         for name, folder in (("cold", "cold"), ("warm", "warm")):
             first = [float(r["compile_seconds"]) for r in rows(tmp / folder)]
-            print(f"first-chunk seconds per trial, {name}: "
+            print(f"compile seconds per trial, {name}: "
                   + " ".join(f"{s:.2f}" for s in first))  # fmt: skip
         osim_rms = [float(r["rms_mm"]) for r in rows(tmp / "osim")]
         ikfit_rms = [float(r["rms_mm"]) for r in rows(tmp / "warm")]

@@ -4,6 +4,7 @@ stock solvers."""
 from __future__ import annotations
 
 import dataclasses
+import time
 import types
 
 import jax
@@ -167,10 +168,25 @@ def test_frames_that_do_not_converge_are_retried_from_a_fresh_start(paper):
     assert np.all(again.frame_rms_mm()[retried] <= first.frame_rms_mm()[retried] + 1e-9)
 
 
+def test_compile_seconds_are_the_programs_making_not_the_first_chunks_run(paper):
+    """A fit whose program this process has not made yet reports the tracing, lowering and
+    compiling it did, less than the first chunk's whole call; a repeat fit reports none,
+    though its first chunk still runs."""
+    cfg, sk, model, q, p = paper
+    opts = SolverOptions(lock=cfg.solver.lock, robust="none", max_steps=7, chunk=32)  # a new program
+    t0 = time.perf_counter()
+    first = fit(model, p, q_init=q[0], options=opts)
+    elapsed = time.perf_counter() - t0
+    again = fit(model, p, q_init=q[0], options=opts)
+    assert 0.05 < first.compile_seconds < elapsed
+    assert again.compile_seconds == 0.0 and again.seconds > 0.0
+    np.testing.assert_array_equal(again.channels, first.channels)
+
+
 def test_frames_per_second_after_compilation_only_where_later_chunks_ran(paper, monkeypatch):
     """Counted, not timed: on a clock that advances one second per call of the compiled chunk
-    (and stands still otherwise), compile_seconds is the first chunk's call and steady_fps the
-    frames of the later chunks over their calls."""
+    (and stands still otherwise), steady_fps is the frames of the later chunks over their
+    calls."""
     cfg, sk, model, q, p = paper
     clock = [0.0]
     chunk_call = lsq._fit_chunk
@@ -181,15 +197,16 @@ def test_frames_per_second_after_compilation_only_where_later_chunks_ran(paper, 
         return out
 
     monkeypatch.setattr(lsq, "_fit_chunk", one_second_a_chunk)
-    monkeypatch.setattr(lsq, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))
+    monkeypatch.setattr(lsq, "time", types.SimpleNamespace(perf_counter=lambda: clock[0],
+                                                           time=time.time))  # fmt: skip
     # Frame 0 starts at the truth, so no frame needs a retry (a retry is another chunk call).
     opts = SolverOptions(lock=cfg.solver.lock, robust="none", prior=1e-6, max_steps=30,
                          first_max_steps=300)  # fmt: skip
     one = fit(model, p, q_init=q[0], options=opts)  # 60 frames: one chunk
-    assert one.steady_fps is None and one.compile_seconds == 1.0 and one.seconds == 1.0
+    assert one.steady_fps is None and one.seconds == 1.0
     many = fit(model, p, q_init=q[0], options=dataclasses.replace(opts, chunk=16))
     # Frame 0 goes through the scan first_max_steps / max_steps = 10 times: 69 scan rows, chunks
     # of 16, 16, 16, 16 and 5; the four after the first carry 53 of the 60 frames.
-    assert many.compile_seconds == 1.0 and many.seconds == 5.0
+    assert many.seconds == 5.0
     assert many.steady_fps == 53 / 4
     np.testing.assert_allclose(many.channels, one.channels, atol=1e-3)  # chunking changes nothing

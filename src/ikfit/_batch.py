@@ -60,7 +60,7 @@ class TrialRow:
     max_mm: float = math.nan
     not_converged: int = 0
     seconds: float = 0.0  # wall time of the trial in its worker (read + fit + write)
-    compile_seconds: float = 0.0  # the fit's first chunk (compilation, or a cache load)
+    compile_seconds: float = 0.0  # making the fit's program ready (tracing, compiling, a cache load)
     error: str = ""  # the one-line IkfitError of a failed trial
     warnings: tuple[str, ...] = ()  # IkfitWarnings the trial raised (missing markers ...)
 

@@ -26,6 +26,7 @@ import functools
 import hashlib
 import pickle
 import pickletools
+import time
 from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
@@ -38,8 +39,39 @@ from ._atomic import atomic_write
 from ._errors import IkfitError
 
 _FOLDER: Path | None = None
+# (start, end) wall times (time.time()) of the work that makes programs ready: JAX's monitoring
+# spans of tracing, lowering and XLA's compile (or its persistent-cache load), and this module's
+# reading or exporting of a program (compile_seconds)
+_SPANS: list[tuple[float, float]] = []
+_COMPILE_EVENTS = frozenset({
+    "/jax/core/compile/jaxpr_trace_duration",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration",
+    "/jax/core/compile/backend_compile_duration",
+})  # fmt: skip
 _UNORDERED = {"EMPTY_SET", "ADDITEMS", "FROZENSET"}  # pickle opcodes of sets
 _PROGRAMS: dict[str, Callable | None] = {}  # key -> the jitted call of its program (None: none)
+
+
+def _span(event: str, start: float, end: float, **_) -> None:
+    if event in _COMPILE_EVENTS:
+        _SPANS.append((start, end))
+
+
+jax.monitoring.register_event_time_span_listener(_span)
+
+
+def compile_seconds(since: float, until: float) -> float:
+    """Wall seconds between ``since`` and ``until`` (``time.time()``) that this process spent
+    making compiled programs ready -- tracing, lowering, XLA's compile or its persistent-cache
+    load, reading or exporting a program -- each moment counted once (spans nest: a function
+    traced inside another). What a first call cost beyond running the program."""
+    spans = sorted((max(a, since), min(b, until)) for a, b in _SPANS if b > since and a < until)
+    total, reached = 0.0, since
+    for a, b in spans:
+        if b > reached:
+            total += b - max(a, reached)
+            reached = b
+    return total
 
 
 def keep_in(folder: Path | None) -> None:
@@ -145,7 +177,9 @@ def filter_jit(fun: Callable) -> Callable:
         if key is None:
             return jitted(*args)
         if key not in _PROGRAMS:
+            start = time.time()
             _PROGRAMS[key] = _program(key, fun, args)
+            _SPANS.append((start, time.time()))
         program = _PROGRAMS[key]
         if program is None:
             return jitted(*args)
@@ -166,3 +200,4 @@ def _committed(leaves: list) -> list:
 def forget() -> None:
     """Drop this process's loaded programs (``ikfit._cache.release_compiled_if_crowded``)."""
     _PROGRAMS.clear()
+    _SPANS.clear()

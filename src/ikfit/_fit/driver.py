@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _exported
 from .._errors import IkfitError
 from .._exported import filter_jit
 from .._kinematics import MarkerModel
@@ -397,7 +398,9 @@ def drive(setups: Sequence[_Setup], options: SolverOptions, *, progress=None,
     then each trial's retries and its leading held frames. One setup: ``_fit_chunk``; several
     (``fit_many``: one model, trials side by side): ``_fit_chunks``, vmapped over the trials,
     each padded with zero-weight rows to the longest. Returns (outputs per trial, compile
-    seconds: the first chunk's call, frames/s of the chunks after the first or None)."""
+    seconds: what the first chunk's call spent tracing, lowering, compiling or loading its
+    program, not running it (``_exported.compile_seconds``); 0 when this process had it
+    already, frames/s of the chunks after the first or None)."""
     s0 = setups[0]
     cast = to_device(s0.dtype)
     total = max(s.n_rows for s in setups)
@@ -410,7 +413,7 @@ def drive(setups: Sequence[_Setup], options: SolverOptions, *, progress=None,
     while done < total:
         parts = [s.chunk_inputs(done, chunk, max(min(chunk, s.n_rows - done), 0)) for s in setups]
         rows = [_device_rows(r, cast) for r, _ in parts]
-        t_c = time.perf_counter()
+        t_c, wall = time.perf_counter(), time.time()
         if len(setups) == 1:
             answers = [_fit_chunk(s0.solver, s0.fn, options.max_steps, s0.problem, bases[0],
                                   carry[0], rows[0], s0.robust)]  # fmt: skip
@@ -424,8 +427,8 @@ def drive(setups: Sequence[_Setup], options: SolverOptions, *, progress=None,
         jax.block_until_ready(answers[0][1])
         seconds = time.perf_counter() - t_c
         n_rows = sum(frames.size for _, frames in parts)
-        if done == 0:
-            compile_s = seconds  # the first call compiles (unless cached)
+        if done == 0:  # the first call compiles (or loads) its program, then runs it
+            compile_s = _exported.compile_seconds(wall, time.time())
         else:
             steady_s += seconds
             steady_frames += n_rows

@@ -25,7 +25,7 @@ class FitResult:
     at_limit: np.ndarray | None = None  # (frames, channels) bool: on a joint limit
     retried: np.ndarray | None = None  # frames solved again from a fresh start (not converged)
     seconds: float = 0.0  # wall time of the fit, compilation included
-    compile_seconds: float = 0.0
+    compile_seconds: float = 0.0  # of them, making the scan's program ready (not running it)
     # frames/s of the chunks after the first (compiled; None for a trial of one chunk, whose
     # first call compiles and runs the whole scan, inseparably)
     steady_fps: float | None = None

@@ -59,8 +59,9 @@ def format_summary(r: RunResult) -> str:
     if r.output is not None:
         lines.append(f"wrote      {r.output}")
     lines.append("verdict    " + ("ok" if r.ok else "IMPLAUSIBLE: " + "; ".join(r.problems)))
-    # "compile" is the first chunk's call (compiling, then running it); frames/s after it only
-    # where later chunks ran (a trial of one chunk compiles and runs it in one call)
+    # "compile": what making the scan's program ready took (tracing, lowering, XLA's compile or
+    # a cache load: JAX's own spans), not the first chunk's run; frames/s after the first chunk
+    # only where later chunks ran
     steady = "" if f.steady_fps is None else f"; {f.steady_fps:,.0f} frames/s after compilation"
     lines.append(
         f"wall time  {r.seconds:.2f} s (fit {f.seconds:.2f} s, of which compile "
