@@ -27,9 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import ikfit
-from ikfit._fit.channels import free_channels
+from ikfit._demo import demo_channels
+from ikfit._fit.channels import free_channels, locked_channels
 from ikfit._fit.driver import fit
 from ikfit._fit.options import SolverOptions
+from ikfit._fit.scan import rigid_root_guess
 from ikfit._kinematics import (
     MarkerModel,
     forward_kinematics,
@@ -44,7 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def demo_problem(frames):
     cfg = ikfit.preset_config("paper")
     model = MarkerModel.build(cfg.skeleton, list(cfg.markers))
-    q = ikfit._demo.demo_channels(cfg.skeleton, n_frames=frames)
+    q = demo_channels(cfg.skeleton, n_frames=frames)
     p = model_markers_batch(model, q)
     rng = np.random.default_rng(0)
     return model, p + rng.normal(scale=0.5 / 25.4, size=p.shape), q, cfg.solver.lock
@@ -91,10 +93,8 @@ def time_scipy(model, p, lock, frames):
     from scipy.optimize import least_squares
 
     free = free_channels(model, SolverOptions(lock=lock))
-    from ikfit._fit.channels import locked_channels
-
     base = np.asarray(
-        ikfit._fit.scan.rigid_root_guess(model, p[0], np.isfinite(p[0]).all(1))
+        rigid_root_guess(model, p[0], np.isfinite(p[0]).all(1))
     )
     held = locked_channels(model, SolverOptions(lock=lock))
     base[held] = model.skeleton.zero_frame()[held]  # as ikfit holds them
