@@ -3,7 +3,8 @@
     python benchmarks/bench_cache.py [--repeat 1]
 
 (1) ``ikfit run demo.csv`` twice in fresh processes with one empty cache folder (``IKFIT_CACHE_DIR``):
-    the summary line's compile and fit seconds and the process's wall time; the second run's
+    the summary line's compiling (the run's programs made ready, calibration's included) and
+    fit seconds and the process's wall time; the second run's
     figures as a ratio of the first's (the baseline, run in the same invocation).
     ``tests/test_scale.py`` checks the fact behind it by counting, not timing: the second
     process loads every program the first compiled and compiles none again.
@@ -29,15 +30,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def ikfit_run(args: list[str], cache: Path, cwd: Path) -> tuple[float, float, float]:
-    """(compile s, fit s) from the summary line, and the process's wall time."""
+    """(compiling s, fit s) from the summary line, and the process's wall time."""
     env = {**os.environ, "IKFIT_CACHE_DIR": str(cache), "JAX_PLATFORMS": "cpu",
            "PYTHONPATH": str(ROOT / "src")}  # fmt: skip
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-m", "ikfit._cli", "run", *args], env=env, cwd=cwd,
                        capture_output=True, text=True, check=True)  # fmt: skip
     wall = time.perf_counter() - t0
-    m = re.search(r"\(fit ([\d.]+) s, of which compile ([\d.]+) s", r.stdout)
-    return float(m.group(2)), float(m.group(1)), wall
+    m = re.search(r"compiling ([\d.]+) s \(fit ([\d.]+) s", r.stdout)
+    return float(m.group(1)), float(m.group(2)), wall
 
 
 def main() -> None:
@@ -65,7 +66,7 @@ def main() -> None:
             second = ikfit_run([str(csv), "-c", "paper", "-o", str(tmp / f"b{k}.bvh")], cache2, tmp)
             rows.append((first, second, demo, warm))
     print("\n(1) ikfit run demo.csv -c paper, twice, one cache folder (empty before the first)\n")
-    print("| run | compile s (summary line) | fit s | process wall s |")
+    print("| run | compiling s (summary line) | fit s | process wall s |")
     print("|---|---|---|---|")
     for first, second, _, _ in rows:
         for name, (c, f, w) in (("first (cache empty)", first), ("second (cache hit)", second)):
@@ -73,7 +74,7 @@ def main() -> None:
         print(f"| second / first | {second[0] / first[0]:.2f}x | {second[1] / first[1]:.2f}x | "
               f"{second[2] / first[2]:.2f}x |")  # fmt: skip
     print("\n(2) ikfit run --demo, whole process (target <= 5 s)\n")
-    print("| cache | process wall s | fit s | of which compile s |")
+    print("| cache | process wall s | fit s | compiling s |")
     print("|---|---|---|---|")
     for _, _, demo, warm in rows:
         for name, (c, f, w) in (("empty", demo), ("warm", warm)):

@@ -77,6 +77,9 @@ def test_a_frame_without_markers_is_held_and_not_converged():
     text = ikfit.format_summary(r)
     assert "not converged  0 of 74 fitted frames" in text
     assert "held       6 frames with fewer than 3 markers" in text
+    # the run's compiling covers the fit's (and calibration's, none here) and is part of its time
+    assert r.fit.compile_seconds <= r.compile_seconds < r.seconds
+    assert f"wall time  {r.seconds:.2f} s, compiling {r.compile_seconds:.2f} s (fit" in text
     assert r.ok  # a few held frames are the capture's, not a failure of the fit
 
 

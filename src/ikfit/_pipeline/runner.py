@@ -9,6 +9,7 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
+from .. import _exported
 from .._calibrate import Subject
 from .._clusters import Proposal
 from .._config import Config, method_config, with_overrides
@@ -44,6 +45,9 @@ class RunResult:
     problems: tuple[str, ...] = ()  # why the fit is implausible (fit_problems); () when fine
     subject: Subject | None = None  # identified from the data (None: not calibrated here)
     calibration: str = ""  # where the skeleton and markers came from, for the summary
+    # of ``seconds``, making compiled programs ready (tracing, lowering, XLA's compile or a cache
+    # load; calibration's and the fit's): ``ikfit._exported.compile_seconds``
+    compile_seconds: float = 0.0
 
     @property
     def rate(self) -> float:
@@ -111,7 +115,7 @@ def run(
     have no offsets to fit with until calibration finds them); ``self_calibrate`` True or False
     forces it on or off. The result's ``ok`` / ``problems`` say whether the fit is plausible; an
     implausible fit is still written (for inspection) and warned about."""
-    t0 = time.perf_counter()
+    t0, wall0 = time.perf_counter(), time.time()
     chosen = None
     if config is None:  # the preset whose marker names match best (else by name), and say why
         if data is None:
@@ -176,6 +180,7 @@ def run(
         input=inp,
         output=out,
         seconds=time.perf_counter() - t0,
+        compile_seconds=_exported.compile_seconds(wall0, time.time()),
         problems=problems,
         subject=subject,
         calibration=calibration,

@@ -59,13 +59,14 @@ def format_summary(r: RunResult) -> str:
     if r.output is not None:
         lines.append(f"wrote      {r.output}")
     lines.append("verdict    " + ("ok" if r.ok else "IMPLAUSIBLE: " + "; ".join(r.problems)))
-    # "compile": what making the scan's program ready took (tracing, lowering, XLA's compile or
-    # a cache load: JAX's own spans), not the first chunk's run; frames/s after the first chunk
-    # only where later chunks ran
+    # "compiling": what making the run's programs ready took (tracing, lowering, XLA's compile
+    # or a cache load: JAX's own spans; a calibration's programs included, and the fit's scan is
+    # often made by calibration already), not running them; the fit's own "compile" likewise;
+    # frames/s after the first chunk only where later chunks ran
     steady = "" if f.steady_fps is None else f"; {f.steady_fps:,.0f} frames/s after compilation"
     lines.append(
-        f"wall time  {r.seconds:.2f} s (fit {f.seconds:.2f} s, of which compile "
-        f"{f.compile_seconds:.2f} s{steady})"
+        f"wall time  {r.seconds:.2f} s, compiling {r.compile_seconds:.2f} s (fit "
+        f"{f.seconds:.2f} s, of which compile {f.compile_seconds:.2f} s{steady})"
     )
     return "\n".join(lines)
 
