@@ -168,6 +168,44 @@ def test_frames_that_do_not_converge_are_retried_from_a_fresh_start(paper):
     assert np.all(again.frame_rms_mm()[retried] <= first.frame_rms_mm()[retried] + 1e-9)
 
 
+def test_a_retried_frame_is_written_as_the_frames_around_it(paper, monkeypatch):
+    """A retry starts from the rest pose and may land on a joint's other Euler triple (the same
+    rotation: (a + 180, 180 - b, c + 180)); the fit writes it as the frames around it have it.
+    Here every retry's answer is handed back in that other triple: the fit's retried frames
+    must come out as the frame before them, the same rotations (the same markers)."""
+    cfg, sk, model, q, p = paper
+    rng = np.random.default_rng(11)
+    noisy = p + rng.normal(scale=0.05, size=p.shape)
+    opts = SolverOptions(lock=cfg.solver.lock, max_steps=1, first_max_steps=60, retries=5,
+                         **PLAIN)  # fmt: skip
+    free = set(free_channels(model, opts).tolist())
+    joints = [[int(sk.channel_start[j]) + k for k in range(3)] for j, ch in enumerate(sk.channels)
+              if len(ch) == 3 and all(c.endswith("rotation") for c in ch)
+              and all(int(sk.channel_start[j]) + k in free for k in range(3))]  # fmt: skip
+    assert joints  # the paper's hips and shoulders
+    calls = []
+    chunk_call = lsq._fit_chunk
+
+    def other_triple(*args):
+        last, qs, *rest = chunk_call(*args)
+        calls.append(qs.shape[0])
+        if len(calls) == 1:  # the trial's scan; the calls after it are the retries
+            return (last, qs, *rest)
+        qs = np.array(qs)
+        for a, b, c in joints:
+            qs[:, a], qs[:, b], qs[:, c] = qs[:, a] + 180.0, 180.0 - qs[:, b], qs[:, c] + 180.0
+        return (last, qs, *rest)
+
+    monkeypatch.setattr(lsq, "_fit_chunk", other_triple)
+    res = fit(model, noisy, options=opts)
+    retried = np.asarray(res.retried)
+    assert len(calls) == 1 + len(retried) and len(retried) == 5 and res.converged[retried].all()
+    jump = np.abs(res.channels[retried] - res.channels[retried - 1])
+    assert jump.max() < 30.0  # without the rewrite: ~180 degrees
+    np.testing.assert_allclose(model_markers_batch(model, res.channels[retried]),
+                               res.model_markers[retried], atol=1e-4 * sk.height())  # fmt: skip
+
+
 def test_compile_seconds_are_the_programs_making_not_the_first_chunks_run(paper):
     """A fit whose program this process has not made yet reports the tracing, lowering and
     compiling it did, less than the first chunk's whole call; a repeat fit reports none,

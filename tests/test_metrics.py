@@ -18,7 +18,7 @@ from ikfit._metrics import (
     segment_distance,
 )
 from ikfit._presets import paper_skeleton
-from ikfit._rotations import euler_to_matrix_np, matrix_to_euler_np, unwrap_degrees
+from ikfit._rotations import euler_to_matrix_np, matrix_to_euler_np, nearest_form, unwrap_degrees
 from ikfit._skeleton import make_skeleton
 
 
@@ -263,6 +263,30 @@ def test_an_equivalent_euler_triple_is_a_jump_with_no_turn(paper):
     assert all(lab[0] == "Left Thigh" for _, lab in flagged)
     assert rep.representation[rep.jumps].all()
     assert rep.n_wraps == 0
+
+
+@pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"])
+def test_nearest_form_is_the_same_rotation_written_nearest_the_reference(order):
+    """Checked against scipy's intrinsic Euler rotations (BVH's R_A R_B R_C): the angles come
+    back as whichever of the rotation's two triples, modulo 360, lies nearer the reference, and
+    never as a form outside the bounds."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(7)
+    for a in rng.uniform([-170, -80, -170], [170, 80, 170], size=(20, 3)):
+        other = np.array([a[0] + 180.0, 180.0 - a[1], a[2] + 180.0])
+        near_other = nearest_form(a, order, other + rng.normal(scale=5.0, size=3) - 360.0)
+        np.testing.assert_allclose(near_other, other - 360.0, atol=1e-9)
+        same = Rotation.from_euler(order, near_other, degrees=True).as_matrix()
+        np.testing.assert_allclose(same, Rotation.from_euler(order, a, degrees=True).as_matrix(),
+                                   atol=1e-12)  # fmt: skip
+        np.testing.assert_allclose(nearest_form(a, order, a + 360.0 + rng.normal(size=3)),
+                                   a + 360.0, atol=1e-9)  # fmt: skip
+        # the other triple lies outside these bounds: the nearest form within them is a itself
+        bounded = nearest_form(a, order, other, lower=a - 10.0, upper=a + 10.0)
+        np.testing.assert_allclose(bounded, a, atol=1e-9)
+    # one axis (or a repeated one): modulo 360 only
+    np.testing.assert_allclose(nearest_form([10.0], "X", [350.0]), [370.0])
 
 
 def test_a_real_jump_is_not_a_representation_switch(paper):

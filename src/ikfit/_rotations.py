@@ -108,6 +108,29 @@ def nearest_equivalent(angles_deg, reference_deg):
     return a + 360.0 * np.round((np.asarray(reference_deg, dtype=float) - a) / 360.0)
 
 
+def nearest_form(angles_deg, order: str, reference_deg, lower=None, upper=None) -> np.ndarray:
+    """The Euler angles of the rotation ``angles_deg`` (in ``order``, degrees) written nearest
+    ``reference_deg``: each angle modulo 360 and, for a Tait-Bryan order (three distinct axes),
+    also the second triple ``(a + 180, 180 - b, c + 180)`` of the same rotation
+    (:func:`matrix_to_euler_np`), whichever is nearer (sum of squared differences). A form
+    outside ``[lower, upper]`` (per angle; None: no bound) is not taken; when neither form fits
+    them, ``angles_deg`` is returned as it is."""
+    a = np.asarray(angles_deg, dtype=float)
+    ref = np.asarray(reference_deg, dtype=float)
+    lo = np.full(a.shape, -np.inf) if lower is None else np.asarray(lower, dtype=float)
+    hi = np.full(a.shape, np.inf) if upper is None else np.asarray(upper, dtype=float)
+    forms = [a]
+    if len(order) == 3 and len(set(order)) == 3:
+        forms.append(np.array([a[0] + 180.0, 180.0 - a[1], a[2] + 180.0]))
+    best, best_d = a, np.inf
+    for f in forms:
+        f = nearest_equivalent(f, ref)
+        d = float(np.sum((f - ref) ** 2))
+        if np.all((f >= lo) & (f <= hi)) and d < best_d:
+            best, best_d = f, d
+    return best
+
+
 def unwrap_degrees(angles_deg, axis: int = 0) -> np.ndarray:
     """Remove 360-degree jumps along ``axis`` (frames), keeping the first frame's values."""
     return np.rad2deg(np.unwrap(np.deg2rad(np.asarray(angles_deg, dtype=float)), axis=axis))

@@ -41,6 +41,7 @@ from .. import _exported
 from .._errors import IkfitError
 from .._exported import filter_jit
 from .._kinematics import MarkerModel
+from .._rotations import nearest_form
 from .._skeleton import is_rotation
 from .._units import unit_scale
 from .channels import (
@@ -472,7 +473,7 @@ def _retry(s: _Setup, out: _Outputs, options: SolverOptions, base, chunk: int, c
         start = s.start(cast, y_rest, typical)
         answer = _fit_chunk(s.solver, s.fn, options.max_steps, s.problem, base, start,
                             _device_rows(rows, cast), s.robust)  # fmt: skip
-        q, p, ok, st, lim = (np.asarray(a) for a in answer[1:])  # host-side: no slice compiled
+        q, p, ok, st, _ = (np.asarray(a) for a in answer[1:])  # host-side: no slice compiled
         k = n - 1
         p_k = p[k].astype(float)
         dist = residual_mm(p_k, s.positions[f], out.to_mm)
@@ -480,14 +481,52 @@ def _retry(s: _Setup, out: _Outputs, options: SolverOptions, base, chunk: int, c
         old_rms = np.sqrt(np.nanmean(out.residual_mm[f] ** 2))
         out.steps[f] += int(st[:n].sum())
         if bool(ok[k]) and new_rms <= old_rms + 1e-9:
-            out.channels[f] = q[k]
+            # the same rotations, written as the sequence around it has them
+            out.channels[f] = _nearest_forms(s, q[k].astype(float), out.channels[max(f - 1, 0)])
             out.model_markers[f] = p_k
             out.residual_mm[f] = dist
             out.converged[f] = True
-            lim_row = np.zeros(out.channels.shape[1], dtype=bool)
-            lim_row[s.free] = lim[k]
-            out.at_limit[f] = lim_row
+            out.at_limit[f] = _at_limit(s, out.channels[f])
         out.retried.append(int(f))
+
+
+def _limits(s: _Setup) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lower, upper, hard) of the free channels, numpy."""
+    p = s.problem
+    hard = np.ones(s.free.size, bool) if p.hard is None else np.asarray(p.hard, bool)
+    return np.asarray(p.lower, float), np.asarray(p.upper, float), hard
+
+
+def _at_limit(s: _Setup, q: np.ndarray) -> np.ndarray:
+    """(channels,) on a hard limit, as the scan flags its answers (within 1e-3)."""
+    lower, upper, hard = _limits(s)
+    y = q[s.free]
+    row = np.zeros(q.size, dtype=bool)
+    row[s.free] = hard & ((y >= upper - 1e-3) | (y <= lower + 1e-3))
+    return row
+
+
+def _nearest_forms(s: _Setup, q: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``q`` (channels) with each joint's rotation written nearest ``ref`` (``nearest_form``:
+    modulo 360, and a joint of three free rotation channels also in its second Euler triple),
+    within the hard limits. A retry starts from the rest pose, far from the frames around it,
+    and can land on the other triple of a joint's rotation (a knee at (190, 146, 221) between
+    frames at (13, 42, 43)): the same pose, markers and RMS, but its curves jump 180 degrees."""
+    lower, upper, hard = _limits(s)
+    at = {int(c): k for k, c in enumerate(s.free)}
+    sk = s.problem.model.skeleton
+    out = q.copy()
+    for j, chans in enumerate(sk.channels):
+        rot = [(int(sk.channel_start[j]) + k, c[0]) for k, c in enumerate(chans) if is_rotation(c)]
+        rot = [(c, axis) for c, axis in rot if c in at]
+        groups = [rot] if len(rot) == 3 else [[r] for r in rot]  # else: each modulo 360 alone
+        for g in groups:
+            cols = [c for c, _ in g]
+            k = [at[c] for c in cols]
+            lo = np.where(hard[k], lower[k], -np.inf)
+            hi = np.where(hard[k], upper[k], np.inf)
+            out[cols] = nearest_form(q[cols], "".join(a for _, a in g), ref[cols], lo, hi)
+    return out
 
 
 @eqx.filter_jit
