@@ -128,6 +128,7 @@ class _Setup:
     # array (0: off), so fits with and without a rate (calibration's) share one compiled scan
     robust: tuple
     starts: np.ndarray | None = None  # (frames, free) each frame's given start (independent)
+    independent: bool = False  # the frames are no sequence (calibration's, spread over a trial)
 
     def start(self, cast, y=None, typical=None):
         """The scan's initial carry (``_scan_chunk``): the first row's start (or ``y``), zero
@@ -254,7 +255,7 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
     plan = _Plan.build(valid, repeat, first_fresh=q_init is None, independent=independent,
                        started=starts is not None)  # fmt: skip
     return _Setup(problem, solver, fn, dtype, free, base, q0[free], rest, positions, valid,
-                  np.sqrt(w), repeat, plan, robust, starts)  # fmt: skip
+                  np.sqrt(w), repeat, plan, robust, starts, independent)  # fmt: skip
 
 
 def trial_chunk(n_frames: int, options: SolverOptions) -> int:
@@ -482,12 +483,22 @@ def _retry(s: _Setup, out: _Outputs, options: SolverOptions, base, chunk: int, c
         out.steps[f] += int(st[:n].sum())
         if bool(ok[k]) and new_rms <= old_rms + 1e-9:
             # the same rotations, written as the sequence around it has them
-            out.channels[f] = _nearest_forms(s, q[k].astype(float), out.channels[max(f - 1, 0)])
+            out.channels[f] = _nearest_forms(s, q[k].astype(float), _reference(s, out, f))
             out.model_markers[f] = p_k
             out.residual_mm[f] = dist
             out.converged[f] = True
             out.at_limit[f] = _at_limit(s, out.channels[f])
         out.retried.append(int(f))
+
+
+def _reference(s: _Setup, out: _Outputs, f: int) -> np.ndarray:
+    """The pose a retried frame ``f``'s answer is written near: the frame before it in a
+    sequence; for frames that are no sequence, its own given start, else its first answer."""
+    if s.starts is not None:
+        ref = out.channels[f].copy()
+        ref[s.free] = s.starts[f]
+        return ref
+    return out.channels[f - 1] if f > 0 and not s.independent else out.channels[f]
 
 
 def _limits(s: _Setup) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
