@@ -1,6 +1,6 @@
 """Fitting speed: ikfit's scan vs optimistix's stock LM vs scipy.optimize.least_squares frame by frame.
 
-    python benchmarks/bench_fit.py [--frames 2000] [--baseline-frames 200]
+    python benchmarks/bench_fit.py [--frames 2000] [--baseline-frames 200] [--parts]
 
 (a) the demo: the paper skeleton, its 10 markers, 300 frames; (b) full body: the real CMU skeleton
 (31 joints, scaled from CMU's 5.64 cm unit to cm) with 2 markers per joint (62 markers, offsets
@@ -11,6 +11,13 @@ as the two baselines are.
 
 The baselines fit only the first ``--baseline-frames`` frames, so every RMS column is over those
 frames, pooled the same way: the root mean square of every marker's distance over them.
+
+``--parts``: where the full body's time goes instead -- microseconds per frame of the fit with at
+most 1 step a frame and with its default steps (the difference over the extra steps is one
+step's cost, the rest is each frame's fixed cost: its first evaluation and optimality test, the
+warm start, the scan), and microseconds per call of the pieces of a step, each run 2,000 times
+in one compiled loop: forward kinematics to the markers, the same with the Jacobian, the normal
+equations (J^T J, J^T r) of a Jacobian of that shape, and lineax's Cholesky solve.
 """
 
 from __future__ import annotations
@@ -93,9 +100,7 @@ def time_scipy(model, p, lock, frames):
     from scipy.optimize import least_squares
 
     free = free_channels(model, SolverOptions(lock=lock))
-    base = np.asarray(
-        rigid_root_guess(model, p[0], np.isfinite(p[0]).all(1))
-    )
+    base = np.asarray(rigid_root_guess(model, p[0], np.isfinite(p[0]).all(1)))
     held = locked_channels(model, SolverOptions(lock=lock))
     base[held] = model.skeleton.zero_frame()[held]  # as ikfit holds them
     mask = model.channel_mask()
@@ -127,15 +132,82 @@ def time_scipy(model, p, lock, frames):
     return (time.perf_counter() - t0), pooled_rms(dist)
 
 
+def _loop_us(body, y, n=2000) -> float:
+    """Microseconds per call of ``body`` (y -> y), ``n`` calls in one compiled fori_loop."""
+    f = jax.jit(lambda y: jax.lax.fori_loop(0, n, lambda i, y: body(y), y))
+    f(y).block_until_ready()
+    t0 = time.perf_counter()
+    f(y).block_until_ready()
+    return (time.perf_counter() - t0) / n * 1e6
+
+
+def parts(frames: int) -> None:
+    import lineax as lx
+
+    model, p, q, lock = cmu_problem(frames)
+    free = free_channels(model, SolverOptions(lock=lock))
+    print(f"command: python benchmarks/bench_fit.py --parts --frames {frames}")
+    print(f"full body: {len(model.names)} markers, {free.size} free channels, float32\n")
+    print("| fit | us/frame | steps/frame | RMS mm |")
+    print("|---|---|---|---|")
+    for steps in (1, 30):
+        opts = SolverOptions(lock=lock, max_steps=steps, robust="none", prior=1e-6, retries=0)
+        fit(model, p, options=opts)
+        t0 = time.perf_counter()
+        res = fit(model, p, options=opts)
+        us = (time.perf_counter() - t0) / frames * 1e6
+        print(f"| max_steps {steps} | {us:.0f} | {res.steps.mean():.2f} | {res.rms_mm():.3f} |")
+    f32 = jnp.float32
+    m32 = jax.tree_util.tree_map(
+        lambda a: jnp.asarray(a, f32) if isinstance(a, np.ndarray) and a.dtype == float else a,
+        model,
+    )
+    base, meas = jnp.asarray(q[0], f32), jnp.asarray(p[0], f32)
+    mask = model.channel_mask()
+
+    def markers(y):
+        return marker_positions(m32, forward_kinematics(m32.skeleton, base.at[free].set(y)))
+
+    def with_jacobian(y):
+        pose = forward_kinematics(m32.skeleton, base.at[free].set(y))
+        pm = marker_positions(m32, pose)
+        jac = marker_jacobian(m32, pose, pm, mask=mask, channels=free)
+        return (pm - meas).reshape(-1), jac.reshape(-1, free.size)
+
+    y0 = base[free]
+    r0, j0 = with_jacobian(y0)
+    normal = j0.T @ j0 + jnp.eye(free.size, dtype=f32)
+
+    def solve(y):
+        op = lx.MatrixLinearOperator(normal + jnp.diag(1e-6 * y), lx.positive_semidefinite_tag)
+        return y + 1e-6 * lx.linear_solve(op, y, lx.Cholesky(), throw=False).value
+
+    rows = [
+        ("forward kinematics, markers", lambda y: y + 1e-6 * markers(y).reshape(-1)[: y.size]),
+        ("... and the Jacobian", lambda y: y + 1e-6 * (with_jacobian(y)[1].sum(0))),
+        (f"J^T J and J^T r, J {j0.shape[0]} x {j0.shape[1]}",
+         lambda y: y + 1e-6 * ((j0 + y).T @ (j0 + y) @ y + (j0 + y).T @ r0)),
+        (f"Cholesky solve, {free.size} x {free.size} (lineax)", solve),
+    ]  # fmt: skip
+    print("\n| piece of a step | us per call |")
+    print("|---|---|")
+    for name, body in rows:
+        print(f"| {name} | {_loop_us(body, y0):.1f} |")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--baseline-frames", type=int, default=200)
+    ap.add_argument("--parts", action="store_true", help="where the full body's time goes")
     args = ap.parse_args()
     print(
         f"machine: {platform.machine()} {os.cpu_count()} cores, python {sys.version.split()[0]}, "
         f"jax {jax.__version__}, {jax.devices()[0].platform}"
     )
+    if args.parts:
+        parts(args.frames)
+        return
     rows = []
     for name, make, unit_mm, n in (
         ("demo (paper, 10 markers), 300 frames", demo_problem, 25.4, 300),
