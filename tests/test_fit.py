@@ -11,6 +11,7 @@ import jax
 import numpy as np
 import pytest
 
+import ikfit
 import ikfit._fit.driver as lsq
 from ikfit._config import preset_config
 from ikfit._demo import demo_channels
@@ -204,6 +205,45 @@ def test_a_retried_frame_is_written_as_the_frames_around_it(paper, monkeypatch):
     assert jump.max() < 30.0  # without the rewrite: ~180 degrees
     np.testing.assert_allclose(model_markers_batch(model, res.channels[retried]),
                                res.model_markers[retried], atol=1e-4 * sk.height())  # fmt: skip
+
+
+@pytest.mark.parametrize("layout", ["plain", "six channels a joint", "root far away"])
+def test_tree_normal_equations_are_the_dense_products(data_dir, layout):
+    """J^T J and J^T r formed from the tree's structure (what ikfit's solver takes on a large
+    marker set) against the dense product of ``marker_jacobian`` (itself checked against
+    ``jax.jacfwd``): the CMU body, 2 markers a joint, some markers missing, joint limits
+    crossed, position channels on every joint, the figure 30 m from the origin."""
+    from ikfit._fit.driver import _setup
+    from ikfit._fit.problem import _residual_and_jacobian, _residual_and_normal, _tree_layout
+    from ikfit._synth_layouts import with_dummy_root, with_position_channels
+
+    bvh = ikfit.read_bvh(data_dir / "bvh" / "cmu_131_01.bvh", unit="cm")
+    sk, q = bvh.skeleton, bvh.motion[:5].copy()
+    if layout == "six channels a joint":
+        sk, q = with_position_channels(sk, q)
+    if layout == "root far away":
+        sk, q = with_dummy_root(sk, q, (3000.0, 0.0, -2000.0))
+    rng = np.random.default_rng(3)
+    markers = [ikfit.Marker(f"{j}_{k}", j, tuple(rng.normal(scale=1.0, size=3)))
+               for j in sk.joint_names for k in range(2)]  # fmt: skip
+    model = MarkerModel.build(sk, markers)
+    p = model_markers_batch(model, q) + rng.normal(scale=0.05, size=(5, len(markers), 3))
+    limits = {"LeftKnee": {"Xrotation": (0.0, 5.0)}, "RightHip": {"Zrotation": (-5.0, 5.0)}}
+    s = _setup(model, p, None, None, SolverOptions(), limits)
+    lay = _tree_layout(s.problem)
+    assert lay is not None and lay.cheaper  # a large marker set: the tree's form is used
+    cast = lsq.to_device(s.dtype)
+    y = q[2][s.free] + rng.normal(scale=10.0, size=s.free.size)
+    w = s.w_sqrt * (rng.uniform(size=len(markers)) > 0.15)  # some markers missing
+    args = (s.problem, cast(s.base), cast(p[2]), cast(w))
+    r_dense, (jac, _) = jax.jit(_residual_and_jacobian)(cast(y), args)
+    r_tree, (ne, _) = jax.jit(_residual_and_normal)(cast(y), args)
+    jac, r_dense = np.asarray(jac, float), np.asarray(r_dense, float)
+    assert np.abs(jac[-s.free.size:]).max() > 0  # a limit is crossed: its rows count
+    np.testing.assert_array_equal(np.asarray(r_tree), np.asarray(r_dense, np.float32))
+    normal, grad = jac.T @ jac, jac.T @ r_dense
+    np.testing.assert_allclose(ne.matrix, normal, atol=3e-5 * np.abs(normal).max())
+    np.testing.assert_allclose(ne.grad, grad, atol=3e-5 * np.abs(grad).max())
 
 
 def test_compile_seconds_are_the_programs_making_not_the_first_chunks_run(paper):

@@ -8,6 +8,8 @@ frame (``shared/notes/performance.md``). Here the problem is tiny (tens of unkno
 Jacobian is known in closed form, so this solver:
 
 - takes ``fn(y, args) -> (residual, (jacobian, aux))`` (use ``optx.least_squares(..., has_aux=True)``),
+  where ``jacobian`` may also be the normal equations themselves (:class:`NormalEquations`,
+  ``J^T J`` and ``J^T r`` formed without ``J``: ikfit's fit forms them from its tree's structure),
 - forms the normal equations ``(J^T J + (mu + eps) D) dy = -(J^T r + eps D (y - y0))`` and solves
   them with lineax's Cholesky on a positive-definite operator,
 - accepts a step only if it lowers the cost, else raises the damping ``mu`` tenfold and tries
@@ -49,6 +51,14 @@ from jaxtyping import Array, Bool, Float, Int
 STALLED_DAMPING = 1e12
 
 
+class NormalEquations(eqx.Module):
+    """``J^T J`` and ``J^T r`` of a residual function's rows, handed to the solver in place of
+    ``J`` (``fn``'s "jacobian")."""
+
+    matrix: Float[Array, "n n"]
+    grad: Float[Array, " n"]
+
+
 class _State(eqx.Module):
     y0: Array
     prior: Array  # (n,) weight of the pull toward y0 per unknown (relative to D)
@@ -83,8 +93,11 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
     def _evaluate(self, fn, y, args):
         residual, (jac, aux) = fn(y, args)
         residual = residual.reshape(-1)
+        n_rows = max(residual.size // 3, 1)  # ~ markers (3 rows each)
+        if isinstance(jac, NormalEquations):
+            return jnp.sum(residual**2), jac.matrix, jac.grad, (jac, aux), n_rows
         jac2 = jac.reshape(residual.shape[0], -1)
-        return jnp.sum(residual**2), jac2.T @ jac2, jac2.T @ residual, (jac, aux)
+        return jnp.sum(residual**2), jac2.T @ jac2, jac2.T @ residual, (jac, aux), n_rows
 
     def _cost(self, cost_markers, y, y0, prior):
         dy = y - y0
@@ -111,16 +124,14 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         """The optimality test's figure at ``y`` (the prior centred on
         ``options["prior_center"]``, default ``y``), for judging an answer from elsewhere."""
         options = options or {}
-        _, normal, grad, aux = self._evaluate(fn, y, args)
-        n_res = max(int(aux[0].shape[0]) // 3, 1)
+        _, normal, grad, _, n_res = self._evaluate(fn, y, args)
         prior = self.prior * jnp.ones_like(y)
         return self._gauss_newton(y, options.get("prior_center", y), prior, normal, grad, n_res)[1]
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
-        cost, normal, grad, aux = self._evaluate(fn, y, args)
+        cost, normal, grad, aux, n_res = self._evaluate(fn, y, args)
         y0 = options.get("prior_center", y)  # the prior's centre: by default the start
         prior = self.prior + jnp.asarray(options.get("prior_extra", 0.0), y.dtype) * jnp.ones_like(y)
-        n_res = max(int(aux[0].shape[0]) // 3, 1)  # ~ markers (3 rows each)
         gn_step, gn = self._gauss_newton(y, y0, prior, normal, grad, n_res)
         return _State(
             y0=y0,
@@ -147,7 +158,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         solved = jnp.all(jnp.isfinite(dy)) & jnp.isfinite(state.gn_motion)
         dy = jnp.where(solved, dy, 0.0)
         y_try = y + dy
-        cost_try, normal_try, grad_try, aux_try = self._evaluate(fn, y_try, args)
+        cost_try, normal_try, grad_try, aux_try, _ = self._evaluate(fn, y_try, args)
         old = self._cost(state.cost, y, state.y0, state.prior)
         new = self._cost(cost_try, y_try, state.y0, state.prior)
         accept = solved & jnp.isfinite(new) & (new <= old)

@@ -15,9 +15,10 @@ import optimistix as optx
 from jaxtyping import Array
 
 from .._kinematics import MarkerModel, forward_kinematics, marker_jacobian, marker_positions
+from .._rotations import DEG
 from .._skeleton import channel_axis, is_rotation
 from .channels import body_root
-from .normal_lm import NormalLevenbergMarquardt
+from .normal_lm import NormalEquations, NormalLevenbergMarquardt
 from .options import SolverOptions
 
 
@@ -130,6 +131,122 @@ def _residual_and_jacobian(y, args):
     return r, (jac, None)
 
 
+def _residual_and_normal(y, args):
+    """``frame_rows``' residual rows with their normal equations ``J^T J``, ``J^T r`` formed
+    from the tree's structure (``_tree_normal``), not from ``J``: what ikfit's solver takes."""
+    problem, base, measured, w_sqrt = args
+    lay = _tree_layout(problem)
+    if lay is None or not lay.cheaper:  # the dense product (of few markers, or no tree)
+        return _residual_and_jacobian(y, args)
+    pose = forward_kinematics(problem.model.skeleton, problem.full(y, base))
+    p = marker_positions(problem.model, pose)
+    r = ((p - measured) * w_sqrt[:, None]).reshape(-1)
+    normal, grad = _tree_normal(problem, pose, p, p - measured, w_sqrt**2)
+    if problem.has_limits:  # the limits' rows (frame_rows): a diagonal Jacobian
+        over = jnp.maximum(y - problem.upper, 0.0)
+        under = jnp.maximum(problem.lower - y, 0.0)
+        r_limit = problem.limit_k * (over - under)
+        d = problem.limit_k * ((y >= problem.upper) | (y <= problem.lower)).astype(y.dtype)
+        r = jnp.concatenate([r, r_limit])
+        normal = normal + jnp.diag(d * d)
+        grad = grad + d * r_limit
+    return r, (NormalEquations(normal, grad), None)
+
+
+@dataclasses.dataclass(frozen=True)
+class _TreeLayout:
+    """Static layout of ``_tree_normal``: which markers each free channel moves, which of a
+    pair's two marker sets is their common one, and the channels' kinds."""
+
+    moved: np.ndarray  # (markers, free) float: the channel moves the marker (channel_mask)
+    by_column: np.ndarray  # (free, free) bool: the column channel's set is the pair's common set
+    by_row: np.ndarray  # (free, free) bool: the row channel's set is (and the column's is not)
+    per_degree: np.ndarray  # (free,) DEG for rotations, 0 for positions
+    along: np.ndarray  # (free,) 1 for positions, 0 for rotations
+    # fewer operations than the dense J and J^T J: ~45 per pair of channels and 19 per marker
+    # and channel, against 3 per marker and pair and 30 per marker and channel (the paper's 10
+    # markers and 20 channels: dense, ~20 % faster that way; the CMU body's 62 and 96: this,
+    # 1.2-1.4x the fit's frames/s)
+    cheaper: bool = True
+
+
+def _tree_layout(problem: _Problem) -> _TreeLayout | None:
+    """The layout, or None where some pair of channels moves a set of markers that is neither
+    channel's whole set (no tree nests them: the dense product is used)."""
+    moved = np.asarray(problem.mask.a)[:, list(problem.free)].astype(float)
+    count = moved.sum(axis=0)
+    common = moved.T @ moved
+    by_column = (common == count[None, :]) & (count[None, :] > 0)
+    by_row = (common == count[:, None]) & (count[:, None] > 0) & ~by_column
+    if np.any((common > 0) & ~by_column & ~by_row):
+        return None
+    rot = np.array(problem.rotation, dtype=bool) if problem.rotation else np.zeros(count.size, bool)
+    m, k = moved.shape
+    cheaper = 45 * k * k + 19 * m * k < 3 * m * k * k + 30 * m * k
+    return _TreeLayout(moved, by_column, by_row, np.where(rot, DEG, 0.0), (~rot).astype(float),
+                       cheaper)  # fmt: skip
+
+
+def _cross(a, b):
+    return jnp.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                      a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                      a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)  # fmt: skip
+
+
+def _dots(u, v):
+    """(n, 3) and (k, 3) -> (n, k) of u_x . v_y."""
+    return u[:, None, 0] * v[None, :, 0] + u[:, None, 1] * v[None, :, 1] + u[:, None, 2] * v[None, :, 2]
+
+
+def _tree_normal(problem: _Problem, pose, p, e, w):
+    """``J^T J`` and ``J^T r`` of the weighted marker rows without ``J``.
+
+    A marker at ``p`` moves with a free channel c as ``d_c = s_c a_c x (p - o_c)`` (a rotation
+    about the world axis ``a_c`` through ``o_c``, ``s_c`` = DEG) or ``d_c = a_c`` (a position),
+    and only if c is above it (``channel_mask``). In a tree the markers two channels both move
+    are all of the lower channel's, so every entry ``sum_m w_m d_c1 . d_c2`` is a closed form in
+    the two channels' axes and origins and the moments of one channel's markers -- ``W = sum
+    w``, ``S1 = sum w p``, ``S2 = sum w p p^T`` -- by ``(a1 x u).(a2 x v) = (a1.a2)(u.v) -
+    (a1.v)(a2.u)``; and ``J^T r``'s ``sum_m w_m d_c . e_m`` is ``s a.(T - o x E)`` or ``a.E``
+    with ``E = sum w e``, ``T = sum w p x e``. Each moment is one product of the (markers,
+    free) membership with per-marker terms; each entry a few (free, 3) x (3, free) products.
+    Positions are taken about the markers' centroid (the formulas do not depend on the
+    origin; the moments' cancellations in float32 do)."""
+    lay = _tree_layout(problem)
+    dtype = p.dtype
+    free = np.asarray(problem.free)
+    centre = jnp.mean(p, axis=0)
+    pc = p - centre
+    a = pose.channel_axes[free]
+    o = pose.channel_origins[free] - centre
+    wp = w[:, None] * pc
+    we = w[:, None] * e
+    terms = jnp.concatenate([w[:, None], wp, (wp[:, :, None] * pc[:, None, :]).reshape(-1, 9),
+                             we, _cross(pc, we)], axis=1)  # fmt: skip
+    mom = jnp.asarray(lay.moved.T.astype(dtype)) @ terms  # (free, 19): each channel's markers
+    n_w, s1, s2 = mom[:, 0], mom[:, 1:4], mom[:, 4:13].reshape(-1, 3, 3)
+    big_e, big_t = mom[:, 13:16], mom[:, 16:19]
+    # A[x, y]: the entry of row channel x and column channel y over y's markers; the (free,
+    # free) products of 3-vectors written out (XLA fuses them into one loop; as dots of a
+    # 3-long contraction each was its own call and array)
+    aa, ao, oa, oo = _dots(a, a), _dots(a, o), _dots(o, a), _dots(o, o)
+    a_s1, o_s1 = _dots(a, s1), _dots(o, s1)
+    tr_s2 = s2[:, 0, 0] + s2[:, 1, 1] + s2[:, 2, 2]
+    s2_a = jnp.sum(s2 * a[:, None, :], axis=2)
+    rot_rot = (aa * (tr_s2 - o_s1 - jnp.sum(o * s1, 1) + n_w * oo)
+               - (_dots(a, s2_a) - ao * jnp.sum(s1 * a, 1) - a_s1 * oa + n_w * ao * oa))  # fmt: skip
+    rot_pos = _dots(a, _cross(s1, a)) - n_w * _dots(_cross(a, o), a)  # x a rotation, y a position
+    pos_rot = _dots(a, _cross(a, s1 - n_w[:, None] * o))  # x a position, y a rotation
+    pos_pos = n_w * aa
+    s = jnp.asarray(lay.per_degree.astype(dtype))
+    t = jnp.asarray(lay.along.astype(dtype))
+    full = (s[:, None] * s[None, :] * rot_rot + s[:, None] * t[None, :] * rot_pos
+            + t[:, None] * s[None, :] * pos_rot + t[:, None] * t[None, :] * pos_pos)  # fmt: skip
+    normal = jnp.where(lay.by_column, full, 0.0) + jnp.where(lay.by_row, full.T, 0.0)
+    grad = s * jnp.sum(a * (big_t - _cross(o, big_e)), 1) + t * jnp.sum(a * big_e, 1)
+    return normal, grad
+
+
 def frame_rows(y, args):
     """One frame's residual rows (weighted marker distances, then the limits' penalties), their
     Jacobian in the free channels ``y``, and the frame's Pose (what calibration differentiates
@@ -182,7 +299,7 @@ def _make_solver(options: SolverOptions, scale: np.ndarray, dtype, tol_unit: flo
             atol=options.tol_mm * tol_unit,
             scale=to_device(dtype)(scale),
             prior=to_device(dtype)(options.prior),  # an argument: a new prior compiles nothing
-        ), _residual_and_jacobian
+        ), _residual_and_normal
     if options.solver == "optx-lm":
         return optx.LevenbergMarquardt(**tol, norm=optx.rms_norm), _stock_fn
     if options.solver == "gn":
