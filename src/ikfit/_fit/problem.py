@@ -193,11 +193,6 @@ def _cross(a, b):
                       a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)  # fmt: skip
 
 
-def _dots(u, v):
-    """(n, 3) and (k, 3) -> (n, k) of u_x . v_y."""
-    return u[:, None, 0] * v[None, :, 0] + u[:, None, 1] * v[None, :, 1] + u[:, None, 2] * v[None, :, 2]
-
-
 def _tree_normal(problem: _Problem, pose, p, e, w):
     """``J^T J`` and ``J^T r`` of the weighted marker rows without ``J``.
 
@@ -209,8 +204,10 @@ def _tree_normal(problem: _Problem, pose, p, e, w):
     w``, ``S1 = sum w p``, ``S2 = sum w p p^T`` -- by ``(a1 x u).(a2 x v) = (a1.a2)(u.v) -
     (a1.v)(a2.u)``; and ``J^T r``'s ``sum_m w_m d_c . e_m`` is ``s a.(T - o x E)`` or ``a.E``
     with ``E = sum w e``, ``T = sum w p x e``. Each moment is one product of the (markers,
-    free) membership with per-marker terms; each entry a few (free, 3) x (3, free) products.
-    Positions are taken about the markers' centroid (the formulas do not depend on the
+    free) membership with per-marker terms; the entries, expanded into sums of products of a
+    feature of the row channel and one of the column channel, one (free, 18) x (18, free)
+    product (written out elementwise, XLA evaluated them 3 times over, ~110 us each for the
+    CMU body's 96 channels). Positions are taken about the markers' centroid (the formulas do not depend on the
     origin; the moments' cancellations in float32 do)."""
     lay = _tree_layout(problem)
     dtype = p.dtype
@@ -226,24 +223,27 @@ def _tree_normal(problem: _Problem, pose, p, e, w):
     mom = jnp.asarray(lay.moved.T.astype(dtype)) @ terms  # (free, 19): each channel's markers
     n_w, s1, s2 = mom[:, 0], mom[:, 1:4], mom[:, 4:13].reshape(-1, 3, 3)
     big_e, big_t = mom[:, 13:16], mom[:, 16:19]
-    # A[x, y]: the entry of row channel x and column channel y over y's markers; the (free,
-    # free) products of 3-vectors written out (XLA fuses them into one loop; as dots of a
-    # 3-long contraction each was its own call and array)
-    aa, ao, oa, oo = _dots(a, a), _dots(a, o), _dots(o, a), _dots(o, o)
-    a_s1, o_s1 = _dots(a, s1), _dots(o, s1)
-    tr_s2 = s2[:, 0, 0] + s2[:, 1, 1] + s2[:, 2, 2]
+    s = jnp.asarray(lay.per_degree.astype(dtype))[:, None]
+    t = jnp.asarray(lay.along.astype(dtype))[:, None]
+    # full[x, y]: the entry of row channel x and column channel y over y's markers, a sum of
+    # products of a row feature and a column feature: one (free, 18) x (18, free) product
+    row = jnp.concatenate([s * a, s * (a[:, :, None] * o[:, None, :]).reshape(-1, 9),
+                           s * _cross(a, o), t * a], axis=1)  # fmt: skip
+    w_ = n_w[:, None]
+    tr_s2 = (s2[:, 0, 0] + s2[:, 1, 1] + s2[:, 2, 2])[:, None]
     s2_a = jnp.sum(s2 * a[:, None, :], axis=2)
-    rot_rot = (aa * (tr_s2 - o_s1 - jnp.sum(o * s1, 1) + n_w * oo)
-               - (_dots(a, s2_a) - ao * jnp.sum(s1 * a, 1) - a_s1 * oa + n_w * ao * oa))  # fmt: skip
-    rot_pos = _dots(a, _cross(s1, a)) - n_w * _dots(_cross(a, o), a)  # x a rotation, y a position
-    pos_rot = _dots(a, _cross(a, s1 - n_w[:, None] * o))  # x a position, y a rotation
-    pos_pos = n_w * aa
-    s = jnp.asarray(lay.per_degree.astype(dtype))
-    t = jnp.asarray(lay.along.astype(dtype))
-    full = (s[:, None] * s[None, :] * rot_rot + s[:, None] * t[None, :] * rot_pos
-            + t[:, None] * s[None, :] * pos_rot + t[:, None] * t[None, :] * pos_pos)  # fmt: skip
+    s1_a = jnp.sum(s1 * a, axis=1, keepdims=True)
+    o_s1 = jnp.sum(o * s1, axis=1, keepdims=True)
+    column = jnp.concatenate([
+        s * (a * (tr_s2 - o_s1) - s2_a + o * s1_a) + t * _cross(s1, a),  # with s_x a_x
+        s * (a[:, :, None] * (w_ * o - s1)[:, None, :]
+             + ((s1 - w_ * o)[:, :, None] * a[:, None, :])).reshape(-1, 9),  # with s_x a_x o_x^T
+        -t * w_ * a,  # with s_x (a_x x o_x)
+        s * _cross(a, s1 - w_ * o) + t * w_ * a,  # with t_x a_x
+    ], axis=1)  # fmt: skip
+    full = row @ column.T
     normal = jnp.where(lay.by_column, full, 0.0) + jnp.where(lay.by_row, full.T, 0.0)
-    grad = s * jnp.sum(a * (big_t - _cross(o, big_e)), 1) + t * jnp.sum(a * big_e, 1)
+    grad = s[:, 0] * jnp.sum(a * (big_t - _cross(o, big_e)), 1) + t[:, 0] * jnp.sum(a * big_e, 1)
     return normal, grad
 
 
