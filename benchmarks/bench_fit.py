@@ -16,8 +16,10 @@ frames, pooled the same way: the root mean square of every marker's distance ove
 most 1 step a frame and with its default steps (the difference over the extra steps is one
 step's cost, the rest is each frame's fixed cost: its first evaluation and optimality test, the
 warm start, the scan), and microseconds per call of the pieces of a step, each run 2,000 times
-in one compiled loop: forward kinematics to the markers, the same with the Jacobian, the normal
-equations (J^T J, J^T r) of a Jacobian of that shape, and lineax's Cholesky solve.
+in one compiled loop: forward kinematics to the markers, the same with the normal equations
+formed from the tree's structure (what the fit evaluates on a large marker set), with the dense
+Jacobian instead, the dense normal equations (J^T J, J^T r) of a Jacobian of that shape, and
+lineax's Cholesky solve.
 """
 
 from __future__ import annotations
@@ -36,8 +38,9 @@ import numpy as np
 import ikfit
 from ikfit._demo import demo_channels
 from ikfit._fit.channels import free_channels, locked_channels
-from ikfit._fit.driver import fit
+from ikfit._fit.driver import _setup, fit
 from ikfit._fit.options import SolverOptions
+from ikfit._fit.problem import _residual_and_normal
 from ikfit._fit.scan import rigid_root_guess
 from ikfit._kinematics import (
     MarkerModel,
@@ -182,10 +185,18 @@ def parts(frames: int) -> None:
         op = lx.MatrixLinearOperator(normal + jnp.diag(1e-6 * y), lx.positive_semidefinite_tag)
         return y + 1e-6 * lx.linear_solve(op, y, lx.Cholesky(), throw=False).value
 
+    s = _setup(model, p, None, None, SolverOptions(lock=lock), None)
+    tree_args = (s.problem, jnp.asarray(s.base, f32), meas, jnp.asarray(s.w_sqrt, f32))
+
+    def tree(y):
+        _, (ne, _) = _residual_and_normal(y, tree_args)
+        return y + 1e-6 * (ne.matrix @ y + ne.grad)
+
     rows = [
         ("forward kinematics, markers", lambda y: y + 1e-6 * markers(y).reshape(-1)[: y.size]),
-        ("... and the Jacobian", lambda y: y + 1e-6 * (with_jacobian(y)[1].sum(0))),
-        (f"J^T J and J^T r, J {j0.shape[0]} x {j0.shape[1]}",
+        ("... and the normal equations from the tree (the fit's)", tree),
+        ("... and the dense Jacobian", lambda y: y + 1e-6 * (with_jacobian(y)[1].sum(0))),
+        (f"dense J^T J and J^T r, J {j0.shape[0]} x {j0.shape[1]}",
          lambda y: y + 1e-6 * ((j0 + y).T @ (j0 + y) @ y + (j0 + y).T @ r0)),
         (f"Cholesky solve, {free.size} x {free.size} (lineax)", solve),
     ]  # fmt: skip
