@@ -60,7 +60,7 @@ class TrialRow:
     max_mm: float = math.nan
     not_converged: int = 0
     seconds: float = 0.0  # wall time of the trial in its worker (read + fit + write)
-    compile_seconds: float = 0.0  # making the fit's program ready (tracing, compiling, a cache load)
+    compile_seconds: float = 0.0  # making the run's programs ready (calibration's, the fit's)
     error: str = ""  # the one-line IkfitError of a failed trial
     warnings: tuple[str, ...] = ()  # IkfitWarnings the trial raised (missing markers ...)
 
@@ -200,7 +200,7 @@ def run_trial(inp: str, out: str, config=None, cache: str | bool | None = None,
         max_mm=f.max_mm(),
         not_converged=int((~f.converged & ~sparse).sum()),
         seconds=time.perf_counter() - t0,
-        compile_seconds=f.compile_seconds,
+        compile_seconds=r.compile_seconds,
         warnings=caught,
     )
 
