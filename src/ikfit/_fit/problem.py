@@ -142,15 +142,25 @@ def _residual_and_normal(y, args):
     p = marker_positions(problem.model, pose)
     r = ((p - measured) * w_sqrt[:, None]).reshape(-1)
     normal, grad = _tree_normal(problem, pose, p, p - measured, w_sqrt**2)
-    if problem.has_limits:  # the limits' rows (frame_rows): a diagonal Jacobian
-        over = jnp.maximum(y - problem.upper, 0.0)
-        under = jnp.maximum(problem.lower - y, 0.0)
-        r_limit = problem.limit_k * (over - under)
-        d = problem.limit_k * ((y >= problem.upper) | (y <= problem.lower)).astype(y.dtype)
+    if problem.has_limits:  # the limits' rows: a diagonal Jacobian
+        r_limit, d = _limit_rows(problem, y)
         r = jnp.concatenate([r, r_limit])
         normal = normal + jnp.diag(d * d)
         grad = grad + d * r_limit
     return r, (NormalEquations(normal, grad), None)
+
+
+def _limit_rows(problem: _Problem, y):
+    """Joint limits as penalty residuals, zero inside and ``k * (degrees beyond)`` outside, and
+    their Jacobian's diagonal. A penalty keeps the problem smooth for the stock solvers too
+    (optimistix takes no bounds; a change of variables would flatten the gradient at the
+    limit, a projection would break the cost-decrease test); the result is clipped onto the
+    limits after. At the limit counts as beyond it: a frame that starts there (clipped) sees
+    the limit."""
+    over = jnp.maximum(y - problem.upper, 0.0)
+    under = jnp.maximum(problem.lower - y, 0.0)
+    active = ((y >= problem.upper) | (y <= problem.lower)).astype(y.dtype)
+    return problem.limit_k * (over - under), problem.limit_k * active
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,7 +176,7 @@ class _TreeLayout:
     # fewer operations than the dense J and J^T J: ~45 per pair of channels and 19 per marker
     # and channel, against 3 per marker and pair and 30 per marker and channel (the paper's 10
     # markers and 20 channels: dense, ~20 % faster that way; the CMU body's 62 and 96: this,
-    # 1.2-1.4x the fit's frames/s)
+    # ~2x the fit's frames/s, benchmarks/README.md)
     cheaper: bool = True
 
 
@@ -207,8 +217,8 @@ def _tree_normal(problem: _Problem, pose, p, e, w):
     free) membership with per-marker terms; the entries, expanded into sums of products of a
     feature of the row channel and one of the column channel, one (free, 18) x (18, free)
     product (written out elementwise, XLA evaluated them 3 times over, ~110 us each for the
-    CMU body's 96 channels). Positions are taken about the markers' centroid (the formulas do not depend on the
-    origin; the moments' cancellations in float32 do)."""
+    CMU body's 96 channels). Positions are taken about the markers' centroid (the formulas do
+    not depend on the origin; the moments' cancellations in float32 do)."""
     lay = _tree_layout(problem)
     dtype = p.dtype
     free = np.asarray(problem.free)
@@ -259,16 +269,9 @@ def frame_rows(y, args):
     jac = marker_jacobian(problem.model, pose, p, mask=problem.mask.a, channels=problem.free)
     jac = (jac * w_sqrt[:, None, None]).reshape(r.size, -1)
     if problem.has_limits:
-        # Joint limits as penalty residuals: zero inside, k * (degrees beyond) outside. A
-        # penalty keeps the problem smooth for the stock solvers too (optimistix takes no
-        # bounds; a change of variables would flatten the gradient at the limit, a projection
-        # would break the cost-decrease test); the result is clipped onto the limits after.
-        over = jnp.maximum(y - problem.upper, 0.0)
-        under = jnp.maximum(problem.lower - y, 0.0)
-        r = jnp.concatenate([r, problem.limit_k * (over - under)])
-        # at the limit counts as beyond it: a frame that starts there (clipped) sees the limit
-        active = ((y >= problem.upper) | (y <= problem.lower)).astype(y.dtype)
-        jac = jnp.concatenate([jac, jnp.diag(problem.limit_k * active)])
+        r_limit, d = _limit_rows(problem, y)
+        r = jnp.concatenate([r, r_limit])
+        jac = jnp.concatenate([jac, jnp.diag(d)])
     return r, jac, pose
 
 
