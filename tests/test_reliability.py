@@ -833,9 +833,14 @@ def test_damaged_real_c3d_that_crashed_ezc3d(data_dir, tmp_path, capsys):
 # a temporary file NAME is half written, and at the phase named by its first argument it waits
 # there (up to 60 s) for the signal the test sends.
 HARNESS = """
-import os, sys, time
+import os, signal, sys, time
 sys.path.insert(0, {src!r})
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# Ctrl-C as a terminal delivers it: a process started with SIGINT ignored (inherited from its
+# parent, as a shell's background job has it) keeps it ignored and never sees the interrupt.
+# Once in CI (pytest -n 2, 2026-12-20) the SIGINT child ran to the end and exited 0 with
+# nothing on stderr, what an inherited SIG_IGN gives; not reproduced since, cause unproven
+signal.signal(signal.SIGINT, signal.default_int_handler)
 mode, argv = sys.argv[1], sys.argv[2:]
 import ikfit._pipeline.runner as pipeline
 real_fdopen, real_fit = os.fdopen, pipeline.fit_prepared
