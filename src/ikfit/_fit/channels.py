@@ -109,6 +109,14 @@ def locked_channels(model: MarkerModel, options: SolverOptions) -> np.ndarray:
     return np.flatnonzero(_at_rest(model, options)).astype(np.int64)
 
 
+AT_LIMIT = 1e-3  # a channel within this of a limit (degrees or units) counts as on it
+
+
+def on_limit(y, lower, upper):
+    """Where ``y`` is on its limits (or beyond), numpy or JAX arrays alike."""
+    return (y >= upper - AT_LIMIT) | (y <= lower + AT_LIMIT)
+
+
 def channel_limits(skeleton, limits: dict) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) per channel from ``{joint: {channel: (lo, hi)}}`` (BVH channel values,
     degrees for rotations); -inf / +inf where there is no limit."""

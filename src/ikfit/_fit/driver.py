@@ -50,6 +50,7 @@ from .channels import (
     channel_scale,
     free_channels,
     locked_channels,
+    on_limit,
 )
 from .options import SolverOptions
 from .problem import _align_layout, _make_solver, _Problem, _Static, to_device
@@ -509,11 +510,11 @@ def _limits(s: _Setup) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _at_limit(s: _Setup, q: np.ndarray) -> np.ndarray:
-    """(channels,) on a hard limit, as the scan flags its answers (within 1e-3)."""
+    """(channels,) on a hard limit, as the scan flags its answers (``on_limit``)."""
     lower, upper, hard = _limits(s)
     y = q[s.free]
     row = np.zeros(q.size, dtype=bool)
-    row[s.free] = hard & ((y >= upper - 1e-3) | (y <= lower + 1e-3))
+    row[s.free] = hard & on_limit(y, lower, upper)
     return row
 
 

@@ -141,7 +141,7 @@ def _residual_and_normal(y, args):
     pose = forward_kinematics(problem.model.skeleton, problem.full(y, base))
     p = marker_positions(problem.model, pose)
     r = ((p - measured) * w_sqrt[:, None]).reshape(-1)
-    normal, grad = _tree_normal(problem, pose, p, p - measured, w_sqrt**2)
+    normal, grad = _tree_normal(problem, lay, pose, p, p - measured, w_sqrt**2)
     if problem.has_limits:  # the limits' rows: a diagonal Jacobian
         r_limit, d = _limit_rows(problem, y)
         r = jnp.concatenate([r, r_limit])
@@ -203,7 +203,7 @@ def _cross(a, b):
                       a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)  # fmt: skip
 
 
-def _tree_normal(problem: _Problem, pose, p, e, w):
+def _tree_normal(problem: _Problem, lay: _TreeLayout, pose, p, e, w):
     """``J^T J`` and ``J^T r`` of the weighted marker rows without ``J``.
 
     A marker at ``p`` moves with a free channel c as ``d_c = s_c a_c x (p - o_c)`` (a rotation
@@ -219,7 +219,6 @@ def _tree_normal(problem: _Problem, pose, p, e, w):
     product (written out elementwise, XLA evaluated them 3 times over, ~110 us each for the
     CMU body's 96 channels). Positions are taken about the markers' centroid (the formulas do
     not depend on the origin; the moments' cancellations in float32 do)."""
-    lay = _tree_layout(problem)
     dtype = p.dtype
     free = np.asarray(problem.free)
     centre = jnp.mean(p, axis=0)

@@ -11,7 +11,7 @@ import numpy as np
 from .._exported import filter_jit
 from .._kinematics import MarkerModel, forward_kinematics, marker_positions
 from .._rotations import kabsch, matrix_to_euler
-from .channels import free_channels
+from .channels import free_channels, on_limit
 from .options import SolverOptions
 from .problem import _align_layout, _Problem, _solve_frame, _Static
 from .robust import _robust_weights, _typical_update
@@ -124,7 +124,7 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
         rot = np.asarray(problem.rotation, dtype=bool) if problem.rotation else False
         y = jnp.where(rot, y - 360.0 * jnp.round((y - y_prev) / 360.0), y)
         hard = True if problem.hard is None else problem.hard
-        at_limit = hard & ((y >= problem.upper - 1e-3) | (y <= problem.lower + 1e-3))
+        at_limit = hard & on_limit(y, problem.lower, problem.upper)
         y = jnp.where(hard, jnp.clip(y, problem.lower, problem.upper), y)
         v_new = jnp.where(fresh | again | given, 0.0, y - y_prev)
         return (y, v_new, seen, typical, n_typical), (y, ok, steps.astype(jnp.int32), at_limit)

@@ -13,7 +13,7 @@ import numpy as np
 from .._config import Config
 from .._errors import IkfitError
 from .._fit.analytic import PAPER_MARKERS, solve_analytic
-from .._fit.channels import channel_limits, fixed_channels, free_channels
+from .._fit.channels import channel_limits, fixed_channels, free_channels, on_limit
 from .._fit.driver import fit, optimality_mm
 from .._fit.result import FitResult, residual_mm
 from .._kinematics import MarkerModel, model_markers_batch
@@ -67,7 +67,7 @@ def fit_prepared(
                                         locked=fixed_channels(model, config.solver),
                                         limits=config.limits)  # fmt: skip
         lo, hi = channel_limits(model.skeleton, config.limits)
-        at_limit = (channels >= hi - 1e-3) | (channels <= lo + 1e-3)
+        at_limit = on_limit(channels, lo, hi)
         # converged: OpenSim's answer passes the optimality test ikfit's own frames must pass
         gn_mm = optimality_mm(model, prepared.positions, channels, weights=prepared.weights,
                               options=config.solver, limits=config.limits)  # fmt: skip
