@@ -460,3 +460,38 @@ def test_property_round_trip(tmp_path, d, precision):
     second = out.read_bytes()
     write_csv(out, read_csv(out), precision=precision)
     assert out.read_bytes() == second
+
+
+def test_a_row_of_bare_delimiters_between_data_rows_is_a_frame_of_gaps(tmp_path):
+    # as before the reader streamed its rows: only the file's trailing bare rows are dropped
+    text = "Time,A_X,A_Y,A_Z\n0,1,2,3\n,,,\n0.02,4,5,6\n,,,\n"
+    with pytest.raises(IkfitError, match="no time in the time column"):
+        read_csv(write(tmp_path, text), rate=50)
+    d = read_csv(write(tmp_path, "A_X,A_Y,A_Z\n1,2,3\n,,\n4,5,6\n,,\n"), rate=50)
+    assert d.n_frames == 3 and d.valid[:, 0].tolist() == [True, False, True]
+
+
+@pytest.mark.parametrize("fmt", ["trc", "csv"])
+def test_a_long_capture_is_read_without_holding_its_cells(tmp_path, fmt):
+    # The text readers parse each row into the positions array as it comes: an hour at 120 Hz
+    # is half a billion cells, which held as Python strings (as they were) took 5-7x the file
+    # and the array together (40,000 frames x 44 markers: 724 MiB to read a 46 MB TRC).
+    import tracemalloc
+
+    from ikfit.io._trc import read_trc, write_trc
+
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(4000, 20, 3)) * 100
+    p[rng.random(p.shape[:2]) < 0.03] = np.nan
+    data = MarkerData(tuple(f"M{k}" for k in range(20)), p, 100.0, unit="mm", up="y")
+    path = tmp_path / f"long.{fmt}"
+    (write_trc if fmt == "trc" else write_csv)(path, data)
+    reader = read_trc if fmt == "trc" else read_csv
+    tracemalloc.start()
+    try:
+        back = reader(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    np.testing.assert_allclose(back.positions, p, atol=1e-5)
+    assert peak < 2.0 * (path.stat().st_size + back.positions.nbytes)  # 1.4x read, 5-7x before

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import math
 import re
 import warnings
@@ -235,14 +236,16 @@ def read_csv(
     first = filled[0]
     delimiter = _sniff(lines[first], lines[filled[1]] if len(filled) > 1 else None)
     reader = csv.reader(lines[first:], delimiter=delimiter, skipinitialspace=True)
-    rows = []  # (line number, stripped cells), blank lines left out
-    for cells in reader:
-        if len(cells) > 1 or (cells and cells[0].strip()):
-            rows.append((first + reader.line_num, [c.strip() for c in cells]))
-    while rows and not any(rows[-1][1]):
-        rows.pop()  # trailing rows of bare delimiters
-
-    (line1, head), rest = rows[0], rows[1:]
+    # (line number, stripped cells) of each row, blank lines left out; the data rows are parsed
+    # as they come, none kept (an hour's capture holds half a billion cells)
+    rows = ((first + reader.line_num, [c.strip() for c in cells]) for cells in reader
+            if len(cells) > 1 or (cells and cells[0].strip()))  # fmt: skip
+    header_rows = list(itertools.islice(rows, 3))  # the names, an X/Y/Z row, a units row
+    if not header_rows:
+        raise IkfitError(
+            "empty file; expected a header row such as Frame,Time,NAME_X,NAME_Y,NAME_Z", path=path
+        )
+    (line1, head), rest = header_rows[0], header_rows[1:]
     if rest and sum(bool(_AXIS.fullmatch(c)) for c in rest[0][1]) >= 3:
         (line2, axes), rest = rest[0], rest[1:]
         cols = _names_row(head, axes, path, line2)
@@ -265,15 +268,25 @@ def read_csv(
         if units and all(u in UNIT_ALIASES for u in units):
             cols.hints |= {UNIT_ALIASES[u] for u in units}
             rest = rest[1:]
-    if not rest:
-        raise IkfitError("no data rows below the header", path=path, line=line1)
 
-    n, m = len(rest), len(names)
-    positions = np.empty((n, m, 3))
+    def data_rows():  # rows of bare delimiters are data if a row follows them, else the tail
+        bare = []
+        for row in itertools.chain(rest, rows):
+            if not any(row[1]):
+                bare.append(row)
+                continue
+            yield from bare
+            bare.clear()
+            yield row
+
+    m = len(names)
+    # at most one row a filled line from here on (a quoted cell may span lines)
+    positions = np.empty((len(filled) - (len(header_rows) - len(rest)), m, 3))
     columns = [j for t in triples for j in t]
-    times, time_cells, frames = [], [], []
+    times, time_cells, frames, numbers = [], [], [], []
     decimal_comma = delimiter == ";"
-    for i, (number, cells) in enumerate(rest):
+    for i, (number, cells) in enumerate(data_rows()):
+        numbers.append(number)
         if len(cells) < header_width - len(cols.ignored):
             raise IkfitError(
                 f"row has {len(cells)} cells but the header has {header_width} "
@@ -316,7 +329,10 @@ def read_csv(
                 raise IkfitError("no time in the time column", path=path, line=number)
             times.append(t * cols.time_scale)
             time_cells.append(cells[cols.time])
-    numbers = [number for number, _ in rest]
+    if not numbers:
+        raise IkfitError("no data rows below the header", path=path, line=line1)
+    n = len(numbers)
+    positions = positions[:n]
 
     if frames and frames != list(range(frames[0], frames[0] + n)):
         i = next(i for i in range(1, n) if frames[i] != frames[i - 1] + 1)

@@ -45,7 +45,11 @@ def read_lines(path, *, what: str | None = None) -> list[str]:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
         text = raw.decode("cp1252", errors="replace")
-    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    del raw  # a long capture's file is tens of MB: hold no more copies of it than needed
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    lines = text.split("\n")
+    del text
     if lines and lines[-1] == "":
         lines.pop()
     return lines
@@ -121,8 +125,9 @@ def parse_row(
 
 def gaps_to_nan(positions: np.ndarray, *, zeros_are_gaps: bool) -> np.ndarray:
     """A sample with any NaN coordinate (or, optionally, exactly (0, 0, 0)) becomes all NaN
-    (the vendor exports' gap rules; ``normalize_gaps`` is the TRC's and plain CSV's)."""
-    pos = np.array(positions, dtype=float)
+    (the vendor exports' gap rules; ``normalize_gaps`` is the TRC's and plain CSV's). In place
+    where ``positions`` is a float array already (the readers' freshly stacked rows)."""
+    pos = np.asarray(positions, dtype=float)
     gap = np.isnan(pos).any(axis=-1)
     if zeros_are_gaps:
         gap |= (pos == 0.0).all(axis=-1)

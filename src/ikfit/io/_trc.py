@@ -188,10 +188,11 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
                 line=5,
             )
 
-    # Data rows.
+    # Data rows, parsed straight into one array: no row's cells are kept (an hour's capture is
+    # half a billion of them), so an infinite cell is found again from its line.
     width = 3 * n_markers
-    coords, times, time_cells, time_rows, frames, line_numbers = [], [], [], [], [], []
-    cells: list[list[str]] = []  # each row's coordinate cells, to name an infinite one
+    coords = np.empty((sum(1 for line in lines[5:] if line.strip()), width))
+    times, time_cells, time_rows, frames, line_numbers = [], [], [], [], []
     for number, line in enumerate(lines[5:], start=6):
         if not line.strip():
             continue
@@ -206,41 +207,14 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
             times.append(t)
             time_cells.append(row[1])
             time_rows.append(len(line_numbers))
-        values = row[2:]
-        if len(values) > width:
-            extra = [v for v in values[width:] if v.strip()]
-            if extra:
-                raise IkfitError(
-                    f"data row has {len(values)} coordinate cells; the header "
-                    f"declares {n_markers} markers ({width} cells)",
-                    path=path,
-                    line=number,
-                )
-            values = values[:width]
-        elif len(values) < width:
-            if delimiter == "whitespace" or len(values) % 3:
-                where = (
-                    f"inside marker {names[len(values) // 3]!r}'s X/Y/Z"
-                    if len(values) % 3
-                    else f"at marker {names[len(values) // 3]!r}"
-                )
-                raise IkfitError(
-                    f"data row cut short {where}: {len(values)} of {width} "
-                    "coordinate cells"
-                    + (
-                        " (a file without tabs must write gaps as NaN)"
-                        if delimiter == "whitespace"
-                        else ""
-                    ),
-                    path=path,
-                    line=number,
-                )
-            values = values + [""] * (width - len(values))  # trailing markers left out: gaps
-        coords.append(_floats(values, names, path, number))
-        cells.append(values)
+        values = _row_values(row, names, delimiter, path, number)
+        coords[len(line_numbers)] = _floats(values, names, path, number)
         line_numbers.append(number)
-    coords = np.array(coords, dtype=float).reshape(len(coords), width)
-    _no_infinity(coords, cells, names, path, line_numbers)
+    bad = np.flatnonzero(np.isinf(coords).any(axis=1))
+    if bad.size:  # one check of the whole array, not one a cell; the cell named from its line
+        number = line_numbers[bad[0]]
+        _cell_error(_row_values(split(lines[number - 1]), names, delimiter, path, number), names,
+                    path, number)  # fmt: skip
 
     n_rows = len(coords)
     if n_rows != n_frames_header:
@@ -299,9 +273,43 @@ def _count(cell: str, key: str, path) -> int:
     return value
 
 
+def _row_values(row: list[str], names, delimiter: str, path, number: int) -> list[str]:
+    """A data row's coordinate cells, ``3 x markers`` of them: trailing empty cells dropped,
+    trailing markers left out read as gaps (tab- or comma-separated files); too many values, or
+    a row cut short inside a triple or without tabs, raise."""
+    width = 3 * len(names)
+    values = row[2:]
+    if len(values) > width:
+        extra = [v for v in values[width:] if v.strip()]
+        if extra:
+            raise IkfitError(
+                f"data row has {len(values)} coordinate cells; the header "
+                f"declares {len(names)} markers ({width} cells)",
+                path=path,
+                line=number,
+            )
+        return values[:width]
+    if len(values) < width:
+        if delimiter == "whitespace" or len(values) % 3:
+            where = (
+                f"inside marker {names[len(values) // 3]!r}'s X/Y/Z"
+                if len(values) % 3
+                else f"at marker {names[len(values) // 3]!r}"
+            )
+            raise IkfitError(
+                f"data row cut short {where}: {len(values)} of {width} coordinate cells"
+                + (" (a file without tabs must write gaps as NaN)"
+                   if delimiter == "whitespace" else ""),
+                path=path,
+                line=number,
+            )  # fmt: skip
+        return values + [""] * (width - len(values))  # trailing markers left out: gaps
+    return values
+
+
 def _floats(values: list[str], names, path, number: int) -> list[float]:
     """A data row's coordinates (an empty cell: NaN); text raises here, with the cell named,
-    an infinity later (``_no_infinity``: one check of the whole array, not one a cell)."""
+    an infinity later (one check of the whole array, not one a cell)."""
     try:
         return [float(v) if v.strip() else math.nan for v in values]
     except ValueError:
@@ -311,12 +319,6 @@ def _floats(values: list[str], names, path, number: int) -> list[float]:
 def _cell_error(values: list[str], names, path, number: int):
     for j, v in enumerate(values):  # the slow path: find the cell and say which one
         parse_number(v, path=path, line=number, what=f"marker {names[j // 3]!r} {'XYZ'[j % 3]}")
-
-
-def _no_infinity(coords: np.ndarray, rows: list[list[str]], names, path, line_numbers):
-    bad = np.flatnonzero(np.isinf(coords).any(axis=1))
-    if bad.size:
-        _cell_error(rows[bad[0]], names, path, line_numbers[bad[0]])
 
 
 def write_trc(path, data: MarkerData, *, precision: int = 5, protect=()) -> None:
