@@ -241,3 +241,30 @@ def test_gap_report_of_a_real_capture(data_dir):
             assert not seen[start : start + length, k].any()
             assert start == 0 or seen[start - 1, k]
             assert start + length == d.n_frames or seen[start + length, k]
+
+
+def test_prepare_cleans_and_converts_its_own_copy():
+    # prepare works in place on one copy of the selected markers (a long trial is copied once):
+    # the caller's data is left as it was, and the result is what the step-by-step MarkerData
+    # conversions of the cleaned markers give, bit for bit
+    from ikfit._config import preset_config
+    from ikfit._pipeline.inputs import prepare
+
+    data, _ = demo_markers(n_frames=240)
+    p = data.positions.copy()
+    p[37, 2] += 80.0  # a jump
+    p[100:140, [4, 5]] = p[100:140, [5, 4]]  # the knees' labels swapped
+    data = data.replace(positions=p[:, ::-1], names=data.names[::-1])  # not the config's order
+    before = data.positions.copy()
+    cfg = preset_config("paper")
+    prep = prepare(data, cfg)
+    np.testing.assert_array_equal(data.positions, before)
+    sel = data.select([m.name for m in cfg.markers])
+    jumps = detect_jumps(sel.positions, sel.rate, unit=sel.unit)
+    swaps = detect_swaps(sel.names, sel.positions, sel.rate, unit=sel.unit)
+    assert jumps[37, 2] and [(s.a, s.b, s.start, s.stop) for s in swaps] == [
+        ("LKNE", "RKNE", 100, 140)]  # fmt: skip
+    cleaned = np.where(jumps[..., None], np.nan, sel.positions)
+    cleaned[100:140, 4:6] = np.nan
+    want = sel.replace(positions=cleaned).to_unit(cfg.skeleton.unit).to_y_up("z").positions
+    assert prep.positions.tobytes() == want.tobytes()

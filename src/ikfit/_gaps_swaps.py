@@ -127,10 +127,24 @@ def detect_jumps(
     p = _check_positions(positions)
     rate = _check_rate(rate)
     to_ms2 = unit_scale(unit, "m") * rate**2
-    n = p.shape[0]
     flags = np.zeros(p.shape[:2], dtype=bool)
-    if n < 5:
+    if p.shape[0] < 5:
         return flags
+    # Each marker is judged on its own track: a few at a time, so that a long trial's
+    # temporaries (a dozen arrays the size of the positions) stay the size of a short one's.
+    step = max(1, JUMP_BLOCK // p.shape[0])
+    for k in range(0, p.shape[1], step):
+        flags[:, k : k + step] = _jumps_of(p[:, k : k + step], to_ms2, accel_gate, mad_k, max_iter)
+    return flags
+
+
+JUMP_BLOCK = 1 << 18  # samples (frames x markers) detect_jumps judges at once
+
+
+def _jumps_of(p: np.ndarray, to_ms2: float, accel_gate: float, mad_k: float,
+              max_iter: int) -> np.ndarray:  # fmt: skip
+    """``detect_jumps`` for the ``(frames, markers, 3)`` tracks of a few markers."""
+    flags = np.zeros(p.shape[:2], dtype=bool)
     d2 = (p[2:] - 2 * p[1:-1] + p[:-2]) * to_ms2
     gate = np.maximum(accel_gate, mad_k * np.nan_to_num(_robust_sigma(d2), nan=0.0))  # (M,)
     seen = np.isfinite(p).all(axis=2)
@@ -256,8 +270,9 @@ def detect_swaps(
     n = p.shape[0]
     swapped = np.zeros(len(idx_pairs), dtype=bool)
     starts = np.full(len(idx_pairs), -1)
-    ci = p[:, ii].copy()  # relabelled tracks, filled as we go
-    cj = p[:, jj].copy()
+    # the relabelled tracks at the two frames before the window (the labelling in force there):
+    # a window's worth is all the history the predictions need, not the trial's
+    prev_i, prev_j = p[0:2, ii], p[0:2, jj]
     found: list[Swap] = []
     # Frame by frame in effect, a window at a time in fact: the window's frames are judged at
     # once under the labelling in force, and the first frame where a pair flips ends the window
@@ -267,11 +282,11 @@ def detect_swaps(
     while t0 < n:
         t1 = min(n, t0 + SWAP_WINDOW)
         oi, oj = p[t0:t1, ii], p[t0:t1, jj]
-        ci[t0:t1] = np.where(swapped[:, None], oj, oi)  # the labelling in force
-        cj[t0:t1] = np.where(swapped[:, None], oi, oj)
-        ai, aj = ci[t0:t1], cj[t0:t1]
-        pi = 2 * ci[t0 - 1 : t1 - 1] - ci[t0 - 2 : t1 - 2]  # constant-velocity predictions
-        pj = 2 * cj[t0 - 1 : t1 - 1] - cj[t0 - 2 : t1 - 2]
+        ai = np.where(swapped[:, None], oj, oi)  # the labelling in force
+        aj = np.where(swapped[:, None], oi, oj)
+        hi, hj = np.concatenate([prev_i, ai]), np.concatenate([prev_j, aj])  # t0 - 2 ... t1 - 1
+        pi = 2 * hi[1:-1] - hi[:-2]  # constant-velocity predictions
+        pj = 2 * hj[1:-1] - hj[:-2]
         ei, ej = np.linalg.norm(ai - pi, axis=-1), np.linalg.norm(aj - pj, axis=-1)
         fi, fj = np.linalg.norm(aj - pi, axis=-1), np.linalg.norm(ai - pj, axis=-1)
         keep, other = ei + ej, fi + fj
@@ -279,6 +294,7 @@ def detect_swaps(
             flip = (fi < ei) & (fj < ej) & (other < ratio * keep) & (keep - other > margin)
         hits = np.flatnonzero(flip.any(axis=1))
         if not hits.size:
+            prev_i, prev_j = hi[-2:], hj[-2:]
             t0 = t1
             continue
         t = t0 + int(hits[0])
@@ -288,8 +304,9 @@ def detect_swaps(
             else:
                 starts[k] = t
         swapped ^= flip[hits[0]]
-        ci[t] = np.where(swapped[:, None], p[t, jj], p[t, ii])
-        cj[t] = np.where(swapped[:, None], p[t, ii], p[t, jj])
+        now_i = np.where(swapped[:, None], p[t, jj], p[t, ii])  # frame t, relabelled
+        now_j = np.where(swapped[:, None], p[t, ii], p[t, jj])
+        prev_i, prev_j = np.stack([hi[t - t0 + 1], now_i]), np.stack([hj[t - t0 + 1], now_j])
         t0 = t + 1
     for k in np.flatnonzero(swapped):
         found.append(Swap(names[ii[k]], names[jj[k]], int(starts[k]), n))

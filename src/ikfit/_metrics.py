@@ -262,15 +262,17 @@ def leg_intersections(
         threshold = LEG_THRESHOLD_FRACTION * skeleton.height()
     if not np.isfinite(threshold) or threshold <= 0:
         raise IkfitError(f"leg threshold must be positive, got {threshold}")
-    pos = joint_positions(skeleton, channels)
-    pairs, dists = [], []
-    for li, (la, lb) in enumerate(idx["left"]):
-        for ri, (ra, rb) in enumerate(idx["right"]):
-            pairs.append((tuple(legs["left"][li]), tuple(legs["right"][ri])))
-            dists.append(segment_distance(pos[:, la], pos[:, lb], pos[:, ra], pos[:, rb]))
-    d = np.stack(dists, axis=1)  # (frames, pairs)
-    closest = np.argmin(d, axis=1) if d.shape[0] else np.zeros(0, int)
-    dmin = d.min(axis=1) if d.shape[0] else np.zeros(0)
+    pairs = [(tuple(legs["left"][li]), tuple(legs["right"][ri]))
+             for li in range(len(idx["left"])) for ri in range(len(idx["right"]))]  # fmt: skip
+    channels = np.asarray(channels, dtype=float)
+    n = channels.shape[0]
+    closest, dmin = np.zeros(n, dtype=int), np.zeros(n)
+    for start in range(0, n, FRAME_BLOCK):  # bounded temporaries on long trials
+        pos = joint_positions(skeleton, channels[start : start + FRAME_BLOCK])
+        d = np.stack([segment_distance(pos[:, la], pos[:, lb], pos[:, ra], pos[:, rb])
+                      for la, lb in idx["left"] for ra, rb in idx["right"]], axis=1)  # fmt: skip
+        closest[start : start + FRAME_BLOCK] = np.argmin(d, axis=1)
+        dmin[start : start + FRAME_BLOCK] = d.min(axis=1)
     return LegReport(dmin, closest, tuple(pairs), float(threshold), skeleton.unit, dmin < threshold)
 
 
@@ -281,7 +283,8 @@ def leg_intersections(
 class RotationReport:
     """Per rotation channel (columns, labelled by ``labels`` = (joint, channel)) and frame.
 
-    ``step_deg`` (frames, K): value minus the previous frame's (0 in frame 0). ``jumps``:
+    ``step_deg`` (frames, K): value minus the previous frame's (0 in frame 0; float32, the flags
+    below are judged from the float64 steps). ``jumps``:
     ``|step| > jump_deg``, raw, as a viewer interpolating the values would spin. ``wraps``: the
     jumps that are a multiple of 360 degrees away from a small step. ``representation``: jumps
     where the joint's orientation moved no more than ``jump_deg`` (wraps and equivalent-triple
@@ -398,34 +401,38 @@ def abnormal_rotations(
     all_labels = skeleton.channel_labels()
     cols = [k for k, (_, c) in enumerate(all_labels) if is_rotation(c)]
     labels = tuple(all_labels[k] for k in cols)
-    rot = q[:, cols]
-    n = rot.shape[0]
-    step = np.zeros_like(rot)
-    step[1:] = np.diff(rot, axis=0)
-    jumps = np.abs(step) > jump_deg
-    wrapped = step - 360.0 * np.round(step / 360.0)
-    wraps = jumps & (np.abs(step) > 180.0) & (np.abs(wrapped) <= jump_deg)
+    n = q.shape[0]
+    step = np.zeros((n, len(cols)), dtype=np.float32)
+    jumps = np.zeros((n, len(cols)), dtype=bool)
+    wraps = np.zeros_like(jumps)
+    for start in range(1, n, FRAME_BLOCK):  # bounded temporaries on long trials
+        stop = min(n, start + FRAME_BLOCK)
+        d = np.diff(q[start - 1 : stop][:, cols], axis=0)  # the steps into frames start ... stop-1
+        step[start:stop] = d
+        jumps[start:stop] = big = np.abs(d) > jump_deg
+        wrapped = d - 360.0 * np.round(d / 360.0)
+        wraps[start:stop] = big & (np.abs(d) > 180.0) & (np.abs(wrapped) <= jump_deg)
 
     # Orientation change of each joint's local rotation, frame to frame.
-    joints, ostep = [], []
+    joints, joint_cols = [], []
     col_joint = np.zeros(len(cols), dtype=int)
     for i, name in enumerate(skeleton.names):
         rchans = [c for c in skeleton.channels[i] if is_rotation(c)]
-        if not rchans:
-            continue
-        ks = [labels.index((name, c)) for c in rchans]
-        col_joint[ks] = len(joints)
-        joints.append(name)
-        order = "".join(c[0] for c in rchans)
-        d = np.zeros(n)
-        for start in range(0, n - 1, FRAME_BLOCK):  # bounded temporaries on long trials
-            stop = min(n, start + FRAME_BLOCK + 1)
-            mats = euler_to_matrix_np(rot[start:stop, ks], order)
+        if rchans:
+            ks = [labels.index((name, c)) for c in rchans]
+            col_joint[ks] = len(joints)
+            joints.append(name)
+            joint_cols.append(([cols[k] for k in ks], "".join(c[0] for c in rchans)))
+    ostep_arr = np.zeros((n, len(joints)))
+    representation = np.zeros_like(jumps)
+    for start in range(0, n - 1, FRAME_BLOCK):  # bounded temporaries on long trials
+        stop = min(n, start + FRAME_BLOCK + 1)
+        for j, (qcols, order) in enumerate(joint_cols):
+            mats = euler_to_matrix_np(q[start:stop, qcols], order)
             rel = np.swapaxes(mats[:-1], -1, -2) @ mats[1:]
-            d[start + 1 : stop] = _rotation_angle_deg(rel)
-        ostep.append(d)
-    ostep_arr = np.stack(ostep, axis=1) if ostep else np.zeros((n, 0))
-    representation = jumps & (ostep_arr[:, col_joint] <= jump_deg) if cols else np.zeros_like(jumps)
+            ostep_arr[start + 1 : stop, j] = _rotation_angle_deg(rel)
+        representation[start + 1 : stop] = (jumps[start + 1 : stop]
+                                             & (ostep_arr[start + 1 : stop, col_joint] <= jump_deg))  # fmt: skip
 
     out = np.zeros_like(jumps)
     for joint, chans in (limits or {}).items():
@@ -437,7 +444,7 @@ def abnormal_rotations(
             if not lo <= hi:
                 raise IkfitError(f"limits: {joint} {chan}: lower bound {lo} above upper {hi}")
             k = labels.index((joint, chan))
-            out[:, k] = (rot[:, k] < lo) | (rot[:, k] > hi)
+            out[:, k] = (q[:, cols[k]] < lo) | (q[:, cols[k]] > hi)
     return RotationReport(
         labels, step, jumps, wraps, representation, out, tuple(joints), ostep_arr, float(jump_deg)
     )

@@ -278,10 +278,8 @@ class _Outputs:
 
     def __init__(self, s: _Setup, n_channels: int):
         n_frames, n_markers = s.positions.shape[:2]
-        out_dtype = np.float64 if s.dtype == jnp.float64 else np.float32
         self.s = s
         self.channels = np.empty((n_frames, n_channels))
-        self.model_markers = np.empty((n_frames, n_markers, 3), dtype=out_dtype)
         self.residual_mm = np.empty((n_frames, n_markers))
         self.converged = np.zeros(n_frames, dtype=bool)
         self.steps = np.zeros(n_frames, dtype=np.int64)
@@ -300,7 +298,6 @@ class _Outputs:
         at = frames[keep]
         p_np = np.asarray(p)[:n][keep]
         self.channels[at] = np.asarray(q)[:n][keep]
-        self.model_markers[at] = p_np
         self.converged[at] = np.asarray(ok)[:n][keep] & ~self.sparse[at]
         np.add.at(self.steps, frames, np.asarray(steps)[:n].astype(np.int64))
         lim = np.zeros((at.size, self.channels.shape[1]), dtype=bool)
@@ -315,14 +312,12 @@ class _Outputs:
         if fitted.size and fitted[0] > 0:
             f = fitted[0]
             self.channels[:f] = self.channels[f]
-            self.model_markers[:f] = self.model_markers[f]
             self.at_limit[:f] = False
 
     def result(self, model, options, seconds, compile_seconds, steady_fps=None) -> FitResult:
         return FitResult(
             model=model,
             channels=self.channels,
-            model_markers=self.model_markers,
             residual_mm=self.residual_mm,
             converged=self.converged,
             steps=self.steps,
@@ -373,7 +368,8 @@ def fit(
     fresh start (``_retry``).
 
     Memory: the inputs are read chunk by chunk (no full copy), the outputs allocated once and
-    filled as each chunk finishes; ``model_markers`` is kept in the solve's dtype."""
+    filled as each chunk finishes; the model's markers are not kept (``FitResult.model_markers``
+    computes them from the channels when asked), only their residuals."""
     t0 = time.perf_counter()
     s = _setup(model, positions, weights, q_init, options, limits, slack_mm,
                independent=independent, starts=starts, priors=priors, rate=rate)  # fmt: skip
@@ -485,7 +481,6 @@ def _retry(s: _Setup, out: _Outputs, options: SolverOptions, base, chunk: int, c
         if bool(ok[k]) and new_rms <= old_rms + 1e-9:
             # the same rotations, written as the sequence around it has them
             out.channels[f] = _nearest_forms(s, q[k].astype(float), _reference(s, out, f))
-            out.model_markers[f] = p_k
             out.residual_mm[f] = dist
             out.converged[f] = True
             out.at_limit[f] = _at_limit(s, out.channels[f])

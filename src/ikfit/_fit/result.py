@@ -4,10 +4,11 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
-from .._kinematics import MarkerModel
+from .._kinematics import MarkerModel, model_markers_batch
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -16,7 +17,6 @@ class FitResult:
 
     model: MarkerModel
     channels: np.ndarray  # (frames, channels) BVH channel values
-    model_markers: np.ndarray  # (frames, markers, 3) skeleton units, BVH axes
     residual_mm: np.ndarray  # (frames, markers) distance model-measured in mm; NaN where missing
     converged: np.ndarray  # (frames,) bool: optimistix reported success within max_steps
     steps: np.ndarray  # (frames,) solver steps taken
@@ -31,6 +31,13 @@ class FitResult:
     steady_fps: float | None = None
     # (frames,) bool: fewer than MIN_MARKERS markers, the pose held (not fitted, not converged)
     sparse: np.ndarray | None = None
+
+    @functools.cached_property
+    def model_markers(self) -> np.ndarray:
+        """(frames, markers, 3) the model's markers in the fitted poses, skeleton units, BVH axes
+        (float64). Computed from ``channels`` when first asked, not held by every fit: a long
+        trial's would be 12 bytes a marker a frame that the summary never reads."""
+        return model_markers_batch(self.model, self.channels)
 
     @property
     def marker_names(self) -> tuple[str, ...]:

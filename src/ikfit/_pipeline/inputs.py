@@ -18,6 +18,7 @@ from .._filter import filter_markers
 from .._gaps_swaps import detect_jumps, detect_swaps
 from .._kinematics import MarkerModel
 from .._markers import MarkerData
+from .._units import unit_scale, up_rotation
 from .._up_axis import UpGuess, resolve_up
 from ..io._detect import detect_format, read_markers
 
@@ -121,7 +122,8 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
             f"config {config.name or 'given'} expects {few([m.name for m in config.markers])})",
             path=data.source or None,
         )
-    if not data.select([m.name for m in present]).valid.any():
+    sel = data.select([m.name for m in present])  # this preparation's own copy (see below)
+    if not sel.valid.any():
         raise IkfitError(
             f"the config's markers in the file ({few([m.name for m in present])}) are missing "
             "in every frame (all gaps); nothing to fit",
@@ -136,23 +138,27 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
         )
     used = {m.name for m in present}
     unused = tuple(n for n in data.names if n not in used)
-    sel = data.select([m.name for m in present])
+    # From here on the preparation works in place on its own copy (select indexes one, the
+    # filter makes one): a long trial's positions are copied once, not once a step.
     jumps, swaps = None, ()
     if config.input_clean if clean is None else clean:
         jumps = detect_jumps(sel.positions, sel.rate, unit=sel.unit)
         swaps = tuple(detect_swaps(sel.names, sel.positions, sel.rate, unit=sel.unit))
-        pos = np.where(jumps[..., None], np.nan, sel.positions)
+        sel.positions[jumps] = np.nan
         for sw in swaps:
             for name in (sw.a, sw.b):
-                pos[sw.start : sw.stop, sel.index(name)] = np.nan
-        sel = sel.replace(positions=pos)
+                sel.positions[sw.start : sw.stop, sel.index(name)] = np.nan
     cutoff = config.input_lowpass_hz if lowpass_hz is None else lowpass_hz
     if cutoff:
         sel = filter_markers(sel, cutoff)
-    conv = sel.to_unit(config.skeleton.unit).to_y_up(up)
+    pos = sel.positions  # to the skeleton's unit and Y up (MarkerData.to_unit, .to_y_up)
+    pos *= unit_scale(sel.unit, config.skeleton.unit)
+    turn = up_rotation(up).T  # an exact permutation of the axes, their signs: block by block
+    for start in range(0, len(pos), PREPARE_BLOCK):
+        pos[start : start + PREPARE_BLOCK] = pos[start : start + PREPARE_BLOCK] @ turn
     return Prepared(
         model=MarkerModel.build(config.skeleton, present),
-        positions=conv.positions,
+        positions=pos,
         weights=np.array([m.weight for m in present]),
         slack_mm=np.array([m.slack_mm for m in present]),
         missing=missing,
@@ -164,6 +170,9 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
         lowpass_hz=cutoff or None,
         up_guess=up_guess,
     )
+
+
+PREPARE_BLOCK = 8192  # frames turned to Y up at once (bounded temporaries on long trials)
 
 
 def few(names, n: int = 10) -> str:

@@ -115,7 +115,7 @@ def _result_from_channels(model: MarkerModel, channels, prepared: Prepared, meth
     markers and residuals measured the way ikfit's fitter measures its own."""
     p = model_markers_batch(model, channels)
     dist = residual_mm(p, prepared.positions, unit_scale(model.skeleton.unit, "mm"))
-    return FitResult(model=model, channels=channels, model_markers=p, residual_mm=dist,
+    return FitResult(model=model, channels=channels, residual_mm=dist,
                      converged=np.asarray(converged), steps=np.zeros(len(channels), dtype=int),
                      free=np.asarray(free), method=method, seconds=seconds,
                      at_limit=at_limit, sparse=sparse)  # fmt: skip
