@@ -264,3 +264,92 @@ def test_pose_fits_share_the_trials_scan_unless_it_is_mostly_padding(legs, monke
     assert seen == [own] * 3
     np.testing.assert_allclose([m.offset for m in alone.markers],
                                [m.offset for m in shared.markers], rtol=0, atol=1e-4 * MM)  # fmt: skip
+
+
+def test_the_shared_jacobians_pieces_give_the_dense_products():
+    # calibration's W = J^T B, V = B^T B and B^T r formed from B's structure (a general part and
+    # each marker's own 3 x 3 block) are the dense products of the B it stands for
+    import jax.numpy as jnp
+
+    from ikfit._fit.schur_lm import SharedJacobian, shared_products
+
+    rng = np.random.default_rng(0)
+    k, m, n, d, extra = 3, 4, 5, 2, 4  # blocks, markers, block unknowns, general shared, rows
+    rows = 3 * m + extra
+    b = SharedJacobian(jnp.asarray(rng.normal(size=(k, 3 * m, d))),
+                       jnp.asarray(rng.normal(size=(k, m, 3, 3))))  # fmt: skip
+    j_b, r_b = jnp.asarray(rng.normal(size=(k, rows, n))), jnp.asarray(rng.normal(size=(k, rows)))
+    full = np.asarray(b.full(rows))  # (K, R, P)
+    assert full.shape == (k, rows, d + 3 * m) and not full[:, 3 * m :].any()
+    # marker 1's rows move with its own offset only (and the general columns)
+    assert not full[:, 3:6, d : d + 3].any() and full[:, 3:6, d + 3 : d + 6].all()
+    w, v, g = shared_products(j_b, b, r_b)
+    np.testing.assert_allclose(w, np.einsum("kri,krp->kip", j_b, full), atol=1e-12)
+    np.testing.assert_allclose(v, np.einsum("krp,krq->pq", full, full), atol=1e-12)
+    np.testing.assert_allclose(g, np.einsum("krp,kr->p", full, r_b), atol=1e-12)
+    step = rng.normal(size=d + 3 * m)
+    np.testing.assert_allclose(b.times(jnp.asarray(step), rows), full @ step, atol=1e-12)
+
+
+def test_the_schur_solver_finds_what_optimistixs_stock_solver_finds():
+    # A small calibration-shaped problem: K frames, each turned about z and moved (4 unknowns),
+    # M markers with one shared scale and an offset each, soft priors on the shared unknowns and
+    # a row per frame that no shared unknown moves. The block-arrow solver's answer is the stock
+    # Levenberg-Marquardt's on the flattened unknowns.
+    import jax
+    import jax.numpy as jnp
+    import optimistix as optx
+
+    from ikfit._fit.schur_lm import SchurLevenbergMarquardt, SharedJacobian
+
+    rng = np.random.default_rng(1)
+    k, m = 6, 4
+    nominal = jnp.asarray(rng.normal(scale=0.2, size=(m, 3)))
+    true_x = rng.normal(scale=[0.6, 0.3, 0.3, 0.3], size=(k, 4))
+    true_delta = rng.normal(scale=0.02, size=(m, 3))
+
+    def rz(t):
+        c, s = jnp.cos(t), jnp.sin(t)
+        return jnp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+    def markers(x, s, delta):
+        return (rz(x[0]) @ (s * nominal + delta).T).T + x[1:]
+
+    meas = jax.vmap(lambda x: markers(x, 1.05, true_delta))(jnp.asarray(true_x))
+    meas = meas + rng.normal(scale=1e-3, size=meas.shape)
+
+    def rows(x, p, target):  # a frame's rows: its markers', then one on its turn alone
+        return jnp.concatenate([(markers(x, p[0], p[1:].reshape(m, 3)) - target).reshape(-1),
+                                0.1 * x[:1]])  # fmt: skip
+
+    def priors(p):
+        return 0.1 * jnp.concatenate([p[:1] - 1.0, p[1:]])
+
+    def fn(y, args):
+        x, p = y
+        r_b = jax.vmap(rows, (0, None, 0))(x, p, meas)
+        j_b = jax.vmap(jax.jacfwd(rows), (0, None, 0))(x, p, meas)
+        b = jax.vmap(jax.jacfwd(rows, argnums=1), (0, None, 0))(x, p, meas)  # (K, R, P)
+        own = jnp.stack([b[:, 3 * i : 3 * i + 3, 1 + 3 * i : 4 + 3 * i] for i in range(m)], 1)
+        shared = SharedJacobian(b[:, : 3 * m, :1], own)
+        return (r_b, priors(p)), ((j_b, shared, jax.jacfwd(priors)(p)), None)
+
+    y0 = (jnp.zeros((k, 4)), jnp.concatenate([jnp.ones(1), jnp.zeros(3 * m)]))
+    ours = optx.least_squares(fn, SchurLevenbergMarquardt(atol=1e-9), y0, has_aux=True,
+                              max_steps=200).value  # fmt: skip
+
+    def flat(z, args):
+        x, p = z[: 4 * k].reshape(k, 4), z[4 * k :]
+        return jnp.concatenate([jax.vmap(rows, (0, None, 0))(x, p, meas).reshape(-1), priors(p)])
+
+    stock = optx.least_squares(flat, optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12),
+                               jnp.concatenate([y0[0].reshape(-1), y0[1]]), max_steps=500).value  # fmt: skip
+    np.testing.assert_allclose(ours[0].reshape(-1), stock[: 4 * k], atol=1e-6)
+    np.testing.assert_allclose(ours[1], stock[4 * k :], atol=1e-6)
+    # and a real problem: from markers ~0.3 off at the start to ~0.005 (the turns' zero and
+    # the offsets trade off, as a joint angle's zero does: the priors pick the one answer)
+    def marker_rms(y):
+        r = jax.vmap(rows, (0, None, 0))(y[0], y[1], meas)[:, : 3 * m]
+        return float(jnp.sqrt(jnp.mean(r**2)))
+
+    assert marker_rms(y0) > 0.2 and marker_rms(ours) < 0.01  # the turns' own rows cost a little

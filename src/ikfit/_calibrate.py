@@ -59,7 +59,7 @@ from ._fit.channels import free_channels
 from ._fit.driver import _setup, chunk_length, fit, trial_chunk
 from ._fit.options import PLAIN_PRIOR, SolverOptions, channel_ref
 from ._fit.problem import frame_rows, to_device
-from ._fit.schur_lm import SchurLevenbergMarquardt
+from ._fit.schur_lm import SchurLevenbergMarquardt, SharedJacobian
 from ._kinematics import MarkerModel, model_markers_batch, motion_poses
 from ._markers import Marker
 from ._metrics import find_legs
@@ -494,7 +494,6 @@ def _joint_fn(y, args):
     n_m = len(model.joints)
     n_g = joint.n_groups
     n_j = joint.spin_axes.shape[0]
-    n_p = p.shape[0]
     jm = np.asarray(model.joints)
     pm, pnode, pparent, pg = (np.asarray([x[k] for x in joint.pairs], dtype=np.int32)
                               for k in range(4))  # fmt: skip
@@ -506,8 +505,8 @@ def _joint_fn(y, args):
             r_k, j_k = knee_rows(joint.knees, joint.knee_axes, joint.knee_k, pose, jac.shape[1])
             r, jac = jnp.concatenate([r, r_k]), jnp.concatenate([jac, j_k])
         rot_j = pose.rotations[jm]  # (M, 3, 3)
-        # d marker / d p, (M, 3, P), weighted like the rows
-        d = jnp.zeros((n_m, 3, n_p), q.dtype)
+        # d marker / d (scales, spins), (M, 3, G + J), weighted like the rows
+        d = jnp.zeros((n_m, 3, n_g + n_j), q.dtype)
         if n_g:
             contrib = jnp.einsum("pij,pj->pi", pose.rotations[pparent], joint.base_offsets[pnode])
             ds = jnp.zeros((n_m, n_g, 3), q.dtype).at[pm, pg].add(contrib) if pm.size else \
@@ -516,19 +515,18 @@ def _joint_fn(y, args):
             d = d.at[:, :, :n_g].set(jnp.transpose(ds, (0, 2, 1)))
         if n_j:
             dtheta = jnp.einsum("mij,mj->mi", rot_j, s_bar * jnp.cross(axis, turned))
-            cols = np.where(spin >= 0, n_g + np.maximum(spin, 0), n_p)  # n_p: dropped
+            cols = np.where(spin >= 0, n_g + np.maximum(spin, 0), n_g + n_j)  # last: dropped
             d = jnp.concatenate([d, jnp.zeros((n_m, 3, 1), q.dtype)], axis=2)
-            d = d.at[np.arange(n_m), :, cols].add(dtheta)[:, :, :n_p]
-        delta_cols = n_g + n_j + 3 * np.arange(n_m)[:, None] + np.arange(3)[None, :]  # (M, 3)
-        d = d.at[np.arange(n_m)[:, None, None], np.arange(3)[None, :, None],
-                 delta_cols[:, None, :]].set(rot_j)  # fmt: skip
-        d = (d * w[:, None, None] * joint.moving).reshape(3 * n_m, n_p)
-        b = jnp.concatenate([d, jnp.zeros((r.shape[0] - 3 * n_m, n_p), q.dtype)])
-        return r, jac, b
+            d = d.at[np.arange(n_m), :, cols].add(dtheta)[:, :, : n_g + n_j]
+        # the offsets' own columns: marker m's rows move with delta_m by R_j (SharedJacobian)
+        n_d = n_g + n_j
+        dense = (d[:, :, :n_d] * w[:, None, None] * joint.moving[:n_d]).reshape(3 * n_m, n_d)
+        own = rot_j * w[:, None, None] * joint.moving[n_d:].reshape(n_m, 1, 3)
+        return r, jac, dense, own
 
-    r_b, j_b, b_b = jax.vmap(frame)(blocks, measured, w_sqrt)
+    r_b, j_b, dense, own = jax.vmap(frame)(blocks, measured, w_sqrt)
     r_s = joint.prior_c @ p - joint.prior_c0
-    return (r_b, r_s), ((j_b, b_b, joint.prior_c), None)
+    return (r_b, r_s), ((j_b, SharedJacobian(dense, own), joint.prior_c), None)
 
 
 def knee_rows(knees, axes, k: float, pose, n_free: int):

@@ -4,17 +4,27 @@ shared ones (the subject's scales and marker offsets) -- the structure of bundle
 
 ``fn(y, args) -> (residual, (jacobians, aux))`` with ``y = (blocks (K, n), shared (P,))``,
 ``residual = (block_rows (K, R), shared_rows (Q,))`` and ``jacobians = (d block_rows / d blocks
-(K, R, n), d block_rows / d shared (K, R, P), d shared_rows / d shared (Q, P))``: a block's rows
-depend on its own unknowns and the shared ones, the shared rows (priors) on the shared ones
-only. The normal matrix is then block-arrow,
+(K, R, n), d block_rows / d shared (a SharedJacobian), d shared_rows / d shared (Q, P))``: a
+block's rows depend on its own unknowns and the shared ones, the shared rows (priors) on the
+shared ones only. The normal matrix is then block-arrow,
 
     [ U_1          W_1 ]
     [      ...     ... ]        U_k = J_k^T J_k,  W_k = J_k^T B_k,  V = sum B_k^T B_k + C^T C
     [ W_1^T ...    V   ]
 
 and the damped step is solved by its Schur complement: ``S = V - sum W_k^T U_k^-1 W_k``, one
-P x P Cholesky and K small n x n ones (vmapped), instead of one dense (K n + P)^2 solve. The
-control is :class:`~ikfit._fit.normal_lm.NormalLevenbergMarquardt`'s: accept a step only if
+P x P Cholesky and K small n x n ones (vmapped), instead of one dense (K n + P)^2 solve.
+
+``B_k`` has a structure of its own (``SharedJacobian``): a block's first 3M rows are M markers'
+x, y, z; the shared unknowns are D general ones (scales, spins) then 3 per marker (its offset),
+which move that marker's rows only; the rows after the markers' (limits, knee axes) move with
+none. ``W``, ``V`` and ``B^T r`` are formed from those pieces (``shared_products``), not as
+dense products of ``B_k``, whose (K, R, P) entries are mostly zero: for the full body (62
+markers, 96 channels, P = 208, 288 rows a frame, 40 frames) a joint-solve step went from 66 to
+39 ms (2026-12-20, this machine); ``tests/test_calibrate.py`` checks the pieces against the
+dense products and the solver against optimistix's stock Levenberg-Marquardt.
+
+The control is :class:`~ikfit._fit.normal_lm.NormalLevenbergMarquardt`'s: accept a step only if
 it lowers the cost (else ten times the damping), damping scaled per unknown (``scale_blocks``,
 ``scale_shared``), and stop on a certificate of optimality: the step just computed would move
 the block rows by less than ``atol`` (RMS per row triple, the residuals' unit), its motion
@@ -31,10 +41,60 @@ from typing import Any
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
 STALLED_DAMPING = 1e12
+
+
+class SharedJacobian(eqx.Module):
+    """``d block_rows / d shared`` (K, R, P) by its structure (module docstring): ``dense``
+    (K, 3M, D), the markers' rows in the first D shared unknowns; ``own`` (K, M, 3, 3), marker
+    m's rows in its own three, ``D + 3m ... D + 3m + 2``; every other entry zero."""
+
+    dense: Array
+    own: Array
+
+    @property
+    def n_markers(self) -> int:
+        return self.own.shape[1]
+
+    def full(self, n_rows: int) -> Array:
+        """The (K, n_rows, P) matrix it stands for (tests: the reference it is checked against)."""
+        k, m, d = self.own.shape[0], self.n_markers, self.dense.shape[2]
+        own = jnp.zeros((k, m, 3, m, 3), self.own.dtype)
+        own = own.at[:, jnp.arange(m), :, jnp.arange(m), :].set(jnp.moveaxis(self.own, 1, 0))
+        b = jnp.concatenate([self.dense, own.reshape(k, 3 * m, 3 * m)], axis=2)
+        return jnp.concatenate([b, jnp.zeros((k, n_rows - 3 * m, d + 3 * m), b.dtype)], axis=1)
+
+    def times(self, d_shared: Array, n_rows: int) -> Array:
+        """``B_k d_shared`` for every block: (K, n_rows)."""
+        k, m, d = self.own.shape[0], self.n_markers, self.dense.shape[2]
+        moved = (jnp.einsum("krd,d->kr", self.dense, d_shared[:d])
+                 + jnp.einsum("kmab,mb->kma", self.own, d_shared[d:].reshape(m, 3)).reshape(k, 3 * m))  # fmt: skip
+        return jnp.concatenate([moved, jnp.zeros((k, n_rows - 3 * m), moved.dtype)], axis=1)
+
+
+def shared_products(j_b: Array, b: SharedJacobian, r_b: Array) -> tuple[Array, Array, Array]:
+    """``W_k = J_k^T B_k`` (K, n, P), ``sum_k B_k^T B_k`` (P, P) and ``sum_k B_k^T r_k`` (P,)
+    from ``B``'s pieces (``SharedJacobian``), as the dense products of ``b.full`` would give."""
+    k, m, d = b.own.shape[0], b.n_markers, b.dense.shape[2]
+    j_m = j_b[:, : 3 * m]  # the markers' rows: the only ones the shared unknowns move
+    r_m = r_b[:, : 3 * m]
+    own_w = jnp.einsum("kmai,kmab->kimb", j_m.reshape(k, m, 3, -1), b.own)
+    w = jnp.concatenate([jnp.einsum("kri,krd->kid", j_m, b.dense),
+                         own_w.reshape(k, -1, 3 * m)], axis=2)  # fmt: skip
+    v_dd = jnp.einsum("krd,kre->de", b.dense, b.dense)
+    v_do = jnp.einsum("kmad,kmab->dmb", b.dense.reshape(k, m, 3, d), b.own).reshape(d, 3 * m)
+    v_oo = jnp.einsum("kmab,kmac->mbc", b.own, b.own)  # (M, 3, 3): block-diagonal
+    rows = 3 * np.arange(m)[:, None, None] + np.arange(3)[None, :, None]
+    cols = 3 * np.arange(m)[:, None, None] + np.arange(3)[None, None, :]
+    oo = jnp.zeros((3 * m, 3 * m), v_oo.dtype).at[rows, cols].set(v_oo)
+    v = jnp.block([[v_dd, v_do], [v_do.T, oo]])
+    g = jnp.concatenate([jnp.einsum("krd,kr->d", b.dense, r_m),
+                         jnp.einsum("kmab,kma->mb", b.own, r_m.reshape(k, m, 3)).reshape(3 * m)])  # fmt: skip
+    return w, v, g
 
 
 class _Normal(eqx.Module):
@@ -45,7 +105,7 @@ class _Normal(eqx.Module):
     g_blocks: Array  # (K, n)
     g_shared: Array  # (P,)
     j_blocks: Array  # (K, R, n) for the step's motion
-    j_shared: Array  # (K, R, P)
+    j_shared: SharedJacobian
 
 
 class _State(eqx.Module):
@@ -91,10 +151,10 @@ class SchurLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         (j_b, b_b, c_s), _ = aux
         cost = jnp.sum(r_b**2) + jnp.sum(r_s**2)
         u = jnp.einsum("kri,krj->kij", j_b, j_b)
-        w = jnp.einsum("kri,krp->kip", j_b, b_b)
-        v = jnp.einsum("krp,krq->pq", b_b, b_b) + c_s.T @ c_s
+        w, v, g_s = shared_products(j_b, b_b, r_b)
+        v = v + c_s.T @ c_s
         g_b = jnp.einsum("kri,kr->ki", j_b, r_b)
-        g_s = jnp.einsum("krp,kr->p", b_b, r_b) + c_s.T @ r_s
+        g_s = g_s + c_s.T @ r_s
         return _Normal(cost, u, w, v, g_b, g_s, j_b, b_b), aux
 
     def _d(self, y):
@@ -114,9 +174,8 @@ class SchurLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         rhs = -normal.g_shared + jnp.einsum("kip,ki->p", normal.w, u_inv_g)
         d_shared = _chol_solve(schur, rhs)
         d_blocks = -(u_inv_g + jnp.einsum("kip,p->ki", u_inv_w, d_shared))
-        moved = jnp.einsum("kri,ki->kr", normal.j_blocks, d_blocks) + jnp.einsum(
-            "krp,p->kr", normal.j_shared, d_shared
-        )
+        moved = (jnp.einsum("kri,ki->kr", normal.j_blocks, d_blocks)
+                 + normal.j_shared.times(d_shared, normal.j_blocks.shape[1]))  # fmt: skip
         n_rows = max(moved.size // 3, 1)
         motion = jnp.sqrt(jnp.sum(moved**2) / n_rows)
         return (d_blocks, d_shared), motion
