@@ -311,7 +311,11 @@ def _floats(values: list[str], names, path, number: int) -> list[float]:
     """A data row's coordinates (an empty cell: NaN); text raises here, with the cell named,
     an infinity later (one check of the whole array, not one a cell)."""
     try:
-        return [float(v) if v.strip() else math.nan for v in values]
+        return [float(v) if v else math.nan for v in values]  # float() skips the padding
+    except ValueError:
+        pass
+    try:
+        return [float(v) if v.strip() else math.nan for v in values]  # a cell of spaces: a gap
     except ValueError:
         _cell_error(values, names, path, number)
 
