@@ -64,47 +64,13 @@ def test_exported_fit_is_the_traced_fit_and_is_read_back(kept):
 
 def test_a_program_compiles_once_whatever_its_inputs_came_from(kept):
     """A chunk fed the last chunk's carry (a program's results) and one fed fresh host arrays
-    reach the same compiled program: each program is compiled once (counted by JAX's own
-    compile events), however many chunks call it."""
-    from jax import monitoring
-
-    compiled = []
-
-    def on_duration(event, duration, **kw):
-        if event == "/jax/core/compile/backend_compile_duration":
-            compiled.append(str(kw.get("fun_name", "")))
-
-    monitoring.register_event_duration_secs_listener(on_duration)
+    reach the same compiled program: no second lowering and cache load per program."""
     model, p, options, limits = _trial(n=60)
     options = dataclasses.replace(options, chunk=16)  # several chunks, the carry passed on
     fit(model, p, options=options, limits=limits)
-    ours = [name for name in compiled if name.rstrip(")").endswith("_exported")]  # jit(...)
-    assert "jit(_scan_chunk_exported)" in ours, compiled
-    assert sorted(ours) == sorted(set(ours)), ours  # none compiled twice
-    assert len(ours) == sum(f is not None for f in _exported._PROGRAMS.values())
-
-
-def test_executables_are_kept_only_where_a_fresh_process_can_run_them(tmp_path):
-    # An executable is written beside its exported program only if every custom call it makes
-    # is LAPACK's, whose targets a process that traced nothing registers before loading it; a
-    # damaged one is deleted, and the program compiled again.
-    import jax
-
-    a = jnp.eye(3) * 4.0 + 1.0
-    chol = tmp_path / "chol.xla"
-    got = _exported._compiled(jax.jit(jnp.linalg.cholesky), [a], chol)
-    assert chol.is_file()
-    loaded = _exported._load_executable(chol)
-    np.testing.assert_allclose(loaded(a), np.linalg.cholesky(np.asarray(a)), rtol=1e-6)
-    np.testing.assert_allclose(got(a), loaded(a))
-    host = tmp_path / "callback.xla"  # a call back into Python: a custom call outside the list
-    twice = jax.jit(lambda x: jax.pure_callback(lambda v: np.asarray(v) * 2,
-                                                jax.ShapeDtypeStruct((3,), x.dtype), x))  # fmt: skip
-    np.testing.assert_allclose(_exported._compiled(twice, [jnp.ones(3)], host)(jnp.ones(3)), 2.0)
-    assert not host.exists()
-    chol.write_bytes(b"not a program")
-    assert _exported._load_executable(chol) is None and not chol.exists()
-    assert len(_exported.host_key()) == 16 and _exported.host_key() == _exported.host_key()
+    loaded = [f for f in _exported._PROGRAMS.values() if f is not None]
+    assert loaded
+    assert [f._cache_size() for f in loaded] == [1] * len(loaded)
 
 
 def test_a_damaged_program_file_is_exported_again(kept):

@@ -18,27 +18,14 @@ ikfit's modules and the versions of ikfit, JAX, jaxlib, equinox, lineax, optimis
 JAX's x64 flag and the backend. Anything whose pickle is not the same in every process (a lambda, a set,
 an object without a value-based pickle) gives no key, and the call runs as plain
 ``eqx.filter_jit``: a program is only ever looked up by what fully determines it.
-
-Beside each exported program, its compiled executable (``jax.experimental.serialize_executable``,
-``KEY-HOST.xla``): a later process loads it and skips the lowering and the persistent cache's
-lookup too (the demo's repeat run: 0.55-0.70 -> 0.43-0.61 s of compiling, 2026-12-20). An executable is
-XLA's code for this machine, so its name adds the host's key (:func:`host_key`: the CPU's model
-and features, XLA's flags), and it is written only where every custom call it makes is one a
-process that traced nothing can run: LAPACK's (``_EXECUTABLE_CALLS``), whose targets are
-registered before loading (JAX registers them only while lowering a linear-algebra op; an
-executable calling an unregistered target crashes the process). A file that does not load is
-deleted, and the exported program serves.
 """
 
 from __future__ import annotations
 
 import functools
 import hashlib
-import os
 import pickle
 import pickletools
-import platform
-import re
 import time
 from collections.abc import Callable
 from importlib import metadata
@@ -47,7 +34,6 @@ from pathlib import Path
 import equinox as eqx
 import jax
 from jax import export
-from jax.experimental import serialize_executable
 
 from ._atomic import atomic_write
 from ._errors import IkfitError
@@ -64,8 +50,6 @@ _COMPILE_EVENTS = frozenset({
 })  # fmt: skip
 _UNORDERED = {"EMPTY_SET", "ADDITEMS", "FROZENSET"}  # pickle opcodes of sets
 _PROGRAMS: dict[str, Callable | None] = {}  # key -> the jitted call of its program (None: none)
-# custom calls a saved executable may make: LAPACK's (``_load_executable`` registers them)
-_EXECUTABLE_CALLS = ("lapack_",)
 
 
 def _span(event: str, start: float, end: float, **_) -> None:
@@ -147,69 +131,10 @@ def _export(fun, args):
     return export.export(jax.jit(flat))(*avals)
 
 
-@functools.cache
-def host_key() -> str:
-    """What a compiled executable depends on beyond its program's key: the machine's CPU (XLA
-    compiles for its model and features) and XLA's flags."""
-    h = hashlib.sha256(platform.machine().encode())
-    try:
-        lines = Path("/proc/cpuinfo").read_text(errors="replace").splitlines()
-    except OSError:
-        lines = [platform.processor()]
-    for line in sorted({ln for ln in lines if ln.startswith(("model name", "flags", "Features",
-                                                             "CPU part", "vendor_id"))}):  # fmt: skip
-        h.update(line.encode())
-    h.update(os.environ.get("XLA_FLAGS", "").encode())
-    return h.hexdigest()[:16]
-
-
-def _load_executable(path: Path) -> Callable | None:
-    """The compiled executable written at ``path`` by an earlier process, None where there is
-    none or it does not load (then the file is deleted)."""
-    try:
-        data = path.read_bytes()
-    except OSError:
-        return None
-    try:
-        from jax._src.lax import linalg  # JAX registers LAPACK's targets lazily, when lowering
-
-        linalg.initialize_lapack()
-        payload, in_tree, out_tree = pickle.loads(data)
-        return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
-    except Exception:  # noqa: BLE001 -- damaged, foreign or from another jaxlib: compile afresh
-        path.unlink(missing_ok=True)
-        return None
-
-
-def _compiled(jitted, leaves: list, path: Path) -> Callable:
-    """``jitted`` compiled for ``leaves``, its executable written to ``path`` for later
-    processes where it makes no custom call but LAPACK's; ``jitted`` itself if it does not
-    compile ahead of its call."""
-    try:
-        compiled = jitted.lower(*leaves).compile()
-    except Exception:  # noqa: BLE001 -- the call compiles it as it would have
-        return jitted
-    try:
-        calls = set(re.findall(r'custom_call_target="([^"]+)"', compiled.as_text()))
-        if all(c.startswith(_EXECUTABLE_CALLS) for c in calls):
-            data = pickle.dumps(serialize_executable.serialize(compiled), protocol=5)
-            with atomic_write(path, mode="wb") as f:
-                f.write(data)
-    except Exception:  # noqa: BLE001 -- not serializable, a read-only folder: this process only
-        pass
-    return compiled
-
-
-def _program(key: str, fun, args, leaves: list) -> Callable | None:
-    """The call of ``key``'s program for ``leaves`` (its committed arrays): its executable read
-    from the folder, else its exported program read (or exported and written) and compiled;
+def _program(key: str, fun, args) -> Callable | None:
+    """The jitted call of ``key``'s program: read from the folder, else exported and written;
     None where it cannot be exported (the caller runs plain jit)."""
-    folder = _FOLDER / "exported"
-    executable = folder / f"{key}-{host_key()}.xla"
-    loaded = _load_executable(executable)
-    if loaded is not None:
-        return loaded
-    path = folder / f"{key}.exported"
+    path = _FOLDER / "exported" / f"{key}.exported"
     exported = None
     try:
         exported = export.deserialize(bytearray(path.read_bytes()))
@@ -234,7 +159,7 @@ def _program(key: str, fun, args, leaves: list) -> Callable | None:
         return exported.call(*xs)
 
     program.__name__ = program.__qualname__ = f"{fun.__name__}_exported"  # for JAX's logs
-    return _compiled(jax.jit(program), leaves, executable)
+    return jax.jit(program)
 
 
 def filter_jit(fun: Callable) -> Callable:
@@ -251,15 +176,14 @@ def filter_jit(fun: Callable) -> Callable:
         key = program_key(fun, args)
         if key is None:
             return jitted(*args)
-        leaves = _committed(jax.tree_util.tree_leaves(eqx.filter(args, eqx.is_array)))
         if key not in _PROGRAMS:
             start = time.time()
-            _PROGRAMS[key] = _program(key, fun, args, leaves)
+            _PROGRAMS[key] = _program(key, fun, args)
             _SPANS.append((start, time.time()))
         program = _PROGRAMS[key]
         if program is None:
             return jitted(*args)
-        return program(*leaves)
+        return program(*_committed(jax.tree_util.tree_leaves(eqx.filter(args, eqx.is_array))))
     return call
 
 
