@@ -469,6 +469,9 @@ def test_a_row_of_bare_delimiters_between_data_rows_is_a_frame_of_gaps(tmp_path)
         read_csv(write(tmp_path, text), rate=50)
     d = read_csv(write(tmp_path, "A_X,A_Y,A_Z\n1,2,3\n,,\n4,5,6\n,,\n"), rate=50)
     assert d.n_frames == 3 and d.valid[:, 0].tolist() == [True, False, True]
+    # tab-separated: a line of tabs is blank to str.strip but a row to the reader
+    d = read_csv(write(tmp_path, "A_X\tA_Y\tA_Z\n1\t2\t3\n\t\t\n4\t5\t6\n"), rate=50)
+    assert d.n_frames == 3 and d.valid[:, 0].tolist() == [True, False, True]
 
 
 @pytest.mark.parametrize("fmt", ["trc", "csv"])

@@ -280,8 +280,9 @@ def read_csv(
             yield row
 
     m = len(names)
-    # at most one row a filled line from here on (a quoted cell may span lines)
-    positions = np.empty((len(filled) - (len(header_rows) - len(rest)), m, 3))
+    # at most one row a line from here on (a quoted cell may span lines; a line of tabs is a
+    # row of a tab-separated file)
+    positions = np.empty((len(lines) - first - (len(header_rows) - len(rest)), m, 3))
     columns = [j for t in triples for j in t]
     times, time_cells, frames, numbers = [], [], [], []
     decimal_comma = delimiter == ";"
