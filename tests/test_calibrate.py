@@ -279,7 +279,11 @@ def test_the_shared_jacobians_pieces_give_the_dense_products():
     b = SharedJacobian(jnp.asarray(rng.normal(size=(k, 3 * m, d))),
                        jnp.asarray(rng.normal(size=(k, m, 3, 3))))  # fmt: skip
     j_b, r_b = jnp.asarray(rng.normal(size=(k, rows, n))), jnp.asarray(rng.normal(size=(k, rows)))
-    full = np.asarray(b.full(rows))  # (K, R, P)
+    # the (K, R, P) matrix it stands for, built entry by entry
+    full = np.zeros((k, rows, d + 3 * m))
+    full[:, : 3 * m, :d] = b.dense
+    for i in range(m):
+        full[:, 3 * i : 3 * i + 3, d + 3 * i : d + 3 * i + 3] = b.own[:, i]
     assert full.shape == (k, rows, d + 3 * m) and not full[:, 3 * m :].any()
     # marker 1's rows move with its own offset only (and the general columns)
     assert not full[:, 3:6, d : d + 3].any() and full[:, 3:6, d + 3 : d + 6].all()

@@ -266,5 +266,8 @@ def test_prepare_cleans_and_converts_its_own_copy():
         ("LKNE", "RKNE", 100, 140)]  # fmt: skip
     cleaned = np.where(jumps[..., None], np.nan, sel.positions)
     cleaned[100:140, 4:6] = np.nan
-    want = sel.replace(positions=cleaned).to_unit(cfg.skeleton.unit).to_y_up("z").positions
+    # mm to the skeleton's inches, then Z up to Y up: (x, y, z) -> (x, z, -y), one product
+    from ikfit._units import unit_scale, up_rotation
+
+    want = cleaned * unit_scale("mm", cfg.skeleton.unit) @ up_rotation("z").T
     assert prep.positions.tobytes() == want.tobytes()

@@ -520,7 +520,7 @@ def _joint_fn(y, args):
             d = d.at[np.arange(n_m), :, cols].add(dtheta)[:, :, : n_g + n_j]
         # the offsets' own columns: marker m's rows move with delta_m by R_j (SharedJacobian)
         n_d = n_g + n_j
-        dense = (d[:, :, :n_d] * w[:, None, None] * joint.moving[:n_d]).reshape(3 * n_m, n_d)
+        dense = (d * w[:, None, None] * joint.moving[:n_d]).reshape(3 * n_m, n_d)
         own = rot_j * w[:, None, None] * joint.moving[n_d:].reshape(n_m, 1, 3)
         return r, jac, dense, own
 

@@ -79,8 +79,7 @@ class MarkerData:
             raise IkfitError(
                 "up axis unknown: set [input] up in the config", path=self.source or None
             )
-        rot = up_rotation(up)
-        return self.replace(positions=self.positions @ rot.T, up="y")
+        return self.replace(positions=turned_y_up(self.positions.copy(), up), up="y")
 
     def select(self, names: Sequence[str]) -> MarkerData:
         idx = [self.index(n) for n in names]
@@ -114,3 +113,17 @@ class Marker:
     slack_mm: float = 0.0
     tracking: bool = False
     estimated: bool = False
+
+
+Y_UP_BLOCK = 8192  # frames turned at once (bounded temporaries on long trials)
+
+
+def turned_y_up(positions: np.ndarray, up: str) -> np.ndarray:
+    """``positions`` (frames, markers, 3) turned from ``up`` vertical into Y-up axes, in place,
+    ``Y_UP_BLOCK`` frames at a time (the rotation only permutes the axes and flips signs, so
+    blocks give what one product would); returns them. ``MarkerData.to_y_up`` on a copy;
+    ``prepare`` on its own."""
+    turn = up_rotation(up).T
+    for start in range(0, len(positions), Y_UP_BLOCK):
+        positions[start : start + Y_UP_BLOCK] = positions[start : start + Y_UP_BLOCK] @ turn
+    return positions

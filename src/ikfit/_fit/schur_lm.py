@@ -60,14 +60,6 @@ class SharedJacobian(eqx.Module):
     def n_markers(self) -> int:
         return self.own.shape[1]
 
-    def full(self, n_rows: int) -> Array:
-        """The (K, n_rows, P) matrix it stands for (tests: the reference it is checked against)."""
-        k, m, d = self.own.shape[0], self.n_markers, self.dense.shape[2]
-        own = jnp.zeros((k, m, 3, m, 3), self.own.dtype)
-        own = own.at[:, jnp.arange(m), :, jnp.arange(m), :].set(jnp.moveaxis(self.own, 1, 0))
-        b = jnp.concatenate([self.dense, own.reshape(k, 3 * m, 3 * m)], axis=2)
-        return jnp.concatenate([b, jnp.zeros((k, n_rows - 3 * m, d + 3 * m), b.dtype)], axis=1)
-
     def times(self, d_shared: Array, n_rows: int) -> Array:
         """``B_k d_shared`` for every block: (K, n_rows)."""
         k, m, d = self.own.shape[0], self.n_markers, self.dense.shape[2]
@@ -78,7 +70,7 @@ class SharedJacobian(eqx.Module):
 
 def shared_products(j_b: Array, b: SharedJacobian, r_b: Array) -> tuple[Array, Array, Array]:
     """``W_k = J_k^T B_k`` (K, n, P), ``sum_k B_k^T B_k`` (P, P) and ``sum_k B_k^T r_k`` (P,)
-    from ``B``'s pieces (``SharedJacobian``), as the dense products of ``b.full`` would give."""
+    from ``B``'s pieces (``SharedJacobian``), as the dense products of the (K, R, P) matrix would give."""
     k, m, d = b.own.shape[0], b.n_markers, b.dense.shape[2]
     j_m = j_b[:, : 3 * m]  # the markers' rows: the only ones the shared unknowns move
     r_m = r_b[:, : 3 * m]

@@ -17,8 +17,8 @@ from .._errors import IkfitError, IkfitWarning
 from .._filter import filter_markers
 from .._gaps_swaps import detect_jumps, detect_swaps
 from .._kinematics import MarkerModel
-from .._markers import MarkerData
-from .._units import unit_scale, up_rotation
+from .._markers import MarkerData, turned_y_up
+from .._units import unit_scale
 from .._up_axis import UpGuess, resolve_up
 from ..io._detect import detect_format, read_markers
 
@@ -151,11 +151,9 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
     cutoff = config.input_lowpass_hz if lowpass_hz is None else lowpass_hz
     if cutoff:
         sel = filter_markers(sel, cutoff)
-    pos = sel.positions  # to the skeleton's unit and Y up (MarkerData.to_unit, .to_y_up)
+    pos = sel.positions  # to the skeleton's unit and Y up, as MarkerData.to_unit, .to_y_up
     pos *= unit_scale(sel.unit, config.skeleton.unit)
-    turn = up_rotation(up).T  # an exact permutation of the axes, their signs: block by block
-    for start in range(0, len(pos), PREPARE_BLOCK):
-        pos[start : start + PREPARE_BLOCK] = pos[start : start + PREPARE_BLOCK] @ turn
+    turned_y_up(pos, up)
     return Prepared(
         model=MarkerModel.build(config.skeleton, present),
         positions=pos,
@@ -170,9 +168,6 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
         lowpass_hz=cutoff or None,
         up_guess=up_guess,
     )
-
-
-PREPARE_BLOCK = 8192  # frames turned to Y up at once (bounded temporaries on long trials)
 
 
 def few(names, n: int = 10) -> str:
