@@ -476,9 +476,10 @@ def test_a_row_of_bare_delimiters_between_data_rows_is_a_frame_of_gaps(tmp_path)
 
 @pytest.mark.parametrize("fmt", ["trc", "csv"])
 def test_a_long_capture_is_read_without_holding_its_cells(tmp_path, fmt):
-    # The text readers parse each row into the positions array as it comes: an hour at 120 Hz
-    # is half a billion cells, which held as Python strings (as they were) took 5-7x the file
-    # and the array together (40,000 frames x 44 markers: 724 MiB to read a 46 MB TRC).
+    # The text readers parse each row into the positions array as it comes, walking the file
+    # (``TextLines``), not holding its text: an hour at 120 Hz is half a billion cells, which
+    # held as Python strings took 5-7x the file and the array together (40,000 frames x 44
+    # markers: 724 MiB to read a 46 MB TRC); the text held whole, 1.4x; neither, 0.65x.
     import tracemalloc
 
     from ikfit.io._trc import read_trc, write_trc
@@ -497,4 +498,39 @@ def test_a_long_capture_is_read_without_holding_its_cells(tmp_path, fmt):
     finally:
         tracemalloc.stop()
     np.testing.assert_allclose(back.positions, p, atol=1e-5)
-    assert peak < 2.0 * (path.stat().st_size + back.positions.nbytes)  # 1.4x read, 5-7x before
+    assert peak < back.positions.nbytes + 0.5 * path.stat().st_size  # the text is not held
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [
+        b"a\nb\n",
+        b"a\r\nb\r\n",
+        b"a\rb",
+        b"\xef\xbb\xbfFrame,Time\n1,0\n",  # a UTF-8 BOM
+        b"M\xe9,x\n1,2\n",  # not UTF-8: Windows' code page
+        b"x\n\n\n",
+        b"y" * 8191 + b"\r\nz\r\n",  # a CRLF across the reader's buffer
+        b"".join(b"%d\r\n" % k for k in range(300)),  # past the lines kept from the first walk
+    ],
+)
+def test_text_lines_walk_the_file_as_the_whole_text_splits(tmp_path, raw):
+    # TextLines reads a file's lines from the file each time they are walked; they are what
+    # decoding the whole text and splitting it gives (the readers' reading before it)
+    from ikfit.io._tabular import TextLines
+
+    path = tmp_path / "t.txt"
+    path.write_bytes(raw)
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        text = raw.decode("cp1252", errors="replace")
+    want = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    if want[-1] == "":
+        want.pop()
+    lines = TextLines(path)
+    assert list(lines) == want and len(lines) == len(want)
+    assert [lines[i] for i in range(len(want))] == want
+    assert lines[-1] == want[-1] and list(lines[1:]) == want[1:]
+    with pytest.raises(IndexError):
+        lines[len(want)]

@@ -42,17 +42,17 @@ from .._errors import IkfitError, IkfitWarning
 from .._markers import MarkerData
 from .._units import UNIT_ALIASES, normalize_unit
 from ._tabular import (
+    TextLines,
     check_grid,
     check_names_writable,
     check_rate,
     check_up,
+    decimals,
     format_rows,
     normalize_gaps,
     parse_frame_number,
     parse_number,
     rate_from_times,
-    read_lines,
-    time_resolution,
 )
 
 _FRAME = {"frame", "frame#", "frame #", "frames", "frame number", "frame_number", "field #"}
@@ -227,8 +227,8 @@ def read_csv(
         rate = check_rate(rate, path)
     if unit is not None:
         unit = normalize_unit(unit, path=path)
-    lines = read_lines(path)
-    filled = [i for i, line in enumerate(lines) if line.strip()]
+    lines = TextLines(path)  # walked from the file, never held whole
+    filled = list(itertools.islice((i for i, line in enumerate(lines) if line.strip()), 2))
     if not filled:
         raise IkfitError(
             "empty file; expected a header row such as Frame,Time,NAME_X,NAME_Y,NAME_Z", path=path
@@ -282,12 +282,17 @@ def read_csv(
     m = len(names)
     # at most one row a line from here on (a quoted cell may span lines; a line of tabs is a
     # row of a tab-separated file)
-    positions = np.empty((len(lines) - first - (len(header_rows) - len(rest)), m, 3))
+    room = len(lines) - first - (len(header_rows) - len(rest))
+    positions = np.empty((room, m, 3))
+    # per row, in arrays (an hour's rows as Python numbers and strings would be ~200 B each)
+    times, frames, numbers = np.empty(room), np.empty(room, dtype=np.int64), np.empty(room, int)
+    places = 0  # the most decimals a time cell prints: the times' resolution
     columns = [j for t in triples for j in t]
-    times, time_cells, frames, numbers = [], [], [], []
     decimal_comma = delimiter == ";"
+    n = 0
     for i, (number, cells) in enumerate(data_rows()):
-        numbers.append(number)
+        numbers[i] = number
+        n = i + 1
         if len(cells) < header_width - len(cols.ignored):
             raise IkfitError(
                 f"row has {len(cells)} cells but the header has {header_width} "
@@ -321,30 +326,32 @@ def read_csv(
             ]
         positions[i] = np.reshape(values, (m, 3))
         if cols.frame is not None:
-            frames.append(parse_frame_number(cells[cols.frame], path=path, line=number))
+            frames[i] = parse_frame_number(cells[cols.frame], path=path, line=number)
         if cols.time is not None:
             t = parse_number(
                 cells[cols.time], path=path, line=number, what="time", decimal_comma=decimal_comma
             )
             if math.isnan(t):
                 raise IkfitError("no time in the time column", path=path, line=number)
-            times.append(t * cols.time_scale)
-            time_cells.append(cells[cols.time])
-    if not numbers:
+            times[i] = t * cols.time_scale
+            places = max(places, decimals(cells[cols.time]))
+    if not n:
         raise IkfitError("no data rows below the header", path=path, line=line1)
-    n = len(numbers)
-    positions = positions[:n]
+    positions, numbers = positions[:n], numbers[:n]
+    frames = frames[:n] if cols.frame is not None else None
+    times = times[:n] if cols.time is not None else np.empty(0)
+    time_cells = _Cells(lines, numbers, delimiter, cols.time)  # read again for a message only
 
-    if frames and frames != list(range(frames[0], frames[0] + n)):
-        i = next(i for i in range(1, n) if frames[i] != frames[i - 1] + 1)
+    skips = np.flatnonzero(np.diff(frames) != 1) + 1 if frames is not None else []
+    if len(skips):
+        i = int(skips[0])
         warnings.warn(
             f"{path}:{numbers[i]}: frame {frames[i]} follows frame {frames[i - 1]}; "
             "the rows are read as evenly spaced frames",
             IkfitWarning,
             stacklevel=2,
         )
-    times = np.array(times)
-    half = time_resolution(time_cells, cols.time_scale) if time_cells else 0.0
+    half = 0.5 * 10.0**-places * cols.time_scale if times.size else 0.0
     if rate is None:
         if times.size < 2:
             raise IkfitError(
@@ -352,9 +359,7 @@ def read_csv(
                 + "; pass the frame rate (rate=..., the CLI's --rate)",
                 path=path,
             )
-        rate = rate_from_times(
-            times, time_cells, numbers, path=path, half=half, frames=frames or None
-        )
+        rate = rate_from_times(times, time_cells, numbers, path=path, half=half, frames=frames)
         rate_from = "time column"
     else:
         if times.size > 1:
@@ -384,10 +389,27 @@ def read_csv(
         rate=rate,
         unit=unit,
         up=up,
-        first_frame=frames[0] if frames else 1,
+        first_frame=int(frames[0]) if frames is not None else 1,
         source=str(path),
         meta=meta,
     )
+
+
+class _Cells:
+    """Column ``column`` of the rows ending on lines ``numbers`` (1-based), each parsed again
+    from the file when asked: what names a time in a message, without holding every cell."""
+
+    def __init__(self, lines, numbers, delimiter: str, column: int | None):
+        self.lines, self.numbers, self.delimiter, self.column = lines, numbers, delimiter, column
+
+    def __len__(self) -> int:
+        return len(self.numbers)
+
+    def __getitem__(self, i: int) -> str:
+        line = self.lines[int(self.numbers[i]) - 1]
+        return next(csv.reader([line], delimiter=self.delimiter, skipinitialspace=True))[
+            self.column
+        ].strip()
 
 
 def write_csv(path, data: MarkerData, *, precision: int = 5, protect=()) -> None:

@@ -10,8 +10,10 @@ as a gap (counted in ``meta["zero_gaps"]``).
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -22,37 +24,80 @@ UP_AXES = ("x", "y", "z")
 
 
 def read_lines(path, *, what: str | None = None) -> list[str]:
-    """The file's lines (``\\n``, ``\\r\\n`` or ``\\r`` endings; a UTF-8 BOM dropped; bytes
-    that are not UTF-8 read as Windows' code page, as QTM and Motive may write names).
+    """The file's lines as a list (``TextLines``' reading: ``\n``, ``\r\n`` or ``\r``
+    endings; a UTF-8 BOM dropped; bytes that are not UTF-8 read as Windows' code page, as QTM
+    and Motive may write names).
 
     ``what`` names the expected format (``"a Vicon CSV export"``): then an empty or binary
     file is refused here too, and the messages say what was expected.
     """
     path = Path(path)
     expected = f"; expected {what}" if what else ""
+    if what is not None:
+        with _opened(path, "rb", expected) as f:
+            head = f.read(65536)
+            if b"\x00" in head:
+                raise IkfitError(f"binary content (NUL bytes){expected} as text", path=path)
+            if not head.strip() and not any(c.strip() for c in iter(lambda: f.read(1 << 20), b"")):
+                raise IkfitError(f"file is empty{expected}", path=path)
+    return list(TextLines(path, what=what))
+
+
+def _opened(path: Path, mode: str, expected: str = "", **kw):
     try:
-        raw = path.read_bytes()
+        return open(path, mode, **kw)  # noqa: SIM115 (the caller's with closes it)
     except FileNotFoundError:
         raise IkfitError(f"file not found{expected}", path=path) from None
     except OSError as e:
         raise IkfitError(f"cannot read: {e.strerror}{expected}", path=path) from None
-    if what is not None:
-        if not raw.strip():
-            raise IkfitError(f"file is empty{expected}", path=path)
-        if b"\x00" in raw[:65536]:
-            raise IkfitError(f"binary content (NUL bytes){expected} as text", path=path)
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        text = raw.decode("cp1252", errors="replace")
-    del raw  # a long capture's file is tens of MB: hold no more copies of it than needed
-    if "\r" in text:
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
-    lines = text.split("\n")
-    del text
-    if lines and lines[-1] == "":
-        lines.pop()
-    return lines
+
+
+class TextLines(Sequence):
+    """A text file's lines, read from the file each time they are walked, never held whole: a
+    long capture's text is ~1.2 KB a frame (an hour's TRC at 120 Hz: half a gigabyte), more than
+    the array it parses into. ``\n``, ``\r\n`` and ``\r`` end a line (dropped); a UTF-8 BOM
+    is dropped; a file that is not UTF-8 is read as Windows' code page (cp1252), as QTM and
+    Motive may write names -- decided by a first walk, which also counts the lines and keeps
+    the first ``HEAD`` (a header's). ``lines[i]`` past those, and ``lines[a:b]`` (an iterator,
+    not a list), read the file again."""
+
+    HEAD = 64
+
+    def __init__(self, path, *, what: str | None = None):
+        self.path = Path(path)
+        self._expected = f"; expected {what}" if what else ""
+        for encoding, errors in (("utf-8-sig", "strict"), ("cp1252", "replace")):
+            self.encoding, self.errors = encoding, errors
+            head, n = [], 0
+            try:
+                for line in self:
+                    if n < self.HEAD:
+                        head.append(line)
+                    n += 1
+            except UnicodeDecodeError:
+                continue
+            break
+        self._head, self._n = head, n
+
+    def __iter__(self):
+        with _opened(self.path, "r", self._expected, encoding=self.encoding, errors=self.errors,
+                     newline=None) as f:  # fmt: skip
+            for line in f:
+                yield line[:-1] if line.endswith("\n") else line
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            start, stop, step = i.indices(self._n)
+            return itertools.islice(iter(self), start, stop, step)
+        j = i + self._n if i < 0 else i
+        if not 0 <= j < self._n:
+            raise IndexError(i)
+        if j < len(self._head):
+            return self._head[j]
+        return next(itertools.islice(iter(self), j, None))
 
 
 def check_up(up: str | None, path) -> str | None:
@@ -153,21 +198,33 @@ def decimals(cell: str) -> int:
 
 
 def normalize_gaps(positions: np.ndarray, names, *, path) -> int:
-    """In place: partial triples and exact (0, 0, 0) become NaN. Returns the (0, 0, 0) count."""
-    nan = np.isnan(positions)
-    partial = nan.any(axis=2) & ~nan.all(axis=2)
-    if partial.any():
-        frames, markers = np.nonzero(partial)
+    """In place: partial triples and exact (0, 0, 0) become NaN. Returns the (0, 0, 0) count.
+    A block of ``GAP_BLOCK`` frames at a time: no trial-sized masks on a long capture."""
+    n_partial, first, zeros = 0, None, 0
+    for start in range(0, len(positions), GAP_BLOCK):
+        block = positions[start : start + GAP_BLOCK]
+        nan = np.isnan(block)
+        partial = nan.any(axis=2) & ~nan.all(axis=2)
+        if partial.any():
+            if first is None:
+                frames, markers = np.nonzero(partial)
+                first = (int(markers[0]), start + int(frames[0]))
+            n_partial += int(partial.sum())
+            block[partial] = np.nan
+        zero = (block == 0.0).all(axis=2)
+        block[zero] = np.nan
+        zeros += int(zero.sum())
+    if n_partial:
         warnings.warn(
-            f"{path}: {len(frames)} marker sample(s) have only some of X/Y/Z (first: "
-            f"{names[markers[0]]!r} in data row {frames[0] + 1}); read as gaps",
+            f"{path}: {n_partial} marker sample(s) have only some of X/Y/Z (first: "
+            f"{names[first[0]]!r} in data row {first[1] + 1}); read as gaps",
             IkfitWarning,
             stacklevel=3,
         )
-        positions[partial] = np.nan
-    zero = (positions == 0.0).all(axis=2)
-    positions[zero] = np.nan
-    return int(zero.sum())
+    return zeros
+
+
+GAP_BLOCK = 8192  # frames normalize_gaps masks at once
 
 
 def _nearest(first: int, last: int, x: float, count: int) -> list[int]:

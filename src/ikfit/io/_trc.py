@@ -55,16 +55,17 @@ from .._markers import MarkerData
 from .._units import normalize_unit
 from .._up_axis import guess_up
 from ._tabular import (
+    TextLines,
     check_grid,
     check_names_writable,
     check_rate,
     check_up,
+    decimals,
     format_rate,
     format_rows,
     normalize_gaps,
     parse_frame_number,
     parse_number,
-    read_lines,
 )
 
 _KEYS = (
@@ -96,7 +97,7 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
     its Y-up convention (``meta["up_convention"]``) is not what every lab exports."""
     path = Path(path)
     up = check_up(up, path)
-    lines = read_lines(path)
+    lines = TextLines(path)  # walked from the file, never held whole
     if not any(line.strip() for line in lines):
         raise IkfitError("empty file; expected a TRC header starting with PathFileType", path=path)
     if len(lines) < 5:
@@ -191,55 +192,66 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
     # Data rows, parsed straight into one array: no row's cells are kept (an hour's capture is
     # half a billion of them), so an infinite cell is found again from its line.
     width = 3 * n_markers
-    coords = np.empty((sum(1 for line in lines[5:] if line.strip()), width))
-    times, time_cells, time_rows, frames, line_numbers = [], [], [], [], []
+    n_rows = sum(1 for line in lines[5:] if line.strip())
+    coords = np.empty((n_rows, width))
+    times = np.full(n_rows, np.nan)  # NaN: a row without a time
+    frames = np.empty(n_rows, dtype=np.int64)
+    line_numbers = np.empty(n_rows, dtype=np.int64)
+    places = 0  # the most decimals a time cell prints: the times' resolution
+    i = 0
     for number, line in enumerate(lines[5:], start=6):
         if not line.strip():
             continue
+        if i == n_rows:
+            raise IkfitError("the file changed while it was read", path=path, line=number)
         row = split(line)
         if len(row) < 2 or not row[0].strip():
             raise IkfitError(
                 "data row must start with a frame number and a time", path=path, line=number
             )
-        frames.append(parse_frame_number(row[0], path=path, line=number))
+        frames[i] = parse_frame_number(row[0], path=path, line=number)
         t = parse_number(row[1], path=path, line=number, what="time")
         if not math.isnan(t):
-            times.append(t)
-            time_cells.append(row[1])
-            time_rows.append(len(line_numbers))
+            times[i] = t
+            places = max(places, decimals(row[1]))
         values = _row_values(row, names, delimiter, path, number)
-        coords[len(line_numbers)] = _floats(values, names, path, number)
-        line_numbers.append(number)
+        coords[i] = _floats(values, names, path, number)
+        line_numbers[i] = number
+        i += 1
+    if i != n_rows:
+        raise IkfitError("the file changed while it was read", path=path)
     bad = np.flatnonzero(np.isinf(coords).any(axis=1))
     if bad.size:  # one check of the whole array, not one a cell; the cell named from its line
-        number = line_numbers[bad[0]]
+        number = int(line_numbers[bad[0]])
         _cell_error(_row_values(split(lines[number - 1]), names, delimiter, path, number), names,
                     path, number)  # fmt: skip
 
-    n_rows = len(coords)
     if n_rows != n_frames_header:
         message = f"NumFrames is {n_frames_header} but the file has {n_rows} data rows"
         if abs(n_rows - n_frames_header) > 1:
             raise IkfitError(message, path=path, line=3)
         warnings.warn(f"{path}:3: {message}; using the rows", IkfitWarning, stacklevel=2)
     positions = coords.reshape(n_rows, n_markers, 3)
-    if n_rows > 1 and frames != list(range(frames[0], frames[0] + n_rows)):
-        i = next(i for i in range(1, n_rows) if frames[i] != frames[i - 1] + 1)
+    skips = np.flatnonzero(np.diff(frames) != 1) + 1
+    if skips.size:
+        i = int(skips[0])
         warnings.warn(
             f"{path}:{line_numbers[i]}: frame {frames[i]} follows frame "
             f"{frames[i - 1]}; the rows are read as evenly spaced frames",
             IkfitWarning,
             stacklevel=2,
         )
-    if len(times) > 1:
+    timed = np.flatnonzero(~np.isnan(times))
+    if timed.size > 1:
         check_grid(
-            np.array(times),
+            times[timed],
             rate,
-            time_cells,
-            [line_numbers[i] for i in time_rows],
+            _Cells(lines, line_numbers[timed], split, 1),  # read again for a message only
+            [int(n) for n in line_numbers[timed]],
             path=path,
             fatal=False,
-            rows=time_rows,
+            half=0.5 * 10.0**-places,
+            rows=timed,
         )
     zero_gaps = normalize_gaps(positions, names, path=path)
     meta = {
@@ -247,7 +259,7 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
         "delimiter": delimiter,
         "header": header,
         "path_file_type": lines[0].strip(),
-        "start_time": times[0] if times and time_rows[0] == 0 else None,
+        "start_time": float(times[0]) if n_rows and not math.isnan(times[0]) else None,
         "zero_gaps": zero_gaps,
         "up_convention": UP_CONVENTION,
     }
@@ -257,10 +269,24 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
         rate=rate,
         unit=unit,
         up=up,
-        first_frame=frames[0] if frames else 1,
+        first_frame=int(frames[0]) if n_rows else 1,
         source=str(path),
         meta=meta,
     )
+
+
+class _Cells:
+    """Column ``column`` of the data rows on ``numbers`` (1-based lines), each read from the
+    file when asked: what names an off-grid time in a message, without holding every cell."""
+
+    def __init__(self, lines, numbers, split, column: int):
+        self.lines, self.numbers, self.split, self.column = lines, numbers, split, column
+
+    def __len__(self) -> int:
+        return len(self.numbers)
+
+    def __getitem__(self, i: int) -> str:
+        return self.split(self.lines[int(self.numbers[i]) - 1])[self.column]
 
 
 def _count(cell: str, key: str, path) -> int:
