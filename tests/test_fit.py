@@ -127,7 +127,7 @@ def test_missing_markers_are_zero_weights_and_the_rest_still_fit(paper):
 def test_float32_default_is_accurate_to_well_under_a_millimetre(paper):
     cfg, sk, model, q, p = paper
     res = fit(model, p, options=SolverOptions(lock=cfg.solver.lock, **PLAIN))
-    assert res.channels.dtype == np.float64  # results come back as float64 arrays
+    assert res.channels.dtype == np.float32  # held in the scan's precision, not widened
     assert res.max_mm() < 0.01
     # The default (robust loss, velocity prior 0.03 toward the previous frame) lags fast
     # channels a little on clean data (the pull grows with the motion between frames): its cost

@@ -173,7 +173,9 @@ class _Setup:
 
 def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=None, *,
            independent=False, starts=None, priors=None, rate=None) -> _Setup:  # fmt: skip
-    positions = np.asarray(positions, dtype=float)
+    positions = np.asarray(positions)  # float32 (prepared) or float64, not copied
+    if positions.dtype not in (np.float32, np.float64):
+        positions = positions.astype(float)
     n_frames, n_markers = positions.shape[:2]
     if n_markers != len(model.names):
         raise IkfitError(f"fit: {n_markers} marker columns for {len(model.names)} model markers")
@@ -279,10 +281,13 @@ class _Outputs:
     def __init__(self, s: _Setup, n_channels: int):
         n_frames, n_markers = s.positions.shape[:2]
         self.s = s
-        self.channels = np.empty((n_frames, n_channels))
-        self.residual_mm = np.empty((n_frames, n_markers))
+        # held in the scan's precision (float32 by default): its answers hold no more digits,
+        # and a long trial's channels and residuals are its largest outputs
+        real = np.dtype(s.dtype)
+        self.channels = np.empty((n_frames, n_channels), dtype=real)
+        self.residual_mm = np.empty((n_frames, n_markers), dtype=real)
         self.converged = np.zeros(n_frames, dtype=bool)
-        self.steps = np.zeros(n_frames, dtype=np.int64)
+        self.steps = np.zeros(n_frames, dtype=np.int32)
         self.at_limit = np.zeros((n_frames, n_channels), dtype=bool)
         self.retried: list[int] = []
         self.to_mm = unit_scale(s.problem.model.skeleton.unit, "mm")
@@ -299,7 +304,7 @@ class _Outputs:
         p_np = np.asarray(p)[:n][keep]
         self.channels[at] = np.asarray(q)[:n][keep]
         self.converged[at] = np.asarray(ok)[:n][keep] & ~self.sparse[at]
-        np.add.at(self.steps, frames, np.asarray(steps)[:n].astype(np.int64))
+        np.add.at(self.steps, frames, np.asarray(steps)[:n].astype(np.int32))
         lim = np.zeros((at.size, self.channels.shape[1]), dtype=bool)
         lim[:, self.s.free] = np.asarray(at_limit)[:n][keep]
         self.at_limit[at] = lim

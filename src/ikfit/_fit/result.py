@@ -16,6 +16,7 @@ class FitResult:
     """Per-frame output of a fit (numpy). Lengths in the skeleton's unit unless named ``_mm``."""
 
     model: MarkerModel
+    # the fit's own precision: float32 from the default scan (its answers hold no more digits)
     channels: np.ndarray  # (frames, channels) BVH channel values
     residual_mm: np.ndarray  # (frames, markers) distance model-measured in mm; NaN where missing
     converged: np.ndarray  # (frames,) bool: optimistix reported success within max_steps
@@ -47,30 +48,44 @@ class FitResult:
     def n_frames(self) -> int:
         return self.channels.shape[0]
 
+    def _square_sums(self) -> tuple[np.ndarray, np.ndarray]:
+        """(markers,) sums of the squared residuals present (float64) and their counts, taken
+        a block of frames at a time: no trial-sized temporaries on long captures."""
+        n = self.residual_mm.shape[1]
+        total, count = np.zeros(n), np.zeros(n, dtype=int)
+        for r in _frame_blocks(self.residual_mm):
+            ok = np.isfinite(r)
+            total += np.square(np.where(ok, r, 0.0), dtype=float).sum(axis=0)
+            count += ok.sum(axis=0)
+        return total, count
+
     def rms_mm(self) -> float:
         """Root mean square of every present marker residual over the trial, in mm."""
-        r = self.residual_mm[np.isfinite(self.residual_mm)]
-        return float(np.sqrt(np.mean(r**2))) if r.size else float("nan")
+        total, count = self._square_sums()
+        return float(np.sqrt(total.sum() / count.sum())) if count.sum() else float("nan")
 
     def max_mm(self) -> float:
-        r = self.residual_mm[np.isfinite(self.residual_mm)]
-        return float(r.max()) if r.size else float("nan")
+        peaks = [np.nanmax(r, initial=-np.inf) for r in _frame_blocks(self.residual_mm)]
+        peak = float(max(peaks, default=-np.inf))
+        return peak if np.isfinite(peak) else float("nan")
 
     def frame_rms_mm(self) -> np.ndarray:
         """(frames,) RMS over the markers present in each frame (NaN where none)."""
-        r = self.residual_mm
-        n = np.isfinite(r).sum(axis=1)
-        s = np.nansum(r**2, axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(n > 0, np.sqrt(s / np.maximum(n, 1)), np.nan)
+        out = np.empty(self.n_frames)
+        start = 0
+        for r in _frame_blocks(self.residual_mm):
+            n = np.isfinite(r).sum(axis=1)
+            s = np.nansum(np.square(r, dtype=float), axis=1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                out[start : start + len(r)] = np.where(n > 0, np.sqrt(s / np.maximum(n, 1)), np.nan)
+            start += len(r)
+        return out
 
     def marker_rms_mm(self) -> dict[str, float]:
-        out = {}
-        for k, name in enumerate(self.marker_names):
-            r = self.residual_mm[:, k]
-            r = r[np.isfinite(r)]
-            out[name] = float(np.sqrt(np.mean(r**2))) if r.size else float("nan")
-        return out
+        total, count = self._square_sums()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rms = np.where(count > 0, np.sqrt(total / np.maximum(count, 1)), np.nan)
+        return {name: float(v) for name, v in zip(self.marker_names, rms, strict=True)}
 
     def limit_hits(self) -> list[tuple[str, str, np.ndarray]]:
         """(joint, channel, frames) for every channel on a joint limit in some frame."""
@@ -85,9 +100,18 @@ class FitResult:
         return sorted(items, key=lambda kv: -kv[1])[:n]
 
 
+FRAME_BLOCK = 8192  # frames a block for the whole-trial summaries
+
+
+def _frame_blocks(a: np.ndarray):
+    for start in range(0, a.shape[0], FRAME_BLOCK):
+        yield a[start : start + FRAME_BLOCK]
+
+
 def residual_mm(model_markers: np.ndarray, measured: np.ndarray, to_mm: float) -> np.ndarray:
     """(..., markers) distance of each model marker from its measured one, in mm (``to_mm``:
     the skeleton's unit in mm); NaN where the measured marker is missing. ``FitResult``'s
     residuals, however the channels were found."""
+    measured = np.asarray(measured, dtype=float)  # a chunk's: float32 prepared markers too
     dist = np.linalg.norm(model_markers - measured, axis=-1) * to_mm
     return np.where(np.isfinite(measured).all(axis=-1), dist, np.nan)

@@ -434,11 +434,16 @@ def write_bvh(
     with atomic_write(path, protect=protect) as f:
         f.write(header)
         for start in range(0, motion.shape[0], WRITE_BLOCK_FRAMES):
-            f.write(_format_rows(motion[start : start + WRITE_BLOCK_FRAMES], precision))
+            block = np.asarray(motion[start : start + WRITE_BLOCK_FRAMES], dtype=np.float64)
+            f.write(_format_rows(block, precision))
 
 
 def _check_motion(skeleton: Skeleton, motion) -> np.ndarray:
-    motion = np.asarray(motion, dtype=np.float64)
+    """The motion as an array of floats: float32 (a fit's own precision) stays float32, not a
+    whole float64 copy of a long trial; each written block is formatted in float64."""
+    motion = np.asarray(motion)
+    if not np.issubdtype(motion.dtype, np.floating):
+        motion = motion.astype(np.float64)
     if motion.ndim != 2 or motion.shape[1] != skeleton.n_channels:
         raise IkfitError(
             f"motion must be (frames, {skeleton.n_channels} channels), got {motion.shape}"
