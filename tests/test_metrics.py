@@ -231,6 +231,35 @@ def test_orientation_steps_in_blocks_match_scipy(paper, monkeypatch):
     np.testing.assert_allclose(rep.orientation_step_deg[1:, j], expected, atol=1e-6)
 
 
+def test_the_counts_taken_in_blocks_are_those_of_the_whole_motion(paper, monkeypatch):
+    """The report holds counts taken a block of frames at a time (its per-frame arrays only
+    when asked): on a float32 motion with jumps and wraps on block edges, they are what numpy
+    gives on the whole float64 motion, and the arrays asked for afterwards agree with them."""
+    import ikfit._metrics as metrics
+
+    sk, q = paper
+    q = q.copy()
+    rng = np.random.default_rng(3)
+    cols = [k for k, (_, c) in enumerate(sk.channel_labels()) if c.endswith("rotation")]
+    for f, k, by in zip(rng.integers(1, len(q), 40), rng.choice(cols, 40),
+                        rng.choice([45.0, -60.0, 360.0, -360.0], 40), strict=True):  # fmt: skip
+        q[f:, k] += by
+    q[[7, 14, 21], cols[0]] += 90.0  # on the edges of blocks of 7
+    q32 = q.astype(np.float32)
+    monkeypatch.setattr(metrics, "FRAME_BLOCK", 7)
+    rep = abnormal_rotations(sk, q32)
+    d = np.diff(q32.astype(float)[:, cols], axis=0)
+    jumps = np.abs(d) > 30.0
+    wraps = jumps & (np.abs(d) > 180.0) & (np.abs(d - 360.0 * np.round(d / 360.0)) <= 30.0)
+    assert rep.n_jumps == jumps.sum() > 40 and rep.n_wraps == wraps.sum() > 0
+    np.testing.assert_array_equal(rep.flagged[1:], (jumps & ~wraps).any(axis=1))
+    assert not rep.flagged[0]
+    assert {lab: c["jumps"] for lab, c in rep.per_channel().items() if c["jumps"]} == {
+        rep.labels[k]: int(n) for k, n in enumerate(jumps.sum(axis=0)) if n}  # fmt: skip
+    np.testing.assert_array_equal(rep.jumps[1:], jumps)
+    np.testing.assert_array_equal(rep.real_jumps.any(axis=1), rep.flagged)
+
+
 def test_a_360_wrap_is_a_jump_and_a_wrap(paper):
     sk, q = paper
     q = q.copy()

@@ -21,6 +21,7 @@ Lengths are in the skeleton's unit unless a name ends in ``_mm``; angles in degr
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -264,11 +265,11 @@ def leg_intersections(
         raise IkfitError(f"leg threshold must be positive, got {threshold}")
     pairs = [(tuple(legs["left"][li]), tuple(legs["right"][ri]))
              for li in range(len(idx["left"])) for ri in range(len(idx["right"]))]  # fmt: skip
-    channels = np.asarray(channels, dtype=float)
+    channels = np.asarray(channels)  # any float dtype: each block in float64, no whole copy
     n = channels.shape[0]
     closest, dmin = np.zeros(n, dtype=int), np.zeros(n)
     for start in range(0, n, FRAME_BLOCK):  # bounded temporaries on long trials
-        pos = joint_positions(skeleton, channels[start : start + FRAME_BLOCK])
+        pos = joint_positions(skeleton, np.asarray(channels[start : start + FRAME_BLOCK], float))
         d = np.stack([segment_distance(pos[:, la], pos[:, lb], pos[:, ra], pos[:, rb])
                       for la, lb in idx["left"] for ra, rb in idx["right"]], axis=1)  # fmt: skip
         closest[start : start + FRAME_BLOCK] = np.argmin(d, axis=1)
@@ -283,6 +284,10 @@ def leg_intersections(
 class RotationReport:
     """Per rotation channel (columns, labelled by ``labels`` = (joint, channel)) and frame.
 
+    Held: the counts and the flagged frames, which the summary reads; the (frames, K) arrays
+    below are computed from the motion when first asked (a long trial's would be ~0.7 KB a
+    frame that no summary reads), in the blocks of frames the counts were taken in.
+
     ``step_deg`` (frames, K): value minus the previous frame's (0 in frame 0; float32, the flags
     below are judged from the float64 steps). ``jumps``:
     ``|step| > jump_deg``, raw, as a viewer interpolating the values would spin. ``wraps``: the
@@ -294,14 +299,22 @@ class RotationReport:
     """
 
     labels: tuple[tuple[str, str], ...]
-    step_deg: np.ndarray
-    jumps: np.ndarray
-    wraps: np.ndarray
-    representation: np.ndarray
-    out_of_limits: np.ndarray
     joints: tuple[str, ...]
-    orientation_step_deg: np.ndarray
     jump_deg: float
+    flagged: np.ndarray  # (frames,) a jump that is not a 360-degree wrap: an abnormal rotation
+    counts: dict[str, np.ndarray]  # ARRAYS name -> (K,) samples per channel
+    _rotations: _Rotations  # what the arrays are computed from
+
+    @functools.cached_property
+    def _arrays(self) -> dict[str, np.ndarray]:
+        return self._rotations.arrays()
+
+    step_deg = property(lambda self: self._arrays["step_deg"])
+    jumps = property(lambda self: self._arrays["jumps"])
+    wraps = property(lambda self: self._arrays["wraps"])
+    representation = property(lambda self: self._arrays["representation"])
+    out_of_limits = property(lambda self: self._arrays["out_of_limits"])
+    orientation_step_deg = property(lambda self: self._arrays["orientation_step_deg"])
 
     @property
     def real_jumps(self) -> np.ndarray:
@@ -309,14 +322,8 @@ class RotationReport:
         return self.jumps & ~self.wraps
 
     @property
-    def flagged(self) -> np.ndarray:
-        """(frames,) some channel jumps by more than ``jump_deg`` (not a 360-degree wrap) in
-        that frame: an abnormal rotation. Limits are not part of it (see ``out_of_limits``)."""
-        return self.real_jumps.any(axis=1)
-
-    @property
     def n_frames(self) -> int:
-        return int(self.jumps.shape[0])
+        return int(self.flagged.shape[0])
 
     @property
     def n_frames_flagged(self) -> int:
@@ -324,19 +331,19 @@ class RotationReport:
 
     @property
     def n_jumps(self) -> int:
-        return int(self.jumps.sum())
+        return int(self.counts["jumps"].sum())
 
     @property
     def n_real_jumps(self) -> int:
-        return int(self.real_jumps.sum())
+        return int(self.counts["real_jumps"].sum())
 
     @property
     def n_wraps(self) -> int:
-        return int(self.wraps.sum())
+        return int(self.counts["wraps"].sum())
 
     @property
     def n_out_of_limits(self) -> int:
-        return int(self.out_of_limits.sum())
+        return int(self.counts["out_of_limits"].sum())
 
     def frames(self) -> np.ndarray:
         return np.flatnonzero(self.flagged)
@@ -345,12 +352,8 @@ class RotationReport:
         """Counts per (joint, channel), only channels with something to report."""
         out = {}
         for k, lab in enumerate(self.labels):
-            c = {
-                "jumps": int(self.jumps[:, k].sum()),
-                "wraps": int(self.wraps[:, k].sum()),
-                "representation": int(self.representation[:, k].sum()),
-                "out_of_limits": int(self.out_of_limits[:, k].sum()),
-            }
+            c = {name: int(self.counts[name][k])
+                 for name in ("jumps", "wraps", "representation", "out_of_limits")}  # fmt: skip
             if any(c.values()):
                 out[lab] = c
         return out
@@ -361,12 +364,12 @@ class RotationReport:
         return (
             f"rotations: {self.n_frames_flagged}/{self.n_frames} frames with a jump; "
             f"{self.n_jumps} jumps > {self.jump_deg:g} deg ({self.n_wraps} 360-degree wraps, "
-            f"{int(self.representation.sum())} with no real turn); "
+            f"{int(self.counts['representation'].sum())} with no real turn); "
             f"{self.n_out_of_limits} samples outside limits{top}"
         )
 
 
-FRAME_BLOCK = 8192  # frames a block when a whole-trial figure needs (frames, 3, 3) temporaries
+FRAME_BLOCK = 4096  # frames a block when a whole-trial figure needs (frames, 3, 3) temporaries
 
 
 def _rotation_angle_deg(r: np.ndarray) -> np.ndarray:
@@ -390,61 +393,108 @@ def abnormal_rotations(
 
     30 degrees in one frame is 1800 deg/s at 60 frames/s, beyond any human joint (fast kicks and
     throws peak near 1000-1500 deg/s at the knee and elbow); a real movement does not do that.
+    The report holds ``channels`` (not a copy) to compute its per-frame arrays when asked.
     """
-    q = np.asarray(channels, dtype=float)
+    q = np.asarray(channels)
     if q.ndim != 2 or q.shape[1] != skeleton.n_channels:
         raise IkfitError(
             f"motion must be (frames, {skeleton.n_channels} channels), got {np.shape(channels)}"
         )
     if not jump_deg > 0:
         raise IkfitError(f"jump_deg must be positive, got {jump_deg}")
-    all_labels = skeleton.channel_labels()
-    cols = [k for k, (_, c) in enumerate(all_labels) if is_rotation(c)]
-    labels = tuple(all_labels[k] for k in cols)
-    n = q.shape[0]
-    step = np.zeros((n, len(cols)), dtype=np.float32)
-    jumps = np.zeros((n, len(cols)), dtype=bool)
-    wraps = np.zeros_like(jumps)
-    for start in range(1, n, FRAME_BLOCK):  # bounded temporaries on long trials
-        stop = min(n, start + FRAME_BLOCK)
-        d = np.diff(q[start - 1 : stop][:, cols], axis=0)  # the steps into frames start ... stop-1
-        step[start:stop] = d
-        jumps[start:stop] = big = np.abs(d) > jump_deg
-        wrapped = d - 360.0 * np.round(d / 360.0)
-        wraps[start:stop] = big & (np.abs(d) > 180.0) & (np.abs(wrapped) <= jump_deg)
+    rot = _Rotations.build(skeleton, q, float(jump_deg), limits)
+    counts = {name: np.zeros(len(rot.cols), dtype=np.int64) for name in COUNTED}
+    flagged = np.zeros(q.shape[0], dtype=bool)
+    for start, stop, block in rot.blocks():
+        for name in COUNTED:
+            counts[name] += block[name].sum(axis=0)
+        flagged[start:stop] = block["real_jumps"].any(axis=1)
+    return RotationReport(rot.labels, rot.joints, float(jump_deg), flagged, counts, rot)
 
-    # Orientation change of each joint's local rotation, frame to frame.
-    joints, joint_cols = [], []
-    col_joint = np.zeros(len(cols), dtype=int)
-    for i, name in enumerate(skeleton.names):
-        rchans = [c for c in skeleton.channels[i] if is_rotation(c)]
-        if rchans:
-            ks = [labels.index((name, c)) for c in rchans]
-            col_joint[ks] = len(joints)
-            joints.append(name)
-            joint_cols.append(([cols[k] for k in ks], "".join(c[0] for c in rchans)))
-    ostep_arr = np.zeros((n, len(joints)))
-    representation = np.zeros_like(jumps)
-    for start in range(0, n - 1, FRAME_BLOCK):  # bounded temporaries on long trials
-        stop = min(n, start + FRAME_BLOCK + 1)
-        for j, (qcols, order) in enumerate(joint_cols):
-            mats = euler_to_matrix_np(q[start:stop, qcols], order)
-            rel = np.swapaxes(mats[:-1], -1, -2) @ mats[1:]
-            ostep_arr[start + 1 : stop, j] = _rotation_angle_deg(rel)
-        representation[start + 1 : stop] = (jumps[start + 1 : stop]
-                                             & (ostep_arr[start + 1 : stop, col_joint] <= jump_deg))  # fmt: skip
 
-    out = np.zeros_like(jumps)
-    for joint, chans in (limits or {}).items():
-        skeleton.index(joint)  # unknown joint: an error that names it
-        for chan, bounds in chans.items():
-            if (joint, chan) not in labels:
-                raise IkfitError(f"limits: joint {joint!r} has no rotation channel {chan!r}")
-            lo, hi = (float(x) for x in bounds)
-            if not lo <= hi:
-                raise IkfitError(f"limits: {joint} {chan}: lower bound {lo} above upper {hi}")
-            k = labels.index((joint, chan))
-            out[:, k] = (q[:, cols[k]] < lo) | (q[:, cols[k]] > hi)
-    return RotationReport(
-        labels, step, jumps, wraps, representation, out, tuple(joints), ostep_arr, float(jump_deg)
-    )
+ARRAYS = ("step_deg", "jumps", "wraps", "representation", "out_of_limits",
+          "orientation_step_deg")  # fmt: skip
+COUNTED = ("jumps", "wraps", "representation", "out_of_limits", "real_jumps")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Rotations:
+    """A motion's rotation channels, judged a block of frames at a time (``blocks``): the one
+    pass that both the report's counts and its arrays (``arrays``) come from."""
+
+    q: np.ndarray  # (frames, channels) the motion, any float dtype (judged in float64)
+    cols: list[int]  # the rotation channels' columns
+    labels: tuple[tuple[str, str], ...]
+    joints: tuple[str, ...]
+    joint_cols: list[tuple[list[int], str]]  # each joint's rotation columns and Euler order
+    col_joint: np.ndarray  # (K,) each rotation channel's joint (index into joints)
+    bounds: list[tuple[int, float, float]]  # (k, lo, hi) limits of rotation channel k
+    jump_deg: float
+
+    @staticmethod
+    def build(skeleton: Skeleton, q: np.ndarray, jump_deg: float, limits) -> _Rotations:
+        all_labels = skeleton.channel_labels()
+        cols = [k for k, (_, c) in enumerate(all_labels) if is_rotation(c)]
+        labels = tuple(all_labels[k] for k in cols)
+        joints, joint_cols = [], []
+        col_joint = np.zeros(len(cols), dtype=int)
+        for i, name in enumerate(skeleton.names):
+            rchans = [c for c in skeleton.channels[i] if is_rotation(c)]
+            if rchans:
+                ks = [labels.index((name, c)) for c in rchans]
+                col_joint[ks] = len(joints)
+                joints.append(name)
+                joint_cols.append(([cols[k] for k in ks], "".join(c[0] for c in rchans)))
+        bounds = []
+        for joint, chans in (limits or {}).items():
+            skeleton.index(joint)  # unknown joint: an error that names it
+            for chan, bound in chans.items():
+                if (joint, chan) not in labels:
+                    raise IkfitError(f"limits: joint {joint!r} has no rotation channel {chan!r}")
+                lo, hi = (float(x) for x in bound)
+                if not lo <= hi:
+                    raise IkfitError(f"limits: {joint} {chan}: lower bound {lo} above upper {hi}")
+                bounds.append((labels.index((joint, chan)), lo, hi))
+        return _Rotations(q, cols, labels, tuple(joints), joint_cols, col_joint, bounds,
+                          jump_deg)  # fmt: skip
+
+    def blocks(self):
+        """(start, stop, {name: (stop - start, K or joints) array}) for frames start:stop, in
+        blocks of FRAME_BLOCK (bounded temporaries on long trials); frame 0 steps by 0."""
+        n, jump = self.q.shape[0], self.jump_deg
+        for start in range(0, n, FRAME_BLOCK):
+            stop = min(n, start + FRAME_BLOCK)
+            lo = max(start - 1, 0)  # the frame before the block, for its first step
+            skip = 1 - (start - lo)  # frame 0 has no step: its row stays 0
+            q = np.asarray(self.q[lo:stop], dtype=float)
+            d = np.zeros((stop - start, len(self.cols)))
+            d[skip:] = np.diff(q[:, self.cols], axis=0)
+            jumps = np.abs(d) > jump
+            wrapped = d - 360.0 * np.round(d / 360.0)
+            wraps = jumps & (np.abs(d) > 180.0) & (np.abs(wrapped) <= jump)
+            ostep = np.zeros((stop - start, len(self.joints)))
+            for j, (qcols, order) in enumerate(self.joint_cols):
+                mats = euler_to_matrix_np(q[:, qcols], order)
+                rel = np.swapaxes(mats[:-1], -1, -2) @ mats[1:]
+                ostep[skip:, j] = _rotation_angle_deg(rel)
+            out = np.zeros_like(jumps)
+            for k, a, b in self.bounds:
+                v = q[start - lo :, self.cols[k]]
+                out[:, k] = (v < a) | (v > b)
+            yield start, stop, {
+                "step_deg": d.astype(np.float32), "jumps": jumps, "wraps": wraps,
+                "representation": jumps & (ostep[:, self.col_joint] <= jump),
+                "out_of_limits": out, "orientation_step_deg": ostep,
+                "real_jumps": jumps & ~wraps,
+            }  # fmt: skip
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The report's (frames, ...) arrays, ARRAYS, filled block by block."""
+        n, k, j = self.q.shape[0], len(self.cols), len(self.joints)
+        full = {name: np.zeros((n, k), dtype=bool) for name in ARRAYS}
+        full["step_deg"] = np.zeros((n, k), dtype=np.float32)
+        full["orientation_step_deg"] = np.zeros((n, j))
+        for start, stop, block in self.blocks():
+            for name in ARRAYS:
+                full[name][start:stop] = block[name]
+        return full
