@@ -246,7 +246,8 @@ def test_gap_report_of_a_real_capture(data_dir):
 def test_prepare_cleans_and_converts_its_own_copy():
     # prepare works in place on one copy of the selected markers (a long trial is copied once):
     # the caller's data is left as it was, and the result is what the step-by-step MarkerData
-    # conversions of the cleaned markers give, bit for bit
+    # conversions of the cleaned markers give in float32 (the prepared markers' precision), bit
+    # for bit
     from ikfit._config import preset_config
     from ikfit._pipeline.inputs import prepare
 
@@ -269,5 +270,6 @@ def test_prepare_cleans_and_converts_its_own_copy():
     # mm to the skeleton's inches, then Z up to Y up: (x, y, z) -> (x, z, -y), one product
     from ikfit._units import unit_scale, up_rotation
 
-    want = cleaned * unit_scale("mm", cfg.skeleton.unit) @ up_rotation("z").T
-    assert prep.positions.tobytes() == want.tobytes()
+    want = cleaned.astype(np.float32) * unit_scale("mm", cfg.skeleton.unit) @ up_rotation("z").T
+    assert prep.positions.dtype == np.float32
+    assert prep.positions.tobytes() == want.astype(np.float32).tobytes()

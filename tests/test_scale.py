@@ -188,3 +188,31 @@ def test_compiled_programs_are_released_before_the_map_limit():
     assert grown > before + 40  # more than one map a program
     assert release_compiled_if_crowded(share=0.0)
     assert _map_counts()[0] < grown - 40
+
+
+def test_a_run_from_a_file_holds_one_float32_copy_of_its_markers(tmp_path):
+    # A long trial's markers are held once, as the prepared float32 copy the fit reads (the
+    # capture as read is not kept: an hour of it is 0.5 GB): the result keeps the capture's
+    # header, reads the file again when asked for it, and its per-frame outputs are the fit's
+    # float32; the prepared markers are the capture's to float32 rounding
+    import ikfit
+    from ikfit._pipeline.summary import format_summary
+    from ikfit._units import unit_scale, up_rotation
+    from ikfit.io._trc import read_trc, write_trc
+
+    data, _ = demo_markers(n_frames=120)
+    path = tmp_path / "walk.trc"
+    write_trc(path, data)
+    r = ikfit.run(path, config="paper", output=tmp_path / "walk.bvh", self_calibrate=False)
+    assert r.capture.n_frames == 0 and r.capture.names == data.names and r.capture.source
+    as_read = read_trc(path)
+    assert r.data.n_frames == 120
+    np.testing.assert_array_equal(r.data.positions, as_read.positions)
+    assert r.prepared.positions.dtype == np.float32
+    assert r.fit.channels.dtype == np.float32 and r.fit.residual_mm.dtype == np.float32
+    sk = r.config.skeleton
+    order = [as_read.index(n) for n in r.prepared.model.names]
+    turn = up_rotation(r.prepared.up).T  # the up axis is decided (and tested) elsewhere
+    want = as_read.positions[:, order] * unit_scale(as_read.unit, sk.unit) @ turn
+    np.testing.assert_allclose(r.prepared.positions, want, rtol=1e-6, atol=1e-6)
+    assert "walk.trc" in format_summary(r) and "(trc, 10 markers" in format_summary(r)

@@ -647,7 +647,7 @@ def calibrate(
     these frames need (a long trial's): then they run a scan of their own length."""
     sk0 = model.skeleton
     pick = _pick(np.isfinite(positions).all(axis=2), n_frames)
-    meas = positions[pick]
+    meas = np.asarray(positions[pick], dtype=float)  # the prepared float32 markers' frames
     by_name = {m.name: m for m in (markers or ())}
     markers = [dataclasses.replace(by_name.get(m.name, m), joint=m.joint, offset=m.offset)
                for m in model.markers()]  # fmt: skip

@@ -55,7 +55,11 @@ dominates them (noise sigma gives ``sqrt(6) sigma rate**2``: 1 mm at 200 frames/
 
 
 def _check_positions(positions) -> np.ndarray:
-    p = np.asarray(positions, dtype=float)
+    """The positions as an array, float32 kept (not copied: a long trial's prepared markers
+    are float32); what judges them converts each block it takes to float64."""
+    p = np.asarray(positions)
+    if p.dtype not in (np.float32, np.float64):
+        p = p.astype(float)
     if p.ndim != 3 or p.shape[2] != 3:
         raise IkfitError(f"positions must be (frames, markers, 3), got {p.shape}")
     return p
@@ -144,6 +148,7 @@ JUMP_BLOCK = 1 << 18  # samples (frames x markers) detect_jumps judges at once
 def _jumps_of(p: np.ndarray, to_ms2: float, accel_gate: float, mad_k: float,
               max_iter: int) -> np.ndarray:  # fmt: skip
     """``detect_jumps`` for the ``(frames, markers, 3)`` tracks of a few markers."""
+    p = np.asarray(p, dtype=float)
     flags = np.zeros(p.shape[:2], dtype=bool)
     d2 = (p[2:] - 2 * p[1:-1] + p[:-2]) * to_ms2
     gate = np.maximum(accel_gate, mad_k * np.nan_to_num(_robust_sigma(d2), nan=0.0))  # (M,)
@@ -219,7 +224,7 @@ def candidate_pairs(
             for j in range(i + 1, m):
                 idx = np.flatnonzero(seen[i] & seen[j])[:first_frames]
                 if idx.size:
-                    d = np.median(np.linalg.norm(p[idx, i] - p[idx, j], axis=-1))
+                    d = np.median(np.linalg.norm(p[idx, i] - np.asarray(p[idx, j], float), axis=-1))
                     dist[i, j] = dist[j, i] = d
         for i in range(m):
             j = int(np.argmin(dist[i]))
@@ -272,7 +277,7 @@ def detect_swaps(
     starts = np.full(len(idx_pairs), -1)
     # the relabelled tracks at the two frames before the window (the labelling in force there):
     # a window's worth is all the history the predictions need, not the trial's
-    prev_i, prev_j = p[0:2, ii], p[0:2, jj]
+    prev_i, prev_j = np.asarray(p[0:2, ii], float), np.asarray(p[0:2, jj], float)
     found: list[Swap] = []
     # Frame by frame in effect, a window at a time in fact: the window's frames are judged at
     # once under the labelling in force, and the first frame where a pair flips ends the window
@@ -281,7 +286,7 @@ def detect_swaps(
     t0 = 2
     while t0 < n:
         t1 = min(n, t0 + SWAP_WINDOW)
-        oi, oj = p[t0:t1, ii], p[t0:t1, jj]
+        oi, oj = np.asarray(p[t0:t1, ii], float), np.asarray(p[t0:t1, jj], float)
         ai = np.where(swapped[:, None], oj, oi)  # the labelling in force
         aj = np.where(swapped[:, None], oi, oj)
         hi, hj = np.concatenate([prev_i, ai]), np.concatenate([prev_j, aj])  # t0 - 2 ... t1 - 1
@@ -304,8 +309,9 @@ def detect_swaps(
             else:
                 starts[k] = t
         swapped ^= flip[hits[0]]
-        now_i = np.where(swapped[:, None], p[t, jj], p[t, ii])  # frame t, relabelled
-        now_j = np.where(swapped[:, None], p[t, ii], p[t, jj])
+        pt = np.asarray(p[t], float)
+        now_i = np.where(swapped[:, None], pt[jj], pt[ii])  # frame t, relabelled
+        now_j = np.where(swapped[:, None], pt[ii], pt[jj])
         prev_i, prev_j = np.stack([hi[t - t0 + 1], now_i]), np.stack([hj[t - t0 + 1], now_j])
         t0 = t + 1
     for k in np.flatnonzero(swapped):

@@ -21,7 +21,9 @@ class MarkerData:
     """Marker trajectories with the metadata that travels with them."""
 
     names: tuple[str, ...]
-    positions: np.ndarray  # (frames, markers, 3), float64, NaN = gap, in `unit`, lab axes
+    # (frames, markers, 3), NaN = gap, in `unit`, lab axes: float64 as the readers give it;
+    # float32 kept as given (a long trial's prepared markers, ``select(..., dtype=)``)
+    positions: np.ndarray
     rate: float  # frames per second
     unit: str = "mm"
     up: str | None = None  # "x", "y" or "z"; None when the file does not say
@@ -31,7 +33,9 @@ class MarkerData:
     meta: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
-        pos = np.asarray(self.positions, dtype=float)
+        pos = np.asarray(self.positions)
+        if pos.dtype not in (np.float32, np.float64):
+            pos = pos.astype(float)
         object.__setattr__(self, "positions", pos)
         object.__setattr__(self, "names", tuple(self.names))
         object.__setattr__(self, "unit", normalize_unit(self.unit, path=self.source or None))
@@ -65,6 +69,11 @@ class MarkerData:
         """(frames, markers) True where the marker was seen."""
         return np.isfinite(self.positions).all(axis=2)
 
+    def header(self) -> MarkerData:
+        """The same capture with no frames (names, rate, unit, up, source, events, meta):
+        what describes a capture without holding its markers."""
+        return self.replace(positions=np.empty((0, self.n_markers, 3)))
+
     def replace(self, **changes) -> MarkerData:
         return dataclasses.replace(self, **changes)
 
@@ -81,9 +90,16 @@ class MarkerData:
             )
         return self.replace(positions=turned_y_up(self.positions.copy(), up), up="y")
 
-    def select(self, names: Sequence[str]) -> MarkerData:
+    def select(self, names: Sequence[str], *, dtype=None) -> MarkerData:
+        """These markers (a copy), in ``dtype`` if given: copied a marker at a time, so that
+        a float32 selection of a long float64 trial makes no float64 copy on the way."""
         idx = [self.index(n) for n in names]
-        return self.replace(names=tuple(names), positions=self.positions[:, idx])
+        if dtype is None:
+            return self.replace(names=tuple(names), positions=self.positions[:, idx])
+        out = np.empty((self.n_frames, len(idx), 3), dtype=dtype)
+        for j, k in enumerate(idx):
+            out[:, j] = self.positions[:, k]
+        return self.replace(names=tuple(names), positions=out)
 
     def index(self, name: str) -> int:
         try:

@@ -56,7 +56,7 @@ def result_numbers(r: RunResult) -> dict:
     rot = r.rotations
     flags["abnormal_rotation"] = _frames(rot.flagged)
     return {
-        "input": str(r.input or r.data.source),
+        "input": str(r.input or r.capture.source),
         "output": str(r.output) if r.output else None,
         "config": r.config.name or str(r.config.path),
         "method": f.method,

@@ -35,7 +35,7 @@ def marker_scale(prepared: Prepared) -> float:
     pos = prepared.positions
     if pos.shape[1] < 2:
         return float("nan")
-    pos = pos[np.unique(np.linspace(0, len(pos) - 1, _SCALE_FRAMES).astype(int))]
+    pos = np.asarray(pos[np.unique(np.linspace(0, len(pos) - 1, _SCALE_FRAMES).astype(int))], float)
     d0 = np.linalg.norm(rest[:, None] - rest[None], axis=-1)
     with warnings.catch_warnings(), np.errstate(invalid="ignore"):
         warnings.simplefilter("ignore", RuntimeWarning)  # pairs never seen together: NaN

@@ -28,7 +28,7 @@ class Prepared:
     """The capture restricted to the config's markers, in the skeleton's unit and axes."""
 
     model: MarkerModel
-    positions: np.ndarray  # (frames, markers, 3) skeleton units, Y up, NaN gaps
+    positions: np.ndarray  # (frames, markers, 3) float32, skeleton units, Y up, NaN gaps
     weights: np.ndarray  # (markers,)
     missing: tuple[str, ...]  # config markers the file lacks (left out of the fit)
     unused: tuple[str, ...]  # file markers the config does not use
@@ -122,7 +122,9 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
             f"config {config.name or 'given'} expects {few([m.name for m in config.markers])})",
             path=data.source or None,
         )
-    sel = data.select([m.name for m in present])  # this preparation's own copy (see below)
+    # this preparation's own copy (see below), in float32: the fit's precision (0.1 um at 2 m),
+    # half a float64 copy's size on a long trial; what judges it works in float64 a block at a time
+    sel = data.select([m.name for m in present], dtype=np.float32)
     if not sel.valid.any():
         raise IkfitError(
             f"the config's markers in the file ({few([m.name for m in present])}) are missing "
@@ -151,7 +153,8 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
     cutoff = config.input_lowpass_hz if lowpass_hz is None else lowpass_hz
     if cutoff:
         sel = filter_markers(sel, cutoff)
-    pos = sel.positions  # to the skeleton's unit and Y up, as MarkerData.to_unit, .to_y_up
+    pos = sel.positions.astype(np.float32, copy=False)  # the low-pass filter's is float64
+    # to the skeleton's unit and Y up, as MarkerData.to_unit, .to_y_up
     pos *= unit_scale(sel.unit, config.skeleton.unit)
     turned_y_up(pos, up)
     return Prepared(

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 import warnings
 from collections.abc import Callable
@@ -32,7 +33,10 @@ class RunResult:
 
     fit: FitResult
     skeleton: Skeleton  # the skeleton written to the BVH
-    data: MarkerData
+    # the capture: the MarkerData given (``run(data=...)``), or, read from ``input`` by run
+    # itself, its header (names, rate, unit, up, source, meta; no frames): an hour's markers
+    # would be held twice beside ``prepared``. ``data`` has the frames either way.
+    capture: MarkerData
     prepared: Prepared
     config: Config
     input: Path | None
@@ -48,6 +52,13 @@ class RunResult:
     # of ``seconds``, making compiled programs ready (tracing, lowering, XLA's compile or a cache
     # load; calibration's and the fit's): ``ikfit._exported.compile_seconds``
     compile_seconds: float = 0.0
+    reread: Callable[[], MarkerData] | None = None  # reads ``input`` again as run read it
+
+    @functools.cached_property
+    def data(self) -> MarkerData:
+        """The capture as read: the MarkerData given, or ``input`` read again as run read it
+        (when first asked; run keeps only the prepared copy of a file's markers)."""
+        return self.capture if self.reread is None else self.reread()
 
     @property
     def rate(self) -> float:
@@ -116,19 +127,15 @@ def run(
     forces it on or off. The result's ``ok`` / ``problems`` say whether the fit is plausible; an
     implausible fit is still written (for inspection) and warned about."""
     t0, wall0 = time.perf_counter(), time.time()
-    chosen = None
-    if config is None:  # the preset whose marker names match best (else by name), and say why
-        if data is None:
-            if input_path is None:
-                raise IkfitError("no input file given")
-            data = read_input(input_path, None, rate=rate)
-        cfg, chosen = choose_config(data)
-    else:
-        cfg = resolve_config(config)
+    chosen, reread = None, None
+    cfg = None if config is None else resolve_config(config)
     if data is None:
         if input_path is None:
             raise IkfitError("no input file given")
-        data = read_input(input_path, cfg, rate=rate)
+        reread = functools.partial(read_input, input_path, cfg, rate=rate)  # [input]: a CSV's rate
+        data = reread()
+    if cfg is None:  # the preset whose marker names match best (else by name), and say why
+        cfg, chosen = choose_config(data)
     inp = Path(input_path) if input_path is not None else None
     out = Path(output) if output is not None else (inp.with_suffix(".bvh") if inp else None)
     if out is not None and inp is not None and out.resolve() == inp.resolve():
@@ -140,6 +147,8 @@ def run(
     anatomical = cfg.limits  # what the result is scored against, whatever the method enforces
     cfg = method_config(cfg, method)
     prepared = prepare(data, cfg, up=up)
+    if reread is not None:  # read here: the prepared copy is all the fit needs of the frames
+        data = data.header()
     subject, calibration = None, "nominal (the preset's figure)" if not cfg.calibrated else \
         "the config's (a calibrated subject)"  # fmt: skip
     named = [m.name for m in cfg.markers if m.estimated and m.name in set(prepared.model.names)]
@@ -174,7 +183,8 @@ def run(
         rotations=rotations,
         fit=result,
         skeleton=skeleton,
-        data=data,
+        capture=data,
+        reread=reread,
         prepared=prepared,
         config=cfg,
         input=inp,

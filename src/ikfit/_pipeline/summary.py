@@ -12,8 +12,8 @@ def format_summary(r: RunResult) -> str:
     """The end-of-run summary a user reads: frames, rate, method, RMS/max, worst markers..."""
     f = r.fit
     lines = [
-        f"input      {r.input if r.input else r.data.source}"
-        f"  ({r.data.meta.get('format', 'data')}, {r.data.n_markers} markers, {r.data.unit}, "
+        f"input      {r.input if r.input else r.capture.source}"
+        f"  ({r.capture.meta.get('format', 'data')}, {r.capture.n_markers} markers, {r.capture.unit}, "
         f"{r.prepared.up.upper()} up)",
         *([f"preset     chosen automatically: {r.chosen.describe()}"] if r.chosen else []),
         *_up_lines(r),
@@ -74,10 +74,10 @@ def format_summary(r: RunResult) -> str:
 def _up_lines(r: RunResult) -> list[str]:
     """A line when the markers overruled the format's up-axis convention (a TRC is Y up by
     convention, but a lab's Z-up export says so only through its markers)."""
-    guess, convention = r.prepared.up_guess, r.data.meta.get("up_convention")
+    guess, convention = r.prepared.up_guess, r.capture.meta.get("up_convention")
     if guess is None or convention is None or guess.axis == convention:
         return []
-    fmt = str(r.data.meta.get("format", "the file")).upper()
+    fmt = str(r.capture.meta.get("format", "the file")).upper()
     return [f"up axis    {guess.axis.upper()}, from the markers ({guess.detail}), not "
             f"{convention.upper()} as {fmt}'s convention has it; --up or [input] up to say "
             "otherwise"]  # fmt: skip
