@@ -96,16 +96,25 @@ def release_compiled_if_crowded(share: float = MAPS_SHARE) -> bool:
 # they are freed and the process's resident memory grows with the trial. A fixed threshold of
 # 1 MiB gives every such block back to the system when it is freed (measured 2026-12-18, a
 # 40,000-frame run of 40 markers: peak RSS 838-858 -> 718-732 MiB, the same time).
-MMAP_THRESHOLD_BYTES = 1 << 20
+# Since the text readers stopped holding a file's text (whose freed lines the next steps'
+# temporaries had reused), 1 MiB made every 1-8 MiB temporary (jump detection's per-marker
+# tracks, a chunk's inputs, a report's block) a fresh mapping whose pages fault in: 8 MiB, with
+# the heap's top trimmed beyond 16 MiB, gives them freed memory again (2026-12-20, alternated:
+# 100,000 frames x 44 markers from a TRC 24.5-26.3 -> 21.5-23.7 s, peak 550 -> 582-599 MiB; the
+# hour 917 -> 946 MiB, 105 -> 89 s; the 3,976-frame full body 15.9-20.6 -> 14.4-20.5 s).
+MMAP_THRESHOLD_BYTES = 8 << 20
+TRIM_THRESHOLD_BYTES = 16 << 20
 
 
 def return_freed_memory() -> bool:
-    """Fix glibc's mmap threshold at ``MMAP_THRESHOLD_BYTES`` for this process (see above);
-    False where the C library is not glibc (nothing changed)."""
+    """Fix glibc's mmap and trim thresholds at ``MMAP_THRESHOLD_BYTES`` and
+    ``TRIM_THRESHOLD_BYTES`` for this process (see above); False where the C library is not
+    glibc (nothing changed)."""
     import ctypes
 
     try:
         libc = ctypes.CDLL("libc.so.6")
-        return bool(libc.mallopt(-3, MMAP_THRESHOLD_BYTES))  # M_MMAP_THRESHOLD
+        trim = libc.mallopt(-1, TRIM_THRESHOLD_BYTES)  # M_TRIM_THRESHOLD
+        return bool(libc.mallopt(-3, MMAP_THRESHOLD_BYTES) and trim)  # M_MMAP_THRESHOLD
     except (OSError, AttributeError):
         return False
