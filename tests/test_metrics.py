@@ -199,6 +199,20 @@ def test_leg_override_and_threshold(paper):
         leg_intersections(sk, q, threshold=0.0)
 
 
+def test_leg_distances_in_blocks_are_those_of_the_whole_motion(paper, monkeypatch):
+    # the legs' forward kinematics runs a block of frames at a time (and a float32 motion in
+    # float64 block by block): the same distances as one pass over the float64 motion
+    import ikfit._metrics as metrics
+
+    sk, q = paper
+    whole = leg_intersections(sk, q)
+    monkeypatch.setattr(metrics, "LEG_BLOCK", 7)
+    rep = leg_intersections(sk, q.astype(np.float32))
+    np.testing.assert_allclose(rep.min_distance, whole.min_distance, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(rep.flagged, whole.flagged)
+    assert rep.n_frames == len(q)
+
+
 # -- rotations ---------------------------------------------------------------------------------
 
 

@@ -268,12 +268,12 @@ def leg_intersections(
     channels = np.asarray(channels)  # any float dtype: each block in float64, no whole copy
     n = channels.shape[0]
     closest, dmin = np.zeros(n, dtype=int), np.zeros(n)
-    for start in range(0, n, FRAME_BLOCK):  # bounded temporaries on long trials
-        pos = joint_positions(skeleton, np.asarray(channels[start : start + FRAME_BLOCK], float))
+    for start in range(0, n, LEG_BLOCK):  # bounded temporaries on long trials
+        pos = joint_positions(skeleton, np.asarray(channels[start : start + LEG_BLOCK], float))
         d = np.stack([segment_distance(pos[:, la], pos[:, lb], pos[:, ra], pos[:, rb])
                       for la, lb in idx["left"] for ra, rb in idx["right"]], axis=1)  # fmt: skip
-        closest[start : start + FRAME_BLOCK] = np.argmin(d, axis=1)
-        dmin[start : start + FRAME_BLOCK] = d.min(axis=1)
+        closest[start : start + LEG_BLOCK] = np.argmin(d, axis=1)
+        dmin[start : start + LEG_BLOCK] = d.min(axis=1)
     return LegReport(dmin, closest, tuple(pairs), float(threshold), skeleton.unit, dmin < threshold)
 
 
@@ -370,6 +370,7 @@ class RotationReport:
 
 
 FRAME_BLOCK = 4096  # frames a block when a whole-trial figure needs (frames, 3, 3) temporaries
+LEG_BLOCK = 1024  # frames a block of the legs' forward kinematics (~20 KB of temporaries a frame)
 
 
 def _rotation_angle_deg(r: np.ndarray) -> np.ndarray:

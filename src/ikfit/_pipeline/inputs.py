@@ -92,14 +92,24 @@ def read_input(path, config: Config | None, *, rate: float | None = None) -> Mar
     return data
 
 
-def prepare(data: MarkerData, config: Config, *, up: str | None = None,
-            clean: bool | None = None, lowpass_hz: float | None = None) -> Prepared:  # fmt: skip
-    """Select the config's markers (missing ones warned about and left out), convert to the
-    skeleton's unit and to Y up (``up``: argument, else config [input] up, else the file's,
-    else the markers': ``ikfit._up_axis.resolve_up``). ``clean`` (default: config [input]
-    clean, on) leaves out samples that jump (an acceleration gate) and markers while their
-    labels are swapped; ``lowpass_hz`` (default: config [input] lowpass_hz, off) low-passes the
-    trajectories (zero-lag Butterworth)."""
+@dataclasses.dataclass(frozen=True, eq=False)
+class Selection:
+    """The config's markers copied out of a capture (``select_markers``): all that ``prepare``
+    needs of its frames, so that a caller may let the capture go before the rest. ``prepare``
+    works on its copy in place: a Selection is prepared once."""
+
+    markers: MarkerData  # the config's markers present, in its order: float32, the file's unit
+    present: tuple  # their config Markers
+    missing: tuple[str, ...]  # config markers the file lacks
+    unused: tuple[str, ...]  # file markers the config does not use
+    up: str
+    up_guess: UpGuess | None
+
+
+def select_markers(data: MarkerData, config: Config, *, up: str | None = None) -> Selection:
+    """The first half of ``prepare``: the up axis decided (``up``: argument, else config [input]
+    up, else the file's, else the markers': ``ikfit._up_axis.resolve_up``) and the config's
+    markers copied out in float32 (missing ones warned about and left out)."""
     if not data.valid.any():
         raise IkfitError(
             f"every marker is missing in every frame ({data.n_frames} frames x "
@@ -122,8 +132,9 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
             f"config {config.name or 'given'} expects {few([m.name for m in config.markers])})",
             path=data.source or None,
         )
-    # this preparation's own copy (see below), in float32: the fit's precision (0.1 um at 2 m),
-    # half a float64 copy's size on a long trial; what judges it works in float64 a block at a time
+    # the preparation's own copy (``prepare`` works on it in place), in float32: the fit's
+    # precision (0.1 um at 2 m), half a float64 copy on a long trial; what judges it works in
+    # float64 a block at a time
     sel = data.select([m.name for m in present], dtype=np.float32)
     if not sel.valid.any():
         raise IkfitError(
@@ -136,11 +147,23 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
             f"{data.source}: markers missing from the file, left out of the fit: "
             f"{', '.join(missing)}",
             IkfitWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
     used = {m.name for m in present}
     unused = tuple(n for n in data.names if n not in used)
-    # From here on the preparation works in place on its own copy (select indexes one, the
+    return Selection(sel, tuple(present), missing, unused, up, up_guess)
+
+
+def prepare(data: MarkerData | Selection, config: Config, *, up: str | None = None,
+            clean: bool | None = None, lowpass_hz: float | None = None) -> Prepared:  # fmt: skip
+    """Select the config's markers (``select_markers``, unless ``data`` is its Selection
+    already), convert to the skeleton's unit and to Y up. ``clean`` (default: config [input]
+    clean, on) leaves out samples that jump (an acceleration gate) and markers while their
+    labels are swapped; ``lowpass_hz`` (default: config [input] lowpass_hz, off) low-passes the
+    trajectories (zero-lag Butterworth)."""
+    chosen = data if isinstance(data, Selection) else select_markers(data, config, up=up)
+    sel, present = chosen.markers, list(chosen.present)
+    # From here on the preparation works in place on its own copy (select_markers made it, the
     # filter makes one): a long trial's positions are copied once, not once a step.
     jumps, swaps = None, ()
     if config.input_clean if clean is None else clean:
@@ -156,20 +179,20 @@ def prepare(data: MarkerData, config: Config, *, up: str | None = None,
     pos = sel.positions.astype(np.float32, copy=False)  # the low-pass filter's is float64
     # to the skeleton's unit and Y up, as MarkerData.to_unit, .to_y_up
     pos *= unit_scale(sel.unit, config.skeleton.unit)
-    turned_y_up(pos, up)
+    turned_y_up(pos, chosen.up)
     return Prepared(
         model=MarkerModel.build(config.skeleton, present),
         positions=pos,
         weights=np.array([m.weight for m in present]),
         slack_mm=np.array([m.slack_mm for m in present]),
-        missing=missing,
-        unused=unused,
-        rate=data.rate,
-        up=up,
+        missing=chosen.missing,
+        unused=chosen.unused,
+        rate=sel.rate,
+        up=chosen.up,
         jumps=jumps,
         swaps=swaps,
         lowpass_hz=cutoff or None,
-        up_guess=up_guess,
+        up_guess=chosen.up_guess,
     )
 
 

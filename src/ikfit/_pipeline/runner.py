@@ -22,7 +22,7 @@ from .._metrics import LegReport, RotationReport
 from .._skeleton import Skeleton
 from .calibration import calibrated, calibrates_by_default
 from .diagnostics import fit_problems, measure_problems, unit_mismatch
-from .inputs import Prepared, choose_config, prepare, read_input, resolve_config
+from .inputs import Prepared, choose_config, prepare, read_input, resolve_config, select_markers
 from .methods import fit_prepared
 from .outputs import write_result_bvh
 
@@ -146,9 +146,11 @@ def run(
     cfg = with_overrides(cfg, robust=robust, prior=prior, lowpass_hz=lowpass_hz)
     anatomical = cfg.limits  # what the result is scored against, whatever the method enforces
     cfg = method_config(cfg, method)
-    prepared = prepare(data, cfg, up=up)
-    if reread is not None:  # read here: the prepared copy is all the fit needs of the frames
+    selection = select_markers(data, cfg, up=up)
+    if reread is not None:  # read here: the selection is all the rest needs of the frames
         data = data.header()
+    prepared = prepare(selection, cfg)
+    del selection  # prepared in place: its copy is the prepared markers
     subject, calibration = None, "nominal (the preset's figure)" if not cfg.calibrated else \
         "the config's (a calibrated subject)"  # fmt: skip
     named = [m.name for m in cfg.markers if m.estimated and m.name in set(prepared.model.names)]
