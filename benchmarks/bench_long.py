@@ -72,26 +72,35 @@ def child(frames: int, out: str, n_markers: int) -> None:
     }))  # fmt: skip
 
 
-def from_file(frames: int, out: str, n_markers: int, env: dict) -> dict:
-    """``ikfit run trial.trc -c trial.toml`` of ``trial(frames, n_markers)`` as a user runs it:
-    the CLI process's peak RSS and its summary's figures."""
-    import re
-    import tempfile
-
+def write_trial(frames: int, folder: str, n_markers: int) -> None:
+    """``trial(frames, n_markers)`` written to ``folder`` as trial.trc, trial.toml and the
+    skeleton.bvh it names (in a process of its own: see ``from_file``)."""
     import numpy as np
 
     from ikfit._config import config_toml
     from ikfit.io._bvh import write_bvh
     from ikfit.io._trc import write_trc
 
+    tmp = Path(folder)
+    cfg, data = trial(frames, n_markers)
+    write_trc(tmp / "trial.trc", data)
+    write_bvh(tmp / "skeleton.bvh", cfg.skeleton, np.zeros((1, cfg.skeleton.n_channels)), 1 / 120)
+    (tmp / "trial.toml").write_text(config_toml(cfg, "skeleton.bvh"))
+
+
+def from_file(frames: int, out: str, n_markers: int, env: dict) -> dict:
+    """``ikfit run trial.trc -c trial.toml`` of ``trial(frames, n_markers)`` as a user runs it:
+    the CLI process's peak RSS and its summary's figures. The trial is written by a process of
+    its own: a child's peak RSS counts the pages it shares with its parent between fork and
+    exec, and this process, had it made the hour's trial, would be 2.5 GB at that moment (the
+    figure measured for the hour before 2026-12-20 evening was that: this process's size)."""
+    import re
+    import tempfile
+
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        cfg, data = trial(frames, n_markers)
-        write_trc(tmp / "trial.trc", data)
-        del data
-        write_bvh(tmp / "skeleton.bvh", cfg.skeleton, np.zeros((1, cfg.skeleton.n_channels)),
-                  1 / 120)  # fmt: skip
-        (tmp / "trial.toml").write_text(config_toml(cfg, "skeleton.bvh"))
+        subprocess.run([sys.executable, __file__, "--write", str(frames), str(tmp), "--markers",
+                        str(n_markers)], env=env, check=True)  # fmt: skip
         cmd = [sys.executable, "-m", "ikfit._cli", "run", str(tmp / "trial.trc"), "-c",
                str(tmp / "trial.toml"), "-o", out]  # fmt: skip
         t0 = time.perf_counter()
@@ -122,10 +131,13 @@ def main() -> None:
                     help="write each trial as a TRC and convert it with the ikfit run CLI")
     ap.add_argument("--markers", type=int, default=40)
     ap.add_argument("--child", type=int)
+    ap.add_argument("--write", nargs=2, metavar=("FRAMES", "FOLDER"))
     ap.add_argument("--out", default="/tmp/ikfit_bench_long.bvh")
     a = ap.parse_args()
     if a.child:
         return child(a.child, a.out, a.markers)
+    if a.write:
+        return write_trial(int(a.write[0]), a.write[1], a.markers)
     sizes = [*a.frames, *([432000] if a.full else [])]
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT / "src"),
            **({"BENCH_LONG_CACHE": a.cache, "IKFIT_CACHE_DIR": a.cache} if a.cache else {})}  # fmt: skip
