@@ -156,8 +156,9 @@ def select_markers(data: MarkerData, config: Config, *, up: str | None = None) -
 
 def prepare(data: MarkerData | Selection, config: Config, *, up: str | None = None,
             clean: bool | None = None, lowpass_hz: float | None = None) -> Prepared:  # fmt: skip
-    """Select the config's markers (``select_markers``, unless ``data`` is its Selection
-    already), convert to the skeleton's unit and to Y up. ``clean`` (default: config [input]
+    """Select the config's markers (``select_markers``, with ``up``; unless ``data`` is its
+    Selection already, whose up axis is decided), convert to the skeleton's unit and to Y up.
+    ``clean`` (default: config [input]
     clean, on) leaves out samples that jump (an acceleration gate) and markers while their
     labels are swapped; ``lowpass_hz`` (default: config [input] lowpass_hz, off) low-passes the
     trajectories (zero-lag Butterworth)."""
