@@ -20,6 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ._errors import IkfitError
+from ._markers import float_array
 from ._units import unit_scale
 from .io._labels import side_and_stem
 
@@ -57,9 +58,7 @@ dominates them (noise sigma gives ``sqrt(6) sigma rate**2``: 1 mm at 200 frames/
 def _check_positions(positions) -> np.ndarray:
     """The positions as an array, float32 kept (not copied: a long trial's prepared markers
     are float32); what judges them converts each block it takes to float64."""
-    p = np.asarray(positions)
-    if p.dtype not in (np.float32, np.float64):
-        p = p.astype(float)
+    p = float_array(positions)
     if p.ndim != 3 or p.shape[2] != 3:
         raise IkfitError(f"positions must be (frames, markers, 3), got {p.shape}")
     return p
@@ -224,7 +223,8 @@ def candidate_pairs(
             for j in range(i + 1, m):
                 idx = np.flatnonzero(seen[i] & seen[j])[:first_frames]
                 if idx.size:
-                    d = np.median(np.linalg.norm(p[idx, i] - np.asarray(p[idx, j], float), axis=-1))
+                    pi, pj = np.asarray(p[idx, i], float), np.asarray(p[idx, j], float)
+                    d = np.median(np.linalg.norm(pi - pj, axis=-1))
                     dist[i, j] = dist[j, i] = d
         for i in range(m):
             j = int(np.argmin(dist[i]))

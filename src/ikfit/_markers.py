@@ -33,9 +33,7 @@ class MarkerData:
     meta: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
-        pos = np.asarray(self.positions)
-        if pos.dtype not in (np.float32, np.float64):
-            pos = pos.astype(float)
+        pos = float_array(self.positions)
         object.__setattr__(self, "positions", pos)
         object.__setattr__(self, "names", tuple(self.names))
         object.__setattr__(self, "unit", normalize_unit(self.unit, path=self.source or None))
@@ -129,6 +127,13 @@ class Marker:
     slack_mm: float = 0.0
     tracking: bool = False
     estimated: bool = False
+
+
+def float_array(x) -> np.ndarray:
+    """``x`` as an array of float32 or float64, kept as it is (not copied: a long trial's
+    float32 markers or motion); any other dtype as float64."""
+    a = np.asarray(x)
+    return a if a.dtype in (np.float32, np.float64) else a.astype(np.float64)
 
 
 Y_UP_BLOCK = 8192  # frames turned at once (bounded temporaries on long trials)

@@ -41,6 +41,7 @@ from .. import _exported
 from .._errors import IkfitError
 from .._exported import filter_jit
 from .._kinematics import MarkerModel
+from .._markers import float_array
 from .._rotations import nearest_form
 from .._skeleton import is_rotation
 from .._units import unit_scale
@@ -173,9 +174,7 @@ class _Setup:
 
 def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=None, *,
            independent=False, starts=None, priors=None, rate=None) -> _Setup:  # fmt: skip
-    positions = np.asarray(positions)  # float32 (prepared) or float64, not copied
-    if positions.dtype not in (np.float32, np.float64):
-        positions = positions.astype(float)
+    positions = float_array(positions)  # float32 (prepared) or float64, not copied
     n_frames, n_markers = positions.shape[:2]
     if n_markers != len(model.names):
         raise IkfitError(f"fit: {n_markers} marker columns for {len(model.names)} model markers")

@@ -30,6 +30,7 @@ import numpy as np
 
 from .._atomic import atomic_write
 from .._errors import IkfitError, IkfitWarning
+from .._markers import float_array
 from .._skeleton import CHANNEL_NAMES, END_SUFFIX, Skeleton
 from .._units import normalize_unit
 
@@ -441,9 +442,7 @@ def write_bvh(
 def _check_motion(skeleton: Skeleton, motion) -> np.ndarray:
     """The motion as an array of floats: float32 (a fit's own precision) stays float32, not a
     whole float64 copy of a long trial; each written block is formatted in float64."""
-    motion = np.asarray(motion)
-    if not np.issubdtype(motion.dtype, np.floating):
-        motion = motion.astype(np.float64)
+    motion = float_array(motion)
     if motion.ndim != 2 or motion.shape[1] != skeleton.n_channels:
         raise IkfitError(
             f"motion must be (frames, {skeleton.n_channels} channels), got {motion.shape}"

@@ -42,6 +42,7 @@ from .._errors import IkfitError, IkfitWarning
 from .._markers import MarkerData
 from .._units import UNIT_ALIASES, normalize_unit
 from ._tabular import (
+    LineCells,
     TextLines,
     check_grid,
     check_names_writable,
@@ -49,6 +50,7 @@ from ._tabular import (
     check_up,
     decimals,
     format_rows,
+    half_digit,
     normalize_gaps,
     parse_frame_number,
     parse_number,
@@ -340,7 +342,10 @@ def read_csv(
     positions, numbers = positions[:n], numbers[:n]
     frames = frames[:n] if cols.frame is not None else None
     times = times[:n] if cols.time is not None else np.empty(0)
-    time_cells = _Cells(lines, numbers, delimiter, cols.time)  # read again for a message only
+    def cells_of(line: str) -> list[str]:
+        return next(csv.reader([line], delimiter=delimiter, skipinitialspace=True))
+
+    time_cells = LineCells(lines, numbers, cells_of, cols.time)  # read again for a message only
 
     skips = np.flatnonzero(np.diff(frames) != 1) + 1 if frames is not None else []
     if len(skips):
@@ -351,7 +356,7 @@ def read_csv(
             IkfitWarning,
             stacklevel=2,
         )
-    half = 0.5 * 10.0**-places * cols.time_scale if times.size else 0.0
+    half = half_digit(places, cols.time_scale) if times.size else 0.0
     if rate is None:
         if times.size < 2:
             raise IkfitError(
@@ -393,23 +398,6 @@ def read_csv(
         source=str(path),
         meta=meta,
     )
-
-
-class _Cells:
-    """Column ``column`` of the rows ending on lines ``numbers`` (1-based), each parsed again
-    from the file when asked: what names a time in a message, without holding every cell."""
-
-    def __init__(self, lines, numbers, delimiter: str, column: int | None):
-        self.lines, self.numbers, self.delimiter, self.column = lines, numbers, delimiter, column
-
-    def __len__(self) -> int:
-        return len(self.numbers)
-
-    def __getitem__(self, i: int) -> str:
-        line = self.lines[int(self.numbers[i]) - 1]
-        return next(csv.reader([line], delimiter=self.delimiter, skipinitialspace=True))[
-            self.column
-        ].strip()
 
 
 def write_csv(path, data: MarkerData, *, precision: int = 5, protect=()) -> None:

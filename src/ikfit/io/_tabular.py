@@ -267,7 +267,27 @@ def _simplest_rate(times, lo, hi, near, half, frames=None) -> float | None:
 
 def time_resolution(cells: list[str], scale: float = 1.0) -> float:
     """Half the last printed digit of a time column, in seconds (``scale``: file unit to s)."""
-    return 0.5 * 10.0 ** -max(decimals(c) for c in cells) * scale
+    return half_digit(max(decimals(c) for c in cells), scale)
+
+
+def half_digit(places: int, scale: float = 1.0) -> float:
+    """Half the last digit of numbers printed with ``places`` decimals, times ``scale``."""
+    return 0.5 * 10.0**-places * scale
+
+
+class LineCells:
+    """Column ``column`` of the rows on lines ``numbers`` (1-based) of ``lines``, each split
+    again (``split``: a line to its cells) when asked: what names a cell in a message, without
+    holding every row's."""
+
+    def __init__(self, lines, numbers, split, column: int):
+        self.lines, self.numbers, self.split, self.column = lines, numbers, split, column
+
+    def __len__(self) -> int:
+        return len(self.numbers)
+
+    def __getitem__(self, i: int) -> str:
+        return self.split(self.lines[int(self.numbers[i]) - 1])[self.column]
 
 
 def rate_from_times(times, cells, lines, *, path, half=None, frames=None) -> float:

@@ -55,6 +55,7 @@ from .._markers import MarkerData
 from .._units import normalize_unit
 from .._up_axis import guess_up
 from ._tabular import (
+    LineCells,
     TextLines,
     check_grid,
     check_names_writable,
@@ -63,6 +64,7 @@ from ._tabular import (
     decimals,
     format_rate,
     format_rows,
+    half_digit,
     normalize_gaps,
     parse_frame_number,
     parse_number,
@@ -192,17 +194,17 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
     # Data rows, parsed straight into one array: no row's cells are kept (an hour's capture is
     # half a billion of them), so an infinite cell is found again from its line.
     width = 3 * n_markers
-    n_rows = sum(1 for line in lines[5:] if line.strip())
-    coords = np.empty((n_rows, width))
-    times = np.full(n_rows, np.nan)  # NaN: a row without a time
-    frames = np.empty(n_rows, dtype=np.int64)
-    line_numbers = np.empty(n_rows, dtype=np.int64)
+    room = max(len(lines) - 5, 0)  # a row a line at most (blank lines are none)
+    coords = np.empty((room, width))
+    times = np.full(room, np.nan)  # NaN: a row without a time
+    frames = np.empty(room, dtype=np.int64)
+    line_numbers = np.empty(room, dtype=np.int64)
     places = 0  # the most decimals a time cell prints: the times' resolution
     i = 0
     for number, line in enumerate(lines[5:], start=6):
         if not line.strip():
             continue
-        if i == n_rows:
+        if i == room:
             raise IkfitError("the file changed while it was read", path=path, line=number)
         row = split(line)
         if len(row) < 2 or not row[0].strip():
@@ -218,8 +220,9 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
         coords[i] = _floats(values, names, path, number)
         line_numbers[i] = number
         i += 1
-    if i != n_rows:
-        raise IkfitError("the file changed while it was read", path=path)
+    n_rows = i
+    coords, times, frames, line_numbers = (a[:n_rows] for a in (coords, times, frames,
+                                                                line_numbers))  # fmt: skip
     bad = np.flatnonzero(np.isinf(coords).any(axis=1))
     if bad.size:  # one check of the whole array, not one a cell; the cell named from its line
         number = int(line_numbers[bad[0]])
@@ -246,11 +249,11 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
         check_grid(
             times[timed],
             rate,
-            _Cells(lines, line_numbers[timed], split, 1),  # read again for a message only
-            [int(n) for n in line_numbers[timed]],
+            LineCells(lines, line_numbers[timed], split, 1),  # read again for a message only
+            line_numbers[timed],
             path=path,
             fatal=False,
-            half=0.5 * 10.0**-places,
+            half=half_digit(places),
             rows=timed,
         )
     zero_gaps = normalize_gaps(positions, names, path=path)
@@ -273,20 +276,6 @@ def read_trc(path, *, up: str | None = None) -> MarkerData:
         source=str(path),
         meta=meta,
     )
-
-
-class _Cells:
-    """Column ``column`` of the data rows on ``numbers`` (1-based lines), each read from the
-    file when asked: what names an off-grid time in a message, without holding every cell."""
-
-    def __init__(self, lines, numbers, split, column: int):
-        self.lines, self.numbers, self.split, self.column = lines, numbers, split, column
-
-    def __len__(self) -> int:
-        return len(self.numbers)
-
-    def __getitem__(self, i: int) -> str:
-        return self.split(self.lines[int(self.numbers[i]) - 1])[self.column]
 
 
 def _count(cell: str, key: str, path) -> int:
