@@ -19,6 +19,9 @@ captures come out right by default").
 (4) The gait2354 walk against OpenSim's reference IK (``subject01_walk1_ik.mot``, 0.4-1.6 s):
     hip, knee and ankle flexion, default run and with ``--static subject01_static.trc``; and the
     mean frame marker RMS over those frames against OpenSim's own 21.94 mm (bench_accuracy).
+    Also with ``--no-calibrate``, the preset as it is -- OpenSim's own scaled model and marker
+    placement, the model the reference was computed on -- with its ankles hinged
+    (``[solver.hinge]``, as the reference's IK setup holds the subtalar) and not.
 (5) Whole-process cost, persistent compilation cache warm (one run first to fill it): ``ikfit
     run FILE`` against ``ikfit run FILE --no-calibrate``, and ``ikfit calibrate STATIC`` against
     ``ikfit run STATIC --no-calibrate``, median of ``--repeat`` runs each.
@@ -27,6 +30,7 @@ captures come out right by default").
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import subprocess
 import sys
 import tempfile
@@ -159,7 +163,12 @@ def gait2354_reference():
     print("| run | coordinate | correlation | RMS difference deg | mean offset deg |")
     print("|---|---|---|---|---|")
     rms_rows = []
-    for name, kw in (("default", {}), ("--static", {"static": folder / "subject01_static.trc"})):
+    free_ankle = ikfit.preset_config("gait2354")
+    free_ankle = free_ankle.replace(solver=dataclasses.replace(free_ankle.solver, hinge=()))
+    for name, kw in (("default", {}), ("--static", {"static": folder / "subject01_static.trc"}),
+                     ("--no-calibrate (OpenSim's scaled model)", {"self_calibrate": False}),
+                     ("--no-calibrate, ankle not hinged", {"self_calibrate": False,
+                                                          "config": free_ankle})):  # fmt: skip
         r = _quiet_run(data=ikfit.read_markers(folder / "subject01_walk1.trc"), **kw)
         t = np.arange(r.fit.n_frames) / r.rate
         sel = (t >= 0.4 - 1e-9) & (t <= 1.6 + 1e-9)

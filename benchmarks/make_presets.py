@@ -27,9 +27,11 @@ Two skeletons are built from adult anthropometry, one from an OpenSim model:
   Each BVH joint is an OpenSim body, placed at the joint that moves it; marker offsets are the
   model's marker locations in the body's frame. Approximations, because BVH rotates about the
   frame axes only: the knee's moving centre (its translations are splines of the knee angle) is a
-  fixed hinge at its place at knee angle 0; the oblique ankle and subtalar axes become one
-  3-channel joint at the ankle (``talus_*``) with ``calcn_*`` fused to it; ``mtp`` is a
-  ``Zrotation`` hinge no marker sees (locked). The left hip's adduction and rotation axes are
+  fixed hinge at its place at knee angle 0; the ankle is a 3-channel joint (``talus_*``) held to
+  OpenSim's oblique ankle axis (``[solver] hinge``: the one coordinate of that joint), with
+  ``calcn_*`` fused to it: the subtalar, which the example's IK setup holds at 0 (a coordinate
+  task of weight 1000), moves nothing; ``mtp``, held the same way, is a ``Zrotation`` hinge no
+  marker sees (locked). The left hip's adduction and rotation axes are
   OpenSim's negated, so those BVH angles have the opposite sign to OpenSim's ``*_l`` coordinates.
 """
 
@@ -216,9 +218,12 @@ GAIT2354_BODIES = {  # body: BVH channels (OpenSim's rotation axes, in their ord
 
 
 def gait2354(osim: Path):
-    """The gait2354 skeleton (mm) and its markers [(name, body, offset mm)] from an .osim file."""
+    """The gait2354 skeleton (mm), its markers [(name, body, offset mm)] and its hinges
+    [(body, axis)] from an .osim file: a body of three BVH rotation channels whose joint has one
+    rotational coordinate turns about that coordinate's axis (the joint's parent frame is
+    unrotated, checked below, so the axis is the BVH joint's rest frame's)."""
     doc = ET.parse(osim).getroot()
-    rows, markers = [], []
+    rows, markers, hinges = [], [], []
     defaults = {c.get("name"): float(c.findtext("default_value")) for c in doc.iter("Coordinate")}
     for joint in doc.iter("CustomJoint"):
         frames = {f.get("name"): f for f in joint.iter("PhysicalOffsetFrame")}
@@ -239,6 +244,11 @@ def gait2354(osim: Path):
                 value = _axis_value(list(axis)[-1], defaults.get(coord, 0.0))
                 t += _floats(axis.findtext("axis")) * value
         offset = _floats(parent_f.findtext("translation")) + t
+        turns = [_floats(axis.findtext("axis")) for axis in joint.iter("TransformAxis")
+                 if axis.get("name").startswith("rotation")
+                 and (axis.findtext("coordinates") or "").strip()]  # fmt: skip
+        if sum(c.endswith("rotation") for c in GAIT2354_BODIES[child]) == 3 and len(turns) == 1:
+            hinges.append((child, tuple(turns[0] / np.linalg.norm(turns[0]))))
         rows.append((child, None if parent == "ground" else parent, tuple(1000.0 * offset),
                      GAIT2354_BODIES[child]))  # fmt: skip
     for m in doc.iter("Marker"):
@@ -250,7 +260,7 @@ def gait2354(osim: Path):
     ends = {"torso": top}
     for s in "rl":
         ends[f"toes_{s}"] = tuple(np.subtract(toe[s], mtp[f"toes_{s}"]))
-    return make_skeleton(rows, unit="mm", end_sites=ends), markers
+    return make_skeleton(rows, unit="mm", end_sites=ends), markers, hinges
 
 
 # -- output ----------------------------------------------------------------------------------
@@ -275,7 +285,7 @@ TRACKING = re.compile(r"(THI|TIB|SHA|UPA|FRM)$|\.(Thigh|Shank)\.")
 
 
 def _toml(header: str, bvh: str, markers, lock: list[str], lock_note: str, limits=(),
-          weights=None) -> str:  # fmt: skip
+          weights=None, hinges=()) -> str:  # fmt: skip
     lines = [f"# {ln}" if ln else "#" for ln in header.strip().splitlines()]
     lines += ["", "[skeleton]", f'bvh = "{bvh}"', 'unit = "mm"', "", "[markers]"]
     keys = [n if n.replace("_", "").isalnum() else f'"{n}"' for n, _, _ in markers]
@@ -293,6 +303,10 @@ def _toml(header: str, bvh: str, markers, lock: list[str], lock_note: str, limit
     lines.append("lock = [")
     lines += [f'  "{x}",' for x in lock]
     lines.append("]")
+    if hinges:
+        lines.append("# Joints that turn about one axis (in their rest frame), as OpenSim's do.")
+        lines.append("[solver.hinge]")
+        lines += [f"{joint} = [{', '.join(f'{v:.8g}' for v in axis)}]" for joint, axis in hinges]
     if limits:
         note, rows = limits
         lines += ["", *[f"# {ln}" for ln in note.strip().splitlines()], "[limits]"]
@@ -384,7 +398,7 @@ def outputs(osim: Path | None) -> dict[str, str]:
         (PIG_LIMIT_NOTE, _leg_limits()),
     )  # fmt: skip
     if osim is not None and osim.is_file():
-        sk, markers = gait2354(osim)
+        sk, markers, hinges = gait2354(osim)
         setup = osim.parent / "subject01_Setup_IK.xml"
         weights = setup_weights(setup) if setup.is_file() else None
         out["gait2354.bvh"] = _bvh_text(sk)
@@ -394,15 +408,19 @@ def outputs(osim: Path | None) -> dict[str, str]:
             "its bodies, at the model's locations. The arm, elbow, wrist and temple markers of\n"
             "the example's TRC files are not on the model (it has no arms), so they are unused.\n"
             "Axes: OpenSim's (X forward, Y up, Z right), millimetres. The knee is a fixed hinge\n"
-            "at its knee-angle-0 centre (OpenSim's moves along a spline); ankle and subtalar are\n"
-            "one 3-channel joint on talus_*; calcn_* is fused to it. Marker weights are those of\n"
+            "at its knee-angle-0 centre (OpenSim's moves along a spline). The ankle turns about\n"
+            "OpenSim's oblique ankle axis only (talus_*, [solver.hinge]); calcn_* is fused to it,\n"
+            "the subtalar and mtp held at 0 as the example's IK setup holds them (coordinate\n"
+            "tasks of weight 1000): with a free 3-channel ankle and the model's own markers, the\n"
+            "left knee and ankle flexion differ from OpenSim's by 4.5 and 1.6 deg RMS (r 0.990,\n"
+            "0.973), with the hinge by 0.6 and 0.8 (r 1.000, 0.994). Marker weights are those of\n"
             "the example's IK setup (subject01_Setup_IK.xml: pelvis markers 10, head 0.1 ...;\n"
             "markers it does not list, 1): with equal weights the pelvis tilts 7 degrees from\n"
             "OpenSim's and the hip flexion follows it. Generated by benchmarks/make_presets.py\n"
             "from the .osim and the setup (edit that, not this).",
             "gait2354.bvh", markers, ["toes_r", "toes_l"],
             "The toes (mtp) carry no marker in gait2354 (the toe markers are on calcn).",
-            (GAIT2354_LIMIT_NOTE, _gait2354_limits()), weights,
+            (GAIT2354_LIMIT_NOTE, _gait2354_limits()), weights, hinges,
         )  # fmt: skip
     return out
 

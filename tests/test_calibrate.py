@@ -171,13 +171,14 @@ def test_calibration_on_the_trial_through_run_and_compare(legs):
 
 
 def test_knee_axis_rows_are_zero_for_a_hinge_and_their_jacobian_is_the_derivative():
-    """The joint solve holds a knee to its flexion axis (``knee_rows``): zero for any turn about
+    """The joint solve holds a knee to its flexion axis (``axis_rows``): zero for any turn about
     the axis, whatever the channel order, non-zero off it; the Jacobian against jax.jacfwd of
     the rows through forward kinematics (an independent derivative)."""
     import jax
     import jax.numpy as jnp
 
-    from ikfit._calibrate import hinge_channels, knee_rows
+    from ikfit._calibrate import hinge_channels
+    from ikfit._fit.problem import axis_rows
     from ikfit._kinematics import forward_kinematics
     from ikfit._rotations import euler_to_matrix_np, matrix_to_euler_np
 
@@ -191,7 +192,7 @@ def test_knee_axis_rows_are_zero_for_a_hinge_and_their_jacobian_is_the_derivativ
     axes = jnp.asarray(axis[None])
 
     def rows(q):
-        return knee_rows(spec, axes, 1.0, forward_kinematics(sk, q), len(free))
+        return axis_rows(spec, axes, 1.0, forward_kinematics(sk, q), len(free))
 
     rng = np.random.default_rng(0)
     q = rng.normal(scale=20.0, size=sk.n_channels)

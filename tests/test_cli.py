@@ -105,6 +105,12 @@ def test_missing_output_folder_is_refused(demo, tmp_path, capsys):
         ('[skeleton]\npreset = "paper"\n[markers]\nLKNE = { joint = "Left Shin", offset = [1, 2] }\n',
          "offset must be three numbers"),
         ("[skeleton\n", "not valid TOML"),
+        ('[skeleton]\npreset = "paper"\n[markers]\nLKNE = { joint = "Left Shin" }\n[solver]\n'
+         'hinge = { Knee = [0, 0, 1] }\n', "hinge: the skeleton has no joint 'Knee'"),
+        ('[skeleton]\npreset = "paper"\n[markers]\nLKNE = { joint = "Left Shin" }\n[solver]\n'
+         'hinge = { "Left Shin" = [0, 0, 0] }\n', "expected a nonzero axis"),
+        ('[skeleton]\npreset = "paper"\n[markers]\nLKNE = { joint = "Left Shin" }\n[solver]\n'
+         'hinge = { Hip = [1, 0, 0] }\n', "'Hip' is the root"),
     ],
 )  # fmt: skip
 def test_config_mistakes_are_named(demo, tmp_path, capsys, toml, expect):

@@ -212,7 +212,9 @@ def test_tree_normal_equations_are_the_dense_products(data_dir, layout):
     """J^T J and J^T r formed from the tree's structure (what ikfit's solver takes on a large
     marker set) against the dense product of ``marker_jacobian`` (itself checked against
     ``jax.jacfwd``): the CMU body, 2 markers a joint, some markers missing, joint limits
-    crossed, position channels on every joint, the figure 30 m from the origin."""
+    crossed, two joints held to hinges (their rows' Jacobian: ``axis_rows``, checked against
+    ``jax.jacfwd`` in test_calibrate), position channels on every joint, the figure 30 m from
+    the origin."""
     from ikfit._fit.driver import _setup
     from ikfit._fit.problem import _residual_and_jacobian, _residual_and_normal, _tree_layout
     from ikfit._synth_layouts import with_dummy_root, with_position_channels
@@ -229,7 +231,8 @@ def test_tree_normal_equations_are_the_dense_products(data_dir, layout):
     model = MarkerModel.build(sk, markers)
     p = model_markers_batch(model, q) + rng.normal(scale=0.05, size=(5, len(markers), 3))
     limits = {"LeftKnee": {"Xrotation": (0.0, 5.0)}, "RightHip": {"Zrotation": (-5.0, 5.0)}}
-    s = _setup(model, p, None, None, SolverOptions(), limits)
+    hinge = (("RightKnee", (0.3, 0.1, 1.0)), ("LeftAnkle", (1.0, 0.0, 0.2)))  # two axes' rows
+    s = _setup(model, p, None, None, SolverOptions(hinge=hinge), limits)
     lay = _tree_layout(s.problem)
     assert lay is not None and lay.cheaper  # a large marker set: the tree's form is used
     cast = lsq.to_device(s.dtype)
@@ -239,7 +242,8 @@ def test_tree_normal_equations_are_the_dense_products(data_dir, layout):
     r_dense, (jac, _) = jax.jit(_residual_and_jacobian)(cast(y), args)
     r_tree, (ne, _) = jax.jit(_residual_and_normal)(cast(y), args)
     jac, r_dense = np.asarray(jac, float), np.asarray(r_dense, float)
-    assert np.abs(jac[-s.free.size:]).max() > 0  # a limit is crossed: its rows count
+    assert np.abs(jac[-6 - s.free.size:-6]).max() > 0  # a limit is crossed: its rows count
+    assert np.abs(r_dense[-6:]).max() > 0  # both joints are off their hinges' axes
     np.testing.assert_array_equal(np.asarray(r_tree), np.asarray(r_dense, np.float32))
     normal, grad = jac.T @ jac, jac.T @ r_dense
     np.testing.assert_allclose(ne.matrix, normal, atol=3e-5 * np.abs(normal).max())
@@ -288,3 +292,64 @@ def test_frames_per_second_after_compilation_only_where_later_chunks_ran(paper, 
     assert many.seconds == 5.0
     assert many.steady_fps == 53 / 4
     np.testing.assert_allclose(many.channels, one.channels, atol=1e-3)  # chunking changes nothing
+
+
+def _turn(axis, angle_deg):
+    """The rotation matrix of ``angle_deg`` about ``axis`` (Rodrigues, numpy: independent of
+    ikfit's rotations)."""
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    t = np.radians(angle_deg)
+    return np.eye(3) + np.sin(t) * k + (1 - np.cos(t)) * k @ k
+
+
+def _axis_and_angle(m):
+    """(unit axis, degrees) of a rotation matrix (numpy)."""
+    angle = np.degrees(np.arccos(np.clip((np.trace(m) - 1) / 2, -1, 1)))
+    v = np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])
+    return v / max(np.linalg.norm(v), 1e-12), angle
+
+
+def test_a_hinge_holds_its_joint_to_the_axis_and_finds_the_truths_angle():
+    """gait2354's ankles turn about OpenSim's oblique ankle axis (``[solver.hinge]``). A walk-like
+    motion whose talus turns about that axis only (the truth, its Euler channels from the
+    matrices), markers with 2 mm noise: fitted with the hinge, every frame's talus rotation
+    stays on the axis and its angle about it is the truth's; without the hinge the noise turns
+    it off the axis. Rotations compared as matrices (numpy), not through ikfit's Euler code."""
+    from ikfit._rotations import euler_to_matrix_np, matrix_to_euler_np
+
+    cfg = preset_config("gait2354")
+    sk = cfg.skeleton
+    assert dict(cfg.solver.hinge)["talus_r"][2] > 0.97  # the preset's own axis, near Z
+    axis = np.array(dict(cfg.solver.hinge)["talus_r"])
+    n = 60
+    t = np.linspace(0, 2 * np.pi, n)
+    q = np.tile(sk.zero_frame(), (n, 1))
+    q[:, sk.channel_index("pelvis", "Xposition")] = np.linspace(0, 800, n)
+    for side, phase in (("r", 0.0), ("l", np.pi)):
+        q[:, sk.channel_index(f"femur_{side}", "Zrotation")] = 20 * np.sin(t + phase)
+        q[:, sk.channel_index(f"tibia_{side}", "Zrotation")] = -30 - 25 * np.sin(t + phase)
+    theta = 15 * np.sin(2 * t) - 5  # the right ankle's angle about its axis, degrees
+    rot = [sk.channel_index("talus_r", c) for c in ("Zrotation", "Xrotation", "Yrotation")]
+    q[:, rot] = np.array([matrix_to_euler_np(_turn(axis, a), "ZXY")[0] for a in theta])
+    model = MarkerModel.build(sk, list(cfg.markers))
+    p = model_markers_batch(model, q)
+    p = p + np.random.default_rng(0).normal(scale=2.0, size=p.shape)
+    weights = [m.weight for m in cfg.markers]
+
+    def talus(options):
+        res = fit(model, p, weights=weights, options=options, limits=cfg.limits)
+        assert res.converged.all()
+        return [_axis_and_angle(euler_to_matrix_np(c, "ZXY")) for c in res.channels[:, rot]]
+
+    plain = dataclasses.replace(cfg.solver.plain(), dtype="float32")
+    held = talus(plain)
+    found = np.array([ang * np.sign(ax @ axis) for ax, ang in held])
+    off = [np.degrees(np.arcsin(min(np.linalg.norm(np.cross(ax, axis)), 1.0)))
+           for ax, ang in held if ang > 2.0]  # fmt: skip
+    assert np.sqrt(np.mean((found - theta) ** 2)) < 1.0
+    assert max(off) < 0.5  # on the axis (an angle of a few degrees leaves its axis noisy)
+    free = talus(dataclasses.replace(plain, hinge=()))
+    off_free = [np.degrees(np.arcsin(min(np.linalg.norm(np.cross(ax, axis)), 1.0)))
+                for ax, ang in free if ang > 2.0]  # fmt: skip
+    assert max(off_free) > 5 * max(off)  # the rows are what holds it

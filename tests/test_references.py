@@ -55,6 +55,31 @@ def test_gait2354_walk_agrees_with_opensims_reference_ik(data_dir):
     assert cor >= 0.99 and rms <= 3.0, (cor, rms, off)
 
 
+def test_on_opensims_own_model_ikfit_finds_opensims_angles(data_dir):
+    """The preset not calibrated is OpenSim's scaled subject01 model (its marker placement, its
+    segment lengths), with its ankles turning about OpenSim's ankle axis only (``[solver.hinge]``,
+    as the example's IK setup holds the subtalar at 0). On that model ikfit's fit and OpenSim's
+    IK are two solvers of one problem: hip, knee and ankle flexion r >= 0.99 and RMS <= 1.5 deg
+    on both sides (measured 0.2-0.9 deg). With the ankle's three channels free instead the left
+    knee is 4.5 deg RMS off (benchmarks/README.md): the hinge is part of the model."""
+    folder = data_dir / "opensim-gait2354"
+    labels, t_ref, ref = read_angles(folder / "subject01_walk1_ik.mot")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = ikfit.run(data=ikfit.read_markers(folder / "subject01_walk1.trc"),
+                      self_calibrate=False)  # fmt: skip
+    assert r.ok and r.subject is None
+    t = np.arange(r.fit.n_frames) / r.rate
+    sel = (t_ref >= 0.4 - 1e-9) & (t_ref <= 1.6 + 1e-9)
+    sk = r.skeleton
+    for coord, joint in (("hip_flexion_r", "femur_r"), ("hip_flexion_l", "femur_l"),
+                         ("knee_angle_r", "tibia_r"), ("knee_angle_l", "tibia_l"),
+                         ("ankle_angle_r", "talus_r"), ("ankle_angle_l", "talus_l")):  # fmt: skip
+        ours = np.interp(t_ref, t, r.fit.channels[:, sk.channel_index(joint, "Zrotation")])
+        cor, rms, off = _stats(ours[sel], ref[sel, labels.index(coord)])
+        assert cor >= 0.99 and rms <= 1.5, (coord, cor, rms, off)
+
+
 def test_gait2354_walk_with_its_static_trial_fits_closer_than_opensim(data_dir):
     """With ``--static``: mean frame marker RMS over 0.4-1.6 s below OpenSim 4.6's own IK of the
     example (its setup file and scaled model: 21.94 mm, ``bench_accuracy.opensim_setup_rms_mm``;

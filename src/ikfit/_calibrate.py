@@ -58,7 +58,7 @@ from ._exported import filter_jit
 from ._fit.channels import free_channels
 from ._fit.driver import _setup, chunk_length, fit, trial_chunk
 from ._fit.options import PLAIN_PRIOR, SolverOptions, channel_ref
-from ._fit.problem import frame_rows, to_device
+from ._fit.problem import axis_rows, frame_rows, to_device
 from ._fit.schur_lm import SchurLevenbergMarquardt, SharedJacobian
 from ._kinematics import MarkerModel, model_markers_batch, motion_poses
 from ._markers import Marker
@@ -502,7 +502,7 @@ def _joint_fn(y, args):
     def frame(q, meas, w):
         r, jac, pose = frame_rows(q, (problem, joint.base_channels, meas, w))
         if joint.knees:
-            r_k, j_k = knee_rows(joint.knees, joint.knee_axes, joint.knee_k, pose, jac.shape[1])
+            r_k, j_k = axis_rows(joint.knees, joint.knee_axes, joint.knee_k, pose, jac.shape[1])
             r, jac = jnp.concatenate([r, r_k]), jnp.concatenate([jac, j_k])
         rot_j = pose.rotations[jm]  # (M, 3, 3)
         # d marker / d (scales, spins), (M, 3, G + J), weighted like the rows
@@ -527,25 +527,6 @@ def _joint_fn(y, args):
     r_b, j_b, dense, own = jax.vmap(frame)(blocks, measured, w_sqrt)
     r_s = joint.prior_c @ p - joint.prior_c0
     return (r_b, r_s), ((j_b, SharedJacobian(dense, own), joint.prior_c), None)
-
-
-def knee_rows(knees, axes, k: float, pose, n_free: int):
-    """The held knees' axis rows (3 a knee; ``knees`` as ``_Joint.knees``, ``axes`` their
-    flexion axes, ``k`` the rows' weight) and their Jacobian in the free channels: with R_t,
-    R_k the thigh's and the shank's world rotations, ``v = R_t^T R_k a - a``; a knee channel of
-    world axis w turns R_k a by ``w x R_k a`` per radian, and the thigh's channels turn both
-    alike (v depends on the knee's own channels only)."""
-    rows, jacs = [], []
-    for h, (node, parent, places, chans) in enumerate(knees):
-        a = axes[h]
-        ra = pose.rotations[node] @ a
-        rt = pose.rotations[parent]
-        rows.append(k * (rt.T @ ra - a))
-        j = jnp.zeros((3, n_free), ra.dtype)
-        for place, chan in zip(places, chans, strict=True):
-            j = j.at[:, place].set(k * DEG * (rt.T @ jnp.cross(pose.channel_axes[chan], ra)))
-        jacs.append(j)
-    return jnp.concatenate(rows), jnp.concatenate(jacs)
 
 
 @filter_jit
@@ -660,6 +641,11 @@ def calibrate(
     groups = scale_groups(sk0, symmetric)
     w_marker = np.array([m.weight for m in markers], dtype=float)
     held, spins, knees = hinge_channels(sk0) if hinge else ([], {}, {})
+    # a joint the options hold to its own axis (SolverOptions.hinge) is held by it, not by these
+    hinged = {sk0.index(name) for name, _ in options.hinge if name in sk0.names}
+    owner = np.repeat(np.arange(sk0.n_nodes), [len(c) for c in sk0.channels])
+    held = [c for c in held if owner[c] not in hinged]
+    knees = {node: axis for node, axis in knees.items() if node not in hinged}
     free = set(free_channels(model, options).tolist())
     priors = {c: HINGE_MM_PER_DEG * mm_unit for c in held if c in free}  # the first poses'
     knee_channels = {node: [int(sk0.channel_start[node]) + k

@@ -24,6 +24,7 @@ The contract (users and later features rely on it)::
     method = "robust"         # (default) or "lsq", "analytic", "opensim": see METHODS
     solver = "lm"             # lm (default), optx-lm, gn, dogleg
     lock = ["Hip:Xrotation"]  # channels held at rest: "Joint" or "Joint:Channel"
+    hinge = { talus_r = [-0.105, -0.174, 0.979] }  # joints turning about one axis (rest frame)
     # also: max_steps, first_max_steps, rtol, atol, prior, dtype, free_positions, chunk
 
 Marker offsets are in that joint's frame, in the skeleton's unit. Unknown keys and markers on
@@ -42,7 +43,7 @@ from ._errors import IkfitError
 from ._fit.options import SolverOptions, channel_ref
 from ._markers import Marker
 from ._presets import PRESETS, preset_skeleton
-from ._skeleton import Skeleton
+from ._skeleton import Skeleton, hinge_problem
 from ._units import normalize_unit
 from .io._bvh import read_bvh
 
@@ -220,6 +221,8 @@ def config_from_dict(doc: dict, *, path: Path | None = None) -> Config:
             if not isinstance(sol[key], list) or not all(isinstance(x, str) for x in sol[key]):
                 raise IkfitError(f"[solver] {key} must be a list of strings", path=where)
             sol[key] = tuple(sol[key])
+    if "hinge" in sol:
+        sol["hinge"] = _hinge(sol["hinge"], skeleton, where)
     try:
         options = SolverOptions(**sol)
     except (TypeError, IkfitError) as e:  # the options name their field; here it is [solver]'s
@@ -335,6 +338,25 @@ def _number(v) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool)
 
 
+def _hinge(sec, skeleton: Skeleton, where) -> tuple:
+    """``[solver] hinge = { talus_r = [x, y, z] }``: joints of three rotation channels that
+    turn about one axis (their rest frame's) -> ``SolverOptions.hinge``."""
+    if not isinstance(sec, dict):
+        raise IkfitError("[solver] hinge: expected { Joint = [x, y, z], ... }", path=where)
+    out = []
+    for joint, axis in sec.items():
+        problem = hinge_problem(skeleton, joint)
+        if problem:
+            raise IkfitError(f"[solver] hinge: {problem}", path=where)
+        if (not isinstance(axis, list) or len(axis) != 3
+                or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in axis)
+                or not any(v != 0 for v in axis)):  # fmt: skip
+            raise IkfitError(f"[solver] hinge: {joint}: expected a nonzero axis [x, y, z]",
+                             path=where)  # fmt: skip
+        out.append((joint, tuple(float(v) for v in axis)))
+    return tuple(out)
+
+
 def _limits(sec: dict, skeleton: Skeleton, where) -> dict:
     """``[limits] "Left Shin" = { Xrotation = [0, 150] }``: degrees, BVH channel values."""
     out = {}
@@ -414,7 +436,12 @@ def config_toml(config: Config, bvh: str, *, header: Sequence[str] = ()) -> str:
     defaults = SolverOptions()
     for f in dataclasses.fields(SolverOptions):
         value = getattr(config.solver, f.name)
-        if value != getattr(defaults, f.name):
+        if value == getattr(defaults, f.name):
+            continue
+        if f.name == "hinge":
+            inner = ", ".join(f"{_toml_str(j)} = {_toml_value(a)}" for j, a in value)
+            lines.append(f"hinge = {{ {inner} }}")
+        else:
             lines.append(f"{f.name} = {_toml_value(value)}")
     if config.limits:
         lines += ["", "[limits]"]

@@ -40,6 +40,20 @@ def is_rotation(name: str) -> bool:
     return name.endswith("rotation")
 
 
+def hinge_problem(skeleton: Skeleton, joint: str) -> str | None:
+    """Why ``joint`` cannot be held to one axis (``SolverOptions.hinge``), or None: a hinge
+    turns a joint of three rotation channels against its parent."""
+    if joint not in skeleton.names:
+        return f"the skeleton has no joint {joint!r}"
+    node = skeleton.index(joint)
+    if skeleton.parents[node] < 0:
+        return f"{joint!r} is the root (a hinge turns a joint against its parent)"
+    n_rot = sum(is_rotation(c) for c in skeleton.channels[node])
+    if n_rot != 3:
+        return f"{joint!r} has {n_rot} rotation channels (a hinge holds a joint of 3)"
+    return None
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Skeleton:
     """A BVH hierarchy as flat arrays; see the module docstring for the conventions.

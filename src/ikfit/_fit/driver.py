@@ -42,8 +42,8 @@ from .._errors import IkfitError
 from .._exported import filter_jit
 from .._kinematics import MarkerModel
 from .._markers import float_array
-from .._rotations import nearest_form
-from .._skeleton import is_rotation
+from .._rotations import DEG, nearest_form
+from .._skeleton import hinge_problem, is_rotation
 from .._units import unit_scale
 from .channels import (
     channel_leverage,
@@ -209,7 +209,8 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
         lambda m: (m.offsets, m.skeleton.offsets), model, (cast(model.offsets), cast(sk.offsets))
     )
     lower, upper = channel_limits(sk, limits or {})
-    limit_k = np.full(sk.n_channels, options.limit_stiffness * max(sk.height(), 1e-9))
+    limit_k0 = options.limit_stiffness * max(sk.height(), 1e-9)  # per degree
+    limit_k = np.full(sk.n_channels, limit_k0)
     hard = np.ones(sk.n_channels, dtype=bool)
     for c, k in (priors or {}).items():  # soft pulls toward 0 replace a channel's limits
         lower[c], upper[c], limit_k[c], hard[c] = 0.0, 0.0, float(k), False
@@ -235,6 +236,7 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
         float(options.hold_below),
         _align_layout(model, free),
         jax.device_put(hard),
+        *_hinges(sk, options, free, cast, limit_k0),
     )
     solver, fn = _make_solver(options, channel_scale(model, free), dtype, unit_scale("mm", sk.unit))
     # each marker's typical distance remembered over robust_memory_s of the trial (its rows;
@@ -258,6 +260,32 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
                        started=starts is not None)  # fmt: skip
     return _Setup(problem, solver, fn, dtype, free, base, q0[free], rest, positions, valid,
                   np.sqrt(w), repeat, plan, robust, starts, independent)  # fmt: skip
+
+
+def _hinges(sk, options: SolverOptions, free: np.ndarray, cast, k_per_degree: float):
+    """``_Problem``'s (hinges, hinge_axes, hinge_k) for ``options.hinge``: each joint's node,
+    parent, the free places and indices of its rotation channels, its unit axis; rows weighted
+    as a limit is, ``k_per_degree`` per degree of tilt off the axis. A hinge whose channels are
+    all outside the fit (locked, or no marker moves them) holds nothing."""
+    if not options.hinge:
+        return (), None, 0.0
+    place = {int(c): k for k, c in enumerate(free)}
+    joints, axes = [], []
+    for name, axis in options.hinge:
+        problem = hinge_problem(sk, name)
+        if problem:
+            raise IkfitError(f"hinge: {problem}")
+        node = sk.index(name)
+        rot = [int(sk.channel_start[node]) + k for k, c in enumerate(sk.channels[node])
+               if is_rotation(c)]  # fmt: skip
+        held = [c for c in rot if c in place]
+        if held:
+            joints.append((node, int(sk.parents[node]), tuple(place[c] for c in held),
+                           tuple(held)))  # fmt: skip
+            axes.append(np.asarray(axis, dtype=float) / np.linalg.norm(axis))
+    if not joints:
+        return (), None, 0.0
+    return tuple(joints), cast(np.array(axes)), float(k_per_degree) / DEG
 
 
 def trial_chunk(n_frames: int, options: SolverOptions) -> int:

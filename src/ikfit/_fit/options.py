@@ -6,6 +6,7 @@ them. Their errors name the field (``SolverOptions: robust: ...``); the config l
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from .._errors import IkfitError
 
@@ -50,6 +51,12 @@ class SolverOptions:
     dtype: str = "float32"  # "float64" for exact-recovery checks
     lock: tuple[str, ...] = ()  # "Joint" (all its channels) or "Joint:Channel": fixed at rest
     free_positions: tuple[str, ...] = ()  # non-root joints whose position channels are fitted
+    # Joints that turn about one axis only: ((joint, (x, y, z)), ...), the axis in the joint's
+    # rest frame (its parent's axes: a BVH rest pose turns nothing), on a joint of three
+    # rotation channels. Each is held to it by rows as stiff as a limit (``limit_stiffness``
+    # per degree of tilt off the axis): a hinge whose axis no single BVH channel has, such as
+    # OpenSim's oblique ankle (``ikfit._fit.problem.axis_rows``).
+    hinge: tuple[tuple[str, tuple[float, float, float]], ...] = ()
     chunk: int = 2048  # frames per compiled scan (padded; the last chunk too)
     robust: str = "cauchy"  # "none", "huber" or "cauchy": loss on each marker's distance
     # Where the robust loss starts to discount: robust_adapt x the frame's median marker distance
@@ -86,3 +93,10 @@ class SolverOptions:
             raise _bad("robust_cap_mm must be > 0")
         if self.max_steps < 1 or self.first_max_steps < 1 or self.chunk < 1:
             raise _bad("max_steps, first_max_steps and chunk must be positive")
+        for item in self.hinge:
+            ok = isinstance(item, tuple) and len(item) == 2 and isinstance(item[0], str)
+            axis = item[1] if ok else ()
+            ok = ok and isinstance(axis, tuple) and len(axis) == 3 and all(
+                isinstance(v, int | float) and math.isfinite(v) for v in axis)
+            if not ok or not math.hypot(*axis) > 0:
+                raise _bad(f"hinge: {item!r} is not (joint, (x, y, z)) with a nonzero axis")

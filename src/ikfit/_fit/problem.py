@@ -106,6 +106,12 @@ class _Problem(eqx.Module):
     # (free,) True where the limit is hard (the answer is clipped onto it); a soft one is only a
     # penalty: calibration's pull of a knee's ab/adduction and twist toward 0 is a soft [0, 0]
     hard: Array | None = None
+    # joints held to one axis (SolverOptions.hinge): (node, parent, free places of its rotation
+    # channels, those channels) each, their unit axes (H, 3) and the rows' weight per radian
+    hinges: tuple[tuple[int, int, tuple[int, ...], tuple[int, ...]], ...] = eqx.field(
+        static=True, default=())
+    hinge_axes: Array | None = None
+    hinge_k: float = eqx.field(static=True, default=0.0)
 
     def hold_weights(self, w_sqrt):
         """(free,) extra prior weight on channels with less than ``hold_below`` of their marker
@@ -147,7 +153,34 @@ def _residual_and_normal(y, args):
         r = jnp.concatenate([r, r_limit])
         normal = normal + jnp.diag(d * d)
         grad = grad + d * r_limit
+    if problem.hinges:  # the hinges' rows: 3 a joint, each on its own channels
+        r_h, j_h = axis_rows(problem.hinges, problem.hinge_axes, problem.hinge_k, pose, y.size)
+        r = jnp.concatenate([r, r_h])
+        normal = normal + j_h.T @ j_h
+        grad = grad + j_h.T @ r_h
     return r, (NormalEquations(normal, grad), None)
+
+
+def axis_rows(joints, axes, k: float, pose, n_free: int):
+    """Rows holding joints to turn about one axis each (3 a joint; ``joints`` as
+    ``_Problem.hinges``, ``axes`` (H, 3) unit axes in each parent's frame, ``k`` the rows'
+    weight per radian) and their Jacobian in the free channels: with R_p, R_j the parent's and
+    the joint's world rotations, ``k (R_p^T R_j a - a)``, zero exactly when the joint's own
+    rotation turns about ``a``, whatever its channels' order. A channel of world axis w turns
+    R_j a by ``w x R_j a`` per radian; the parent's channels turn both alike (the rows depend on
+    the joint's own channels only). Calibration's hinge-like knees and the fit's hinges
+    (``SolverOptions.hinge``)."""
+    rows, jacs = [], []
+    for h, (node, parent, places, chans) in enumerate(joints):
+        a = axes[h]
+        ra = pose.rotations[node] @ a
+        rp = pose.rotations[parent]
+        rows.append(k * (rp.T @ ra - a))
+        j = jnp.zeros((3, n_free), ra.dtype)
+        for place, chan in zip(places, chans, strict=True):
+            j = j.at[:, place].set(k * DEG * (rp.T @ jnp.cross(pose.channel_axes[chan], ra)))
+        jacs.append(j)
+    return jnp.concatenate(rows), jnp.concatenate(jacs)
 
 
 def _limit_rows(problem: _Problem, y):
@@ -271,6 +304,9 @@ def frame_rows(y, args):
         r_limit, d = _limit_rows(problem, y)
         r = jnp.concatenate([r, r_limit])
         jac = jnp.concatenate([jac, jnp.diag(d)])
+    if problem.hinges:
+        r_h, j_h = axis_rows(problem.hinges, problem.hinge_axes, problem.hinge_k, pose, y.size)
+        r, jac = jnp.concatenate([r, r_h]), jnp.concatenate([jac, j_h])
     return r, jac, pose
 
 
