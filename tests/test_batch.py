@@ -29,8 +29,13 @@ STATIC_ONLY = {f"{s}.{j}.{k}" for s in "RL" for j in ("Knee", "Ankle") for k in 
 
 def gait_walk(frames: int = 151, rate: float = 60.0) -> MarkerData:
     """A walk of the gait2354 preset's model (OpenSim's axes: X forward, Y up, mm): the pelvis
-    at 1.2 m/s, hips, knees and ankles swinging at 1 Hz within their limits, 0.5 mm noise."""
+    at 1.2 m/s, hips, knees and ankles swinging at 1 Hz within their limits, each ankle about
+    its hinge's axis (``[solver.hinge]``, scipy's rotation written as the talus's Euler
+    channels: BVH "Zrotation Xrotation Yrotation" is scipy's intrinsic "ZXY"), 0.5 mm noise."""
+    from scipy.spatial.transform import Rotation
+
     cfg = preset_config("gait2354")
+    hinge = dict(cfg.solver.hinge)
     sk = cfg.skeleton
     t = np.arange(frames) / rate
     q = np.tile(sk.zero_frame(), (frames, 1))
@@ -39,7 +44,10 @@ def gait_walk(frames: int = 151, rate: float = 60.0) -> MarkerData:
         swing = np.sin(2 * np.pi * t + phase)
         q[:, sk.channel_index(f"femur_{side}", "Zrotation")] = 25.0 * swing
         q[:, sk.channel_index(f"tibia_{side}", "Zrotation")] = -30.0 * (1.0 + swing)
-        q[:, sk.channel_index(f"talus_{side}", "Zrotation")] = 10.0 * swing
+        talus = [sk.channel_index(f"talus_{side}", c) for c in ("Zrotation", "Xrotation",
+                                                               "Yrotation")]  # fmt: skip
+        turn = np.radians(10.0 * swing)[:, None] * np.asarray(hinge[f"talus_{side}"])
+        q[:, talus] = Rotation.from_rotvec(turn).as_euler("ZXY", degrees=True)
     markers = [m for m in cfg.markers if m.name not in STATIC_ONLY]
     p = model_markers_batch(MarkerModel.build(sk, markers), q)
     p = p + np.random.default_rng(0).normal(scale=0.5, size=p.shape)

@@ -294,34 +294,17 @@ def test_frames_per_second_after_compilation_only_where_later_chunks_ran(paper, 
     np.testing.assert_allclose(many.channels, one.channels, atol=1e-3)  # chunking changes nothing
 
 
-def _turn(axis, angle_deg):
-    """The rotation matrix of ``angle_deg`` about ``axis`` (Rodrigues, numpy: independent of
-    ikfit's rotations)."""
-    a = np.asarray(axis, float) / np.linalg.norm(axis)
-    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    t = np.radians(angle_deg)
-    return np.eye(3) + np.sin(t) * k + (1 - np.cos(t)) * k @ k
-
-
-def _axis_and_angle(m):
-    """(unit axis, degrees) of a rotation matrix (numpy)."""
-    angle = np.degrees(np.arccos(np.clip((np.trace(m) - 1) / 2, -1, 1)))
-    v = np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])
-    return v / max(np.linalg.norm(v), 1e-12), angle
-
-
 def test_a_hinge_holds_its_joint_to_the_axis_and_finds_the_truths_angle():
     """gait2354's ankles turn about OpenSim's oblique ankle axis (``[solver.hinge]``). A walk-like
-    motion whose talus turns about that axis only (the truth, its Euler channels from the
-    matrices), markers with 2 mm noise: fitted with the hinge, every frame's talus rotation
+    motion whose talus turns about that axis only (the truth, its Euler channels from scipy's
+    rotations), markers with 2 mm noise: fitted with the hinge, every frame's talus rotation
     stays on the axis and its angle about it is the truth's; without the hinge the noise turns
-    it off the axis. Rotations compared as matrices (numpy), not through ikfit's Euler code."""
-    from ikfit._rotations import euler_to_matrix_np, matrix_to_euler_np
-
+    it off the axis. Rotations compared by scipy, not through ikfit's Euler code."""
+    rotation = pytest.importorskip("scipy.spatial.transform").Rotation
     cfg = preset_config("gait2354")
     sk = cfg.skeleton
-    assert dict(cfg.solver.hinge)["talus_r"][2] > 0.97  # the preset's own axis, near Z
     axis = np.array(dict(cfg.solver.hinge)["talus_r"])
+    assert axis[2] > 0.97  # the preset's own axis, OpenSim's, near Z
     n = 60
     t = np.linspace(0, 2 * np.pi, n)
     q = np.tile(sk.zero_frame(), (n, 1))
@@ -331,25 +314,26 @@ def test_a_hinge_holds_its_joint_to_the_axis_and_finds_the_truths_angle():
         q[:, sk.channel_index(f"tibia_{side}", "Zrotation")] = -30 - 25 * np.sin(t + phase)
     theta = 15 * np.sin(2 * t) - 5  # the right ankle's angle about its axis, degrees
     rot = [sk.channel_index("talus_r", c) for c in ("Zrotation", "Xrotation", "Yrotation")]
-    q[:, rot] = np.array([matrix_to_euler_np(_turn(axis, a), "ZXY")[0] for a in theta])
+    # BVH "Zrotation Xrotation Yrotation": R = Rz Rx Ry, scipy's intrinsic "ZXY"
+    q[:, rot] = rotation.from_rotvec(np.radians(theta)[:, None] * axis).as_euler("ZXY", True)
     model = MarkerModel.build(sk, list(cfg.markers))
     p = model_markers_batch(model, q)
     p = p + np.random.default_rng(0).normal(scale=2.0, size=p.shape)
     weights = [m.weight for m in cfg.markers]
 
     def talus(options):
+        """Each frame's talus turn: (angle about the axis, degrees off it), where it turns > 2."""
         res = fit(model, p, weights=weights, options=options, limits=cfg.limits)
         assert res.converged.all()
-        return [_axis_and_angle(euler_to_matrix_np(c, "ZXY")) for c in res.channels[:, rot]]
+        v = rotation.from_euler("ZXY", res.channels[:, rot].astype(float), True).as_rotvec(True)
+        along = v @ axis
+        off = np.degrees(np.arcsin(np.clip(
+            np.linalg.norm(np.cross(v, axis), axis=1) / np.linalg.norm(v, axis=1), 0, 1)))
+        return along, off[np.linalg.norm(v, axis=1) > 2.0]
 
-    plain = dataclasses.replace(cfg.solver.plain(), dtype="float32")
-    held = talus(plain)
-    found = np.array([ang * np.sign(ax @ axis) for ax, ang in held])
-    off = [np.degrees(np.arcsin(min(np.linalg.norm(np.cross(ax, axis)), 1.0)))
-           for ax, ang in held if ang > 2.0]  # fmt: skip
-    assert np.sqrt(np.mean((found - theta) ** 2)) < 1.0
-    assert max(off) < 0.5  # on the axis (an angle of a few degrees leaves its axis noisy)
-    free = talus(dataclasses.replace(plain, hinge=()))
-    off_free = [np.degrees(np.arcsin(min(np.linalg.norm(np.cross(ax, axis)), 1.0)))
-                for ax, ang in free if ang > 2.0]  # fmt: skip
-    assert max(off_free) > 5 * max(off)  # the rows are what holds it
+    plain = cfg.solver.plain()
+    found, off = talus(plain)
+    assert np.sqrt(np.mean((found - theta) ** 2)) < 1.0  # measured 0.55
+    assert off.max() < 0.5  # measured 0.02
+    _, off_free = talus(dataclasses.replace(plain, hinge=()))
+    assert off_free.max() > 5 * off.max()  # the rows are what holds it (measured 42 deg)

@@ -77,6 +77,8 @@ def test_readme_toml_parses_and_loads_to_what_it_says(block, tmp_path):
                 assert getattr(got, key) == m[key]
     for key, value in doc.get("solver", {}).items():
         got = cfg.method if key == "method" else getattr(cfg.solver, key)
+        if key == "hinge":  # { joint = [x, y, z] } -> ((joint, (x, y, z)), ...)
+            got = {joint: list(axis) for joint, axis in got}
         assert (list(got) if isinstance(value, list) else got) == value, key
     for joint, channels in doc.get("limits", {}).items():
         assert {c: list(v) for c, v in cfg.limits[joint].items()} == channels
