@@ -337,3 +337,18 @@ def test_a_hinge_holds_its_joint_to_the_axis_and_finds_the_truths_angle():
     assert off.max() < 0.5  # measured 0.02
     _, off_free = talus(dataclasses.replace(plain, hinge=()))
     assert off_free.max() > 5 * off.max()  # the rows are what holds it (measured 42 deg)
+
+
+def test_a_hinged_problem_is_one_program_for_every_figure_size():
+    """The hinges' weight follows the figure's height, which calibration changes: it is an
+    array of the problem, not part of its static structure, so a calibrated trial's fit runs
+    the compiled scan of its calibration's poses (when it was static, every calibrated gait2354
+    run made a second scan program: +0.4 s of a warm run)."""
+    cfg = preset_config("gait2354")
+    sk = cfg.skeleton
+    taller = sk.with_offsets(sk.offsets * 1.1)
+    p = np.zeros((4, len(cfg.markers), 3))
+    problems = [lsq._setup(MarkerModel.build(s, list(cfg.markers)), p, None, None, cfg.solver,
+                           cfg.limits).problem for s in (sk, taller)]  # fmt: skip
+    assert problems[0].hinges and float(problems[1].hinge_k) > float(problems[0].hinge_k)
+    assert jax.tree_util.tree_structure(problems[0]) == jax.tree_util.tree_structure(problems[1])

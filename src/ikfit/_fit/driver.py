@@ -268,7 +268,7 @@ def _hinges(sk, options: SolverOptions, free: np.ndarray, cast, k_per_degree: fl
     as a limit is, ``k_per_degree`` per degree of tilt off the axis. A hinge whose channels are
     all outside the fit (locked, or no marker moves them) holds nothing."""
     if not options.hinge:
-        return (), None, 0.0
+        return (), None, None
     place = {int(c): k for k, c in enumerate(free)}
     joints, axes = [], []
     for name, axis in options.hinge:
@@ -284,8 +284,8 @@ def _hinges(sk, options: SolverOptions, free: np.ndarray, cast, k_per_degree: fl
                            tuple(held)))  # fmt: skip
             axes.append(np.asarray(axis, dtype=float) / np.linalg.norm(axis))
     if not joints:
-        return (), None, 0.0
-    return tuple(joints), cast(np.array(axes)), float(k_per_degree) / DEG
+        return (), None, None
+    return tuple(joints), cast(np.array(axes)), cast(np.asarray(k_per_degree / DEG))
 
 
 def trial_chunk(n_frames: int, options: SolverOptions) -> int:

@@ -111,7 +111,9 @@ class _Problem(eqx.Module):
     hinges: tuple[tuple[int, int, tuple[int, ...], tuple[int, ...]], ...] = eqx.field(
         static=True, default=())
     hinge_axes: Array | None = None
-    hinge_k: float = eqx.field(static=True, default=0.0)
+    # an array, not static: it follows the figure's height, which calibration changes, and a
+    # calibrated trial's fit must share the compiled scan of its calibration's poses
+    hinge_k: Array | None = None
 
     def hold_weights(self, w_sqrt):
         """(free,) extra prior weight on channels with less than ``hold_below`` of their marker
