@@ -11,10 +11,7 @@ twenty times, yet share one marker set and one compiled length bucket), written 
 a temporary folder (never into the project). Prints frames/s of each batch, their ratio, and
 per trial the seconds its fit spent making its program ready (``compile_seconds`` in the
 batch's CSV: tracing, lowering, a compile or a cache load; 0 where the worker had it already),
-to show that each worker compiles once. Since 2026-12-21 ikfit's fit holds the gait2354 ankles
-to their hinges (``[solver.hinge]``) and OpenSim's model of the config does not carry them (its
-ankle keeps three free coordinates; ``--method opensim`` warns), so the two marker RMS figures
-are no longer of one model: OpenSim's has two more degrees of freedom a foot.
+to show that each worker compiles once.
 """
 
 from __future__ import annotations

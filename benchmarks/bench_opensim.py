@@ -24,7 +24,6 @@ Without the ``opensim`` package the script says so and prints ikfit's figures al
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import platform
 import re
@@ -129,9 +128,6 @@ def main():
     folder = DATA / "opensim-gait2354"
     if folder.is_dir():
         g = ikfit.preset_config("gait2354")
-        # one problem for both: OpenSim's model of the config has no hinges (--method opensim
-        # warns), so neither does ikfit's here
-        g = g.replace(solver=dataclasses.replace(g.solver, hinge=()))
         walk = read_input(folder / "subject01_walk1.trc", g)
         trials.append(("gait2354 walk 0.4-1.6 s", g, walk, (0.4, 1.6)))
     if (DATA / "bvh" / "cmu_131_01.bvh").is_file():

@@ -259,3 +259,58 @@ def test_run_method_opensim_without_opensim_is_one_clear_error(monkeypatch, tmp_
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "pip install opensim" in err[0]
     assert not (tmp_path / "o.bvh").exists()
+
+
+def test_a_hinge_becomes_coordinate_couplers_whose_splines_are_a_turn_about_its_axis():
+    """gait2354's hinged ankles in the model text: each talus keeps three coordinates, its X and
+    Y rotations tied to its Z by a spline whose nodes are the Euler angles of a turn about the
+    hinge's axis (against scipy's rotations: BVH "Zrotation Xrotation Yrotation" is scipy's
+    intrinsic "ZXY")."""
+    rotation = pytest.importorskip("scipy.spatial.transform").Rotation
+    cfg = ikfit.preset_config("gait2354")
+    root = ET.fromstring(osim_model_text(cfg.skeleton, cfg.markers, hinges=cfg.solver.hinge))
+    couplers = root.findall(".//CoordinateCouplerConstraint")
+    assert len(couplers) == 4
+    for c in couplers:
+        lead = c.findtext("independent_coordinate_names")
+        dep = c.findtext("dependent_coordinate_name")
+        joint = lead.rsplit("_", 1)[0]
+        assert lead == f"{joint}_Zrotation" and dep in (f"{joint}_Xrotation", f"{joint}_Yrotation")
+        x = np.array(c.findtext(".//SimmSpline/x").split(), float)
+        y = np.array(c.findtext(".//SimmSpline/y").split(), float)
+        assert np.all(np.diff(x) > 0) and x.min() < np.radians(-80) and x.max() > np.radians(80)
+        axis = np.array(dict(cfg.solver.hinge)[joint])
+        # turns about the axis up to +-86 degrees: their Euler angles lie on the spline
+        want = rotation.from_rotvec(np.outer(np.linspace(-1.5, 1.5, 31), axis)).as_euler("ZXY")
+        col = "ZXY".index(dep[-9])
+        np.testing.assert_allclose(np.interp(want[:, 0], x, y), want[:, col], atol=2e-3)
+
+
+def test_opensim_turns_a_hinged_ankle_about_its_axis_as_ikfit_does(data_dir):
+    """OpenSim's IK on the gait2354 walk (40 frames, the preset not calibrated, plain least
+    squares) with the preset's hinges as couplers: each talus stays on its axis, and every
+    rotation channel lands where ikfit's fit puts it (median 0.03, at most 1.2 deg measured;
+    with both ankles free: 0.07 and 2.2)."""
+    pytest.importorskip("opensim")
+    rotation = pytest.importorskip("scipy.spatial.transform").Rotation
+    from ikfit._opensim import fit_opensim
+    from ikfit._pipeline import prepare, read_input
+
+    cfg = ikfit.preset_config("gait2354")
+    data = read_input(data_dir / "opensim-gait2354" / "subject01_walk1.trc", cfg)
+    prep = prepare(data, cfg)
+    model, pos = prep.model, np.asarray(prep.positions[:40], dtype=float)
+    opts = cfg.solver.plain()
+    ours = fit(model, pos, weights=prep.weights, options=opts, limits=cfg.limits).channels
+    theirs, _ = fit_opensim(model, pos, prep.rate, weights=prep.weights,
+                            locked=fixed_channels(model, opts), limits=cfg.limits,
+                            hinges=cfg.solver.hinge)  # fmt: skip
+    sk = model.skeleton
+    for joint, axis in cfg.solver.hinge:
+        i = sk.channel_index(joint, "Zrotation")
+        v = rotation.from_euler("ZXY", theirs[:, i : i + 3], degrees=True).as_rotvec(degrees=True)
+        a = np.asarray(axis) / np.linalg.norm(axis)
+        assert np.linalg.norm(v - np.outer(v @ a, a), axis=1).max() < 0.05  # degrees off the axis
+    rot = [k for k, (_, c) in enumerate(sk.channel_labels()) if c.endswith("rotation")]
+    d = np.abs(np.asarray(ours, float)[:, rot] - theirs[:, rot])
+    assert np.median(d) < 0.1 and d.max() < 2.0, (np.median(d), d.max())

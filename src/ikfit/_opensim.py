@@ -14,7 +14,12 @@ is the same kinematic model as ikfit's, so both tools can solve identical work:
 - coordinates are named ``Joint_Channel`` (spaces as underscores, as ikfit's ``.mot`` writer
   names its columns); rotations in radians, lengths in metres (OpenSim's units); channels the fit
   holds (locked, or moving no marker) are ``locked`` at 0; joint limits become clamped ranges;
-- markers sit on their joint's body at their offsets (metres), axes unchanged (Y up).
+- markers sit on their joint's body at their offsets (metres), axes unchanged (Y up);
+- a joint held to one axis (``hinges``, ``SolverOptions.hinge``) keeps its three coordinates,
+  two of them tied to the one whose axis lies nearest the hinge's by
+  ``CoordinateCouplerConstraint``s: natural splines of the Euler angles of a turn about the
+  axis, sampled every 2 degrees of it over +-90 (``_hinge_couplers``), so OpenSim's IK turns the
+  joint about that axis as ikfit's fit does.
 
 ``run_opensim_ik`` runs OpenSim's ``InverseKinematicsTool`` (needs the ``opensim`` package, 4.6
 from PyPI) on a TRC file with per-marker weights, and ``channels_from_mot`` reads its ``.mot``
@@ -75,12 +80,54 @@ def _axis(name: str, coord: str | None, axis) -> str:
             f"<axis>{_vec(axis)}</axis>{fn}</TransformAxis>")  # fmt: skip
 
 
+def _hinge_couplers(skeleton: Skeleton, hinges, locked) -> str:
+    """``CoordinateCouplerConstraint`` XML holding each hinge's joint to its axis (module
+    docstring); a hinge with a locked coordinate is left out (the fit holds its free channels
+    only, which OpenSim's couplers cannot say)."""
+    from ._rotations import matrix_to_euler_np
+
+    coords = coordinate_names(skeleton)
+    out = []
+    for joint, axis in hinges:
+        node = skeleton.index(joint)
+        start = int(skeleton.channel_start[node])
+        rot = [(start + k, c) for k, c in enumerate(skeleton.channels[node]) if is_rotation(c)]
+        if len(rot) != 3 or any(c in locked for c, _ in rot):
+            continue
+        a = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+        order = "".join(c[0] for _, c in rot)
+        theta = np.radians(np.arange(-90.0, 90.0 + 1e-9, 2.0))
+        k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        turns = [np.eye(3) + np.sin(t) * k + (1 - np.cos(t)) * k @ k for t in theta]
+        angles = np.radians(np.array([matrix_to_euler_np(r, order)[0] for r in turns]))
+        lead = int(np.argmax([abs(a[channel_axis(c)]) for _, c in rot]))
+        if np.all(np.diff(angles[:, lead]) < 0):  # the lead angle falls as the turn grows
+            angles = angles[::-1]
+        if not np.all(np.diff(angles[:, lead]) > 0):  # no lead angle to follow the turn by
+            continue
+        for d in range(3):
+            if d == lead:
+                continue
+            xs, ys = angles[:, lead], angles[:, d]
+            out.append(f'<CoordinateCouplerConstraint name="{osim_name(f"{joint}_hinge_{d}")}">'
+                       "<isEnforced>true</isEnforced><coupled_coordinates_function><SimmSpline>"
+                       f"<x>{_vec(xs)}</x><y>{_vec(ys)}</y></SimmSpline>"
+                       "</coupled_coordinates_function><independent_coordinate_names>"
+                       f"{coords[rot[lead][0]]}</independent_coordinate_names>"
+                       f"<dependent_coordinate_name>{coords[rot[d][0]]}"
+                       "</dependent_coordinate_name><scale_factor>1</scale_factor>"
+                       "</CoordinateCouplerConstraint>")  # fmt: skip
+    return "".join(out)
+
+
 def osim_model_text(skeleton: Skeleton, markers: Sequence[Marker], *, locked: Sequence[int] = (),
-                    limits: Mapping | None = None, name: str = "ikfit") -> str:  # fmt: skip
+                    limits: Mapping | None = None, name: str = "ikfit",
+                    hinges: Sequence = ()) -> str:  # fmt: skip
     """The OpenSim 4 model (XML text) of ``skeleton`` with ``markers``; see the module docstring.
 
     ``locked``: channel indices to lock at 0 (what ikfit's fit does not vary: ``fixed_channels``,
     the locked ones and those no marker moves). ``limits``: ``{joint: {channel: (lo_deg, hi_deg)}}``, clamped.
+    ``hinges``: ``SolverOptions.hinge``, joints held to one axis by coordinate couplers.
     """
     m_per_unit = unit_scale(skeleton.unit, "m")
     coords = coordinate_names(skeleton)
@@ -149,11 +196,13 @@ def osim_model_text(skeleton: Skeleton, markers: Sequence[Marker], *, locked: Se
         marker_xml.append(f'<Marker name="{escape(osim_name(mk.name))}"><socket_parent_frame>'
                           f"{body_path[mk.joint]}</socket_parent_frame><location>{_vec(loc)}"
                           "</location><fixed>false</fixed></Marker>")  # fmt: skip
+    couplers = _hinge_couplers(skeleton, hinges, locked)
     return ('<?xml version="1.0" encoding="UTF-8" ?>\n<OpenSimDocument Version="40000">'
             f'<Model name="{escape(osim_name(name))}"><gravity>0 -9.80665 0</gravity>'
             "<length_units>meters</length_units><force_units>N</force_units>"
             f'<BodySet name="bodyset"><objects>{"".join(bodies)}</objects></BodySet>'
             f'<JointSet name="jointset"><objects>{"".join(joints)}</objects></JointSet>'
+            f'<ConstraintSet name="constraintset"><objects>{couplers}</objects></ConstraintSet>'
             f'<MarkerSet name="markerset"><objects>{"".join(marker_xml)}</objects></MarkerSet>'
             "</Model></OpenSimDocument>\n")  # fmt: skip
 
@@ -210,10 +259,10 @@ def import_opensim():
 
 def fit_opensim(model: MarkerModel, positions: np.ndarray, rate: float, *, weights,
                 locked: Sequence[int] = (), limits: Mapping | None = None, accuracy: float = 1e-5,
-                folder=None) -> tuple[np.ndarray, float]:  # fmt: skip
+                folder=None, hinges: Sequence = ()) -> tuple[np.ndarray, float]:  # fmt: skip
     """OpenSim's IK on ikfit's problem: ``positions`` (frames, markers, 3; skeleton units, Y up,
     NaN gaps) go to a TRC (mm), the model to an ``.osim`` with the ``locked`` channels locked and
-    ``limits`` clamped, markers weighted by ``weights``; returns (channels (frames, C) as BVH
+    ``limits`` clamped, ``hinges`` coupled, markers weighted by ``weights``; returns (channels (frames, C) as BVH
     values, seconds of the tool's run). The files go to a temporary folder, or stay in
     ``folder`` (``trial.trc``, ``model.osim``, ``trial_ik.mot``, the marker errors)."""
     import tempfile
@@ -229,7 +278,7 @@ def fit_opensim(model: MarkerModel, positions: np.ndarray, rate: float, *, weigh
         mm = unit_scale(sk.unit, "mm")
         write_trc(trc, MarkerData(model.names, positions * mm, rate, unit="mm", up="y"))
         osim_path = folder / "model.osim"
-        write_osim(osim_path, sk, model.markers(), locked=locked, limits=limits)
+        write_osim(osim_path, sk, model.markers(), locked=locked, limits=limits, hinges=hinges)
         w = {n: float(x) for n, x in zip(model.names, np.asarray(weights), strict=True) if x > 0}
         mot, seconds = run_opensim_ik(osim_path, trc, folder, weights=w, accuracy=accuracy)
         labels, _, values = read_angles(mot)

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -63,22 +62,16 @@ def fit_prepared(
             progress(result.n_frames, result.n_frames)
         return result, res.skeleton
     if method == "opensim":
-        if config.solver.hinge:
-            warnings.warn("opensim: the config's hinges ("
-                          + ", ".join(name for name, _ in config.solver.hinge)
-                          + ") are not carried into OpenSim's model: those joints keep their "
-                          "three rotation coordinates there", stacklevel=2)  # fmt: skip
-        # judged on the model OpenSim fitted: its joints are no hinges
-        solver = dataclasses.replace(config.solver, hinge=())
         channels, seconds = fit_opensim(model, prepared.positions, prepared.rate,
                                         weights=prepared.weights,
                                         locked=fixed_channels(model, config.solver),
-                                        limits=config.limits)  # fmt: skip
+                                        limits=config.limits,
+                                        hinges=config.solver.hinge)  # fmt: skip
         lo, hi = channel_limits(model.skeleton, config.limits)
         at_limit = on_limit(channels, lo, hi)
         # converged: OpenSim's answer passes the optimality test ikfit's own frames must pass
         gn_mm = optimality_mm(model, prepared.positions, channels, weights=prepared.weights,
-                              options=solver, limits=config.limits)  # fmt: skip
+                              options=config.solver, limits=config.limits)  # fmt: skip
         sparse = np.isnan(gn_mm)
         result = _result_from_channels(model, channels, prepared, method, seconds,
                                        converged=~sparse & (np.nan_to_num(gn_mm) < OPENSIM_TOL_MM),

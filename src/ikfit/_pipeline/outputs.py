@@ -62,7 +62,8 @@ def write_extras(r: RunResult, *, angles=None, markers_out=None, osim=None,
                    for mk, w in zip(model.markers(), r.prepared.weights, strict=True)]  # fmt: skip
         locked = fixed_channels(model, r.config.solver)
         write_osim(o, r.skeleton, markers, locked=locked, limits=r.config.limits,
-                   name=Path(r.output or o).stem, protect=protect)  # fmt: skip
+                   name=Path(r.output or o).stem, protect=protect,
+                   hinges=r.config.solver.hinge)  # fmt: skip
         written.append(o)
     if report is not None:
         from .._report import write_report  # it reads RunResult: loaded once a run exists
