@@ -88,7 +88,7 @@ def one_trial(name, cfg, data, tmp: Path, time_range=None, have_opensim=True) ->
     folder = tmp / re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")
     q_os, seconds = fit_opensim(model, positions, prep.rate, weights=prep.weights,
                                 locked=fixed_channels(model, cfg.solver), limits=cfg.limits,
-                                folder=folder)  # fmt: skip
+                                folder=folder, hinges=cfg.solver.hinge)  # fmt: skip
     row.update(opensim_fps=n / seconds,
                opensim_rms=float(np.nanmean(frame_rms_mm(model, q_os, positions))),
                opensim_reported_rms=opensim_reported_rms_mm(folder))  # fmt: skip
