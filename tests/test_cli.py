@@ -108,7 +108,7 @@ def test_missing_output_folder_is_refused(demo, tmp_path, capsys):
         ('[skeleton]\npreset = "paper"\n[markers]\nLKNE = { joint = "Left Shin" }\n[solver]\n'
          'hinge = { Knee = [0, 0, 1] }\n', "hinge: the skeleton has no joint 'Knee'"),
         ('[skeleton]\npreset = "paper"\n[markers]\nLKNE = { joint = "Left Shin" }\n[solver]\n'
-         'hinge = { "Left Shin" = [0, 0, 0] }\n', "expected a nonzero axis"),
+         'hinge = { "Left Shin" = [0, 0, 0] }\n', "[solver] hinge: ('Left Shin', (0, 0, 0)) is not (joint, (x, y, z)) with a nonzero axis"),
         ('[skeleton]\npreset = "paper"\n[markers]\nLKNE = { joint = "Left Shin" }\n[solver]\n'
          'hinge = { Hip = [1, 0, 0] }\n', "'Hip' is the root"),
     ],

@@ -282,7 +282,7 @@ def test_a_hinge_becomes_coordinate_couplers_whose_splines_are_a_turn_about_its_
         axis = np.array(dict(cfg.solver.hinge)[joint])
         # turns about the axis up to +-86 degrees: their Euler angles lie on the spline
         want = rotation.from_rotvec(np.outer(np.linspace(-1.5, 1.5, 31), axis)).as_euler("ZXY")
-        col = "ZXY".index(dep[-9])
+        col = "ZXY".index(dep.rsplit("_", 1)[1][0])  # the dependent channel's axis letter
         np.testing.assert_allclose(np.interp(want[:, 0], x, y), want[:, col], atol=2e-3)
 
 

@@ -348,12 +348,8 @@ def _hinge(sec, skeleton: Skeleton, where) -> tuple:
         problem = hinge_problem(skeleton, joint)
         if problem:
             raise IkfitError(f"[solver] hinge: {problem}", path=where)
-        if (not isinstance(axis, list) or len(axis) != 3
-                or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in axis)
-                or not any(v != 0 for v in axis)):  # fmt: skip
-            raise IkfitError(f"[solver] hinge: {joint}: expected a nonzero axis [x, y, z]",
-                             path=where)  # fmt: skip
-        out.append((joint, tuple(float(v) for v in axis)))
+        # the axis is checked by SolverOptions (its error then names [solver])
+        out.append((joint, tuple(axis) if isinstance(axis, list) else axis))
     return tuple(out)
 
 

@@ -17,7 +17,7 @@ is the same kinematic model as ikfit's, so both tools can solve identical work:
 - markers sit on their joint's body at their offsets (metres), axes unchanged (Y up);
 - a joint held to one axis (``hinges``, ``SolverOptions.hinge``) keeps its three coordinates,
   two of them tied to the one whose axis lies nearest the hinge's by
-  ``CoordinateCouplerConstraint``s: natural splines of the Euler angles of a turn about the
+  ``CoordinateCouplerConstraint``s: ``SimmSpline``s of the Euler angles of a turn about the
   axis, sampled every 2 degrees of it over +-90 (``_hinge_couplers``), so OpenSim's IK turns the
   joint about that axis as ikfit's fit does.
 

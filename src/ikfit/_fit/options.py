@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 from .._errors import IkfitError
 
@@ -97,6 +98,7 @@ class SolverOptions:
             ok = isinstance(item, tuple) and len(item) == 2 and isinstance(item[0], str)
             axis = item[1] if ok else ()
             ok = ok and isinstance(axis, tuple) and len(axis) == 3 and all(
-                isinstance(v, int | float) and math.isfinite(v) for v in axis)
+                isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+                for v in axis)  # fmt: skip
             if not ok or not math.hypot(*axis) > 0:
                 raise _bad(f"hinge: {item!r} is not (joint, (x, y, z)) with a nonzero axis")

@@ -163,7 +163,7 @@ def _residual_and_normal(y, args):
     return r, (NormalEquations(normal, grad), None)
 
 
-def axis_rows(joints, axes, k: float, pose, n_free: int):
+def axis_rows(joints, axes, k, pose, n_free: int):
     """Rows holding joints to turn about one axis each (3 a joint; ``joints`` as
     ``_Problem.hinges``, ``axes`` (H, 3) unit axes in each parent's frame, ``k`` the rows'
     weight per radian) and their Jacobian in the free channels: with R_p, R_j the parent's and
