@@ -250,6 +250,39 @@ def test_tree_normal_equations_are_the_dense_products(data_dir, layout):
     np.testing.assert_allclose(ne.grad, grad, atol=3e-5 * np.abs(grad).max())
 
 
+@pytest.mark.parametrize("layout", ["plain", "six channels a joint", "root far away"])
+def test_channel_leverage_is_the_squared_motion_of_each_marker_per_channel(data_dir, layout):
+    """The leverage the fit holds poorly seen channels by (numpy, the Jacobian's closed form)
+    against central differences of the whole-motion FK: each channel stepped by 1e-4 degree
+    (or unit), the squared motion of every marker per degree; markers a channel cannot move
+    read 0."""
+    from ikfit._fit.channels import channel_leverage
+    from ikfit._synth_layouts import with_dummy_root, with_position_channels
+
+    bvh = ikfit.read_bvh(data_dir / "bvh" / "cmu_131_01.bvh", unit="cm")
+    sk, q = bvh.skeleton, bvh.motion[:3].copy()
+    if layout == "six channels a joint":
+        sk, q = with_position_channels(sk, q)
+    if layout == "root far away":
+        sk, q = with_dummy_root(sk, q, (3000.0, 0.0, -2000.0))
+    rng = np.random.default_rng(5)
+    markers = [ikfit.Marker(f"{j}_{k}", j, tuple(rng.normal(scale=5.0, size=3)))
+               for j in sk.joint_names for k in range(2)]  # fmt: skip
+    model = MarkerModel.build(sk, markers)
+    free = np.arange(sk.n_channels)[1::3]
+    pose = q[1] + rng.normal(scale=15.0, size=sk.n_channels)
+    h = 1e-4
+    step = np.zeros((free.size, sk.n_channels))
+    step[np.arange(free.size), free] = h
+    plus = model_markers_batch(model, pose + step)  # (K, M, 3)
+    minus = model_markers_batch(model, pose - step)
+    truth = (np.sum((plus - minus) ** 2, axis=2) / (2 * h) ** 2).T  # (M, K)
+    lever = channel_leverage(model, pose, free)
+    assert lever.shape == (len(markers), free.size)
+    np.testing.assert_allclose(lever, truth, rtol=1e-5, atol=1e-9 * truth.max())
+    assert (lever[~model.channel_mask()[:, free]] == 0).all()
+
+
 def test_compile_seconds_are_the_programs_making_not_the_first_chunks_run(paper):
     """A fit whose program this process has not made yet reports the tracing, lowering and
     compiling it did, less than the first chunk's whole call; a repeat fit reports none,

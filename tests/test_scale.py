@@ -147,7 +147,9 @@ def test_persistent_cache_second_run_does_not_compile(tmp_path):
     written = [name for name, status in first if status == "written"]
     assert any("_scan_chunk" in name for name in written), first
     exported = list((cache / "exported").iterdir())
-    assert len(exported) >= 3, exported
+    # two programs: the fit's scan (calibration's pose fits share it) and calibration's joint
+    # solve; the leverage and the subject's unpacking are numpy (nothing made ready for them)
+    assert len(exported) == 2, exported
     second, traced = _compiled_programs(cache, tmp_path / "walk.csv", tmp_path / "b.bvh")
     assert [name for name, status in second if status != "hit"] == [], second
     # and every program it loads is one of the fit's or the calibration's exported programs: no
@@ -155,7 +157,7 @@ def test_persistent_cache_second_run_does_not_compile(tmp_path):
     # each ~20 ms with its lowering whatever the cache holds (``_fit.problem.to_device``)
     assert [name for name, _ in second if not name.rstrip(")").endswith("_exported")] == [], second
     assert not Counter(name for name, _ in second) - Counter(name for name, _ in first)
-    hot = ("_scan_chunk", "_joint_solve", "_leverage", "_motion")
+    hot = ("_scan_chunk", "_joint_solve")
     assert [f for f in traced_first if f.startswith(hot)], traced_first
     assert [f for f in traced if f.startswith(hot) and not f.endswith("_exported")] == [], traced
     assert sorted((cache / "exported").iterdir()) == sorted(exported)  # nothing new written

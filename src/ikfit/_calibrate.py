@@ -455,32 +455,36 @@ class _Joint(eqx.Module):
         g, j = self.n_groups, self.spin_axes.shape[0]
         return p[:g], p[g : g + j], p[g + j :].reshape(-1, 3)
 
-    def subject(self, p):
-        """(skeleton OFFSETs, marker offsets, the markers' turned nominals) for ``p``."""
+    def subject(self, p, xp=jnp):
+        """(skeleton OFFSETs, marker offsets, the markers' turned nominals, mean scale, spin axes)
+        for ``p``, in ``xp``: jax.numpy inside the joint solve, numpy for its answer (nothing
+        compiled or loaded for it)."""
         scales, theta, delta = self.unpack(p)
-        node_scale = jnp.asarray([1.0 if k < 0 else 0.0 for k in self.node_group], p.dtype)
+        group = np.asarray(self.node_group)
+        node_scale = xp.asarray((group < 0).astype(float), p.dtype)
         if self.n_groups:
-            idx = np.maximum(np.asarray(self.node_group), 0)
-            node_scale = jnp.where(np.asarray(self.node_group) >= 0, scales[idx], 1.0)
-        s_bar = jnp.mean(scales) if self.n_groups else jnp.asarray(1.0, p.dtype)
+            node_scale = xp.where(group >= 0, scales[np.maximum(group, 0)], 1.0)
+        s_bar = xp.mean(scales) if self.n_groups else xp.asarray(1.0, p.dtype)
         spin = np.asarray(self.marker_spin)
         has = spin >= 0
+        spin_axes = xp.asarray(self.spin_axes, p.dtype)
         if theta.size:
-            angle = jnp.where(has, theta[np.maximum(spin, 0)], 0.0)
-            axis = jnp.where(has[:, None], self.spin_axes[np.maximum(spin, 0)], 0.0)
+            angle = xp.where(has, theta[np.maximum(spin, 0)], 0.0)
+            axis = xp.where(has[:, None], spin_axes[np.maximum(spin, 0)], 0.0)
         else:
-            angle = jnp.zeros(len(spin), p.dtype)
-            axis = jnp.zeros((len(spin), 3), p.dtype)
-        turned = _rodrigues(axis, angle, self.nominal)
-        return self.base_offsets * node_scale[:, None], s_bar * turned + delta, turned, s_bar, axis
+            angle = xp.zeros(len(spin), p.dtype)
+            axis = xp.zeros((len(spin), 3), p.dtype)
+        turned = _rodrigues(axis, angle, xp.asarray(self.nominal, p.dtype), xp)
+        base = xp.asarray(self.base_offsets, p.dtype)
+        return base * node_scale[:, None], s_bar * turned + delta, turned, s_bar, axis
 
 
-def _rodrigues(axis, angle, v):
+def _rodrigues(axis, angle, v, xp=jnp):
     """``v`` (M, 3) turned by ``angle`` (M,) radians about unit ``axis`` (M, 3) (zero axis: as
     is)."""
-    c, s = jnp.cos(angle)[:, None], jnp.sin(angle)[:, None]
-    cross = jnp.cross(axis, v)
-    dot = jnp.sum(axis * v, axis=1, keepdims=True)
+    c, s = xp.cos(angle)[:, None], xp.sin(angle)[:, None]
+    cross = xp.cross(axis, v)
+    dot = xp.sum(axis * v, axis=1, keepdims=True)
     return v * c + cross * s + axis * dot * (1.0 - c)
 
 
@@ -535,12 +539,6 @@ def _joint_solve(solver, y, args, max_steps: int):
     sol = optx.least_squares(_joint_fn, solver, y, args, has_aux=True, max_steps=max_steps,
                              throw=False)  # fmt: skip
     return sol.value, sol.stats["num_steps"]
-
-
-@filter_jit
-def _subject_of(joint: _Joint, p):
-    """``joint.subject(p)``'s skeleton OFFSETs, marker offsets and turned nominals, compiled."""
-    return joint.subject(p)[:3]
 
 
 def _prior_rows(n_g, n_j, precision, n_samples, frames, mm_unit, fit_scales, fit_offsets):
@@ -718,7 +716,7 @@ def calibrate(
         w = np.sqrt(_robust_weights(residual) * w_marker[None, :] * valid)
         y, n_steps = _joint_solve(solver, y, (joint, cast(meas0), cast(w)), max_steps)
         steps += int(n_steps)
-        offsets_sk, marker_off, turned = _subject_of(joint, y[1])
+        offsets_sk, marker_off, turned = joint.subject(np.asarray(y[1], float), np)[:3]
         current = MarkerModel(sk0.with_offsets(np.asarray(offsets_sk, float)), model.joints,
                               np.asarray(marker_off, float), model.names)  # fmt: skip
         q = np.asarray(s.base, float)[None].repeat(len(pick), 0)

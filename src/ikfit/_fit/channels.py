@@ -3,12 +3,11 @@ the rigid motion lives), joint limits as per-channel bounds, and each channel's 
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from .._exported import filter_jit
-from .._kinematics import MarkerModel, forward_kinematics, marker_jacobian, marker_positions
+from .._fk import marker_world, world_transforms
+from .._kinematics import MarkerModel
+from .._rotations import DEG
 from .._skeleton import is_rotation
 from .options import SolverOptions, channel_ref
 
@@ -131,17 +130,23 @@ def channel_limits(skeleton, limits: dict) -> tuple[np.ndarray, np.ndarray]:
 
 def channel_leverage(model: MarkerModel, q: np.ndarray, free: np.ndarray) -> np.ndarray:
     """(markers, free) how much each marker sees each free channel at pose ``q``: the squared
-    norm of d(marker)/d(channel) (skeleton units per degree or per unit), numpy."""
-    q = jax.device_put(np.asarray(q, dtype=float))  # on the host: nothing compiled (to_device)
-    return np.asarray(_leverage(model, q, tuple(int(c) for c in free)))
+    norm of d(marker)/d(channel) (skeleton units per degree or per unit), numpy, float64.
 
-
-@filter_jit
-def _leverage(model: MarkerModel, q, free: tuple[int, ...]):
-    pose = forward_kinematics(model.skeleton, q)
-    p = marker_positions(model, pose)
-    jac = marker_jacobian(model, pose, p, mask=model.channel_mask(), channels=np.asarray(free))
-    return jnp.sum(jac**2, axis=1)  # (M, free)
+    The Jacobian's closed form (``_kinematics.marker_jacobian``'s): a rotation channel moves a
+    marker below it by ``axis x (marker - origin)`` per radian, a position channel by its axis,
+    from ``_fk.world_transforms``' channel axes and origins. numpy, so that nothing is compiled
+    or loaded for it (a program of its own cost a warm run ~0.1 s to make ready)."""
+    sk = model.skeleton
+    free = np.asarray(free, dtype=int)
+    if free.size == 0 or not model.joints:
+        return np.zeros((len(model.joints), free.size))
+    r, p, axes, origins = world_transforms(sk, np.asarray(q, dtype=float)[None])
+    markers = marker_world(r, p, model.joints, np.asarray(model.offsets, dtype=float))[0]
+    a, o = axes[0, free], origins[0, free]  # (K, 3)
+    rot = np.array([is_rotation(c) for _, c in sk.channel_labels()])[free]
+    move = np.where(rot[None, :, None], np.cross(a[None], markers[:, None] - o[None]) * DEG,
+                    a[None])  # fmt: skip
+    return np.sum(move**2, axis=2) * model.channel_mask()[:, free]
 
 
 def channel_scale(model: MarkerModel, free: np.ndarray) -> np.ndarray:
