@@ -7,7 +7,11 @@ Y up) and ``ikfit._opensim.fit_opensim`` hands OpenSim 4.6's ``InverseKinematics
 problem: those positions as a TRC file, the ikfit skeleton and marker set as an OpenSim model
 (one body per joint, CustomJoints with the BVH rotation order, markers at the same offsets, the
 channels ikfit holds locked, ikfit's joint limits as clamped ranges), the same marker weights,
-OpenSim's default accuracy (1e-5, as in the gait2354 setup). OpenSim's time is its tool's
+OpenSim's default accuracy (1e-5, as in the gait2354 setup). Both on one loss: OpenSim's IK is
+weighted least squares, so ikfit fits with the config's options as plain least squares
+(``SolverOptions.plain()``: no robust loss); the config's own options (the default's robust
+loss, which discounts markers the model always misses and so has a higher plain RMS) are
+printed in the last two columns. OpenSim's time is its tool's
 ``run()`` (reading the TRC and writing the .mot included, a small part). Printed: frames/s of both (ikfit after compilation, and its first call with the
 compilation), their ratio, and the marker RMS of both, computed the same way for both (ikfit's
 forward kinematics of each tool's angles against the TRC, mean over frames of the per-frame RMS
@@ -70,18 +74,28 @@ def one_trial(name, cfg, data, tmp: Path, time_range=None, have_opensim=True) ->
         sel = (t >= time_range[0] - 1e-9) & (t <= time_range[1] + 1e-9)
     positions = prep.positions[sel]
     model = prep.model
-    kw = dict(weights=prep.weights, options=cfg.solver, limits=cfg.limits)
-    t0 = time.perf_counter()
-    fit(model, positions, **kw)
-    first_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    res = fit(model, positions, **kw)
-    fit_s = time.perf_counter() - t0
+
+    def timed(options):
+        kw = dict(weights=prep.weights, options=options, limits=cfg.limits)
+        t0 = time.perf_counter()
+        fit(model, positions, **kw)
+        first_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = fit(model, positions, **kw)
+        return res, first_s, time.perf_counter() - t0
+
+    # OpenSim's IK is weighted least squares: ikfit on the same loss (its options as plain
+    # least squares) is the like-for-like row; the config's own options (the default: a robust
+    # loss that discounts markers the model always misses) are printed beside it
+    res, first_s, fit_s = timed(cfg.solver.plain())
+    own, _, own_s = timed(cfg.solver)
     n = res.n_frames
     free = free_channels(model, cfg.solver)
     row = {"trial": name, "frames": n, "markers": len(model.names), "free": len(free),
            "ikfit_fps": n / fit_s, "ikfit_first_fps": n / first_s,
            "ikfit_rms": float(np.nanmean(frame_rms_mm(model, res.channels, positions))),
+           "own_fps": n / own_s,
+           "own_rms": float(np.nanmean(frame_rms_mm(model, own.channels, positions))),
            "ikfit_at_limit": int(res.at_limit.any(axis=1).sum())}  # fmt: skip
     if not have_opensim:
         return row
@@ -140,7 +154,8 @@ def main():
             rows.append(one_trial(name, cfg, data, Path(tmp), tr, have))
     head = ("| trial | frames | markers | free channels | ikfit frames/s | ikfit 1st call frames/s"
             " | OpenSim frames/s | ratio | ratio (1st call) | ikfit RMS mm | OpenSim RMS mm"
-            " | OpenSim's own RMS mm | >= 20x at <= RMS |")  # fmt: skip
+            " | OpenSim's own RMS mm | >= 20x at <= RMS | ikfit, config's options: frames/s"
+            " | RMS mm |")  # fmt: skip
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     for r in rows:
@@ -154,7 +169,8 @@ def main():
                  f"{r['opensim_rms']:.2f}" if os_fps else "n/a",
                  f"{r['opensim_reported_rms']:.2f}" if r.get("opensim_reported_rms") else "n/a",
                  ("yes" if r["ikfit_fps"] >= 20 * os_fps and r["ikfit_rms"] <= r["opensim_rms"]
-                  + 0.005 else "no") if os_fps else "n/a"]  # fmt: skip
+                  + 0.005 else "no") if os_fps else "n/a",
+                 f"{r['own_fps']:,.0f}", f"{r['own_rms']:.2f}"]  # fmt: skip
         print("| " + " | ".join(str(c) for c in cells) + " |")
 
 
