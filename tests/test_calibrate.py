@@ -265,6 +265,9 @@ def test_pose_fits_share_the_trials_scan_unless_it_is_mostly_padding(legs, monke
     assert seen == [own] * 3
     np.testing.assert_allclose([m.offset for m in alone.markers],
                                [m.offset for m in shared.markers], rtol=0, atol=1e-4 * MM)  # fmt: skip
+    # the default calibration (40 frames x 5 passes: a 256-row scan) shares the default chunk
+    # of any trial however long (the padding rows are skipped: it costs a warm run nothing)
+    assert SolverOptions().chunk <= cal.SHARED_SCAN_MAX * 256
 
 
 def test_the_shared_jacobians_pieces_give_the_dense_products():

@@ -579,10 +579,13 @@ def _prior_rows(n_g, n_j, precision, n_samples, frames, mm_unit, fit_scales, fit
 
 # The pose fits below solve ~40 independent frames, a few passes each (256 rows). They share the
 # trial's compiled scan where its chunk is at most this many times theirs: one program less to
-# compile (0.5-3 s cold, ~0.2 s to load warm). Past it the padding costs more than that compile:
-# a 3,976-frame full-body trial's 2,048-row chunk ran mostly padding in each of the three fits,
-# ~6 s of a warm 19 s run (benchmarks/README.md, 2026-12-19).
-SHARED_SCAN_MAX = 4
+# compile (~4 s cold on the full body, ~0.2 s to load warm). The scan skips the padding rows
+# (its `real` flag), so with the default chunk (2,048 rows, 8x theirs) sharing costs a warm run
+# nothing: a 3,976-frame full-body trial, alternated, warm 7.56-8.27 s shared against 7.71-7.73 s
+# with a scan of their own, cold 23.9 against 27.8 s, peak RSS 473-485 against 511-519 MB, the
+# same BVH byte for byte (benchmarks/README.md, 2026-12-22). Past it (a larger `chunk`) they run
+# a scan of their own length.
+SHARED_SCAN_MAX = 8
 
 
 def calibrate(
