@@ -22,6 +22,10 @@ captures come out right by default").
     Also with ``--no-calibrate``, the preset as it is -- OpenSim's own scaled model and marker
     placement, the model the reference was computed on -- with its ankles hinged
     (``[solver.hinge]``, as the reference's IK setup holds the subtalar) and not.
+(4b) A capture whose truth is OpenSim's reference: the markers of OpenSim's own scaled model
+    moved through the reference .mot (``_opensim.markers_from_mot``), noise and gaps, the preset
+    as it is and with its offsets 10 mm wrong; the default and ``--no-calibrate`` against the
+    .mot (needs ``opensim``).
 (5) Whole-process cost, persistent compilation cache warm (one run first to fill it): ``ikfit
     run FILE`` against ``ikfit run FILE --no-calibrate``, and ``ikfit calibrate STATIC`` against
     ``ikfit run STATIC --no-calibrate``, median of ``--repeat`` runs each.
@@ -185,6 +189,52 @@ def gait2354_reference():
         print(f"mean frame marker RMS, 0.4-1.6 s, {name}: {rms:.2f} mm (OpenSim 4.6: 21.94 mm)")
 
 
+def gait2354_model_markers(seeds):
+    """(4b) A capture whose true angles are OpenSim's reference: the markers of OpenSim's own
+    scaled model moved through ``subject01_walk1_ik.mot`` (``_opensim.markers_from_mot``), 1 mm
+    noise, 3 % gaps, the static-only knee and ankle markers left out; the gait2354 preset as it
+    is and with its marker offsets 10 mm wrong; the default run and ``--no-calibrate``."""
+    try:
+        import opensim  # noqa: F401
+    except ImportError:
+        print("\n(4b) skipped: opensim is not installed")
+        return
+    from ikfit._opensim import markers_from_mot
+    from ikfit._synth_artifacts import drop_gaps, misplace_offsets, white_noise
+    from ikfit.io._angles import read_angles
+
+    folder = DATA / "opensim-gait2354"
+    truth = markers_from_mot(folder / "subject01_simbody.osim", folder / "subject01_walk1_ik.mot")
+    labels, _, ref = read_angles(folder / "subject01_walk1_ik.mot")
+    static_only = {f"{s}.{a}.{b}" for s in "RL" for a in ("Knee", "Ankle") for b in ("Lat", "Med")}
+    keep = [i for i, n in enumerate(truth.names) if n not in static_only]
+    coords = (("hip_flexion_r", "femur_r"), ("knee_angle_r", "tibia_r"), ("ankle_angle_r", "talus_r"),
+              ("hip_flexion_l", "femur_l"), ("knee_angle_l", "tibia_l"), ("ankle_angle_l", "talus_l"))  # fmt: skip
+    print("\n(4b) OpenSim's own model's markers moved through its reference .mot (the truth), "
+          "1 mm noise, 3 % gaps, 31 markers; targets as (4): r >= 0.99, RMS <= 3 deg")  # fmt: skip
+    print("| seed | config | run | " + " | ".join(c for c, _ in coords) + " | marker RMS mm |")
+    print("|---|---|---|" + "---|" * len(coords) + "---|")
+    preset = ikfit.preset_config("gait2354")
+    for seed in seeds:
+        p = drop_gaps(white_noise(truth.positions[:, keep], 1.0, mm_per_unit=1.0, seed=seed),
+                      0.03, seed=seed + 1)  # fmt: skip
+        data = ikfit.MarkerData(tuple(truth.names[i] for i in keep), p, truth.rate, unit="mm",
+                                up="y", source="gait2354 model markers")  # fmt: skip
+        wrong = preset.replace(markers=tuple(misplace_offsets(preset.markers, 10.0, mm_per_unit=1.0,
+                                                              seed=seed + 2)))  # fmt: skip
+        for cname, cfg in (("preset", preset), ("offsets 10 mm wrong", wrong)):
+            for run, kw in (("default", {}), ("--no-calibrate", {"self_calibrate": False})):
+                r = _quiet_run(data=data, config=cfg, **kw)
+                sk = r.skeleton
+                cells = []
+                for coord, joint in coords:
+                    cor, rms, _ = _stats(r.fit.channels[:, sk.channel_index(joint, "Zrotation")],
+                                         ref[:, labels.index(coord)])  # fmt: skip
+                    cells.append(f"{cor:.3f} / {rms:.1f}")
+                print(f"| {seed} | {cname} | {run} | " + " | ".join(cells)
+                      + f" | {r.fit.rms_mm():.1f} |")  # fmt: skip
+
+
 def _seconds(args, repeat: int) -> float:
     times = []
     for _ in range(repeat):
@@ -231,6 +281,7 @@ def main():
     lab_files()
     plug_in_gait()
     gait2354_reference()
+    gait2354_model_markers(args.seeds)
     if not args.skip_cost:
         cost(args.repeat)
 

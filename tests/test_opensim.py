@@ -25,6 +25,7 @@ from ikfit._opensim import (
     channels_from_mot,
     coordinate_names,
     import_opensim,
+    markers_from_mot,
     osim_model_text,
     osim_name,
     run_opensim_ik,
@@ -150,6 +151,28 @@ def test_gait2354_preset_markers_are_where_opensim_puts_them_on_its_own_model(da
     assert set(theirs) == set(ours)
     worst = max(np.abs(theirs[n] - ours[n]).max() for n in ours)
     assert worst < 0.01, worst  # mm
+
+
+def test_markers_from_mot_are_where_opensims_ik_left_the_model(data_dir):
+    """OpenSim's model markers at the angles of its own IK of the walk (``markers_from_mot``:
+    the .mot's coordinates set on subject01_simbody.osim, the knee's spline translations
+    following) miss the walk's markers by what OpenSim's tool reported for that IK: a mean frame
+    RMS of 21.94 mm over the 31 markers of the setup (``subject01_walk1_ik`` in
+    benchmarks/README.md, OpenSim 4.6's ``_ik_marker_errors.sto``), frame for frame at the
+    capture's times."""
+    pytest.importorskip("opensim")
+    folder = data_dir / "opensim-gait2354"
+    model = markers_from_mot(folder / "subject01_simbody.osim", folder / "subject01_walk1_ik.mot")
+    assert model.positions.shape == (73, 39, 3) and model.rate == pytest.approx(60.0)
+    walk = ikfit.read_markers(folder / "subject01_walk1.trc")
+    t = np.arange(walk.positions.shape[0]) / walk.rate
+    rows = np.flatnonzero((t >= 0.4 - 1e-9) & (t <= 1.6 + 1e-9))
+    common = [n for n in model.names if n in walk.names]
+    assert len(common) == 31  # the static-only knee and ankle markers are not in the walk
+    ours = model.positions[:, [model.names.index(n) for n in common]]
+    theirs = walk.positions[rows][:, [walk.names.index(n) for n in common]]
+    d = np.linalg.norm(ours - theirs, axis=2)
+    assert np.nanmean(np.sqrt(np.nanmean(d**2, axis=1))) == pytest.approx(21.94, abs=0.01)
 
 
 def test_opensim_ik_and_ikfit_reach_the_same_optimum_on_the_same_trc(tmp_path):

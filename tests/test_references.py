@@ -80,6 +80,47 @@ def test_on_opensims_own_model_ikfit_finds_opensims_angles(data_dir):
         assert cor >= 0.99 and rms <= 1.5, (coord, cor, rms, off)
 
 
+def test_on_markers_opensims_model_places_the_default_finds_opensims_angles(data_dir):
+    """A capture whose true angles are OpenSim's: the markers of its own scaled model (spline
+    knee, subtalar at 0) moved through the reference .mot (``markers_from_mot``), 1 mm noise, 3 %
+    gaps, the static-only knee and ankle markers left out as in the walk; the preset's marker
+    offsets 10 mm wrong (``misplace_offsets``: what calibration must find back). The default
+    command (calibrated on the trial) finds hip, knee and ankle flexion at r >= 0.99 and RMS <=
+    3 deg; the nominal model's worst is below r 0.99 (seeds 0-4 of this trial, a scratch run,
+    2026-12-22: default r 0.992-0.997 at worst, nominal 0.942-0.991). On the real walk the
+    default's ankle reads r 0.95-0.97 against the same reference: there the markers miss any
+    rigid model by ~2 cm (OpenSim's own IK: 21.94 mm RMS), not here (2-3 mm)."""
+    pytest.importorskip("opensim")
+    from ikfit._opensim import markers_from_mot
+    from ikfit._synth_artifacts import drop_gaps, misplace_offsets, white_noise
+
+    folder = data_dir / "opensim-gait2354"
+    truth = markers_from_mot(folder / "subject01_simbody.osim", folder / "subject01_walk1_ik.mot")
+    labels, _, ref = read_angles(folder / "subject01_walk1_ik.mot")
+    static_only = {f"{s}.{a}.{b}" for s in "RL" for a in ("Knee", "Ankle") for b in ("Lat", "Med")}
+    keep = [i for i, n in enumerate(truth.names) if n not in static_only]
+    p = drop_gaps(white_noise(truth.positions[:, keep], 1.0, mm_per_unit=1.0, seed=0), 0.03, seed=1)
+    data = ikfit.MarkerData(tuple(truth.names[i] for i in keep), p, truth.rate, unit="mm",
+                            up="y", source="gait2354 model markers")  # fmt: skip
+    preset = ikfit.preset_config("gait2354")
+    config = preset.replace(markers=tuple(misplace_offsets(preset.markers, 10.0, mm_per_unit=1.0,
+                                                           seed=2)))  # fmt: skip
+    coords = (("hip_flexion_r", "femur_r"), ("knee_angle_r", "tibia_r"), ("ankle_angle_r", "talus_r"),
+              ("hip_flexion_l", "femur_l"), ("knee_angle_l", "tibia_l"), ("ankle_angle_l", "talus_l"))  # fmt: skip
+    figures = {}
+    for run, kw in (("default", {}), ("nominal", {"self_calibrate": False})):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = ikfit.run(data=data, config=config, **kw)
+        assert r.ok
+        sk = r.skeleton
+        figures[run] = {c: _stats(r.fit.channels[:, sk.channel_index(j, "Zrotation")],
+                                  ref[:, labels.index(c)]) for c, j in coords}  # fmt: skip
+    for coord, (cor, rms, off) in figures["default"].items():
+        assert cor >= 0.99 and rms <= 3.0, (coord, cor, rms, off)
+    assert min(cor for cor, _, _ in figures["nominal"].values()) < 0.99, figures["nominal"]
+
+
 def test_gait2354_walk_with_its_static_trial_fits_closer_than_opensim(data_dir):
     """With ``--static``: mean frame marker RMS over 0.4-1.6 s below OpenSim 4.6's own IK of the
     example (its setup file and scaled model: 21.94 mm, ``bench_accuracy.opensim_setup_rms_mm``;

@@ -342,3 +342,38 @@ def run_opensim_ik(osim_path, trc_path, out_dir, *, weights: Mapping[str, float]
     if not ok or not mot.is_file():
         raise IkfitError("OpenSim's InverseKinematicsTool failed", path=trc_path)
     return mot, seconds
+
+
+def markers_from_mot(osim_path, mot_path) -> MarkerData:
+    """OpenSim's own forward kinematics: the markers of the model at ``osim_path`` where its
+    coordinates take the values of ``mot_path`` (an IK result, ``inDegrees=yes``: rotational
+    coordinates in degrees, translational in metres) in every row, as a MarkerData (mm, the
+    model's axes, Y up; the rate from the ``.mot``'s times). Coordinates the ``.mot`` does not
+    list keep their defaults; a coordinate driven by another (a CustomJoint's spline, such as
+    gait2354's knee translations) follows it as OpenSim computes it. Synthetic captures whose
+    true angles are a peer's (``tests/test_references.py``)."""
+    osim = import_opensim()
+    labels, times, values = read_angles(mot_path)
+    model = osim.Model(str(osim_path))
+    with _quiet_stdout():
+        state = model.initSystem()
+    coords = model.getCoordinateSet()
+    columns = []
+    for i in range(coords.getSize()):
+        c = coords.get(i)
+        if c.getName() in labels:
+            rotational = c.getMotionType() == osim.Coordinate.Rotational
+            columns.append((c, labels.index(c.getName()), np.pi / 180.0 if rotational else 1.0))
+    marker_set = model.getMarkerSet()
+    names = tuple(marker_set.get(j).getName() for j in range(marker_set.getSize()))
+    positions = np.empty((len(times), len(names), 3))
+    for k in range(len(times)):
+        for c, col, to_si in columns:
+            c.setValue(state, float(values[k, col]) * to_si, False)
+        model.realizePosition(state)
+        for j in range(len(names)):
+            p = marker_set.get(j).getLocationInGround(state)
+            positions[k, j] = (p.get(0), p.get(1), p.get(2))
+    rate = (len(times) - 1) / float(times[-1] - times[0]) if len(times) > 1 else 1.0
+    return MarkerData(names, positions * 1000.0, rate, unit="mm", up="y",
+                      source=f"{Path(mot_path).name} through {Path(osim_path).name}")  # fmt: skip
