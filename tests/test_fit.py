@@ -207,6 +207,23 @@ def test_a_retried_frame_is_written_as_the_frames_around_it(paper, monkeypatch):
                                res.model_markers[retried], atol=1e-4 * sk.height())  # fmt: skip
 
 
+def _cmu_layout(data_dir, layout, frames, rng, offset_scale):
+    """The CMU body as ``layout`` lays it out (plain, six channels a joint, its root 30 m away)
+    with 2 markers a joint ``offset_scale`` (cm, normal) off it: (model, the first ``frames``
+    of its motion)."""
+    from ikfit._synth_layouts import with_dummy_root, with_position_channels
+
+    bvh = ikfit.read_bvh(data_dir / "bvh" / "cmu_131_01.bvh", unit="cm")
+    sk, q = bvh.skeleton, bvh.motion[:frames].copy()
+    if layout == "six channels a joint":
+        sk, q = with_position_channels(sk, q)
+    if layout == "root far away":
+        sk, q = with_dummy_root(sk, q, (3000.0, 0.0, -2000.0))
+    markers = [ikfit.Marker(f"{j}_{k}", j, tuple(rng.normal(scale=offset_scale, size=3)))
+               for j in sk.joint_names for k in range(2)]  # fmt: skip
+    return MarkerModel.build(sk, markers), q
+
+
 @pytest.mark.parametrize("layout", ["plain", "six channels a joint", "root far away"])
 def test_tree_normal_equations_are_the_dense_products(data_dir, layout):
     """J^T J and J^T r formed from the tree's structure (what ikfit's solver takes on a large
@@ -217,18 +234,10 @@ def test_tree_normal_equations_are_the_dense_products(data_dir, layout):
     the origin."""
     from ikfit._fit.driver import _setup
     from ikfit._fit.problem import _residual_and_jacobian, _residual_and_normal, _tree_layout
-    from ikfit._synth_layouts import with_dummy_root, with_position_channels
 
-    bvh = ikfit.read_bvh(data_dir / "bvh" / "cmu_131_01.bvh", unit="cm")
-    sk, q = bvh.skeleton, bvh.motion[:5].copy()
-    if layout == "six channels a joint":
-        sk, q = with_position_channels(sk, q)
-    if layout == "root far away":
-        sk, q = with_dummy_root(sk, q, (3000.0, 0.0, -2000.0))
     rng = np.random.default_rng(3)
-    markers = [ikfit.Marker(f"{j}_{k}", j, tuple(rng.normal(scale=1.0, size=3)))
-               for j in sk.joint_names for k in range(2)]  # fmt: skip
-    model = MarkerModel.build(sk, markers)
+    model, q = _cmu_layout(data_dir, layout, 5, rng, offset_scale=1.0)
+    markers = model.markers()
     p = model_markers_batch(model, q) + rng.normal(scale=0.05, size=(5, len(markers), 3))
     limits = {"LeftKnee": {"Xrotation": (0.0, 5.0)}, "RightHip": {"Zrotation": (-5.0, 5.0)}}
     hinge = (("RightKnee", (0.3, 0.1, 1.0)), ("LeftAnkle", (1.0, 0.0, 0.2)))  # two axes' rows
@@ -257,18 +266,10 @@ def test_channel_leverage_is_the_squared_motion_of_each_marker_per_channel(data_
     (or unit), the squared motion of every marker per degree; markers a channel cannot move
     read 0."""
     from ikfit._fit.channels import channel_leverage
-    from ikfit._synth_layouts import with_dummy_root, with_position_channels
 
-    bvh = ikfit.read_bvh(data_dir / "bvh" / "cmu_131_01.bvh", unit="cm")
-    sk, q = bvh.skeleton, bvh.motion[:3].copy()
-    if layout == "six channels a joint":
-        sk, q = with_position_channels(sk, q)
-    if layout == "root far away":
-        sk, q = with_dummy_root(sk, q, (3000.0, 0.0, -2000.0))
     rng = np.random.default_rng(5)
-    markers = [ikfit.Marker(f"{j}_{k}", j, tuple(rng.normal(scale=5.0, size=3)))
-               for j in sk.joint_names for k in range(2)]  # fmt: skip
-    model = MarkerModel.build(sk, markers)
+    model, q = _cmu_layout(data_dir, layout, 3, rng, offset_scale=5.0)
+    sk, markers = model.skeleton, model.markers()
     free = np.arange(sk.n_channels)[1::3]
     pose = q[1] + rng.normal(scale=15.0, size=sk.n_channels)
     h = 1e-4
