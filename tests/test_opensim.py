@@ -153,7 +153,7 @@ def test_gait2354_preset_markers_are_where_opensim_puts_them_on_its_own_model(da
     assert worst < 0.01, worst  # mm
 
 
-def test_markers_from_mot_are_where_opensims_ik_left_the_model(data_dir):
+def test_markers_from_mot_are_where_opensims_ik_left_the_model(data_dir, tmp_path):
     """OpenSim's model markers at the angles of its own IK of the walk (``markers_from_mot``:
     the .mot's coordinates set on subject01_simbody.osim, the knee's spline translations
     following) miss the walk's markers by what OpenSim's tool reported for that IK: a mean frame
@@ -173,6 +173,19 @@ def test_markers_from_mot_are_where_opensims_ik_left_the_model(data_dir):
     theirs = walk.positions[rows][:, [walk.names.index(n) for n in common]]
     d = np.linalg.norm(ours - theirs, axis=2)
     assert np.nanmean(np.sqrt(np.nanmean(d**2, axis=1))) == pytest.approx(21.94, abs=0.01)
+    # the same table in radians (its header saying so) places the same markers
+    text = (folder / "subject01_walk1_ik.mot").read_text()
+    head, body = text.split("endheader\n")
+    labels, times, values = read_angles(folder / "subject01_walk1_ik.mot")
+    rotational = [not n.endswith(("_tx", "_ty", "_tz")) for n in labels]
+    values = np.where(rotational, np.radians(values), values)
+    table = np.column_stack([times, values])
+    rows = "\n".join("\t".join(f"{v:.10f}" for v in row) for row in table)
+    radians = tmp_path / "radians.mot"
+    radians.write_text(head.replace("inDegrees=yes", "inDegrees=no") + "endheader\n"
+                       + body.splitlines()[0] + "\n" + rows + "\n")  # fmt: skip
+    again = markers_from_mot(folder / "subject01_simbody.osim", radians)
+    np.testing.assert_allclose(again.positions, model.positions, atol=1e-6)
 
 
 def test_opensim_ik_and_ikfit_reach_the_same_optimum_on_the_same_trc(tmp_path):

@@ -346,14 +346,17 @@ def run_opensim_ik(osim_path, trc_path, out_dir, *, weights: Mapping[str, float]
 
 def markers_from_mot(osim_path, mot_path) -> MarkerData:
     """OpenSim's own forward kinematics: the markers of the model at ``osim_path`` where its
-    coordinates take the values of ``mot_path`` (an IK result, ``inDegrees=yes``: rotational
-    coordinates in degrees, translational in metres) in every row, as a MarkerData (mm, the
+    coordinates take the values of ``mot_path`` (an IK result: rotational coordinates in degrees,
+    or radians where its header says ``inDegrees=no``; translational in metres) in every row, as
+    a MarkerData (mm, the
     model's axes, Y up; the rate from the ``.mot``'s times). Coordinates the ``.mot`` does not
     list keep their defaults; a coordinate driven by another (a CustomJoint's spline, such as
     gait2354's knee translations) follows it as OpenSim computes it. Synthetic captures whose
     true angles are a peer's (``tests/test_references.py``)."""
     osim = import_opensim()
     labels, times, values = read_angles(mot_path)
+    header = Path(mot_path).read_text(encoding="utf-8-sig").split("endheader")[0]
+    per_unit = 1.0 if "indegrees=no" in header.replace(" ", "").lower() else np.pi / 180.0
     model = osim.Model(str(osim_path))
     with _quiet_stdout():
         state = model.initSystem()
@@ -363,7 +366,7 @@ def markers_from_mot(osim_path, mot_path) -> MarkerData:
         c = coords.get(i)
         if c.getName() in labels:
             rotational = c.getMotionType() == osim.Coordinate.Rotational
-            columns.append((c, labels.index(c.getName()), np.pi / 180.0 if rotational else 1.0))
+            columns.append((c, labels.index(c.getName()), per_unit if rotational else 1.0))
     marker_set = model.getMarkerSet()
     names = tuple(marker_set.get(j).getName() for j in range(marker_set.getSize()))
     positions = np.empty((len(times), len(names), 3))

@@ -133,7 +133,8 @@ def channel_leverage(model: MarkerModel, q: np.ndarray, free: np.ndarray) -> np.
     norm of d(marker)/d(channel) (skeleton units per degree or per unit), numpy, float64.
 
     The Jacobian's closed form (``_kinematics.marker_jacobian``'s): a rotation channel moves a
-    marker below it by ``axis x (marker - origin)`` per radian, a position channel by its axis,
+    marker below it by ``axis x (marker - origin)`` per radian (times DEG: per degree, the
+    channel's unit), a position channel by its axis,
     from ``_fk.world_transforms``' channel axes and origins. numpy, so that nothing is compiled
     or loaded for it (a program of its own cost a warm run ~0.1 s to make ready)."""
     sk = model.skeleton
