@@ -186,6 +186,11 @@ def test_markers_from_mot_are_where_opensims_ik_left_the_model(data_dir, tmp_pat
                        + body.splitlines()[0] + "\n" + rows + "\n")  # fmt: skip
     again = markers_from_mot(folder / "subject01_simbody.osim", radians)
     np.testing.assert_allclose(again.positions, model.positions, atol=1e-6)
+    # a table of another model is refused, not half applied
+    other = tmp_path / "other.mot"
+    other.write_text(radians.read_text().replace("knee_angle_r", "knee_flexion_r"))
+    with pytest.raises(ikfit.IkfitError, match="knee_flexion_r"):
+        markers_from_mot(folder / "subject01_simbody.osim", other)
 
 
 def test_opensim_ik_and_ikfit_reach_the_same_optimum_on_the_same_trc(tmp_path):

@@ -350,7 +350,7 @@ def markers_from_mot(osim_path, mot_path) -> MarkerData:
     or radians where its header says ``inDegrees=no``; translational in metres) in every row, as
     a MarkerData (mm, the
     model's axes, Y up; the rate from the ``.mot``'s times). Coordinates the ``.mot`` does not
-    list keep their defaults; a coordinate driven by another (a CustomJoint's spline, such as
+    list keep their defaults, a column that is no coordinate of the model is an error; a coordinate driven by another (a CustomJoint's spline, such as
     gait2354's knee translations) follows it as OpenSim computes it. Synthetic captures whose
     true angles are a peer's (``tests/test_references.py``)."""
     osim = import_opensim()
@@ -361,6 +361,10 @@ def markers_from_mot(osim_path, mot_path) -> MarkerData:
     with _quiet_stdout():
         state = model.initSystem()
     coords = model.getCoordinateSet()
+    unknown = sorted(set(labels) - {coords.get(i).getName() for i in range(coords.getSize())})
+    if unknown:  # a table of another model: its values would be dropped without a word
+        raise IkfitError(f"{len(unknown)} column(s) are not coordinates of "
+                         f"{Path(osim_path).name}: {', '.join(unknown[:5])}", path=mot_path)  # fmt: skip
     columns = []
     for i in range(coords.getSize()):
         c = coords.get(i)
