@@ -191,7 +191,7 @@ def gait2354_reference():
 
 def gait2354_model_markers(seeds):
     """(4b) A capture whose true angles are OpenSim's reference: the markers of OpenSim's own
-    scaled model moved through ``subject01_walk1_ik.mot`` (``_opensim.markers_from_mot``), 1 mm
+    scaled model moved through ``subject01_walk1_ik.mot`` (``_opensim.model_capture``), 1 mm
     noise, 3 % gaps, the static-only knee and ankle markers left out; the gait2354 preset as it
     is and with its marker offsets 10 mm wrong; the default run and ``--no-calibrate``."""
     try:
@@ -199,15 +199,13 @@ def gait2354_model_markers(seeds):
     except ImportError:
         print("\n(4b) skipped: opensim is not installed")
         return
-    from ikfit._opensim import markers_from_mot
-    from ikfit._synth_artifacts import drop_gaps, misplace_offsets, white_noise
+    from ikfit._opensim import model_capture
+    from ikfit._synth_artifacts import misplace_offsets
     from ikfit.io._angles import read_angles
 
     folder = DATA / "opensim-gait2354"
-    truth = markers_from_mot(folder / "subject01_simbody.osim", folder / "subject01_walk1_ik.mot")
     labels, _, ref = read_angles(folder / "subject01_walk1_ik.mot")
     static_only = {f"{s}.{a}.{b}" for s in "RL" for a in ("Knee", "Ankle") for b in ("Lat", "Med")}
-    keep = [i for i, n in enumerate(truth.names) if n not in static_only]
     coords = (("hip_flexion_r", "femur_r"), ("knee_angle_r", "tibia_r"), ("ankle_angle_r", "talus_r"),
               ("hip_flexion_l", "femur_l"), ("knee_angle_l", "tibia_l"), ("ankle_angle_l", "talus_l"))  # fmt: skip
     print("\n(4b) OpenSim's own model's markers moved through its reference .mot (the truth), "
@@ -216,10 +214,8 @@ def gait2354_model_markers(seeds):
     print("|---|---|---|" + "---|" * len(coords) + "---|")
     preset = ikfit.preset_config("gait2354")
     for seed in seeds:
-        p = drop_gaps(white_noise(truth.positions[:, keep], 1.0, mm_per_unit=1.0, seed=seed),
-                      0.03, seed=seed + 1)  # fmt: skip
-        data = ikfit.MarkerData(tuple(truth.names[i] for i in keep), p, truth.rate, unit="mm",
-                                up="y", source="gait2354 model markers")  # fmt: skip
+        data = model_capture(folder / "subject01_simbody.osim", folder / "subject01_walk1_ik.mot",
+                             leave_out=static_only, seed=seed)  # fmt: skip
         wrong = preset.replace(markers=tuple(misplace_offsets(preset.markers, 10.0, mm_per_unit=1.0,
                                                               seed=seed + 2)))  # fmt: skip
         for cname, cfg in (("preset", preset), ("offsets 10 mm wrong", wrong)):

@@ -82,7 +82,7 @@ def test_on_opensims_own_model_ikfit_finds_opensims_angles(data_dir):
 
 def test_on_markers_opensims_model_places_the_default_finds_opensims_angles(data_dir):
     """A capture whose true angles are OpenSim's: the markers of its own scaled model (spline
-    knee, subtalar at 0) moved through the reference .mot (``markers_from_mot``), 1 mm noise, 3 %
+    knee, subtalar at 0) moved through the reference .mot (``model_capture``), 1 mm noise, 3 %
     gaps, the static-only knee and ankle markers left out as in the walk; the preset's marker
     offsets 10 mm wrong (``misplace_offsets``: what calibration must find back). The default
     command (calibrated on the trial) finds hip, knee and ankle flexion at r >= 0.99 and RMS <=
@@ -91,17 +91,14 @@ def test_on_markers_opensims_model_places_the_default_finds_opensims_angles(data
     default's ankle reads r 0.95-0.97 against the same reference: there the markers miss any
     rigid model by ~2 cm (OpenSim's own IK: 21.94 mm RMS), not here (2-3 mm)."""
     pytest.importorskip("opensim")
-    from ikfit._opensim import markers_from_mot
-    from ikfit._synth_artifacts import drop_gaps, misplace_offsets, white_noise
+    from ikfit._opensim import model_capture
+    from ikfit._synth_artifacts import misplace_offsets
 
     folder = data_dir / "opensim-gait2354"
-    truth = markers_from_mot(folder / "subject01_simbody.osim", folder / "subject01_walk1_ik.mot")
-    labels, _, ref = read_angles(folder / "subject01_walk1_ik.mot")
     static_only = {f"{s}.{a}.{b}" for s in "RL" for a in ("Knee", "Ankle") for b in ("Lat", "Med")}
-    keep = [i for i, n in enumerate(truth.names) if n not in static_only]
-    p = drop_gaps(white_noise(truth.positions[:, keep], 1.0, mm_per_unit=1.0, seed=0), 0.03, seed=1)
-    data = ikfit.MarkerData(tuple(truth.names[i] for i in keep), p, truth.rate, unit="mm",
-                            up="y", source="gait2354 model markers")  # fmt: skip
+    data = model_capture(folder / "subject01_simbody.osim", folder / "subject01_walk1_ik.mot",
+                         leave_out=static_only, seed=0)  # fmt: skip
+    labels, _, ref = read_angles(folder / "subject01_walk1_ik.mot")
     preset = ikfit.preset_config("gait2354")
     config = preset.replace(markers=tuple(misplace_offsets(preset.markers, 10.0, mm_per_unit=1.0,
                                                            seed=2)))  # fmt: skip

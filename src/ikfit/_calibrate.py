@@ -582,9 +582,10 @@ def _prior_rows(n_g, n_j, precision, n_samples, frames, mm_unit, fit_scales, fit
 # compile (~4 s cold on the full body, ~0.2 s to load warm). The scan skips the padding rows
 # (its `real` flag), so with the default chunk (2,048 rows, 8x theirs) sharing costs a warm run
 # nothing: a 3,976-frame full-body trial, alternated, warm 7.56-8.27 s shared against 7.71-7.73 s
-# with a scan of their own, cold 23.9 against 27.8 s, peak RSS 473-485 against 511-519 MB, the
-# same BVH byte for byte (benchmarks/README.md, 2026-12-22). Past it (a larger `chunk`) they run
-# a scan of their own length.
+# with a scan of their own, cold 23.9 against 27.8 s, peak RSS 473-485 against 511-519 MB; the
+# paper skeleton with 44 markers, 4,000 frames: warm 3.16-3.30 against 3.40-3.58 s, cold 13.7
+# against 19.1 s; the same BVHs byte for byte (benchmarks/README.md, 2026-12-22). Past it (a
+# larger `chunk`) they run a scan of their own length.
 SHARED_SCAN_MAX = 8
 
 

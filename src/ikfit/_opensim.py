@@ -384,3 +384,19 @@ def markers_from_mot(osim_path, mot_path) -> MarkerData:
     rate = (len(times) - 1) / float(times[-1] - times[0]) if len(times) > 1 else 1.0
     return MarkerData(names, positions * 1000.0, rate, unit="mm", up="y",
                       source=f"{Path(mot_path).name} through {Path(osim_path).name}")  # fmt: skip
+
+
+def model_capture(osim_path, mot_path, *, leave_out=(), noise_mm: float = 1.0,
+                  gaps: float = 0.03, seed: int = 0) -> MarkerData:  # fmt: skip
+    """A synthetic capture whose true angles are the ``.mot``'s: ``markers_from_mot``'s markers
+    without those named in ``leave_out``, with ``noise_mm`` of Gaussian noise per coordinate
+    (seed ``seed``) and ``gaps`` of the samples dropped in runs (seed ``seed + 1``;
+    ``_synth_artifacts``)."""
+    from ._synth_artifacts import drop_gaps, white_noise
+
+    truth = markers_from_mot(osim_path, mot_path)
+    leave = set(leave_out)
+    keep = [i for i, n in enumerate(truth.names) if n not in leave]
+    p = white_noise(truth.positions[:, keep], noise_mm, mm_per_unit=1.0, seed=seed)
+    return MarkerData(tuple(truth.names[i] for i in keep), drop_gaps(p, gaps, seed=seed + 1),
+                      truth.rate, unit="mm", up="y", source=f"{truth.source}, synthetic")  # fmt: skip
