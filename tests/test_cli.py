@@ -249,3 +249,33 @@ def test_commands_that_fit_nothing_import_no_jax(argv, tmp_path):
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-400:]
+
+
+_LAPACK = """
+import sys
+from ikfit._cli import main
+code = main(sys.argv[1:])
+print(code, "scipy.linalg" in sys.modules, "scipy.linalg.cython_lapack" in sys.modules)
+import numpy as np, scipy.linalg
+a = np.array([[4.0, 2.0, 0.5], [2.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
+b = np.array([1.0, -2.0, 0.5])
+lu, piv = scipy.linalg.lu_factor(a)  # scipy's own LAPACK wrappers, loaded after ikfit's
+print(np.allclose(scipy.linalg.lu_solve((lu, piv), b), np.linalg.solve(a, b)),
+      np.allclose(scipy.linalg.cho_solve(scipy.linalg.cho_factor(a), b), np.linalg.solve(a, b)))
+"""
+
+
+def test_a_fitting_command_gives_jax_scipys_lapack_without_scipy_linalg(tmp_path):
+    # ikfit._blas.scipy_lapack_alone: JAX's LAPACK kernels come from scipy's two Cython modules,
+    # loaded by `ikfit run` without the scipy.linalg package around them (0.1 s of every fitting
+    # process). The fit still runs on them (exit 0: a plausible fit), and scipy.linalg imported
+    # afterwards works as ever.
+    import subprocess
+    import sys
+
+    out = tmp_path / "demo.bvh"
+    done = subprocess.run([sys.executable, "-c", _LAPACK, "run", "--demo", "-o", str(out)],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split()[-5:] == ["0", "False", "True", "True", "True"], done.stdout[-400:]
+    assert out.stat().st_size > 0

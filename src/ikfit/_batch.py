@@ -160,8 +160,10 @@ def run_trial(inp: str, out: str, config=None, cache: str | bool | None = None,
 
     release_compiled_if_crowded()  # a worker meeting many marker sets compiles many programs
     if cache is not None:  # a worker process (or the CLI's): set up as ikfit run sets up
+        from ._blas import scipy_lapack_alone
         from ._cache import enable_compilation_cache, return_freed_memory
 
+        scipy_lapack_alone()
         return_freed_memory()
         try:
             enable_compilation_cache(None if cache is True else cache)

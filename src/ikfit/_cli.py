@@ -21,7 +21,7 @@ import warnings
 from pathlib import Path
 
 from . import __version__
-from ._blas import one_thread
+from ._blas import one_thread, scipy_lapack_alone
 from ._errors import IkfitError, IkfitWarning
 
 one_thread()  # before anything loads numpy (ikfit._blas); batch workers inherit it
@@ -194,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         warnings.showwarning = _show_warning
         try:
             if args.command in ("run", "batch", "calibrate"):  # the ones that compile
+                scipy_lapack_alone()  # JAX's first LAPACK lowering, 0.1 s sooner (ikfit._blas)
                 _enable_cache()
             if args.command == "batch":
                 return _batch(args)
