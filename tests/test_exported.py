@@ -62,6 +62,30 @@ def test_exported_fit_is_the_traced_fit_and_is_read_back(kept):
     assert np.nanmedian(traced.residual_mm) < 3.0
 
 
+def test_programs_compile_with_ikfits_xla_options_or_else_xlas_defaults(monkeypatch):
+    """``compiler_options``: on this CPU the products alone go to YNNPACK (a speed choice,
+    benchmarks/bench_fit.py); an option this XLA does not know leaves XLA's defaults instead of
+    failing every compile; and either way, in memory as kept, a fit gives the same answer."""
+    model, p, options, limits = _trial()
+    _exported.forget()
+    _exported.compiler_options.cache_clear()
+    assert _exported.compiler_options() == _exported._CPU_OPTIONS  # this XLA knows it
+    ours = fit(model, p, options=options, limits=limits)
+    monkeypatch.setattr(_exported, "_CPU_OPTIONS", {"xla_cpu_no_such_option": "1"})
+    _exported.forget()
+    _exported.compiler_options.cache_clear()
+    try:
+        assert _exported.compiler_options() == {}
+        defaults = fit(model, p, options=options, limits=limits)
+    finally:
+        monkeypatch.undo()
+        _exported.forget()
+        _exported.compiler_options.cache_clear()
+    np.testing.assert_allclose(ours.channels, defaults.channels, atol=1e-3)
+    np.testing.assert_array_equal(ours.converged, defaults.converged)
+    assert np.nanmedian(ours.residual_mm) < 3.0  # and it fits the markers (1 mm noise)
+
+
 def test_a_program_compiles_once_whatever_its_inputs_came_from(kept):
     """A chunk fed the last chunk's carry (a program's results) and one fed fresh host arrays
     reach the same compiled program: no second lowering and cache load per program."""

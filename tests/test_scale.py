@@ -155,7 +155,9 @@ def test_persistent_cache_second_run_does_not_compile(tmp_path):
     # and every program it loads is one of the fit's or the calibration's exported programs: no
     # one-op program (a cast, a copy, a slice of a device array) compiled per shape and dtype,
     # each ~20 ms with its lowering whatever the cache holds (``_fit.problem.to_device``)
-    assert [name for name, _ in second if not name.rstrip(")").endswith("_exported")] == [], second
+    # (and the one-op probe of the XLA options they compile with, _exported.compiler_options)
+    assert [name for name, _ in second if not name.rstrip(")").endswith("_exported")
+            and name != "jit(_option_probe)"] == [], second  # fmt: skip
     assert not Counter(name for name, _ in second) - Counter(name for name, _ in first)
     hot = ("_scan_chunk", "_joint_solve")
     assert [f for f in traced_first if f.startswith(hot)], traced_first

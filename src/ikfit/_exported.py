@@ -5,10 +5,11 @@ JAX's persistent compilation cache (``ikfit._cache``) is keyed on the lowered pr
 process still traces the Python code and lowers it to StableHLO before it can look the compiled
 program up: for a fit's scan that is ~2-3 s of a whole ``ikfit run`` (2026-12-18, this machine:
 the gait2354 walk's first chunk, 3.3 s through the persistent cache, 1.0 s from its exported
-program). :func:`filter_jit` is ``eqx.filter_jit`` (arrays traced, everything else static) that,
-while the persistent cache is on (:func:`keep_in`; the CLI and batch workers turn it on), looks a
-call up by a key of everything the traced program depends on, and otherwise exports the program
-once and writes it beside the compilation cache (``exported/``). Calling a deserialized program
+program). :func:`filter_jit` is ``eqx.filter_jit`` (arrays traced, everything else static) that
+looks a call up by a key of everything the traced program depends on and, while the persistent
+cache is on (:func:`keep_in`; the CLI and batch workers turn it on), otherwise exports the
+program once and writes it beside the compilation cache (``exported/``); with the cache off it
+jits the program in memory. Either way the program compiles with :func:`compiler_options`. Calling a deserialized program
 lowers only the call to it, whose compile the persistent cache then finds.
 
 The key (:func:`program_key`) is the SHA-256 of: the function's name; the static part of the
@@ -159,7 +160,49 @@ def _program(key: str, fun, args) -> Callable | None:
         return exported.call(*xs)
 
     program.__name__ = program.__qualname__ = f"{fun.__name__}_exported"  # for JAX's logs
-    return jax.jit(program)
+    return jax.jit(program, compiler_options=compiler_options())
+
+
+def _in_memory(fun, args) -> Callable:
+    """The jitted call of ``fun``'s program for arguments like ``args`` (their static part held,
+    their array leaves its arguments) in this process only: what :func:`filter_jit` runs while
+    no folder keeps programs, compiled with :func:`compiler_options` as a kept one is."""
+    dynamic, static = eqx.partition(args, eqx.is_array)
+    treedef = jax.tree_util.tree_structure(dynamic)
+
+    def flat(*xs):
+        return fun(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static))
+
+    flat.__name__ = flat.__qualname__ = fun.__name__
+    return jax.jit(flat, compiler_options=compiler_options())
+
+
+# XLA's CPU backend hands each matrix product to the YNNPACK library, and by default also fuses
+# the elementwise and reduction work around it into YNNPACK graphs. On a fit's products (tens of
+# rows: the tree's normal equations, 96 x 18 x 96 on the CMU body) those graphs run slower than
+# XLA's own loop fusions: with the products alone in YNNPACK (2026-12-22, this machine, steady
+# frames/s of `fit`, 8,192 frames, two processes each way) the paper's 10 markers went from
+# 17,058-18,867 to 22,258-22,538 frames/s and the CMU body's 62 markers, plain least squares,
+# from 3,154-3,339 to 3,387-3,645 (the robust default even: 2,783-2,812 and 2,791-2,891), the
+# same answers (marker RMS to 4 digits). An XLA without the option compiles with its defaults.
+_CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"}
+
+
+@functools.cache
+def compiler_options() -> dict[str, str]:
+    """XLA options every ikfit program compiles with: ``_CPU_OPTIONS`` on the CPU where this XLA
+    knows them (one trivial compile tells: an unknown option is an error), else none."""
+    if jax.default_backend() != "cpu":
+        return {}
+    try:
+        jax.jit(_option_probe, compiler_options=_CPU_OPTIONS).lower(1.0).compile()
+    except Exception:  # noqa: BLE001 -- an XLA without the option: its defaults
+        return {}
+    return dict(_CPU_OPTIONS)
+
+
+def _option_probe(x):
+    return x + 1
 
 
 def filter_jit(fun: Callable) -> Callable:
@@ -171,19 +214,28 @@ def filter_jit(fun: Callable) -> Callable:
 
     @functools.wraps(fun)
     def call(*args):
-        if _FOLDER is None:
-            return jitted(*args)
         key = program_key(fun, args)
         if key is None:
             return jitted(*args)
+        kept = _FOLDER is not None
         if key not in _PROGRAMS:
             start = time.time()
-            _PROGRAMS[key] = _program(key, fun, args)
+            _PROGRAMS[key] = _program(key, fun, args) if kept else _in_memory(fun, args)
             _SPANS.append((start, time.time()))
+            first = True
+        else:
+            first = False
         program = _PROGRAMS[key]
         if program is None:
             return jitted(*args)
-        return program(*_committed(jax.tree_util.tree_leaves(eqx.filter(args, eqx.is_array))))
+        leaves = _committed(jax.tree_util.tree_leaves(eqx.filter(args, eqx.is_array)))
+        if kept or not first:
+            return program(*leaves)
+        try:  # an in-memory program's first call traces it: what jax.jit cannot take ...
+            return program(*leaves)
+        except Exception:  # noqa: BLE001 -- ... (outputs no arrays) runs as eqx.filter_jit
+            _PROGRAMS[key] = None
+            return jitted(*args)
     return call
 
 
