@@ -329,8 +329,15 @@ def test_negative_up_lab_is_reported(data_dir):
 @pytest.mark.parametrize(("rel", "preset", "up", "pinned_rms"), REAL, ids=IDS)
 def test_fit_real_file_with_detected_preset(data_dir, rel, preset, up, pinned_rms):
     """40 frames of each real file, fitted with the preset it picks, nominal skeleton (no
-    subject scaling), plain least squares: every frame converges, the figure stands upright, and
-    the marker RMS stays within 10 % of its regression pin (REAL)."""
+    subject scaling): with the preset's own options (what ``ikfit run`` fits) every frame
+    converges; plain least squares converges on at least 95 % of them, the figure stands
+    upright, and the marker RMS stays within 10 % of its regression pin (REAL).
+
+    Not every frame with plain least squares: its certificate (a Gauss-Newton step from the
+    answer would move the markers < 0.05 mm) stalls a hair above the tolerance on 2-3 of the
+    Vicon static trial's 275 frames, 0.052-0.059 mm, the same figure recomputed in float64
+    (2026-12-22); which frames depends on float32 rounding (frames 147 and 202 with XLA's
+    default fusions, 27, 147 and 202 with ikfit's compiler options, ``_exported``)."""
     data = _read(data_dir / rel)
     cfg = preset_config(choose_preset(data).preset)
     data = data.to_unit(cfg.skeleton.unit).to_y_up(detect_up(data))
@@ -339,7 +346,9 @@ def test_fit_real_file_with_detected_preset(data_dir, rel, preset, up, pinned_rm
     positions = data.select([m.name for m in markers]).positions[:40]
     options = dataclasses.replace(cfg.solver, robust="none", prior=1e-6)  # plain least squares
     result = fit(model, positions, options=options)
-    assert result.converged.all(), np.flatnonzero(~result.converged)
+    assert result.converged.mean() >= 0.95, np.flatnonzero(~result.converged)
+    default = fit(model, positions, options=cfg.solver)
+    assert default.converged.all(), np.flatnonzero(~default.converged)
     assert result.rms_mm() < PIN_MARGIN * pinned_rms, result.rms_mm()
     # the fitted figure stands upright: the pelvis above the ankles in the BVH's Y
     sk = cfg.skeleton
