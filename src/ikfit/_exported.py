@@ -9,8 +9,9 @@ program). :func:`filter_jit` is ``eqx.filter_jit`` (arrays traced, everything el
 looks a call up by a key of everything the traced program depends on and, while the persistent
 cache is on (:func:`keep_in`; the CLI and batch workers turn it on), otherwise exports the
 program once and writes it beside the compilation cache (``exported/``); with the cache off it
-jits the program in memory. Either way the program compiles with :func:`compiler_options`. Calling a deserialized program
-lowers only the call to it, whose compile the persistent cache then finds.
+jits the program in memory. Either way the program compiles with :func:`compiler_options`.
+Calling a deserialized program lowers only the call to it, whose compile the persistent cache
+then finds.
 
 The key (:func:`program_key`) is the SHA-256 of: the function's name; the static part of the
 arguments, pickled (an equinox module's static fields, the solver's settings, numpy arrays held
@@ -177,14 +178,16 @@ def _in_memory(fun, args) -> Callable:
     return jax.jit(flat, compiler_options=compiler_options())
 
 
-# XLA's CPU backend hands each matrix product to the YNNPACK library, and by default also fuses
-# the elementwise and reduction work around it into YNNPACK graphs. On a fit's products (tens of
-# rows: the tree's normal equations, 96 x 18 x 96 on the CMU body) those graphs run slower than
-# XLA's own loop fusions: with the products alone in YNNPACK (2026-12-22, this machine, steady
-# frames/s of `fit`, 8,192 frames, two processes each way) the paper's 10 markers went from
-# 17,058-18,867 to 22,258-22,538 frames/s and the CMU body's 62 markers, plain least squares,
-# from 3,154-3,339 to 3,387-3,645 (the robust default even: 2,783-2,812 and 2,791-2,891), the
-# same answers (marker RMS to 4 digits). An XLA without the option compiles with its defaults.
+# XLA's CPU backend hands each matrix product to the YNNPACK library, and by default (jaxlib
+# 0.10.2) also fuses the elementwise and reduction work around it into YNNPACK graphs. On a fit's
+# products (tens of rows: the tree's normal equations, 96 x 18 x 96 on the CMU body) those graphs
+# run slower than XLA's own loop fusions. With the products alone in YNNPACK (2026-12-22, this
+# machine, steady frames/s of `fit`, 8,192 frames, processes alternated; benchmarks/README.md,
+# "Start-up without scipy.linalg, XLA's fusions for small products") the paper's 10 markers went
+# from 14,272-18,867 to 20,471-22,538 frames/s and the CMU body's 62 markers, plain least
+# squares, from 2,571-3,359 to 2,635-3,645 (the robust default even: 2,783-2,812 against
+# 2,791-2,891), with the same answers (marker RMS to 4 digits). An XLA without the option
+# compiles with its defaults.
 _CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"}
 
 
