@@ -119,7 +119,9 @@ def program_key(fun: Callable, args: tuple) -> str | None:
     return h.hexdigest()
 
 
-def _export(fun, args):
+def _flat(fun, args):
+    """``fun`` as a function of the array leaves of arguments like ``args`` (their static part
+    held), and those leaves: what a program is traced from, exported or in memory."""
     dynamic, static = eqx.partition(args, eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dynamic)
 
@@ -127,7 +129,11 @@ def _export(fun, args):
         return fun(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static))
 
     flat.__name__ = flat.__qualname__ = fun.__name__
+    return flat, leaves
 
+
+def _export(fun, args):
+    flat, leaves = _flat(fun, args)
     avals = [jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=bool(getattr(x, "weak_type", False)))
              for x in leaves]  # fmt: skip
     return export.export(jax.jit(flat))(*avals)
@@ -168,14 +174,7 @@ def _in_memory(fun, args) -> Callable:
     """The jitted call of ``fun``'s program for arguments like ``args`` (their static part held,
     their array leaves its arguments) in this process only: what :func:`filter_jit` runs while
     no folder keeps programs, compiled with :func:`compiler_options` as a kept one is."""
-    dynamic, static = eqx.partition(args, eqx.is_array)
-    treedef = jax.tree_util.tree_structure(dynamic)
-
-    def flat(*xs):
-        return fun(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static))
-
-    flat.__name__ = flat.__qualname__ = fun.__name__
-    return jax.jit(flat, compiler_options=compiler_options())
+    return jax.jit(_flat(fun, args)[0], compiler_options=compiler_options())
 
 
 # XLA's CPU backend hands each matrix product to the YNNPACK library, and by default (jaxlib
