@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
 from pathlib import Path
 
@@ -35,19 +34,15 @@ from ikfit._metrics import joint_positions
 from ikfit._pipeline import fit_prepared, prepare, read_input
 from ikfit._synth_artifacts import drop_gaps, misplace_offsets, soft_tissue_artifact, white_noise
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("IKFIT_SHARED_DATA", ROOT.parent / "shared" / "data"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _bench import DATA, cmu_walk  # noqa: E402
 
 
 def cmu_truth(frames: int, seed: int = 3, *, soft_tissue=True, noise=True, gaps=True,
               misplace=True):  # fmt: skip
     """The synthetic CMU trial with its artefacts; each can be left out (same seeds, so the rest
     are the same samples)."""
-    bvh = ikfit.read_bvh(DATA / "bvh" / "cmu_131_01.bvh", unit="cm")
-    sk = bvh.skeleton.with_offsets(bvh.skeleton.offsets * 5.64)
-    pos_cols = [i for i, (_, c) in enumerate(sk.channel_labels()) if c.endswith("position")]
-    q = bvh.motion[:frames].copy()
-    q[:, pos_cols] *= 5.64
+    sk, q, _ = cmu_walk(frames)
     rng = np.random.default_rng(seed)
     markers = [ikfit.Marker(f"{j}_{k}", j, tuple(rng.normal(scale=5.0, size=3)))
                for j in sk.joint_names for k in range(2)]  # fmt: skip

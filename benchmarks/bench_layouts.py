@@ -42,7 +42,7 @@ from ikfit._synth_layouts import resample, with_dummy_root
 from ikfit._units import unit_scale
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _bench import DATA, start  # noqa: E402
+from _bench import DATA, cmu_walk, start  # noqa: E402
 
 JOINTS = ["Hips", "LeftHip", "LeftKnee", "LeftAnkle", "LeftToe", "RightHip", "RightKnee",
           "RightAnkle", "RightToe", "lowerback", "Chest", "Chest2", "Neck", "Head",
@@ -51,12 +51,7 @@ JOINTS = ["Hips", "LeftHip", "LeftKnee", "LeftAnkle", "LeftToe", "RightHip", "Ri
 
 
 def cmu(frames: int):
-    bvh = ikfit.read_bvh(DATA / "bvh" / "cmu_131_01.bvh", unit="cm")
-    sk = bvh.skeleton.with_offsets(bvh.skeleton.offsets * 5.64)  # CMU's unit is ~5.64 cm
-    q = bvh.motion[:frames].copy()
-    pos = [k for k, (_, c) in enumerate(sk.channel_labels()) if c.endswith("position")]
-    q[:, pos] *= 5.64
-    return sk, q
+    return cmu_walk(frames)[:2]
 
 
 def _sparse(f) -> np.ndarray:

@@ -6,7 +6,7 @@ calibrated model in place of ikfit's fit), whole processes, start-up included.
     python benchmarks/bench_whole.py [--copies 4] [--repeat 3] [--skip-opensim]
 
 The trial: the shared CMU walk (994 frames, 120 Hz) scaled to centimetres (x 5.64, as
-``bench_accuracy.cmu_truth``), tiled ``--copies`` times, and ``ikfit synth``'s default artefacts
+``_bench.cmu_walk``), tiled ``--copies`` times, and ``ikfit synth``'s default artefacts
 on 2 markers a joint (62 markers: 10 mm soft tissue, 1 mm noise (``--noise 1``), 3 % gaps,
 offsets 10 mm off; seed 0), written to a temporary folder with its config. ikfit runs with an
 empty persistent cache first (cold), then ``--repeat`` times with it warm (median); OpenSim's
@@ -27,18 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
-from _bench import DATA, ROOT, start
+from _bench import ROOT, cmu_walk, start
 
 
 def make_trial(folder: Path, copies: int) -> int:
     import ikfit
 
-    bvh = ikfit.read_bvh(DATA / "bvh" / "cmu_131_01.bvh", unit="cm")
-    sk = bvh.skeleton.with_offsets(bvh.skeleton.offsets * 5.64)
-    q = bvh.motion.copy()
-    q[:, [i for i, (_, c) in enumerate(sk.channel_labels()) if c.endswith("position")]] *= 5.64
+    sk, q, frame_time = cmu_walk()
     q = np.concatenate([q] * copies)
-    ikfit.write_bvh(folder / "truth.bvh", sk, q, bvh.frame_time)
+    ikfit.write_bvh(folder / "truth.bvh", sk, q, frame_time)
     ikfit_cli(["synth", str(folder / "truth.bvh"), "-o", str(folder / "trial.trc"), "--noise", "1",
                "--seed", "0"], folder / "unused-cache")  # fmt: skip
     return len(q)
