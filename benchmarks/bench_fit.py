@@ -1,6 +1,7 @@
 """Fitting speed: ikfit's scan vs optimistix's stock LM vs scipy.optimize.least_squares frame by frame.
 
     python benchmarks/bench_fit.py [--frames 2000] [--baseline-frames 200] [--parts]
+    python benchmarks/bench_fit.py --warm-start [--frames 8192] [--rounds 3]
 
 (a) the demo: the paper skeleton, its 10 markers, 300 frames; (b) full body: the real CMU skeleton
 (31 joints, scaled from CMU's 5.64 cm unit to cm) with 2 markers per joint (62 markers, offsets
@@ -11,6 +12,9 @@ as the two baselines are.
 
 The baselines fit only the first ``--baseline-frames`` frames, so every RMS column is over those
 frames, pooled the same way: the root mean square of every marker's distance over them.
+
+``--warm-start``: the predicted warm start (the default) against the extrapolated one, steady
+frames/s alternated in one process, plain and robust.
 
 ``--parts``: where the full body's time goes instead -- microseconds per frame of the fit with at
 most 1 step a frame and with its default steps (the difference over the extra steps is one
@@ -206,11 +210,46 @@ def parts(frames: int) -> None:
         print(f"| {name} | {_loop_us(body, y0):.1f} |")
 
 
+def warm_starts(frames: int, rounds: int) -> None:
+    """Each frame's warm start, the Gauss-Newton step on the last frame's normal equations (the
+    default) against the constant-velocity extrapolation it replaced (``predict=False``), in
+    one process, alternated ``rounds`` times: steady frames/s (the chunks after the first),
+    steps a frame, marker RMS; plain least squares and the default robust fit."""
+    print(f"command: python benchmarks/bench_fit.py --warm-start --frames {frames} "
+          f"--rounds {rounds}")  # fmt: skip
+    print("| problem | fit | warm start | steady frames/s (each round) | steps/frame | RMS mm |")
+    print("|---|---|---|---|---|---|")
+    chunk = max(frames // 4, 1)  # three steady chunks
+    for name, make in (("paper walk, 10 markers", demo_problem),
+                       ("full body, 62 markers", cmu_problem)):  # fmt: skip
+        model, p, _, lock = make(frames)
+        for kind, extra in (("plain least squares", dict(robust="none", prior=1e-6)),
+                            ("default (robust)", {})):  # fmt: skip
+            fps, res = {}, {}
+            for r in range(rounds + 1):
+                for predict in (True, False):
+                    opts = SolverOptions(lock=lock, predict=predict, chunk=chunk, **extra)
+                    out = fit(model, p, options=opts, rate=120.0)
+                    if r:  # round 0 compiles
+                        fps.setdefault(predict, []).append(out.steady_fps)
+                    res[predict] = out
+            for predict in (True, False):
+                out = res[predict]
+                print(f"| {name} | {kind} | {'predicted' if predict else 'extrapolated'} | "
+                      f"{' '.join(f'{x:,.0f}' for x in fps[predict])} | "
+                      f"{out.steps[1:].mean():.2f} | {out.rms_mm():.3f} |")  # fmt: skip
+            ratio = np.median(fps[True]) / np.median(fps[False])
+            print(f"| {name} | {kind} | predicted / extrapolated (medians) | {ratio:.2f}x | | |")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--baseline-frames", type=int, default=200)
     ap.add_argument("--parts", action="store_true", help="where the full body's time goes")
+    ap.add_argument("--warm-start", action="store_true",
+                    help="the predicted warm start against the extrapolated one")
+    ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
     print(
         f"machine: {platform.machine()} {os.cpu_count()} cores, python {sys.version.split()[0]}, "
@@ -218,6 +257,9 @@ def main():
     )
     if args.parts:
         parts(args.frames)
+        return
+    if args.warm_start:
+        warm_starts(args.frames, args.rounds)
         return
     rows = []
     for name, make, unit_mm, n in (

@@ -260,6 +260,92 @@ def test_tree_normal_equations_are_the_dense_products(data_dir, layout):
 
 
 @pytest.mark.parametrize("layout", ["plain", "six channels a joint", "root far away"])
+def test_a_linearisations_gradient_for_new_markers_is_a_fresh_evaluations(data_dir, layout):
+    """The next frame's warm start applies the last solve's J^T to the new frame's markers
+    without forward kinematics (``marker_gradient`` on the solve's ``Linearisation``): against
+    the gradient a fresh evaluation at the same pose gives with the new markers and weights
+    (fewer markers than before, limits crossed, a hinge), the CMU body in three layouts."""
+    from ikfit._fit.driver import _setup
+    from ikfit._fit.problem import _residual_and_normal, marker_gradient
+
+    rng = np.random.default_rng(4)
+    model, q = _cmu_layout(data_dir, layout, 5, rng, offset_scale=1.0)
+    limits = {"LeftKnee": {"Xrotation": (0.0, 5.0)}, "RightHip": {"Zrotation": (-5.0, 5.0)}}
+    n = len(model.markers())
+    p = model_markers_batch(model, q) + rng.normal(scale=0.05, size=(5, n, 3))
+    s = _setup(model, p, None, None, SolverOptions(hinge=(("RightKnee", (0.3, 0.1, 1.0)),)),
+               limits)  # fmt: skip
+    cast = lsq.to_device("float64")
+    y = cast(q[2][s.free] + rng.normal(scale=10.0, size=s.free.size))
+    w_then = s.w_sqrt * (rng.uniform(size=n) > 0.1)
+    w_now = w_then * (rng.uniform(size=n) > 0.2) * rng.uniform(0.5, 1.0, size=n)
+    base = cast(s.base)
+    _, (_, lin) = _residual_and_normal(y, (s.problem, base, cast(p[2]), cast(w_then)))
+    _, (fresh, _) = _residual_and_normal(y, (s.problem, base, cast(p[3]), cast(w_now)))
+    predicted = marker_gradient(s.problem, lin, cast(p[3]), cast(w_now**2))
+    assert np.abs(np.asarray(lin.other)).max() > 0  # the limits' and the hinge's rows count
+    np.testing.assert_allclose(predicted, fresh.grad, rtol=1e-9,
+                               atol=1e-9 * np.abs(fresh.grad).max())  # fmt: skip
+
+
+def test_the_warm_start_step_is_not_taken_where_it_cannot_be_trusted(data_dir):
+    """A frame starts from the Gauss-Newton step on the previous frame's normal equations only
+    where those hold it: not after a solve that did not converge, not where a marker weighs
+    more than it did then (it reappeared), not on a frame that is no sequel (fresh, another
+    pass, a given start), and not where the step would move a channel by JUMP or more (a jump
+    in the data). Elsewhere it is that step: the new frame's answer to first order."""
+    from ikfit._fit.driver import _setup
+    from ikfit._fit.problem import _residual_and_normal
+    from ikfit._fit.scan import JUMP, _predicted
+
+    rng = np.random.default_rng(2)
+    model, q = _cmu_layout(data_dir, "plain", 12, rng, offset_scale=5.0)
+    p = model_markers_batch(model, q)
+    s = _setup(model, p, None, None, SolverOptions(**PLAIN), None)
+    cast = lsq.to_device(s.dtype)
+    y_prev, w = cast(q[10][s.free]), cast(s.w_sqrt)
+    _, (ne, lin) = _residual_and_normal(y_prev, (s.problem, cast(s.base), cast(p[10]), w))
+    warm = (ne.matrix, lin, w**2, np.array(True))
+    start = y_prev + 0.5  # what the frame starts from without the step
+
+    def predicted(warm, meas, sequel=True):
+        return np.asarray(_predicted(s.solver, s.problem, warm, y_prev, start, cast(meas), w,
+                                     None, np.array(sequel)))  # fmt: skip
+
+    y1, truth = predicted(warm, p[11]), q[11][s.free]
+    assert np.abs(y1 - truth).max() < 0.2 * np.abs(np.asarray(y_prev) - truth).max()
+    assert np.array_equal(predicted((*warm[:3], np.array(False)), p[11]), start)
+    gone = np.asarray(w).copy()
+    gone[3] = 0.0
+    assert np.array_equal(predicted((*warm[:2], cast(gone) ** 2, warm[3]), p[11]), start)
+    assert np.array_equal(predicted(warm, p[11], sequel=False), start)
+    assert model.skeleton.unit == "cm" and 100.0 > JUMP
+    assert np.array_equal(predicted(warm, p[11] + [100.0, 0.0, 0.0]), start)  # 1 m on: a jump
+
+
+def test_frames_in_sequence_start_from_the_last_frames_normal_equations_in_fewer_steps(
+        data_dir):  # fmt: skip
+    """The predicted warm start (``SolverOptions.predict``, the default) against the
+    extrapolated one it replaces, on the CMU body (62 markers, 1 mm noise, 120 Hz): the same
+    answers -- every frame converged, joint centres within 0.5 mm of each other and the
+    frames' marker RMS within 0.02 mm -- in at most two thirds of the steps."""
+    from ikfit._metrics import joint_positions
+
+    rng = np.random.default_rng(1)
+    model, q = _cmu_layout(data_dir, "plain", 150, rng, offset_scale=5.0)
+    p = model_markers_batch(model, q)
+    p = p + rng.normal(scale=0.1, size=p.shape)
+    fits = {pred: fit(model, p, options=SolverOptions(predict=pred, **PLAIN))
+            for pred in (False, True)}  # fmt: skip
+    for r in fits.values():
+        assert r.converged.all()
+    joints = [joint_positions(model.skeleton, r.channels) for r in fits.values()]
+    assert np.linalg.norm(joints[1] - joints[0], axis=2).max() < 0.05  # cm
+    assert np.abs(fits[True].frame_rms_mm() - fits[False].frame_rms_mm()).max() < 0.02
+    assert fits[True].steps[1:].mean() <= 2 / 3 * fits[False].steps[1:].mean()
+
+
+@pytest.mark.parametrize("layout", ["plain", "six channels a joint", "root far away"])
 def test_channel_leverage_is_the_squared_motion_of_each_marker_per_channel(data_dir, layout):
     """The leverage the fit holds poorly seen channels by (numpy, the Jacobian's closed form)
     against central differences of the whole-motion FK: each channel stepped by 1e-4 degree

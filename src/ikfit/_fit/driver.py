@@ -56,7 +56,7 @@ from .channels import (
 from .options import SolverOptions
 from .problem import _align_layout, _make_solver, _Problem, _Static, to_device
 from .result import FitResult, residual_mm
-from .scan import _fit_chunk, _scan_chunk
+from .scan import _fit_chunk, _scan_chunk, no_warm
 
 MIN_MARKERS = 3  # fewer markers than this in a frame: the pose is held, not fitted
 
@@ -135,12 +135,15 @@ class _Setup:
     def start(self, cast, y=None, typical=None):
         """The scan's initial carry (``_scan_chunk``): the first row's start (or ``y``), zero
         velocity, nothing seen yet, the markers' typical distances (``typical = (distances,
-        counts)`` from an earlier scan of the trial, or none yet)."""
+        counts)`` from an earlier scan of the trial, or none yet), no previous solve to start
+        from (``scan.no_warm``)."""
         n_markers = self.positions.shape[1]
         if typical is None:
             typical = (cast(np.zeros(n_markers)), cast(np.zeros(n_markers)))
         y = cast(self.y0) if y is None else y
-        return (y, cast(np.zeros(self.free.size)), jax.device_put(np.asarray(False)), *typical)
+        warm = no_warm(self.problem, self.solver, self.fn, self.robust, n_markers, cast)
+        return (y, cast(np.zeros(self.free.size)), jax.device_put(np.asarray(False)), *typical,
+                warm)  # fmt: skip
 
     @property
     def n_rows(self) -> int:
@@ -237,6 +240,7 @@ def _setup(model, positions, weights, q_init, options, limits=None, slack_mm=Non
         _align_layout(model, free),
         jax.device_put(hard),
         *_hinges(sk, options, free, cast, limit_k0),
+        predict=bool(options.predict),
     )
     solver, fn = _make_solver(options, channel_scale(model, free), dtype, unit_scale("mm", sk.unit))
     # each marker's typical distance remembered over robust_memory_s of the trial (its rows;
@@ -473,7 +477,7 @@ def drive(setups: Sequence[_Setup], options: SolverOptions, *, progress=None,
             # the warm start for the next chunk is the last real row, not the padding (padding
             # rows have no markers: carry the last real row, at rest)
             carry[k] = y_next if n == chunk else s.start(
-                cast, cast(np.asarray(q)[n - 1, s.free]), y_next[3:])  # host-side: no slice compiled
+                cast, cast(np.asarray(q)[n - 1, s.free]), y_next[3:5])  # host-side: no slice compiled
             out.put(done, frames, q, p, ok, st, lim)
         del answers
         done += chunk
@@ -481,7 +485,7 @@ def drive(setups: Sequence[_Setup], options: SolverOptions, *, progress=None,
             progress(sum(int(s.plan.last[:done].sum()) for s in setups),
                      sum(s.positions.shape[0] for s in setups))  # fmt: skip
     for s, out, base, last in zip(setups, outs, bases, carry, strict=True):
-        _retry(s, out, options, base, chunk, cast, last[3:])
+        _retry(s, out, options, base, chunk, cast, last[3:5])
         out.finish()
     steady = steady_frames / steady_s if steady_frames and steady_s > 0 else None
     return outs, compile_s, steady

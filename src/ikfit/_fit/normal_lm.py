@@ -120,6 +120,13 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         ok = jnp.all(jnp.isfinite(dy)) & jnp.isfinite(motion)
         return jnp.where(ok, dy, 0.0), jnp.where(ok, motion, jnp.inf)
 
+    def predict(self, y, normal, grad, prior_extra=0.0):
+        """The Gauss-Newton step from ``y`` at ``damping0`` on given normal equations, the prior
+        centred on ``y`` (``prior_extra`` added as in ``options``): a warm start from another
+        frame's ``J^T J`` (NaN where the Cholesky fails)."""
+        prior = self.prior + jnp.asarray(prior_extra, y.dtype) * jnp.ones_like(y)
+        return y + self._step(y, y, prior, normal, grad, jnp.asarray(self.damping0, y.dtype))
+
     def gauss_newton_motion(self, fn, y, args, options=None):
         """The optimality test's figure at ``y`` (the prior centred on
         ``options["prior_center"]``, default ``y``), for judging an answer from elsewhere."""

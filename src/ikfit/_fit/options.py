@@ -73,6 +73,10 @@ class SolverOptions:
     robust_rounds: int = 2  # reweighting rounds per frame (the first from the warm start)
     limit_stiffness: float = 0.1  # penalty per degree beyond a limit, in figure heights
     extrapolate: float = 1.0  # warm start: previous pose + this x the last frame's change
+    # ... and then, in a sequence, one Gauss-Newton step from the previous frame's answer on its
+    # normal equations and this frame's markers (fewer steps a frame; False: the extrapolation).
+    # Plain least squares on a large marker set only (where it pays, benchmarks/README.md).
+    predict: bool = True
     retries: int = 50  # frames that did not converge, solved again from a fresh start
 
     def plain(self) -> SolverOptions:

@@ -114,6 +114,9 @@ class _Problem(eqx.Module):
     # an array, not static: it follows the figure's height, which calibration changes, and a
     # calibrated trial's fit must share the compiled scan of its calibration's poses
     hinge_k: Array | None = None
+    # frames in sequence start from a Gauss-Newton step on the previous frame's normal equations
+    # (``ikfit._fit.scan._predicted``; SolverOptions.predict)
+    predict: bool = eqx.field(static=True, default=True)
 
     def hold_weights(self, w_sqrt):
         """(free,) extra prior weight on channels with less than ``hold_below`` of their marker
@@ -139,28 +142,63 @@ def _residual_and_jacobian(y, args):
     return r, (jac, None)
 
 
+class Linearisation(eqx.Module):
+    """A frame's marker rows linearised at the pose its solve ended on, in the tree's form:
+    enough to apply their ``J^T`` to the next frame's markers without forward kinematics
+    (``marker_gradient``), for that frame's warm start (``ikfit._fit.scan``). Skeleton units,
+    world axes."""
+
+    points: Array  # (markers, 3) the model markers
+    axes: Array  # (free, 3) each channel's world axis ...
+    origins: Array  # (free, 3) ... and the point it turns about
+    other: Array  # (free,) the gradient of the rows that are not markers' (limits, hinges)
+
+
+def marker_gradient(problem: _Problem, lin: Linearisation, measured, w):
+    """``J^T r`` of new marker rows ``r = sqrt(w) (points - measured)`` (``w`` (markers,) squared
+    weights) at ``lin``'s pose, plus its other rows' gradient: the gradient a solve would start
+    from there (``_tree_normal``'s closed form)."""
+    lay = _tree_layout(problem)
+    centre = jnp.mean(lin.points, axis=0)
+    we = w[:, None] * (lin.points - measured)
+    mom = jnp.asarray(lay.moved.T.astype(we.dtype)) @ jnp.concatenate(
+        [we, _cross(lin.points - centre, we)], axis=1)  # fmt: skip
+    return _tree_grad(lay, lin.axes, lin.origins - centre, mom[:, :3], mom[:, 3:]) + lin.other
+
+
+def tree_form(problem: _Problem) -> bool:
+    """Whether ``_residual_and_normal`` forms this problem's normal equations from the tree's
+    structure (a large marker set on a tree) rather than from the dense Jacobian."""
+    lay = _tree_layout(problem)
+    return lay is not None and lay.cheaper
+
+
 def _residual_and_normal(y, args):
     """``frame_rows``' residual rows with their normal equations ``J^T J``, ``J^T r`` formed
-    from the tree's structure (``_tree_normal``), not from ``J``: what ikfit's solver takes."""
+    from the tree's structure (``_tree_normal``), not from ``J``: what ikfit's solver takes; the
+    aux is the rows' ``Linearisation`` (the dense form's: none)."""
     problem, base, measured, w_sqrt = args
-    lay = _tree_layout(problem)
-    if lay is None or not lay.cheaper:  # the dense product (of few markers, or no tree)
+    if not tree_form(problem):  # the dense product (of few markers, or no tree)
         return _residual_and_jacobian(y, args)
+    lay = _tree_layout(problem)
     pose = forward_kinematics(problem.model.skeleton, problem.full(y, base))
     p = marker_positions(problem.model, pose)
     r = ((p - measured) * w_sqrt[:, None]).reshape(-1)
     normal, grad = _tree_normal(problem, lay, pose, p, p - measured, w_sqrt**2)
+    other = jnp.zeros_like(grad)
     if problem.has_limits:  # the limits' rows: a diagonal Jacobian
         r_limit, d = _limit_rows(problem, y)
         r = jnp.concatenate([r, r_limit])
         normal = normal + jnp.diag(d * d)
-        grad = grad + d * r_limit
+        other = other + d * r_limit
     if problem.hinges:  # the hinges' rows: 3 a joint, each on its own channels
         r_h, j_h = axis_rows(problem.hinges, problem.hinge_axes, problem.hinge_k, pose, y.size)
         r = jnp.concatenate([r, r_h])
         normal = normal + j_h.T @ j_h
-        grad = grad + j_h.T @ r_h
-    return r, (NormalEquations(normal, grad), None)
+        other = other + j_h.T @ r_h
+    free = np.asarray(problem.free)
+    lin = Linearisation(p, pose.channel_axes[free], pose.channel_origins[free], other)
+    return r, (NormalEquations(normal, grad + other), lin)
 
 
 def axis_rows(joints, axes, k, pose, n_free: int):
@@ -287,8 +325,15 @@ def _tree_normal(problem: _Problem, lay: _TreeLayout, pose, p, e, w):
     ], axis=1)  # fmt: skip
     full = row @ column.T
     normal = jnp.where(lay.by_column, full, 0.0) + jnp.where(lay.by_row, full.T, 0.0)
-    grad = s[:, 0] * jnp.sum(a * (big_t - _cross(o, big_e)), 1) + t[:, 0] * jnp.sum(a * big_e, 1)
-    return normal, grad
+    return normal, _tree_grad(lay, a, o, big_e, big_t)
+
+
+def _tree_grad(lay: _TreeLayout, a, o, big_e, big_t):
+    """``J^T r`` of the weighted marker rows from each channel's markers' moments ``E = sum w e``
+    and ``T = sum w p x e`` (positions about the same centre as ``o``), see ``_tree_normal``."""
+    s = jnp.asarray(lay.per_degree.astype(a.dtype))
+    t = jnp.asarray(lay.along.astype(a.dtype))
+    return s * jnp.sum(a * (big_t - _cross(o, big_e)), 1) + t * jnp.sum(a * big_e, 1)
 
 
 def frame_rows(y, args):
@@ -348,6 +393,9 @@ def _make_solver(options: SolverOptions, scale: np.ndarray, dtype, tol_unit: flo
 
 
 def _solve_frame(solver, fn, max_steps, y0, args, center=None, hold=None):
+    """One frame's solve from ``y0``: ``(y, converged, steps, aux)``, ``aux`` the solver's at the
+    last accepted pose (ikfit's solver: the rows' ``J^T J`` or ``J`` and, in the tree's form,
+    their ``Linearisation``)."""
     options = {}
     if isinstance(solver, NormalLevenbergMarquardt):  # the stock solvers take no prior
         if center is not None:
@@ -362,4 +410,4 @@ def _solve_frame(solver, fn, max_steps, y0, args, center=None, hold=None):
     ok = sol.stats.get("optimal", sol.result == optx.RESULTS.successful)
     finite = jnp.all(jnp.isfinite(sol.value))
     y = jnp.where(finite, sol.value, y0)
-    return y, ok & finite, sol.stats["num_steps"]
+    return y, ok & finite, sol.stats["num_steps"], sol.aux

@@ -12,9 +12,23 @@ from .._exported import filter_jit
 from .._kinematics import MarkerModel, forward_kinematics, marker_positions
 from .._rotations import kabsch, matrix_to_euler
 from .channels import free_channels, on_limit
+from .normal_lm import NormalLevenbergMarquardt
 from .options import SolverOptions
-from .problem import _align_layout, _Problem, _solve_frame, _Static
+from .problem import (
+    Linearisation,
+    _align_layout,
+    _Problem,
+    _residual_and_normal,
+    _solve_frame,
+    _Static,
+    marker_gradient,
+    tree_form,
+)
 from .robust import _robust_weights, _typical_update
+
+# Degrees (or skeleton units) a channel moves in a frame beyond which the warm start takes the
+# motion for a jump in the data: neither extrapolated nor predicted.
+JUMP = 15.0
 
 
 def _realign(problem: _Problem, y, base, measured, w_sqrt):
@@ -68,12 +82,16 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
     warm start, so a marker that jumps away from where the previous pose predicts it is
     discounted from the first step. A frame has converged when the last round's solve is optimal.
 
-    The carry ``y_start = (pose, velocity, seen, typical, n_typical)``: the previous row's free
-    channels and their change, whether it saw every marker, and each marker's running typical
-    distance and how many rows it counts (``_typical_update``; zeros at the start).
+    The carry ``y_start = (pose, velocity, seen, typical, n_typical, warm)``: the previous row's
+    free channels and their change, whether it saw every marker, each marker's running typical
+    distance and how many rows it counts (``_typical_update``; zeros at the start), and ``warm``
+    (``no_warm``; only where ``predicts``): its solve's normal equations and linearisation, the
+    squared weights they were formed with and whether it converged, from which a frame in
+    sequence starts (``_predicted``).
     """
     kind, rounds, _, _, memory, _ = robust
     irls = kind != "none" or problem.has_slack
+    predicting = predicts(problem, solver, fn, robust)
 
     def body(carry, row):
         *data, real = row
@@ -82,7 +100,7 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
         return jax.lax.cond(real, step, lambda c, _: (c, skipped), carry, tuple(data))
 
     def step(carry, row):
-        y_prev, v_prev, seen_prev, typical, n_typical = carry
+        y_prev, v_prev, seen_prev, typical, n_typical, warm = carry
         meas, w, fresh, again, given, start = row
         y_prev = jnp.where(given, start, y_prev)
         y_prev = jax.lax.cond(fresh, lambda y: _realign(problem, y, base, meas, w),
@@ -91,12 +109,13 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
         # every marker (fewer steps per frame); otherwise the previous pose itself, so a segment
         # whose markers are gone is held where it was, not carried on.
         seen = jnp.all(w > 0)
-        # ... and only for channels moving less than 15 degrees (or units) a frame: a jump in the
-        # data must not be carried on
-        v = jnp.where(jnp.abs(v_prev) < 15.0, v_prev, 0.0)
+        # ... and only for channels moving less than JUMP degrees (or units) a frame: a jump in
+        # the data must not be carried on
+        v = jnp.where(jnp.abs(v_prev) < JUMP, v_prev, 0.0)
         y = jnp.where(seen & seen_prev & ~fresh & ~again & ~given,
                       y_prev + problem.extrapolate * v, y_prev)  # fmt: skip
         hold = problem.hold_weights(w)
+        sequel = ~fresh & ~again & ~given
 
         def solve(y, w_eff):
             return _solve_frame(solver, fn, max_steps, y, (problem, base, meas, w_eff), y_prev,
@@ -108,7 +127,7 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
             def round_(_, c):
                 y, _ok, steps, _d, _c = c
                 w_eff, d, scale = _robust_weights(robust, problem, y, base, meas, w, typical)
-                y, ok, st = solve(y, w_eff)
+                y, ok, st, _ = solve(y, w_eff)
                 return y, ok, steps + st, d, scale
 
             zero = jnp.zeros_like(typical)
@@ -118,7 +137,12 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
             typical, n_typical = _typical_update(typical, n_typical, d, scale,
                                                  (w > 0) & ~fresh, memory)  # fmt: skip
         else:
-            y, ok, steps = solve(y, w)
+            if predicting:  # from the Gauss-Newton step on the last frame's normal equations
+                y = _predicted(solver, problem, warm, y_prev, y, meas, w, hold, sequel)
+            y, ok, steps, aux = solve(y, w)
+            if predicting:
+                jac, lin = aux
+                warm = (jac.matrix, lin, w**2, ok)
         # Continuity: a rotation is the same pose 360 degrees on, so take the turn nearest the
         # previous frame (no wraps in the output, and no spin carried into the next warm start).
         rot = np.asarray(problem.rotation, dtype=bool) if problem.rotation else False
@@ -127,7 +151,8 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
         at_limit = hard & on_limit(y, problem.lower, problem.upper)
         y = jnp.where(hard, jnp.clip(y, problem.lower, problem.upper), y)
         v_new = jnp.where(fresh | again | given, 0.0, y - y_prev)
-        return (y, v_new, seen, typical, n_typical), (y, ok, steps.astype(jnp.int32), at_limit)
+        return ((y, v_new, seen, typical, n_typical, warm),
+                (y, ok, steps.astype(jnp.int32), at_limit))  # fmt: skip
 
     last, (ys, ok, steps, at_limit) = jax.lax.scan(body, y_start, rows)
     q = jax.vmap(problem.full, in_axes=(0, None))(ys, base)
@@ -135,6 +160,52 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
         lambda qq: marker_positions(problem.model, forward_kinematics(problem.model.skeleton, qq))
     )(q)
     return last, q, p, ok, steps, at_limit
+
+
+def predicts(problem: _Problem, solver, fn, robust) -> bool:
+    """Whether frames start from a Gauss-Newton step on the previous frame's normal equations
+    (``_predicted``; ``SolverOptions.predict``): ikfit's own solver on the tree's form of the
+    rows, one solve a frame (no robust loss, no slack: a robust fit's prior already steadies
+    what the warm start extrapolates, and its first round's weights come from that start;
+    measured no faster with the step, benchmarks/README.md)."""
+    irls = robust[0] != "none" or problem.has_slack
+    return (problem.predict and not irls and isinstance(solver, NormalLevenbergMarquardt)
+            and fn is _residual_and_normal and tree_form(problem))  # fmt: skip
+
+
+def no_warm(problem: _Problem, solver, fn, robust, n_markers: int, cast) -> tuple:
+    """The scan carry's ``warm`` before any frame: zeros of the shapes a solve leaves, marked
+    unusable (``()`` where frames are not predicted)."""
+    if not predicts(problem, solver, fn, robust):
+        return ()
+    k, zeros = len(problem.free), lambda *shape: cast(np.zeros(shape))
+    lin = Linearisation(zeros(n_markers, 3), zeros(k, 3), zeros(k, 3), zeros(k))
+    return (zeros(k, k), lin, zeros(n_markers), jnp.zeros((), bool))
+
+
+def _predicted(solver, problem: _Problem, warm, y_prev, y, measured, w_sqrt, hold, sequel):
+    """The frame's warm start: one Gauss-Newton step from the previous frame's answer
+    ``y_prev`` on that frame's ``J^T J`` and this frame's markers (``J^T r`` by the previous
+    solve's ``Linearisation``: no forward kinematics, no new normal matrix), or ``y`` where
+    that cannot be trusted: the row is no sequel (fresh, another pass, a given start), the
+    previous solve did not converge, a marker weighs more than twice what it did there (it
+    reappeared: that matrix does not hold it), or the step moves a channel by ``JUMP`` or more.
+    Where channels are noise-dominated (a toe, a thumb: plain least squares holds them by
+    little), extrapolating their last change doubles their jitter; this step answers the new
+    markers instead (the CMU body at 120 Hz: 2.65 -> 1.40 steps a frame, benchmarks/README.md)."""
+    normal, lin, w_prev, ok_prev = warm
+    w = w_sqrt**2
+    usable = sequel & ok_prev & jnp.all(w <= 2.0 * w_prev)
+
+    def step():
+        grad = marker_gradient(problem, lin, measured, w)
+        y1 = solver.predict(y_prev, normal, grad, 0.0 if hold is None else hold)
+        # a step beyond JUMP is a jump in the data, where one linear step lands anywhere (a
+        # thumb turned over, kept for the frames after): the solve starts as it would without
+        small = jnp.all(jnp.abs(y1 - y_prev) < JUMP)
+        return jnp.where(small, y1, y)  # (NaN is not small)
+
+    return jax.lax.cond(usable, step, lambda: y)
 
 
 _fit_chunk = filter_jit(_scan_chunk)  # eqx.filter_jit, its program kept across processes
