@@ -98,6 +98,8 @@ class SolverOptions:
             raise _bad("robust_cap_mm must be > 0")
         if self.max_steps < 1 or self.first_max_steps < 1 or self.chunk < 1:
             raise _bad("max_steps, first_max_steps and chunk must be positive")
+        if not isinstance(self.predict, bool):
+            raise _bad(f"predict: {self.predict!r} is not true or false")
         for item in self.hinge:
             ok = isinstance(item, tuple) and len(item) == 2 and isinstance(item[0], str)
             axis = item[1] if ok else ()
