@@ -168,7 +168,7 @@ def marker_gradient(problem: _Problem, lin: Linearisation, measured, w):
 
 def tree_form(problem: _Problem) -> bool:
     """Whether ``_residual_and_normal`` forms this problem's normal equations from the tree's
-    structure (a large marker set on a tree) rather than from the dense Jacobian."""
+    structure (a large marker set on a tree) rather than from the dense Jacobian (its test)."""
     lay = _tree_layout(problem)
     return lay is not None and lay.cheaper
 
@@ -178,9 +178,9 @@ def _residual_and_normal(y, args):
     from the tree's structure (``_tree_normal``), not from ``J``: what ikfit's solver takes; the
     aux is the rows' ``Linearisation`` (the dense form's: none)."""
     problem, base, measured, w_sqrt = args
-    if not tree_form(problem):  # the dense product (of few markers, or no tree)
-        return _residual_and_jacobian(y, args)
     lay = _tree_layout(problem)
+    if lay is None or not lay.cheaper:  # the dense product (of few markers, or no tree)
+        return _residual_and_jacobian(y, args)
     pose = forward_kinematics(problem.model.skeleton, problem.full(y, base))
     p = marker_positions(problem.model, pose)
     r = ((p - measured) * w_sqrt[:, None]).reshape(-1)

@@ -89,8 +89,8 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
     squared weights they were formed with and whether it converged, from which a frame in
     sequence starts (``_predicted``).
     """
-    kind, rounds, _, _, memory, _ = robust
-    irls = kind != "none" or problem.has_slack
+    _, rounds, _, _, memory, _ = robust
+    irls = _irls(problem, robust)
     predicting = predicts(problem, solver, fn, robust)
 
     def body(carry, row):
@@ -109,13 +109,12 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
         # every marker (fewer steps per frame); otherwise the previous pose itself, so a segment
         # whose markers are gone is held where it was, not carried on.
         seen = jnp.all(w > 0)
+        sequel = ~fresh & ~again & ~given  # the row follows the one before
         # ... and only for channels moving less than JUMP degrees (or units) a frame: a jump in
         # the data must not be carried on
         v = jnp.where(jnp.abs(v_prev) < JUMP, v_prev, 0.0)
-        y = jnp.where(seen & seen_prev & ~fresh & ~again & ~given,
-                      y_prev + problem.extrapolate * v, y_prev)  # fmt: skip
+        y = jnp.where(seen & seen_prev & sequel, y_prev + problem.extrapolate * v, y_prev)
         hold = problem.hold_weights(w)
-        sequel = ~fresh & ~again & ~given
 
         def solve(y, w_eff):
             return _solve_frame(solver, fn, max_steps, y, (problem, base, meas, w_eff), y_prev,
@@ -150,7 +149,7 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
         hard = True if problem.hard is None else problem.hard
         at_limit = hard & on_limit(y, problem.lower, problem.upper)
         y = jnp.where(hard, jnp.clip(y, problem.lower, problem.upper), y)
-        v_new = jnp.where(fresh | again | given, 0.0, y - y_prev)
+        v_new = jnp.where(sequel, y - y_prev, 0.0)
         return ((y, v_new, seen, typical, n_typical, warm),
                 (y, ok, steps.astype(jnp.int32), at_limit))  # fmt: skip
 
@@ -168,9 +167,14 @@ def predicts(problem: _Problem, solver, fn, robust) -> bool:
     rows, one solve a frame (no robust loss, no slack: a robust fit's prior already steadies
     what the warm start extrapolates, and its first round's weights come from that start;
     measured no faster with the step, benchmarks/README.md)."""
-    irls = robust[0] != "none" or problem.has_slack
-    return (problem.predict and not irls and isinstance(solver, NormalLevenbergMarquardt)
-            and fn is _residual_and_normal and tree_form(problem))  # fmt: skip
+    return (problem.predict and not _irls(problem, robust)
+            and isinstance(solver, NormalLevenbergMarquardt) and fn is _residual_and_normal
+            and tree_form(problem))  # fmt: skip
+
+
+def _irls(problem: _Problem, robust) -> bool:
+    """Whether each frame is solved in reweighting rounds (a robust loss or soft-tissue slack)."""
+    return robust[0] != "none" or problem.has_slack
 
 
 def no_warm(problem: _Problem, solver, fn, robust, n_markers: int, cast) -> tuple:
