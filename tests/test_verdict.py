@@ -22,6 +22,8 @@ from ikfit._fit.driver import fit, optimality_mm
 from ikfit._fit.normal_lm import NormalLevenbergMarquardt
 from ikfit._fit.options import SolverOptions
 from ikfit._kinematics import MarkerModel, model_markers_batch
+from ikfit._pipeline import IMPLAUSIBLE_RMS_MM
+from ikfit._pipeline.diagnostics import markers_off
 from ikfit._synth_artifacts import misplace_offsets
 from ikfit._units import unit_scale
 from ikfit.io._csv import write_csv
@@ -151,6 +153,56 @@ def test_a_starved_solver_is_reported_and_fails_the_verdict():
     assert not r.ok and any("did not converge" in p for p in r.problems)
     assert "IMPLAUSIBLE" in ikfit.format_summary(r)
 
+
+
+@pytest.fixture(scope="module")
+def walk80():
+    """The first 80 frames of OpenSim's gait2354 walk (41 markers, 60 Hz), as read."""
+    path = DATA / "opensim-gait2354" / "subject01_walk1.trc"
+    if not path.is_file():
+        pytest.skip(f"shared captures not found at {DATA}")
+    data = ikfit.read_markers(path)
+    return data.replace(positions=data.positions[:80])
+
+
+def _off(r, name: str) -> list[str]:
+    return [line for line in r.problems + r.checks if f"{name} (" in line]
+
+
+def test_one_marker_on_another_segment_fails_the_verdict_where_the_trial_rms_passes(walk80):
+    """A thigh marker that carries the shank marker's trajectory (a wrong label) is ~250 mm off
+    in every frame; among 39 markers the trial's RMS stays under the implausible RMS, so only
+    the marker's own check can say the fit is wrong."""
+    names = list(walk80.names)
+    pos = np.array(walk80.positions)
+    pos[:, names.index("R.Thigh.Front")] = pos[:, names.index("R.Shank.Upper")]
+    r = ikfit.run(data=walk80.replace(positions=pos))
+    assert r.fit.rms_mm() < IMPLAUSIBLE_RMS_MM  # the trial-level test alone would pass it
+    assert not r.ok
+    wrong = [p for p in r.problems if "wrong label" in p]
+    assert len(wrong) == 1 and "R.Thigh.Front (" in wrong[0]
+    assert "R.Shank.Upper (" not in wrong[0]  # the marker it copies fits where it is
+    clean = ikfit.run(data=walk80)
+    assert clean.ok and not _off(clean, "R.Thigh.Front")
+
+
+def test_a_marker_far_off_for_a_stretch_of_frames_is_a_check_not_a_failure(walk80):
+    """A shank marker pulled 90 mm off its place over frames 31-59 (ramped in and out over 8
+    frames, as a loosened marker would drift): the robust fit discounts it and stands (ok),
+    and the summary names the marker and the frames where the fit does not follow it."""
+    names = list(walk80.names)
+    pos = np.array(walk80.positions)
+    t = np.arange(walk80.n_frames)
+    pos[:, names.index("L.Shank.Front"), 0] += 90.0 * np.clip(np.minimum(t - 30, 60 - t) / 8, 0, 1)
+    r = ikfit.run(data=walk80.replace(positions=pos))
+    assert r.ok, r.problems
+    (line,) = _off(r, "L.Shank.Front")
+    assert line in r.checks and "wrong pose" in line
+    off = next(m for m in markers_off(r.fit) if m.name == "L.Shank.Front")
+    assert 15 <= off.off.size and set(off.off.tolist()) <= set(range(31, 60))
+    summary = ikfit.format_summary(r)
+    assert f"check      {line}" in summary and "verdict    ok, 1 check above" in summary
+    assert not _off(ikfit.run(data=walk80), "L.Shank.Front")  # the capture as it is: no check
 
 @pytest.fixture
 def wrong_unit_csv(tmp_path):

@@ -80,6 +80,7 @@ def result_numbers(r: RunResult) -> dict:
         "flags": flags,
         "verdict": "ok" if r.ok else "implausible",
         "problems": list(r.problems),
+        "checks": list(r.checks),
         "seconds": r.seconds,
     }
 
@@ -128,6 +129,7 @@ def report_html(r: RunResult, numbers: dict) -> str:
         ("frames", f"{numbers['frames']} at {numbers['rate_hz']:g} Hz"),
         ("marker RMS / max", f"{numbers['marker_rms_mm']:.2f} mm / {numbers['marker_max_mm']:.2f} mm"),
         ("legs", numbers["legs"]), ("rotations", numbers["rotations"]),
+        *(("check", c) for c in numbers["checks"]),
         ("verdict", "ok" if not numbers["problems"]
          else "IMPLAUSIBLE: " + "; ".join(numbers["problems"])),
     ]  # fmt: skip

@@ -4,7 +4,8 @@ share (``run``), one stage a module:
 - ``inputs``: the config resolved or chosen, the file read, ``prepare`` (``Prepared``);
 - ``calibration``: the subject's model identified from the trial or a static trial;
 - ``methods``: ``fit_prepared``, the prepared capture fitted by a method (``FitResult``);
-- ``diagnostics``: the verdict (``fit_problems``) and the paper's two problems;
+- ``diagnostics``: the verdict (``fit_problems``), what to look at although the fit stands
+  (``fit_checks``) and the paper's two problems;
 - ``outputs``: the BVH and the other files a run writes;
 - ``runner``: ``run``, ``RunOptions`` (what ``ikfit run`` and ``ikfit batch`` share), ``RunResult``;
 - ``summary``: the end-of-run text.
@@ -17,6 +18,7 @@ The names below are the pipeline's face; each lives in the module named.
 from .calibration import calibrate_file, calibrated, calibrates_by_default, self_calibrated
 from .diagnostics import (
     IMPLAUSIBLE_RMS_MM,
+    fit_checks,
     fit_problems,
     marker_scale,
     measure_problems,
@@ -39,6 +41,7 @@ __all__ = [
     "calibrated",
     "calibrates_by_default",
     "choose_config",
+    "fit_checks",
     "fit_prepared",
     "fit_problems",
     "format_summary",

@@ -1,15 +1,17 @@
 """The verdict on a fit: why it cannot be trusted (a unit error, an RMS no matching marker set
-leaves, frames not converged or far off), and the seed paper's two problems (legs that
-intersect, abnormal rotations) measured on the motion."""
+leaves, frames not converged or far off, a marker far from its place in most frames), what a
+user should check although the fit stands (a marker far off in a stretch of frames), and the
+seed paper's two problems (legs that intersect, abnormal rotations) measured on the motion."""
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import numpy as np
 
 from .._errors import IkfitError
-from .._fit.result import FitResult
+from .._fit.result import FRAME_BLOCK, FitResult
 from .._kinematics import model_markers_batch
 from .._markers import MarkerData
 from .._metrics import abnormal_rotations, find_legs, leg_intersections
@@ -112,7 +114,111 @@ def fit_problems(prepared: Prepared, result: FitResult, data: MarkerData) -> tup
         k = high[np.argmax(fr[high])]
         out.append(f"{where}{high.size} of {n_fit} fitted frames are over "
                    f"{IMPLAUSIBLE_RMS_MM:.0f} mm RMS (worst {fr[k]:.0f} mm, frame {k})")  # fmt: skip
+    misplaced = [m for m in markers_off(result) if m.misplaced]
+    if misplaced:
+        out.append(f"{where}{_listed(misplaced, WRONG_PLACE_MM)} from {_its(misplaced)} place on "
+                   "the model in most frames where seen, far beyond skin motion or a misplaced "
+                   "offset: a wrong label, or a marker on the wrong joint?")  # fmt: skip
     return tuple(out)
+
+
+# One marker far off leaves a trial's RMS plausible (a thigh marker labelled as the shank's, 250
+# mm off, moved the 41-marker gait2354 walk's RMS from 17.8 to 47.8 mm, verdict "ok" until this
+# check), so each marker is judged on its own too. Beyond WRONG_PLACE_MM in more than half the
+# frames where it is seen, a marker is not where the config puts it (implausible: on the shared
+# captures, with or without calibration, no marker's median exceeds 82 mm); beyond
+# IMPLAUSIBLE_RMS_MM in more than IMPLAUSIBLE_FRAMES_MAX of them, at least OFF_FRAMES_MIN frames,
+# the fit stands but the marker's segment may be in a wrong pose there (a thumb turned over for a
+# stretch of frames), or the marker moves on its own: a check, said and listed, not a failure.
+WRONG_PLACE_MM = 2.0 * IMPLAUSIBLE_RMS_MM
+OFF_FRAMES_MIN = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class MarkerOff:
+    """A marker that the fit leaves beyond ``IMPLAUSIBLE_RMS_MM`` in more than
+    ``IMPLAUSIBLE_FRAMES_MAX`` of the fitted frames where it is seen."""
+
+    name: str
+    seen: int  # fitted frames where the marker is present
+    off: np.ndarray  # those frames where it is beyond IMPLAUSIBLE_RMS_MM
+    far: int  # of them, beyond WRONG_PLACE_MM
+    worst_mm: float
+    worst_frame: int
+
+    @property
+    def misplaced(self) -> bool:
+        """Beyond ``WRONG_PLACE_MM`` in more than half its frames: not where the config puts it."""
+        return self.far > 0.5 * self.seen
+
+    def describe(self, mm: float) -> str:
+        """'R.Thigh.Front (151 of 151 frames from frame 0, worst 262 mm at frame 40)': beyond ``mm``
+        (``WRONG_PLACE_MM`` or ``IMPLAUSIBLE_RMS_MM``)."""
+        n = self.far if mm == WRONG_PLACE_MM else self.off.size
+        return (f"{self.name} ({n} of {self.seen} frames from frame {self.off[0]}, worst "
+                f"{self.worst_mm:.0f} mm at frame {self.worst_frame})")  # fmt: skip
+
+
+def markers_off(result: FitResult) -> list[MarkerOff]:
+    """The markers far from the model in more than ``IMPLAUSIBLE_FRAMES_MAX`` of the fitted
+    frames where each is seen (held frames not counted), worst first; counted a block of frames
+    at a time (no trial-sized temporaries)."""
+    n = result.residual_mm.shape[1]
+    fitted = np.ones(result.n_frames, bool) if result.sparse is None else ~result.sparse
+    seen, far = np.zeros(n, int), np.zeros(n, int)
+    off: list[list[np.ndarray]] = [[] for _ in range(n)]
+    worst, at = np.full(n, -np.inf), np.zeros(n, int)
+    for start in range(0, result.n_frames, FRAME_BLOCK):
+        r = np.asarray(result.residual_mm[start : start + FRAME_BLOCK], float)
+        r = np.where(fitted[start : start + len(r), None], r, np.nan)
+        ok = np.isfinite(r)
+        seen += ok.sum(axis=0)
+        r = np.where(ok, r, -np.inf)
+        far += (r > WRONG_PLACE_MM).sum(axis=0)
+        for k in np.flatnonzero((r > IMPLAUSIBLE_RMS_MM).any(axis=0)):
+            off[k].append(start + np.flatnonzero(r[:, k] > IMPLAUSIBLE_RMS_MM))
+        top = r.argmax(axis=0)
+        better = r.max(axis=0) > worst
+        worst, at = np.where(better, r.max(axis=0), worst), np.where(better, start + top, at)
+    out = []
+    for k, name in enumerate(result.marker_names):
+        frames = np.concatenate(off[k]) if off[k] else np.zeros(0, int)
+        if frames.size >= OFF_FRAMES_MIN and frames.size > IMPLAUSIBLE_FRAMES_MAX * seen[k]:
+            out.append(MarkerOff(name, int(seen[k]), frames, int(far[k]), float(worst[k]),
+                                 int(at[k])))  # fmt: skip
+    return sorted(out, key=lambda m: -m.off.size / m.seen)
+
+
+def fit_checks(result: FitResult, data: MarkerData) -> tuple[str, ...]:
+    """What a user should check although the fit is plausible, one line each (empty: nothing):
+    markers the fit leaves beyond ``IMPLAUSIBLE_RMS_MM`` in a stretch of the frames where each
+    is seen (more than ``IMPLAUSIBLE_FRAMES_MAX`` of them; a marker misplaced in most frames is
+    one of ``fit_problems`` instead)."""
+    off = [m for m in markers_off(result) if not m.misplaced]
+    if not off:
+        return ()
+    where = f"{data.source}: " if data.source else ""
+    its = "its segment" if len(off) == 1 else "their segments"
+    return (f"{where}{_listed(off, IMPLAUSIBLE_RMS_MM)} from the model: the fit does not follow "
+            f"{_them(off)} there ({its} in a wrong pose, or the marker moving on the skin or "
+            "mislabelled); look at those frames",)  # fmt: skip
+
+
+def _listed(markers: list[MarkerOff], mm: float, shown: int = 4) -> str:
+    """'marker R.Thigh.Front (151 of 151 frames from frame 0, worst 262 mm at frame 40) is over
+    120 mm'."""
+    names = ", ".join(m.describe(mm) for m in markers[:shown])
+    more = f" and {len(markers) - shown} more" if len(markers) > shown else ""
+    verb = "is" if len(markers) == 1 else "are"
+    return f"marker{'s' if len(markers) > 1 else ''} {names}{more} {verb} over {mm:.0f} mm"
+
+
+def _its(markers: list[MarkerOff]) -> str:
+    return "its" if len(markers) == 1 else "their"
+
+
+def _them(markers: list[MarkerOff]) -> str:
+    return "it" if len(markers) == 1 else "them"
 
 
 def measure_problems(skeleton: Skeleton, channels: np.ndarray, limits: dict):

@@ -21,7 +21,7 @@ from .._markers import MarkerData
 from .._metrics import LegReport, RotationReport
 from .._skeleton import Skeleton
 from .calibration import calibrated, calibrates_by_default
-from .diagnostics import fit_problems, measure_problems, unit_mismatch
+from .diagnostics import fit_checks, fit_problems, measure_problems, unit_mismatch
 from .inputs import Prepared, choose_config, prepare, read_input, resolve_config, select_markers
 from .methods import fit_prepared
 from .outputs import write_result_bvh
@@ -47,6 +47,7 @@ class RunResult:
     legs: LegReport | None = None  # of the written motion (None: no recognisable legs)
     rotations: RotationReport | None = None  # of the written motion
     problems: tuple[str, ...] = ()  # why the fit is implausible (fit_problems); () when fine
+    checks: tuple[str, ...] = ()  # what to look at although the fit stands (fit_checks)
     subject: Subject | None = None  # identified from the data (None: not calibrated here)
     calibration: str = ""  # where the skeleton and markers came from, for the summary
     # of ``seconds``, making compiled programs ready (tracing, lowering, XLA's compile or a cache
@@ -173,8 +174,8 @@ def run(
             f"; {len(named)} of {len(prepared.model.names)} markers only named, their offsets "
             "estimated" if named else "")  # fmt: skip
     result, skeleton = fit_prepared(prepared, cfg, progress=progress)
-    problems = fit_problems(prepared, result, data)
-    for message in problems:
+    problems, checks = fit_problems(prepared, result, data), fit_checks(result, data)
+    for message in problems + checks:
         warnings.warn(message, IkfitWarning, stacklevel=2)
     if out is not None:
         write_result_bvh(out, skeleton, result, prepared.rate, protect=(inp,))
@@ -194,6 +195,7 @@ def run(
         seconds=time.perf_counter() - t0,
         compile_seconds=_exported.compile_seconds(wall0, time.time()),
         problems=problems,
+        checks=checks,
         subject=subject,
         calibration=calibration,
     )

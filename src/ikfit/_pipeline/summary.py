@@ -58,7 +58,10 @@ def format_summary(r: RunResult) -> str:
         lines.append(f"missing    {', '.join(r.prepared.missing)} (left out of the fit)")
     if r.output is not None:
         lines.append(f"wrote      {r.output}")
-    lines.append("verdict    " + ("ok" if r.ok else "IMPLAUSIBLE: " + "; ".join(r.problems)))
+    lines.extend(f"check      {c}" for c in r.checks)
+    lines.append("verdict    " + ("IMPLAUSIBLE: " + "; ".join(r.problems) if not r.ok else
+                                  f"ok, {len(r.checks)} check{'s' * (len(r.checks) > 1)} above"
+                                  if r.checks else "ok"))  # fmt: skip
     # "compiling": what making the run's programs ready took (tracing, lowering, XLA's compile
     # or a cache load: JAX's own spans; a calibration's programs included, and the fit's scan is
     # often made by calibration already), not running them; the fit's own "compile" likewise;
