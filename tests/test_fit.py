@@ -291,11 +291,13 @@ def test_a_linearisations_gradient_for_new_markers_is_a_fresh_evaluations(data_d
 def test_the_warm_start_step_is_not_taken_where_it_cannot_be_trusted(data_dir):
     """A frame starts from the Gauss-Newton step on the previous frame's normal equations only
     where those hold it: not after a solve that did not converge, not where a marker weighs
-    more than it did then (it reappeared), not on a frame that is no sequel (fresh, another
-    pass, a given start), and not where the step would move a channel by JUMP or more (a jump
-    in the data). Elsewhere it is that step: the new frame's answer to first order."""
+    more than it did then (it reappeared), not where the held channels differ from then (their
+    prior is in the factor), not on a frame that is no sequel (fresh, another pass, a given
+    start), and not where the step would move a channel by JUMP or more (a jump in the data).
+    Elsewhere it is that step, from the factor the previous solve left (numpy's solve of the
+    same damped normal equations), and the new frame's answer to first order."""
     from ikfit._fit.driver import _setup
-    from ikfit._fit.problem import _residual_and_normal
+    from ikfit._fit.problem import _residual_and_normal, marker_gradient
     from ikfit._fit.scan import JUMP, _predicted
 
     rng = np.random.default_rng(2)
@@ -305,19 +307,28 @@ def test_the_warm_start_step_is_not_taken_where_it_cannot_be_trusted(data_dir):
     cast = lsq.to_device(s.dtype)
     y_prev, w = cast(q[10][s.free]), cast(s.w_sqrt)
     _, (ne, lin) = _residual_and_normal(y_prev, (s.problem, cast(s.base), cast(p[10]), w))
-    warm = (ne.matrix, lin, w**2, np.array(True))
+    solver, held = s.solver, cast(np.zeros(s.free.size))
+    prior = solver.prior + held
+    factor = solver._factor(y_prev, prior, ne.matrix, solver.damping0)[0]
+    warm = (factor, lin, w**2, held, np.array(True))
     start = y_prev + 0.5  # what the frame starts from without the step
 
-    def predicted(warm, meas, sequel=True):
-        return np.asarray(_predicted(s.solver, s.problem, warm, y_prev, start, cast(meas), w,
-                                     None, np.array(sequel)))  # fmt: skip
+    def predicted(warm, meas, sequel=True, now=held):
+        return np.asarray(_predicted(solver, s.problem, warm, y_prev, start, cast(meas), w,
+                                     now, np.array(sequel)))  # fmt: skip
 
     y1, truth = predicted(warm, p[11]), q[11][s.free]
+    lhs = np.asarray(ne.matrix, float) + np.diag((solver.damping0 + np.asarray(prior, float))
+                                                 * np.asarray(solver._d(y_prev), float))  # fmt: skip
+    grad = np.asarray(marker_gradient(s.problem, lin, cast(p[11]), w**2), float)
+    np.testing.assert_allclose(y1, np.asarray(y_prev, float) - np.linalg.solve(lhs, grad),
+                               atol=1e-3)  # fmt: skip
     assert np.abs(y1 - truth).max() < 0.2 * np.abs(np.asarray(y_prev) - truth).max()
-    assert np.array_equal(predicted((*warm[:3], np.array(False)), p[11]), start)
+    assert np.array_equal(predicted((*warm[:4], np.array(False)), p[11]), start)
     gone = np.asarray(w).copy()
     gone[3] = 0.0
-    assert np.array_equal(predicted((*warm[:2], cast(gone) ** 2, warm[3]), p[11]), start)
+    assert np.array_equal(predicted((*warm[:2], cast(gone) ** 2, *warm[3:]), p[11]), start)
+    assert np.array_equal(predicted(warm, p[11], now=held.at[0].set(100.0)), start)
     assert np.array_equal(predicted(warm, p[11], sequel=False), start)
     assert model.skeleton.unit == "cm" and 100.0 > JUMP
     assert np.array_equal(predicted(warm, p[11] + [100.0, 0.0, 0.0]), start)  # 1 m on: a jump

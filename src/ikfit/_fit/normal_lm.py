@@ -42,6 +42,7 @@ from collections.abc import Callable
 from typing import Any
 
 import equinox as eqx
+import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 import lineax as lx
@@ -68,6 +69,7 @@ class _State(eqx.Module):
     damping: Float[Array, ""]
     aux: Any
     gn_step: Float[Array, " n"]  # the step at damping0 from the accepted y (zeros if unsolvable)
+    factor: Float[Array, "n n"]  # its Cholesky factor (upper): reused by ``predict``
     gn_motion: Float[Array, ""]  # its marker motion (inf if unsolvable)
     terminate: Bool[Array, ""]
     num_accepted: Int[Array, ""]
@@ -103,29 +105,38 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         dy = y - y0
         return cost_markers + jnp.sum(prior * self._d(y) * dy * dy)
 
+    def _factor(self, y, prior, normal, damping):
+        """The upper Cholesky factor of ``J^T J + (damping + prior) D`` (lineax's; NaN where the
+        matrix is not numerically definite)."""
+        lhs = normal + jnp.diag((damping + prior) * self._d(y))
+        return lx.Cholesky().init(lx.MatrixLinearOperator(lhs, lx.positive_semidefinite_tag), {})
+
+    @staticmethod
+    def _solve(factor, rhs):
+        return lx.Cholesky().compute(factor, rhs, {})[0]
+
     def _step(self, y, y0, prior, normal, grad, damping):
         """The damped step from ``y`` (NaN where the Cholesky fails)."""
-        d = self._d(y)
-        lhs = normal + jnp.diag((damping + prior) * d)
-        rhs = -(grad + prior * d * (y - y0))
-        operator = lx.MatrixLinearOperator(lhs, lx.positive_semidefinite_tag)
-        return lx.linear_solve(operator, rhs, lx.Cholesky(), throw=False).value
+        return self._solve(self._factor(y, prior, normal, damping),
+                           -(grad + prior * self._d(y) * (y - y0)))  # fmt: skip
 
     def _gauss_newton(self, y, y0, prior, normal, grad, n_residuals: int):
-        """The step at ``damping0`` from ``y`` and its motion, ``sqrt(dy^T (J^T J + eps D) dy /
-        n)`` (inf, and a zero step, where the Cholesky fails): ~0 at an optimum."""
-        dy = self._step(y, y0, prior, normal, grad, jnp.asarray(self.damping0, y.dtype))
+        """The step at ``damping0`` from ``y``, its motion, ``sqrt(dy^T (J^T J + eps D) dy /
+        n)`` (inf, and a zero step, where the Cholesky fails): ~0 at an optimum, and its
+        factor."""
+        factor = self._factor(y, prior, normal, jnp.asarray(self.damping0, y.dtype))
+        dy = self._solve(factor, -(grad + prior * self._d(y) * (y - y0)))
         stiff = normal + jnp.diag(prior * self._d(y))
         motion = jnp.sqrt(jnp.maximum(dy @ (stiff @ dy), 0.0) / n_residuals)
         ok = jnp.all(jnp.isfinite(dy)) & jnp.isfinite(motion)
-        return jnp.where(ok, dy, 0.0), jnp.where(ok, motion, jnp.inf)
+        return jnp.where(ok, dy, 0.0), jnp.where(ok, motion, jnp.inf), factor[0]
 
-    def predict(self, y, normal, grad, prior_extra=0.0):
-        """The Gauss-Newton step from ``y`` at ``damping0`` on given normal equations, the prior
-        centred on ``y`` (``prior_extra`` added as in ``options``): a warm start from another
-        frame's ``J^T J`` (NaN where the Cholesky fails)."""
-        prior = self.prior + jnp.asarray(prior_extra, y.dtype) * jnp.ones_like(y)
-        return y + self._step(y, y, prior, normal, grad, jnp.asarray(self.damping0, y.dtype))
+    def predict(self, y, factor, grad):
+        """The Gauss-Newton step from ``y`` on another frame's normal equations, given as the
+        factor of its last optimality test (``_State.factor``: ``J^T J + (damping0 + eps) D`` at
+        its answer, its prior and held channels included), the prior centred on ``y``, and
+        this frame's ``J^T r``: a warm start, no new factorisation (NaN where that failed)."""
+        return y + self._solve((factor, eqxi.Static(False)), -grad)
 
     def gauss_newton_motion(self, fn, y, args, options=None):
         """The optimality test's figure at ``y`` (the prior centred on
@@ -139,7 +150,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         cost, normal, grad, aux, n_res = self._evaluate(fn, y, args)
         y0 = options.get("prior_center", y)  # the prior's centre: by default the start
         prior = self.prior + jnp.asarray(options.get("prior_extra", 0.0), y.dtype) * jnp.ones_like(y)
-        gn_step, gn = self._gauss_newton(y, y0, prior, normal, grad, n_res)
+        gn_step, gn, factor = self._gauss_newton(y, y0, prior, normal, grad, n_res)
         return _State(
             y0=y0,
             prior=prior,
@@ -149,6 +160,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
             damping=jnp.asarray(self.damping0, y.dtype),
             aux=aux,
             gn_step=gn_step,
+            factor=factor,
             gn_motion=gn,
             terminate=gn < self.atol,  # the start may be optimal already: no step at all
             num_accepted=jnp.array(0),
@@ -169,8 +181,8 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         old = self._cost(state.cost, y, state.y0, state.prior)
         new = self._cost(cost_try, y_try, state.y0, state.prior)
         accept = solved & jnp.isfinite(new) & (new <= old)
-        gn_step, gn = self._gauss_newton(y_try, state.y0, state.prior, normal_try, grad_try,
-                                         state.n_residuals)  # fmt: skip
+        gn_step, gn, factor = self._gauss_newton(y_try, state.y0, state.prior, normal_try,
+                                                 grad_try, state.n_residuals)  # fmt: skip
         damping = jnp.where(accept, jnp.asarray(self.damping0, y.dtype), state.damping * 10.0)
 
         def pick(a, b):
@@ -186,6 +198,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
             damping=damping,
             aux=_tree_pick(accept, aux_try, state.aux),
             gn_step=pick(gn_step, state.gn_step),
+            factor=pick(factor, state.factor),
             gn_motion=gn,
             terminate=(gn < self.atol) | (damping > STALLED_DAMPING),
             num_accepted=state.num_accepted + accept.astype(state.num_accepted.dtype),

@@ -393,9 +393,10 @@ def _make_solver(options: SolverOptions, scale: np.ndarray, dtype, tol_unit: flo
 
 
 def _solve_frame(solver, fn, max_steps, y0, args, center=None, hold=None):
-    """One frame's solve from ``y0``: ``(y, converged, steps, aux)``, ``aux`` the solver's at the
-    last accepted pose (ikfit's solver: the rows' ``J^T J`` or ``J`` and, in the tree's form,
-    their ``Linearisation``)."""
+    """One frame's solve from ``y0``: ``(y, converged, steps, aux, factor)``, ``aux`` the
+    solver's at the last accepted pose (ikfit's solver: the rows' ``J^T J`` or ``J`` and, in the
+    tree's form, their ``Linearisation``), ``factor`` the Cholesky factor of its last optimality
+    test there (ikfit's solver; else None)."""
     options = {}
     if isinstance(solver, NormalLevenbergMarquardt):  # the stock solvers take no prior
         if center is not None:
@@ -410,4 +411,4 @@ def _solve_frame(solver, fn, max_steps, y0, args, center=None, hold=None):
     ok = sol.stats.get("optimal", sol.result == optx.RESULTS.successful)
     finite = jnp.all(jnp.isfinite(sol.value))
     y = jnp.where(finite, sol.value, y0)
-    return y, ok & finite, sol.stats["num_steps"], sol.aux
+    return y, ok & finite, sol.stats["num_steps"], sol.aux, getattr(sol.state, "factor", None)

@@ -85,9 +85,9 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
     The carry ``y_start = (pose, velocity, seen, typical, n_typical, warm)``: the previous row's
     free channels and their change, whether it saw every marker, each marker's running typical
     distance and how many rows it counts (``_typical_update``; zeros at the start), and ``warm``
-    (``no_warm``; only where ``predicts``): its solve's normal equations and linearisation, the
-    squared weights they were formed with and whether it converged, from which a frame in
-    sequence starts (``_predicted``).
+    (``no_warm``; only where ``predicts``): its solve's last Cholesky factor and linearisation,
+    the squared weights and held channels' prior they were formed with and whether it
+    converged, from which a frame in sequence starts (``_predicted``).
     """
     _, rounds, _, _, memory, _ = robust
     irls = _irls(problem, robust)
@@ -126,7 +126,7 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
             def round_(_, c):
                 y, _ok, steps, _d, _c = c
                 w_eff, d, scale = _robust_weights(robust, problem, y, base, meas, w, typical)
-                y, ok, st, _ = solve(y, w_eff)
+                y, ok, st, *_ = solve(y, w_eff)
                 return y, ok, steps + st, d, scale
 
             zero = jnp.zeros_like(typical)
@@ -136,12 +136,12 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
             typical, n_typical = _typical_update(typical, n_typical, d, scale,
                                                  (w > 0) & ~fresh, memory)  # fmt: skip
         else:
+            held = jnp.zeros_like(y) if hold is None else jnp.asarray(hold, y.dtype)
             if predicting:  # from the Gauss-Newton step on the last frame's normal equations
-                y = _predicted(solver, problem, warm, y_prev, y, meas, w, hold, sequel)
-            y, ok, steps, aux = solve(y, w)
+                y = _predicted(solver, problem, warm, y_prev, y, meas, w, held, sequel)
+            y, ok, steps, aux, factor = solve(y, w)
             if predicting:
-                jac, lin = aux
-                warm = (jac.matrix, lin, w**2, ok)
+                warm = (factor, aux[1], w**2, held, ok)
         # Continuity: a rotation is the same pose 360 degrees on, so take the turn nearest the
         # previous frame (no wraps in the output, and no spin carried into the next warm start).
         rot = np.asarray(problem.rotation, dtype=bool) if problem.rotation else False
@@ -184,26 +184,28 @@ def no_warm(problem: _Problem, solver, fn, robust, n_markers: int, cast) -> tupl
         return ()
     k, zeros = len(problem.free), lambda *shape: cast(np.zeros(shape))
     lin = Linearisation(zeros(n_markers, 3), zeros(k, 3), zeros(k, 3), zeros(k))
-    return (zeros(k, k), lin, zeros(n_markers), jnp.zeros((), bool))
+    return (zeros(k, k), lin, zeros(n_markers), zeros(k), jnp.zeros((), bool))
 
 
-def _predicted(solver, problem: _Problem, warm, y_prev, y, measured, w_sqrt, hold, sequel):
+def _predicted(solver, problem: _Problem, warm, y_prev, y, measured, w_sqrt, held, sequel):
     """The frame's warm start: one Gauss-Newton step from the previous frame's answer
     ``y_prev`` on that frame's ``J^T J`` and this frame's markers (``J^T r`` by the previous
-    solve's ``Linearisation``: no forward kinematics, no new normal matrix), or ``y`` where
-    that cannot be trusted: the row is no sequel (fresh, another pass, a given start), the
-    previous solve did not converge, a marker weighs more than twice what it did there (it
-    reappeared: that matrix does not hold it), or the step moves a channel by ``JUMP`` or more.
+    solve's ``Linearisation``: no forward kinematics; the factor of that solve's last
+    optimality test: no new Cholesky), or ``y`` where that cannot be trusted: the row is no
+    sequel (fresh, another pass, a given start), the previous solve did not converge, a marker
+    weighs more than twice what it did there (it reappeared: that matrix does not hold it),
+    the held channels (``held``, their prior) are not the same as there, or the step moves a
+    channel by ``JUMP`` or more.
     Where channels are noise-dominated (a toe, a thumb: plain least squares holds them by
     little), extrapolating their last change doubles their jitter; this step answers the new
     markers instead (the CMU body at 120 Hz: 2.65 -> 1.40 steps a frame, benchmarks/README.md)."""
-    normal, lin, w_prev, ok_prev = warm
+    factor, lin, w_prev, held_prev, ok_prev = warm
     w = w_sqrt**2
-    usable = sequel & ok_prev & jnp.all(w <= 2.0 * w_prev)
+    usable = sequel & ok_prev & jnp.all(w <= 2.0 * w_prev) & jnp.all(held == held_prev)
 
     def step():
         grad = marker_gradient(problem, lin, measured, w)
-        y1 = solver.predict(y_prev, normal, grad, 0.0 if hold is None else hold)
+        y1 = solver.predict(y_prev, factor, grad)
         # a step beyond JUMP is a jump in the data, where one linear step lands anywhere (a
         # thumb turned over, kept for the frames after): the solve starts as it would without
         small = jnp.all(jnp.abs(y1 - y_prev) < JUMP)
