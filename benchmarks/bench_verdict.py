@@ -50,29 +50,29 @@ def _named(r, name: str, lines) -> bool:
     return any(f"{name} (" in line for line in lines)
 
 
-def false_alarms(captures):
+def false_alarms(captures, defaults):
     print("\n(1) the captures as they are: largest median marker residual (a wrong label: over "
           f"{WRONG_PLACE_MM:.0f} mm), markers checked, verdict")  # fmt: skip
     print("| file | fit | marker RMS mm | largest median mm | markers checked | verdict |")
     print("|---|---|---|---|---|---|")
     for name, data in captures:
-        for fit, kw in (("default", {}), ("nominal", {"self_calibrate": False}),
+        for fit, kw in (("default", None), ("nominal", {"self_calibrate": False}),
                         ("lsq", {"method": "lsq"})):  # fmt: skip
-            r = _run(data, **kw)
+            r = defaults[name] if kw is None else _run(data, **kw)
             worst, med = _median_max(r)
             checked = ", ".join(m.name for m in markers_off(r.fit) if not m.misplaced) or "none"
             print(f"| {name} | {fit} | {r.fit.rms_mm():.1f} | {worst} {med:.0f} | {checked} | "
                   f"{'ok' if r.ok else 'IMPLAUSIBLE'} |")  # fmt: skip
 
 
-def wrong_labels(captures, pairs: int, rng):
+def wrong_labels(captures, defaults, pairs: int, rng):
     print(f"\n(2) a wrong label: {pairs} random pairs a capture, a's trajectory replaced by b's "
           "(b on another segment), the default run")  # fmt: skip
     print("| file | a <- b | marker RMS mm | trial-level tests alone | per-marker test |")
     print("|---|---|---|---|---|")
     found = total = passed = 0
     for name, data in captures:
-        r0 = _run(data)
+        r0 = defaults[name]
         joint = {m.name: m.joint for m in r0.config.markers}
         names = [n for n in r0.fit.marker_names if n in joint]
         for _ in range(pairs):
@@ -91,13 +91,13 @@ def wrong_labels(captures, pairs: int, rng):
           f"trial-level tests alone: {passed} of {total}")  # fmt: skip
 
 
-def drifts(captures, rng):
+def drifts(captures, defaults, rng):
     print("\n(3) one marker a capture drifting 90 mm off over the middle third of the frames, "
           "the default run")  # fmt: skip
     print("| file | marker | frames off | named, frames inside the stretch | verdict |")
     print("|---|---|---|---|---|")
     for name, data in captures:
-        r0 = _run(data)
+        r0 = defaults[name]
         seen = np.isfinite(r0.fit.residual_mm).mean(axis=0) > 0.9
         a = str(rng.choice([n for n, s in zip(r0.fit.marker_names, seen, strict=True) if s]))
         n = data.n_frames
@@ -126,9 +126,10 @@ def main():
         data = ikfit.read_markers(DATA / rel)
         captures.append((Path(rel).name, data.replace(positions=data.positions[: args.frames])))
     rng = np.random.default_rng(args.seed)
-    false_alarms(captures)
-    wrong_labels(captures, args.pairs, rng)
-    drifts(captures, rng)
+    defaults = {name: _run(data) for name, data in captures}  # each capture as it is, once
+    false_alarms(captures, defaults)
+    wrong_labels(captures, defaults, args.pairs, rng)
+    drifts(captures, defaults, rng)
 
 
 if __name__ == "__main__":

@@ -309,7 +309,7 @@ def test_the_warm_start_step_is_not_taken_where_it_cannot_be_trusted(data_dir):
     _, (ne, lin) = _residual_and_normal(y_prev, (s.problem, cast(s.base), cast(p[10]), w))
     solver, held = s.solver, cast(np.zeros(s.free.size))
     prior = solver.prior + held
-    factor = solver._factor(y_prev, prior, ne.matrix, solver.damping0)[0]
+    factor = solver._factor(y_prev, prior, ne.matrix, solver.damping0)
     warm = (factor, lin, w**2, held, np.array(True))
     start = y_prev + 0.5  # what the frame starts from without the step
 

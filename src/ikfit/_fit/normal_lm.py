@@ -109,11 +109,14 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         """The upper Cholesky factor of ``J^T J + (damping + prior) D`` (lineax's; NaN where the
         matrix is not numerically definite)."""
         lhs = normal + jnp.diag((damping + prior) * self._d(y))
-        return lx.Cholesky().init(lx.MatrixLinearOperator(lhs, lx.positive_semidefinite_tag), {})
+        operator = lx.MatrixLinearOperator(lhs, lx.positive_semidefinite_tag)
+        return lx.Cholesky().init(operator, {})[0]
 
     @staticmethod
     def _solve(factor, rhs):
-        return lx.Cholesky().compute(factor, rhs, {})[0]
+        """``lhs^-1 rhs`` from ``_factor``'s factor (lineax's Cholesky state is the upper factor
+        and whether the operator was negative definite: never here)."""
+        return lx.Cholesky().compute((factor, eqxi.Static(False)), rhs, {})[0]
 
     def _step(self, y, y0, prior, normal, grad, damping):
         """The damped step from ``y`` (NaN where the Cholesky fails)."""
@@ -129,14 +132,14 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         stiff = normal + jnp.diag(prior * self._d(y))
         motion = jnp.sqrt(jnp.maximum(dy @ (stiff @ dy), 0.0) / n_residuals)
         ok = jnp.all(jnp.isfinite(dy)) & jnp.isfinite(motion)
-        return jnp.where(ok, dy, 0.0), jnp.where(ok, motion, jnp.inf), factor[0]
+        return jnp.where(ok, dy, 0.0), jnp.where(ok, motion, jnp.inf), factor
 
     def predict(self, y, factor, grad):
         """The Gauss-Newton step from ``y`` on another frame's normal equations, given as the
         factor of its last optimality test (``_State.factor``: ``J^T J + (damping0 + eps) D`` at
         its answer, its prior and held channels included), the prior centred on ``y``, and
         this frame's ``J^T r``: a warm start, no new factorisation (NaN where that failed)."""
-        return y + self._solve((factor, eqxi.Static(False)), -grad)
+        return y + self._solve(factor, -grad)
 
     def gauss_newton_motion(self, fn, y, args, options=None):
         """The optimality test's figure at ``y`` (the prior centred on

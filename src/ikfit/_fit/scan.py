@@ -136,8 +136,8 @@ def _scan_chunk(solver, fn, max_steps, problem, base, y_start, rows, robust):
             typical, n_typical = _typical_update(typical, n_typical, d, scale,
                                                  (w > 0) & ~fresh, memory)  # fmt: skip
         else:
-            held = jnp.zeros_like(y) if hold is None else jnp.asarray(hold, y.dtype)
             if predicting:  # from the Gauss-Newton step on the last frame's normal equations
+                held = jnp.zeros_like(y) if hold is None else jnp.asarray(hold, y.dtype)
                 y = _predicted(solver, problem, warm, y_prev, y, meas, w, held, sequel)
             y, ok, steps, aux, factor = solve(y, w)
             if predicting:

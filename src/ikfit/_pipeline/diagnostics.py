@@ -88,7 +88,8 @@ NOT_CONVERGED_MAX = 0.05  # a fit with more of its fitted frames not converged i
 IMPLAUSIBLE_FRAMES_MAX = 0.05  # ... or with more frames whose RMS is beyond IMPLAUSIBLE_RMS_MM
 
 
-def fit_problems(prepared: Prepared, result: FitResult, data: MarkerData) -> tuple[str, ...]:
+def fit_problems(prepared: Prepared, result: FitResult, data: MarkerData,
+                 off: list[MarkerOff] | None = None) -> tuple[str, ...]:  # fmt: skip
     """Why a fit cannot be trusted, one line each (empty: plausible): the markers' size against
     the skeleton's (a unit error), an RMS no matching marker set leaves, more than
     ``NOT_CONVERGED_MAX`` of the fitted frames not converged (after their retries), more than
@@ -114,11 +115,12 @@ def fit_problems(prepared: Prepared, result: FitResult, data: MarkerData) -> tup
         k = high[np.argmax(fr[high])]
         out.append(f"{where}{high.size} of {n_fit} fitted frames are over "
                    f"{IMPLAUSIBLE_RMS_MM:.0f} mm RMS (worst {fr[k]:.0f} mm, frame {k})")  # fmt: skip
-    misplaced = [m for m in markers_off(result) if m.misplaced]
+    misplaced = [m for m in (markers_off(result) if off is None else off) if m.misplaced]
     if misplaced:
-        out.append(f"{where}{_listed(misplaced, WRONG_PLACE_MM)} from {_its(misplaced)} place on "
-                   "the model in most frames where seen, far beyond skin motion or a misplaced "
-                   "offset: a wrong label, or a marker on the wrong joint?")  # fmt: skip
+        its = "its" if len(misplaced) == 1 else "their"
+        out.append(f"{where}{_listed(misplaced, far=True)} from {its} place on the model in most "
+                   "frames where seen, far beyond skin motion or a misplaced offset: a wrong "
+                   "label, or a marker on the wrong joint?")  # fmt: skip
     return tuple(out)
 
 
@@ -151,10 +153,10 @@ class MarkerOff:
         """Beyond ``WRONG_PLACE_MM`` in more than half its frames: not where the config puts it."""
         return self.far > 0.5 * self.seen
 
-    def describe(self, mm: float) -> str:
-        """'R.Thigh.Front (151 of 151 frames from frame 0, worst 262 mm at frame 40)': beyond ``mm``
-        (``WRONG_PLACE_MM`` or ``IMPLAUSIBLE_RMS_MM``)."""
-        n = self.far if mm == WRONG_PLACE_MM else self.off.size
+    def describe(self, far: bool = False) -> str:
+        """'R.Thigh.Front (151 of 151 frames from frame 0, worst 262 mm at frame 40)': the frames
+        beyond ``WRONG_PLACE_MM`` (``far``) or ``IMPLAUSIBLE_RMS_MM``."""
+        n = self.far if far else self.off.size
         return (f"{self.name} ({n} of {self.seen} frames from frame {self.off[0]}, worst "
                 f"{self.worst_mm:.0f} mm at frame {self.worst_frame})")  # fmt: skip
 
@@ -189,36 +191,30 @@ def markers_off(result: FitResult) -> list[MarkerOff]:
     return sorted(out, key=lambda m: -m.off.size / m.seen)
 
 
-def fit_checks(result: FitResult, data: MarkerData) -> tuple[str, ...]:
+def fit_checks(result: FitResult, data: MarkerData,
+               off: list[MarkerOff] | None = None) -> tuple[str, ...]:  # fmt: skip
     """What a user should check although the fit is plausible, one line each (empty: nothing):
     markers the fit leaves beyond ``IMPLAUSIBLE_RMS_MM`` in a stretch of the frames where each
     is seen (more than ``IMPLAUSIBLE_FRAMES_MAX`` of them; a marker misplaced in most frames is
-    one of ``fit_problems`` instead)."""
-    off = [m for m in markers_off(result) if not m.misplaced]
+    one of ``fit_problems`` instead). ``off``: ``markers_off(result)`` where known already."""
+    off = [m for m in (markers_off(result) if off is None else off) if not m.misplaced]
     if not off:
         return ()
     where = f"{data.source}: " if data.source else ""
-    its = "its segment" if len(off) == 1 else "their segments"
-    return (f"{where}{_listed(off, IMPLAUSIBLE_RMS_MM)} from the model: the fit does not follow "
-            f"{_them(off)} there ({its} in a wrong pose, or the marker moving on the skin or "
-            "mislabelled); look at those frames",)  # fmt: skip
+    them, its = ("it", "its segment") if len(off) == 1 else ("them", "their segments")
+    return (f"{where}{_listed(off)} from the model: the fit does not follow {them} there ({its} "
+            "in a wrong pose, or the marker moving on the skin or mislabelled); look at those "
+            "frames",)  # fmt: skip
 
 
-def _listed(markers: list[MarkerOff], mm: float, shown: int = 4) -> str:
+def _listed(markers: list[MarkerOff], far: bool = False, shown: int = 4) -> str:
     """'marker R.Thigh.Front (151 of 151 frames from frame 0, worst 262 mm at frame 40) is over
-    120 mm'."""
-    names = ", ".join(m.describe(mm) for m in markers[:shown])
+    120 mm' (``far``: beyond ``WRONG_PLACE_MM``, else ``IMPLAUSIBLE_RMS_MM``)."""
+    names = ", ".join(m.describe(far) for m in markers[:shown])
     more = f" and {len(markers) - shown} more" if len(markers) > shown else ""
     verb = "is" if len(markers) == 1 else "are"
+    mm = WRONG_PLACE_MM if far else IMPLAUSIBLE_RMS_MM
     return f"marker{'s' if len(markers) > 1 else ''} {names}{more} {verb} over {mm:.0f} mm"
-
-
-def _its(markers: list[MarkerOff]) -> str:
-    return "its" if len(markers) == 1 else "their"
-
-
-def _them(markers: list[MarkerOff]) -> str:
-    return "it" if len(markers) == 1 else "them"
 
 
 def measure_problems(skeleton: Skeleton, channels: np.ndarray, limits: dict):

@@ -21,7 +21,7 @@ from .._markers import MarkerData
 from .._metrics import LegReport, RotationReport
 from .._skeleton import Skeleton
 from .calibration import calibrated, calibrates_by_default
-from .diagnostics import fit_checks, fit_problems, measure_problems, unit_mismatch
+from .diagnostics import fit_checks, fit_problems, markers_off, measure_problems, unit_mismatch
 from .inputs import Prepared, choose_config, prepare, read_input, resolve_config, select_markers
 from .methods import fit_prepared
 from .outputs import write_result_bvh
@@ -174,7 +174,8 @@ def run(
             f"; {len(named)} of {len(prepared.model.names)} markers only named, their offsets "
             "estimated" if named else "")  # fmt: skip
     result, skeleton = fit_prepared(prepared, cfg, progress=progress)
-    problems, checks = fit_problems(prepared, result, data), fit_checks(result, data)
+    off = markers_off(result)  # each marker judged once, for both
+    problems, checks = fit_problems(prepared, result, data, off), fit_checks(result, data, off)
     for message in problems + checks:
         warnings.warn(message, IkfitWarning, stacklevel=2)
     if out is not None:
