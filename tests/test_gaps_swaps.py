@@ -17,6 +17,7 @@ from ikfit._gaps_swaps import (
     detect_swaps,
     gap_report,
     mask_flagged,
+    rigid_partners,
 )
 
 
@@ -94,6 +95,47 @@ def test_noise_raises_the_gate(demo):
     assert detect_jumps(p, 600.0, mad_k=0.0).sum() > 100  # the fixed gate alone flags noise
     p[1500, 1] += 40.0
     assert np.argwhere(detect_jumps(p, 600.0)).tolist() == [[1500, 1]]
+
+
+def test_a_fast_motion_is_not_a_jump_and_a_jump_in_it_is(demo):
+    """The demo walk played twice as fast (every second frame at 60 frames/s; the feet's
+    accelerations reach 279 m/s^2). Judged on their own tracks alone, 43 of its samples read as
+    jumps; judged against their partners too (the toe against the ankle, the knee against the
+    thigh), none do. A 40 mm jump of its fastest marker, a toe, is found exactly there: on its
+    own track the toe's motion had raised the noise gate to ~390 m/s^2 and hid it (the pair's
+    noise sets that gate now)."""
+    p = demo.positions[::2].copy()
+    accel = np.linalg.norm(np.diff(p, 2, axis=0), axis=-1) * 1e-3 * demo.rate**2
+    assert accel.max() > 2.5 * 100.0
+    assert not detect_jumps(p, demo.rate).any()
+    m = demo.names.index("RTOE")
+    p[70, m] += 40.0 * np.array([0.6, 0.0, 0.8])
+    assert np.argwhere(detect_jumps(p, demo.rate)).tolist() == [[70, m]]
+
+
+def test_rigid_partners_are_markers_on_the_same_body():
+    """Three markers on a body turning at 12 rad/s and swinging (accelerations to ~270 m/s^2) and
+    a fourth moving on its own: each body marker's partner is another body marker, and the
+    fourth's is one of them (the least accelerating offset); nothing of the body is a jump, a 30
+    mm jump of one of its markers is."""
+    t = np.arange(400) / 120.0
+    angle = 12.0 * t
+    rot = np.stack([np.stack([np.cos(angle), -np.sin(angle), 0 * t], -1),
+                    np.stack([np.sin(angle), np.cos(angle), 0 * t], -1),
+                    np.stack([0 * t, 0 * t, 1 + 0 * t], -1)], axis=1)  # fmt: skip
+    body = np.array([[60.0, 0.0, 0.0], [0.0, 80.0, 10.0], [-50.0, -30.0, 40.0]])
+    centre = np.stack([300.0 * np.sin(30.0 * t), 0 * t, 1000.0 + 0 * t], -1)
+    p = np.einsum("fij,mj->fmi", rot, body) + centre[:, None]
+    other = np.stack([500.0 + 0 * t, 200.0 * np.cos(3.0 * t), 900.0 + 100.0 * np.sin(5.0 * t)], -1)
+    p = np.concatenate([p, other[:, None]], axis=1)
+    p = p + np.random.default_rng(0).normal(scale=0.5, size=p.shape)
+    partners = rigid_partners(p)
+    assert all(partners[m] in (0, 1, 2) and partners[m] != m for m in range(3))
+    assert partners[3] in (0, 1, 2)
+    assert np.linalg.norm(np.diff(p[:, :3], 2, axis=0), axis=-1).max() * 1e-3 * 120.0**2 > 250.0
+    assert not detect_jumps(p, 120.0).any()
+    p[200, 1] += np.array([0.0, 0.0, 30.0])
+    assert np.argwhere(detect_jumps(p, 120.0)).tolist() == [[200, 1]]
 
 
 def test_real_captures(data_dir):

@@ -15,9 +15,11 @@ import ikfit
 from ikfit._compare import observed_joints
 from ikfit._config import preset_config
 from ikfit._demo import demo_channels
+from ikfit._filter import lowpass
 from ikfit._fit.channels import body_root, free_channels
 from ikfit._kinematics import MarkerModel
 from ikfit._metrics import joint_positions
+from ikfit._rotations import unwrap_degrees
 from ikfit._synth_layouts import in_unit, resample, with_dummy_root, with_position_channels
 from ikfit._units import unit_scale
 
@@ -93,12 +95,16 @@ def test_paper_walk_fits_as_well_under_a_far_dummy_root(unit):
 
 @pytest.fixture(scope="module")
 def cmu():
+    return _cmu_motion(360)
+
+
+def _cmu_motion(frames: int):
     if not CMU.is_file():
         pytest.skip(f"shared CMU motion not found at {CMU}")
     bvh = ikfit.read_bvh(CMU, unit="cm")
     # CMU's length unit is about 5.64 cm: offsets and root positions into real centimetres
     sk = bvh.skeleton.with_offsets(bvh.skeleton.offsets * 5.64)
-    q = bvh.motion[:360].copy()
+    q = bvh.motion[:frames].copy()
     pos = [k for k, (_, c) in enumerate(sk.channel_labels()) if c.endswith("position")]
     q[:, pos] *= 5.64
     return sk, q
@@ -145,3 +151,21 @@ def test_full_body_fits_alike_in_the_layouts_vendors_export(cmu):
         truth_jumps = ikfit._metrics.abnormal_rotations(trial.config.skeleton, trial.truth)
         assert rot.n_real_jumps <= truth_jumps.n_real_jumps, name
         assert r.legs is None or r.legs.n_frames_flagged == 0
+
+
+def test_a_fast_motion_keeps_its_samples_and_its_accuracy():
+    """A fast real motion is not a jump: the CMU walk low-passed at 6 Hz (no glitch of its own
+    left) and played twice as fast at 60 frames/s, foot accelerations to ~600 m/s^2 (249 frames,
+    44 markers, the artefacts of the test above). Judged on its own track alone, the 100 m/s^2
+    jump gate took 237 of its 10,627 samples (2.2 %) for jumps, and the default's joint centres
+    were 10.9 mm off the truth against 7.9 with cleaning off. Judged against its partner too
+    (``rigid_partners``), a marker keeps them: 71 samples (0.7 %), 8.2 mm."""
+    sk, q = _cmu_motion(994)
+    fast = resample(lowpass(unwrap_degrees(q), 120.0, 6.0), 120.0, 60.0)[::2]  # 249 frames
+    trial = _cmu_trial(sk, fast, 60.0)
+    r = _fit(trial)
+    off = ikfit.run(data=trial.data, config=trial.config.replace(input_clean=False))
+    n_samples = np.isfinite(trial.data.positions).all(axis=2).sum()
+    assert r.prepared.jumps.sum() <= 0.01 * n_samples
+    e, e_off = _joint_error_mm(trial, r, 0), _joint_error_mm(trial, off, 0)
+    assert r.ok and e <= 1.1 * e_off, (e, e_off)

@@ -5,7 +5,10 @@ as :class:`ikfit._markers.MarkerData` holds them. Flags are ``(frames, markers)`
 :func:`mask_flagged` turns flagged samples into gaps, which the fitter gives zero weight.
 
 - :func:`detect_jumps`: bursts of one to three frames where a marker leaves its smooth path
-  (an acceleration gate, judged from both sides so the good neighbours of a bad sample pass).
+  (an acceleration gate, judged from both sides so the good neighbours of a bad sample pass),
+  and leaves it relative to its partner too, the marker whose offset from it accelerates least
+  (:func:`rigid_partners`), so that a fast real motion, which moves the partner with it, is not
+  taken for a jump.
 - :func:`detect_swaps`: two markers that trade labels for a stretch of frames (left/right pairs
   by name, and each marker's nearest neighbour), found by tracking the pair with a constant-
   velocity prediction and asking, frame by frame, which labelling the motion supports.
@@ -35,6 +38,7 @@ __all__ = [
     "detect_swaps",
     "gap_report",
     "mask_flagged",
+    "rigid_partners",
 ]
 
 ACCEL_GATE = 100.0
@@ -47,6 +51,12 @@ reaches 73 m/s^2. A one-frame jump of ``h`` reads as ``h * rate**2``: 40 mm is 1
 60 frames/s and 400 m/s^2 at 100, so the gate catches jumps of 28 mm at 60 frames/s, 10 mm at
 100 and smaller at higher rates, where the noise term below takes over.
 """
+
+RELATIVE_GATE = 0.5
+"""The relative test's gate, as a share of ``accel_gate``: a marker's offset from its partner
+carries none of the segment's own acceleration, only its turning, so a glitch stands out there
+against less; the partner's own noise takes some of it (the Vicon Nexus walk's RTOE kink of
+9 mm at 100 frames/s, 120 m/s^2 on its own track, reads 81 m/s^2 from RVMH)."""
 
 MAD_K = 6.0
 """The gate is also at least ``MAD_K`` robust standard deviations (1.4826 x the median absolute
@@ -86,9 +96,27 @@ def mask_flagged(positions: np.ndarray, flags: np.ndarray) -> np.ndarray:
 def _robust_sigma(d2: np.ndarray) -> np.ndarray:
     """Per marker: RMS over x, y, z of 1.4826 x MAD of the second differences (NaN ignored)."""
     with np.errstate(invalid="ignore"), _quiet():
-        med = np.nanmedian(d2, axis=0)
-        mad = np.nanmedian(np.abs(d2 - med), axis=0) * 1.4826
+        med = _nanmedian0(d2)
+        mad = _nanmedian0(np.abs(d2 - med)) * 1.4826
         return np.sqrt(np.nanmean(mad**2, axis=-1))
+
+
+def _nanquantile0(x: np.ndarray, q: float) -> np.ndarray:
+    """The ``q`` quantile along axis 0, NaN ignored (the sample at rank ``round(q (n - 1))``)."""
+    s = np.sort(x, axis=0)  # NaN last
+    n = np.isfinite(x).sum(axis=0)
+    at = np.round(q * np.maximum(n - 1, 0)).astype(int)
+    return np.where(n > 0, np.take_along_axis(s, at[None], axis=0)[0], np.nan)
+
+
+def _nanmedian0(x: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(x, axis=0)`` in one sort (numpy's goes column by column in Python for a
+    long axis: 0.3 s of a 40,000-frame trial's cleaning)."""
+    s = np.sort(x, axis=0)  # NaN last
+    n = np.isfinite(x).sum(axis=0)
+    lo = np.take_along_axis(s, np.maximum((n - 1) // 2, 0)[None], axis=0)[0]
+    hi = np.take_along_axis(s, np.maximum(n // 2, 0)[None], axis=0)[0]
+    return np.where(n > 0, 0.5 * (lo + hi), np.nan)
 
 
 class _quiet:
@@ -126,6 +154,20 @@ def detect_jumps(
     stretches (a marker offset for many frames, swapped labels) are not jumps; see
     :func:`detect_swaps`. Samples with no two valid neighbours on either side (the first and last
     two of each run) are not judged.
+
+    A marker with a partner (:func:`rigid_partners`: the marker whose offset from it accelerates
+    least, on the same segment where there is one) is judged twice, and a sample is flagged
+    only where both tests flag it: on its own track, and on its offset from the partner,
+    ``p[t] - p_partner[t]``, whose gate is ``RELATIVE_GATE`` of ``accel_gate``. A glitch moves
+    one marker, so it shows in full on both; a fast real motion -- a sprinter's foot, a kick --
+    moves the segment, and its markers with it, so their offset barely accelerates. The noise
+    part of both gates (``MAD_K``) is taken from the offset's track: the pair's noise without
+    the segment's motion, which on a fast marker's own track raised the gate until a 40 mm
+    jump hid in it. Judged on its own track alone, the 100 m/s^2 gate removed 2-3 % of a fast
+    motion's samples (the CMU walk low-passed at 6 Hz and played twice as fast at 60 frames/s,
+    foot accelerations to ~600 m/s^2), and the fit lost the feet between them
+    (benchmarks/README.md, "A fast motion is not a jump"). Where the partner is not seen, or a
+    marker has none, its own track decides, with its own noise gate, as before.
     """
     p = _check_positions(positions)
     rate = _check_rate(rate)
@@ -133,24 +175,83 @@ def detect_jumps(
     flags = np.zeros(p.shape[:2], dtype=bool)
     if p.shape[0] < 5:
         return flags
-    # Each marker is judged on its own track: a few at a time, so that a long trial's
+    # Each marker is judged on its own tracks: a few at a time, so that a long trial's
     # temporaries (a dozen arrays the size of the positions) stay the size of a short one's.
     step = max(1, JUMP_BLOCK // p.shape[0])
+    partner = rigid_partners(p)
     for k in range(0, p.shape[1], step):
-        flags[:, k : k + step] = _jumps_of(p[:, k : k + step], to_ms2, accel_gate, mad_k, max_iter)
+        own = np.asarray(p[:, k : k + step], dtype=float)
+        mate = partner[k : k + step]
+        rel = own - np.asarray(p[:, np.maximum(mate, 0)], dtype=float)
+        rel[:, mate < 0] = np.nan
+        noise = _sigma(rel, to_ms2)  # the pair's noise, without the segment's motion
+        judged = _judged(rel)
+        gate = np.maximum(accel_gate, mad_k * noise)
+        gate_rel = np.maximum(RELATIVE_GATE * accel_gate, mad_k * noise)
+        out = (_jumps_of(own, to_ms2, gate, max_iter) & _jumps_of(rel, to_ms2, gate_rel, max_iter)
+               & judged)  # fmt: skip
+        # where the partner is not seen, the marker's own test decides
+        alone = np.flatnonzero((_judged(own) & ~judged).any(axis=0))
+        if alone.size:
+            sub = own[:, alone]
+            gate = np.maximum(accel_gate, mad_k * _sigma(sub, to_ms2))
+            out[:, alone] |= ~judged[:, alone] & _jumps_of(sub, to_ms2, gate, max_iter)
+        flags[:, k : k + step] = out
     return flags
 
 
 JUMP_BLOCK = 1 << 18  # samples (frames x markers) detect_jumps judges at once
+PARTNER_FRAMES = 2000  # frames, spread over the trial, that choose each marker's partner
 
 
-def _jumps_of(p: np.ndarray, to_ms2: float, accel_gate: float, mad_k: float,
-              max_iter: int) -> np.ndarray:  # fmt: skip
-    """``detect_jumps`` for the ``(frames, markers, 3)`` tracks of a few markers."""
-    p = np.asarray(p, dtype=float)
-    flags = np.zeros(p.shape[:2], dtype=bool)
+def rigid_partners(positions: np.ndarray) -> np.ndarray:
+    """``(markers,)`` each marker's partner for :func:`detect_jumps`: the other marker whose
+    offset from it accelerates least -- the 90th percentile of the second differences of
+    ``p_m - p_k`` over up to ``PARTNER_FRAMES`` frames (windows of 50 consecutive frames spread
+    over the trial) where both are seen: a marker on the same segment where there is one (a
+    cluster's, the heel's for a toe), else one across a joint. -1 where no other marker is seen
+    with it in at least half of its frames there."""
+    p = _check_positions(positions)
+    n = p.shape[0]
+    win = min(n, 50)
+    count = max(1, min(PARTNER_FRAMES, n) // max(win, 1))
+    starts = np.unique(np.linspace(0, n - win, count).astype(int))
+    d2 = np.concatenate([np.diff(np.asarray(p[a : a + win], float), 2, axis=0) for a in starts])
+    seen = np.isfinite(d2).all(axis=-1)
+    out = np.full(p.shape[1], -1)
+    for m in range(p.shape[1]):
+        both = seen & seen[:, m : m + 1]
+        a = np.where(both, np.linalg.norm(d2 - d2[:, m : m + 1], axis=-1), np.nan)
+        with np.errstate(invalid="ignore"):
+            score = _nanquantile0(a, 0.9)
+        score[m] = np.nan
+        score[both.sum(axis=0) < max(1, 0.5 * seen[:, m].sum())] = np.nan
+        if np.isfinite(score).any():
+            out[m] = int(np.nanargmin(score))
+    return out
+
+
+def _judged(p: np.ndarray) -> np.ndarray:
+    """(frames, markers) where :func:`_jumps_of` can judge a sample: seen, with two seen
+    samples before it or after it."""
+    ok = np.isfinite(p).all(axis=-1)
+    before = np.zeros_like(ok)
+    after = np.zeros_like(ok)
+    before[2:] = ok[1:-1] & ok[:-2]
+    after[:-2] = ok[1:-1] & ok[2:]
+    return ok & (before | after)
+
+
+def _sigma(p: np.ndarray, to_ms2: float) -> np.ndarray:
+    """(markers,) the robust scale of each track's second differences, m/s^2 (0 where unseen)."""
     d2 = (p[2:] - 2 * p[1:-1] + p[:-2]) * to_ms2
-    gate = np.maximum(accel_gate, mad_k * np.nan_to_num(_robust_sigma(d2), nan=0.0))  # (M,)
+    return np.nan_to_num(_robust_sigma(d2), nan=0.0)
+
+
+def _jumps_of(p: np.ndarray, to_ms2: float, gate: np.ndarray, max_iter: int) -> np.ndarray:
+    """``detect_jumps``'s test for the ``(frames, markers, 3)`` float64 tracks of a few markers,
+    each against its own ``gate`` (m/s^2)."""
+    flags = np.zeros(p.shape[:2], dtype=bool)
     seen = np.isfinite(p).all(axis=2)
     for _ in range(max_iter):
         q = np.where(flags[..., None], np.nan, p)
