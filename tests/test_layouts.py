@@ -159,7 +159,7 @@ def test_a_fast_motion_keeps_its_samples_and_its_accuracy():
     44 markers, the artefacts of the test above). Judged on its own track alone, the 100 m/s^2
     jump gate took 237 of its 10,627 samples (2.2 %) for jumps, and the default's joint centres
     were 10.9 mm off the truth against 7.9 with cleaning off. Judged against its partner too
-    (``rigid_partners``), a marker keeps them: 71 samples (0.7 %), 8.2 mm."""
+    (``rigid_partners``), a marker keeps them: 80 samples (0.8 %), 8.1 mm."""
     sk, q = _cmu_motion(994)
     fast = resample(lowpass(unwrap_degrees(q), 120.0, 6.0), 120.0, 60.0)[::2]  # 249 frames
     trial = _cmu_trial(sk, fast, 60.0)

@@ -93,6 +93,9 @@ def mask_flagged(positions: np.ndarray, flags: np.ndarray) -> np.ndarray:
 # -- jumps --------------------------------------------------------------------------------------
 
 
+SIGMA_FRAMES = 20_000  # second differences, evenly spread, that a track's scales are taken on
+
+
 def _robust_sigma(d2: np.ndarray) -> np.ndarray:
     """Per marker: RMS over x, y, z of 1.4826 x MAD of the second differences (NaN ignored)."""
     with np.errstate(invalid="ignore"), _quiet():
@@ -162,12 +165,14 @@ def detect_jumps(
     one marker, so it shows in full on both; a fast real motion -- a sprinter's foot, a kick --
     moves the segment, and its markers with it, so their offset barely accelerates. The noise
     part of both gates (``MAD_K``) is taken from the offset's track: the pair's noise without
-    the segment's motion, which on a fast marker's own track raised the gate until a 40 mm
-    jump hid in it. Judged on its own track alone, the 100 m/s^2 gate removed 2-3 % of a fast
+    the segment's motion, which on a fast marker's own track raised the gate until a 40 mm jump
+    hid in it. Judged on its own track alone, the 100 m/s^2 gate removed 2-3 % of a fast
     motion's samples (the CMU walk low-passed at 6 Hz and played twice as fast at 60 frames/s,
     foot accelerations to ~600 m/s^2), and the fit lost the feet between them
-    (benchmarks/README.md, "A fast motion is not a jump"). Where the partner is not seen, or a
-    marker has none, its own track decides, with its own noise gate, as before.
+    (benchmarks/README.md, "A fast motion is not a jump"). Where the partner is not seen, where
+    its offset is no steadier than the marker's own track (a wrist whose least accelerating
+    offset is to the pelvis), or where a marker has none, its own track decides, with its own
+    noise gate, as before.
     """
     p = _check_positions(positions)
     rate = _check_rate(rate)
@@ -183,19 +188,20 @@ def detect_jumps(
         own = np.asarray(p[:, k : k + step], dtype=float)
         mate = partner[k : k + step]
         rel = own - np.asarray(p[:, np.maximum(mate, 0)], dtype=float)
-        rel[:, mate < 0] = np.nan
-        noise = _sigma(rel, to_ms2)  # the pair's noise, without the segment's motion
+        (noise, fast), (own_noise, own_fast) = _scales(rel, to_ms2), _scales(own, to_ms2)
+        # a partner whose offset moves as fast as the marker itself tells nothing about it
+        rel[:, (mate < 0) | ~(fast < own_fast)] = np.nan
         judged = _judged(rel)
-        gate = np.maximum(accel_gate, mad_k * noise)
+        # the noise gates: the pair's noise where lower, not the segment's motion
+        gate = np.maximum(accel_gate, mad_k * np.minimum(noise, own_noise))
         gate_rel = np.maximum(RELATIVE_GATE * accel_gate, mad_k * noise)
         out = (_jumps_of(own, to_ms2, gate, max_iter) & _jumps_of(rel, to_ms2, gate_rel, max_iter)
                & judged)  # fmt: skip
-        # where the partner is not seen, the marker's own test decides
+        # where the partner is not seen, or tells nothing, the marker's own test decides
         alone = np.flatnonzero((_judged(own) & ~judged).any(axis=0))
         if alone.size:
-            sub = own[:, alone]
-            gate = np.maximum(accel_gate, mad_k * _sigma(sub, to_ms2))
-            out[:, alone] |= ~judged[:, alone] & _jumps_of(sub, to_ms2, gate, max_iter)
+            gate = np.maximum(accel_gate, mad_k * own_noise[alone])
+            out[:, alone] |= ~judged[:, alone] & _jumps_of(own[:, alone], to_ms2, gate, max_iter)
         flags[:, k : k + step] = out
     return flags
 
@@ -242,10 +248,15 @@ def _judged(p: np.ndarray) -> np.ndarray:
     return ok & (before | after)
 
 
-def _sigma(p: np.ndarray, to_ms2: float) -> np.ndarray:
-    """(markers,) the robust scale of each track's second differences, m/s^2 (0 where unseen)."""
-    d2 = (p[2:] - 2 * p[1:-1] + p[:-2]) * to_ms2
-    return np.nan_to_num(_robust_sigma(d2), nan=0.0)
+def _scales(p: np.ndarray, to_ms2: float) -> tuple[np.ndarray, np.ndarray]:
+    """(markers,) twice: the robust noise scale of each track's second differences
+    (``_robust_sigma``) and the 90th percentile of their length (how fast the track moves),
+    m/s^2, on at most ``SIGMA_FRAMES`` of them; 0 where the track is never seen."""
+    at = np.arange(0, max(p.shape[0] - 2, 0), max(1, -(-(p.shape[0] - 2) // SIGMA_FRAMES)))
+    d2 = (p[at + 2] - 2 * p[at + 1] + p[at]) * to_ms2
+    with np.errstate(invalid="ignore"):
+        fast = _nanquantile0(np.linalg.norm(d2, axis=-1), 0.9)
+    return np.nan_to_num(_robust_sigma(d2), nan=0.0), np.nan_to_num(fast, nan=0.0)
 
 
 def _jumps_of(p: np.ndarray, to_ms2: float, gate: np.ndarray, max_iter: int) -> np.ndarray:
