@@ -195,8 +195,10 @@ def detect_jumps(
         # the noise gates: the pair's noise where lower, not the segment's motion
         gate = np.maximum(accel_gate, mad_k * np.minimum(noise, own_noise))
         gate_rel = np.maximum(RELATIVE_GATE * accel_gate, mad_k * noise)
-        out = (_jumps_of(own, to_ms2, gate, max_iter) & _jumps_of(rel, to_ms2, gate_rel, max_iter)
-               & judged)  # fmt: skip
+        out = _jumps_of(own, to_ms2, gate, max_iter) & judged
+        cols = np.flatnonzero(out.any(axis=0))  # the offset judged only where the track jumps
+        if cols.size:
+            out[:, cols] &= _jumps_of(rel[:, cols], to_ms2, gate_rel[cols], max_iter)
         # where the partner is not seen, or tells nothing, the marker's own test decides
         alone = np.flatnonzero((_judged(own) & ~judged).any(axis=0))
         if alone.size:
