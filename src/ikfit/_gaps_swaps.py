@@ -216,9 +216,9 @@ def rigid_partners(positions: np.ndarray) -> np.ndarray:
     """``(markers,)`` each marker's partner for :func:`detect_jumps`: the other marker whose
     offset from it accelerates least -- the 90th percentile of the second differences of
     ``p_m - p_k`` over up to ``PARTNER_FRAMES`` frames (windows of 50 consecutive frames spread
-    over the trial) where both are seen: a marker on the same segment where there is one (a
-    cluster's, the heel's for a toe), else one across a joint. -1 where no other marker is seen
-    with it in at least half of its frames there."""
+    over the trial) where both are seen: a marker on the same segment where there is one (one
+    of its cluster's; a metatarsal marker for the Vicon Nexus walk's RTOE), else one across a
+    joint. -1 where no other marker is seen with it in at least half of its frames there."""
     p = _check_positions(positions)
     n = p.shape[0]
     win = min(n, 50)
