@@ -332,6 +332,31 @@ def _leg_limits():
     return rows
 
 
+PIG_UPPER_LIMIT_NOTE = """The trunk, head and arms (arms hanging along -Y, the wrist markers' bar front to back, so
+the thumb forward at rest): Spine and Neck +Xrotation bend forward; shoulder -Xrotation is
+flexion (the arm forward), +Zrotation moves the hand toward +X (abduction on the left,
+adduction on the right), Yrotation the humerus' turn about its long axis; elbow -Xrotation is
+flexion, Yrotation pronation/supination; wrist Zrotation flexion/extension, Xrotation radial and
+ulnar deviation. Loose ranges: they hold out the branches a nearly straight elbow leaves open
+(the humerus turned half round and the elbow bent backwards fit the markers too), not the
+motions people make."""
+
+
+def _upper_limits():
+    rows = [
+        ("Spine", {"Xrotation": (-40, 100), "Zrotation": (-45, 45), "Yrotation": (-60, 60)}),
+        ("Neck", {"Xrotation": (-70, 80), "Zrotation": (-50, 50), "Yrotation": (-80, 80)}),
+    ]
+    for side, abd in (("Left", (-90, 180)), ("Right", (-180, 90))):
+        rows += [
+            (f"{side}Collar", {"Zrotation": (-50, 50), "Yrotation": (-50, 50)}),
+            (f"{side}Shoulder", {"Xrotation": (-180, 60), "Zrotation": abd, "Yrotation": (-90, 90)}),
+            (f"{side}Elbow", {"Xrotation": (-160, 10), "Yrotation": (-100, 100)}),
+            (f"{side}Wrist", {"Xrotation": (-45, 45), "Zrotation": (-90, 90)}),
+        ]  # fmt: skip
+    return rows
+
+
 GAIT2354_LIMIT_NOTE = """Anatomical ranges in OpenSim's axes (degrees; X forward, Y up, Z right): femur +Z is hip
 flexion, tibia -Z knee flexion, talus +Z dorsiflexion, torso +Z lumbar extension; femur_r +X is
 adduction, femur_l +X abduction (its axis is OpenSim's negated)."""
@@ -386,7 +411,7 @@ def outputs(osim: Path | None) -> dict[str, str]:
         "neck (the four head markers fit Neck's rotation); the clavicle's twist (SHO is its only\n"
         "marker); the elbow's carrying angle (the elbow is a hinge with pronation, Yrotation);\n"
         "the hand's twist about the forearm (FIN is the hand's only marker).",
-        (PIG_LIMIT_NOTE, _leg_limits()),
+        (PIG_LIMIT_NOTE + "\n" + PIG_UPPER_LIMIT_NOTE, _leg_limits() + _upper_limits()),
     )  # fmt: skip
     out["helen-hayes.toml"] = _toml(
         "Helen Hayes marker set (Kadaba et al. 1990) as Motion Analysis Cortex labels it: 15\n"

@@ -379,3 +379,63 @@ def test_config_toml_reads_back_to_the_same_config(name, tmp_path):
     assert again.solver == cfg.solver and again.method == cfg.method
     assert again.limits == cfg.limits
     assert (again.input_up, again.input_lowpass_hz, again.input_clean) == ("y", 6.0, True)
+
+
+# -- the full-body preset's arms ----------------------------------------------------------------
+
+
+def _arm_swing_walk(seconds: float, rate: float = 100.0):
+    """A synthetic Plug-in Gait full-body walk with the arms swinging, elbows 10-30 deg flexed:
+    a subject 0.95x the preset's figure, its markers 12 mm off the preset's placement, 15 mm soft
+    tissue, 1 mm noise, 3 % gaps. Returns (trial, true skeleton, true channels)."""
+    from ikfit import synth
+    from ikfit._synth_artifacts import misplace_offsets
+
+    cfg = preset_config("plug-in-gait")
+    sk = cfg.skeleton
+    q = np.zeros((int(seconds * rate), sk.n_channels))
+    t = np.arange(len(q)) / rate
+    phase = 2 * np.pi * t / 1.1
+    q[:, sk.channel_index("Pelvis", "Yposition")] = 935.0 * 0.95
+    q[:, sk.channel_index("Pelvis", "Zposition")] = 1300.0 * t
+    for side, s, off in (("Left", 1.0, 0.0), ("Right", -1.0, np.pi)):
+        for joint, chan, v in ((f"{side}Hip", "Xrotation", -10 - 20 * np.sin(phase + off)),
+                               (f"{side}Knee", "Xrotation", 30 + 30 * np.sin(phase + off + 1.2)),
+                               (f"{side}Ankle", "Xrotation", 5 * np.sin(phase + off - 0.5)),
+                               (f"{side}Shoulder", "Xrotation", 25 * np.sin(phase + off)),
+                               (f"{side}Shoulder", "Zrotation", 8 * s + 0 * t),
+                               (f"{side}Elbow", "Xrotation", -20 + 10 * np.sin(phase + off))):  # fmt: skip
+            q[:, sk.channel_index(joint, chan)] = v
+    truth = sk.with_offsets(sk.offsets * 0.95)
+    markers = [dataclasses.replace(m, offset=tuple(np.asarray(m.offset) * 0.95))
+               for m in misplace_offsets(cfg.markers, 12.0, mm_per_unit=1.0, seed=50)]  # fmt: skip
+    trial = synth(truth, q, markers, rate=rate, soft_tissue_mm=15, noise_mm=1, gaps=0.03,
+                  misplace_mm=0, seed=0, config=cfg)  # fmt: skip
+    return trial, truth, q
+
+
+def test_full_body_arms_do_not_bend_backwards():
+    """A nearly straight elbow leaves the upper arm's twist to one lateral elbow marker, and a
+    second answer fits the markers too: the humerus turned ~110 deg and the elbow bent ~25 deg
+    backwards, the forearm turned back by pronation. Without limits on the arms the default run
+    of this walk slid into it (frames 160-500: the upper arm up to 119 deg from the truth, the
+    elbow's flexion 58 deg off), verdict ok. The preset's arm ranges hold it out: checked against
+    the truth, not the marker RMS (which was as low in the wrong branch)."""
+    from ikfit import run
+    from ikfit._metrics import joint_rotations
+
+    trial, truth, q = _arm_swing_walk(5.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = run(data=trial.data)
+    assert r.chosen is not None and r.chosen.preset == "plug-in-gait" and r.ok
+    fitted = joint_rotations(r.skeleton, r.fit.channels)
+    true = joint_rotations(truth, q)
+    for side in ("Left", "Right"):
+        k = truth.names.index(f"{side}Shoulder")
+        cos = (np.einsum("fij,fij->f", true[:, k], fitted[:, k]) - 1) / 2
+        upper_arm = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+        e = truth.channel_index(f"{side}Elbow", "Xrotation")
+        elbow = np.abs(r.fit.channels[:, e] - q[:, e])
+        assert upper_arm.max() < 60, (side, upper_arm.max(), int(upper_arm.argmax()))
+        assert elbow.max() < 30, (side, elbow.max(), int(elbow.argmax()))
