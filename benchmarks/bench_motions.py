@@ -15,7 +15,8 @@ gaps (``ikfit.synth``). ``ikfit.run(data=...)``, no config and no options.
 
 Printed: mean joint-centre error (mm, hips, knees, ankles; for the full body every joint but
 the toes), flexion RMSE of hip / knee / ankle (deg, left; right), the knee's ab/adduction (true
-0), marker RMS and verdict. For the full body the median and worst angle between each upper
+0), marker RMS and verdict, and the channels the verdict names as barely determined
+(``undetermined_segments``: their median spread, deg for 10 mm of marker error). For the full body the median and worst angle between each upper
 arm's (and the trunk's) orientation and the truth, with the preset as it is and with the limits
 of its legs only (the preset before the arm ranges, 237dbfe) in the same process.
 """
@@ -33,6 +34,7 @@ import numpy as np
 
 import ikfit
 from ikfit._metrics import joint_positions, joint_rotations
+from ikfit._pipeline.diagnostics import undetermined_segments
 from ikfit._synth_artifacts import misplace_offsets
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -143,6 +145,12 @@ def trial(preset: str, name: str, seed: int, seconds: float, rate: float):
     return tr, truth, q, cfg
 
 
+def named(r) -> str:
+    """The segments the verdict names as barely determined (its check), e.g. ``LeftShoulder 28``."""
+    u = undetermined_segments(r.fit, r.prepared.positions, r.prepared.weights, r.config.limits)
+    return ", ".join(f"{x.joint} {x.spread_deg:.0f}" for x in u) or "-"
+
+
 def run(data, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -159,8 +167,8 @@ def main():
           f"--rate {args.rate:g}")  # fmt: skip
     print("\n(1) plug-in-gait-lower, the default\n")
     print("| motion | seed | joint centres mm | hip flex RMSE L; R | knee | ankle "
-          "| knee ab/ad RMS (true 0) | marker RMS mm | verdict | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "| knee ab/ad RMS (true 0) | marker RMS mm | verdict | named barely determined (deg) | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name in LOWER:
         for seed in args.seeds:
             t0 = time.perf_counter()
@@ -177,13 +185,13 @@ def main():
             flex = [f"{rmse('Left' + j):.1f}; {rmse('Right' + j):.1f}" for j in ("Hip", "Knee", "Ankle")]
             abd = max(rmse(f"{s}Knee", "Zrotation") for s in ("Left", "Right"))
             print(f"| {name} | {seed} | {jc:.1f} | {' | '.join(flex)} | {abd:.1f} "
-                  f"| {r.fit.rms_mm():.1f} | {'ok' if r.ok else 'IMPLAUSIBLE'} "
+                  f"| {r.fit.rms_mm():.1f} | {'ok' if r.ok else 'IMPLAUSIBLE'} | {named(r)} "
                   f"| {time.perf_counter() - t0:.0f} |")  # fmt: skip
     print("\n(2) plug-in-gait (full body), the default / with the limits of its legs only\n")
     segs = ("LeftShoulder", "RightShoulder", "Spine")
     print("| motion | seed | joint centres mm | " + " | ".join(f"{s} median / worst deg" for s in segs)
-          + " | marker RMS mm | verdict | s |")  # fmt: skip
-    print("|---|---|---|" + "---|" * len(segs) + "---|---|---|")
+          + " | marker RMS mm | verdict | named barely determined (deg), now | s |")  # fmt: skip
+    print("|---|---|---|" + "---|" * len(segs) + "---|---|---|---|")
     for name in FULL:
         for seed in args.seeds:
             t0 = time.perf_counter()
@@ -205,7 +213,7 @@ def main():
                   + " | ".join(f"{c[0]} ; {c[1]}" for c in cells.values())
                   + f" | {now.fit.rms_mm():.1f} / {before.fit.rms_mm():.1f} "
                   f"| {'ok' if now.ok else 'IMPLAUSIBLE'} / {'ok' if before.ok else 'IMPLAUSIBLE'} "
-                  f"| {time.perf_counter() - t0:.0f} |")  # fmt: skip
+                  f"| {named(now)} | {time.perf_counter() - t0:.0f} |")  # fmt: skip
 
 
 if __name__ == "__main__":

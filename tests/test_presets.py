@@ -21,6 +21,7 @@ from ikfit._errors import IkfitError
 from ikfit._fit.driver import fit
 from ikfit._kinematics import MarkerModel
 from ikfit._markers import MarkerData
+from ikfit._pipeline.diagnostics import undetermined_segments
 from ikfit._up_axis import detect_up, guess_up
 from ikfit.io._detect import read_markers
 from ikfit.io._trc import read_trc
@@ -329,8 +330,8 @@ def test_negative_up_lab_is_reported(data_dir):
 @pytest.mark.parametrize(("rel", "preset", "up", "pinned_rms"), REAL, ids=IDS)
 def test_fit_real_file_with_detected_preset(data_dir, rel, preset, up, pinned_rms):
     """40 frames of each real file, fitted with the preset it picks, nominal skeleton (no
-    subject scaling): with the preset's own options (what ``ikfit run`` fits) every frame
-    converges; plain least squares converges on at least 95 % of them, the figure stands
+    subject scaling): with the preset's own options and limits (what ``ikfit run`` fits) every
+    frame converges and no segment's turn is barely determined (``undetermined_segments``); plain least squares converges on at least 95 % of them, the figure stands
     upright, and the marker RMS stays within 10 % of its regression pin (REAL).
 
     Not every frame with plain least squares: its certificate (a Gauss-Newton step from the
@@ -347,8 +348,10 @@ def test_fit_real_file_with_detected_preset(data_dir, rel, preset, up, pinned_rm
     options = dataclasses.replace(cfg.solver, robust="none", prior=1e-6)  # plain least squares
     result = fit(model, positions, options=options)
     assert result.converged.mean() >= 0.95, np.flatnonzero(~result.converged)
-    default = fit(model, positions, options=cfg.solver)
+    default = fit(model, positions, options=cfg.solver, limits=cfg.limits)
     assert default.converged.all(), np.flatnonzero(~default.converged)
+    # every segment's turn is seen by its markers: the verdict names none as barely determined
+    assert undetermined_segments(default, positions, None, cfg.limits) == []
     assert result.rms_mm() < PIN_MARGIN * pinned_rms, result.rms_mm()
     # the fitted figure stands upright: the pelvis above the ankles in the BVH's Y
     sk = cfg.skeleton
@@ -420,7 +423,9 @@ def test_full_body_arms_do_not_bend_backwards():
     backwards, the forearm turned back by pronation. Without limits on the arms the default run
     of this walk slid into it (frames 160-500: the upper arm up to 119 deg from the truth, the
     elbow's flexion 58 deg off), verdict ok. The preset's arm ranges hold it out: checked against
-    the truth, not the marker RMS (which was as low in the wrong branch)."""
+    the truth, not the marker RMS (which was as low in the wrong branch). What is left (the
+    left upper arm 20 deg from the truth in the median frame) the verdict names: a check that
+    the markers barely determine the upper arm's turn about its bone."""
     from ikfit import run
     from ikfit._metrics import joint_rotations
 
@@ -429,6 +434,8 @@ def test_full_body_arms_do_not_bend_backwards():
         warnings.simplefilter("ignore")
         r = run(data=trial.data)
     assert r.chosen is not None and r.chosen.preset == "plug-in-gait" and r.ok
+    # ... and the verdict says the upper arm's turn about its bone rests on little
+    assert any("the turn of LeftShoulder about its bone" in c for c in r.checks), r.checks
     fitted = joint_rotations(r.skeleton, r.fit.channels)
     true = joint_rotations(truth, q)
     for side in ("Left", "Right"):

@@ -237,3 +237,37 @@ def test_the_batch_records_an_implausible_trial_as_failed(wrong_unit_csv, tmp_pa
     assert (out / "metres.bvh").is_file()  # written all the same
     assert main(["batch", str(good), str(wrong_unit_csv), "-o", str(tmp_path / "o2"), "-c",
                  "paper", "--workers", "1"]) == 1  # fmt: skip
+
+
+# -- turns the markers barely determine ---------------------------------------------------------
+
+
+@pytest.mark.parametrize(("lever_mm", "named"), [(25.0, True), (100.0, False)])
+def test_the_spread_of_a_turn_is_the_fits_own_scatter(lever_mm, named):
+    """A bar (6 channels, its bone 100 mm along Y) with a marker at each end and one ``lever_mm``
+    off its bone: only that one sees the bar's turn about the bone. ``undetermined_segments``'
+    spread (the normal equations at the answer) against an independent measure: the scatter of
+    400 fits of the same pose with 1 mm of noise on every marker coordinate, x10 for its 10 mm.
+    Named where beyond 15 deg (25 mm: ~23 deg), about its bone; not at 100 mm (~6 deg)."""
+    from ikfit._pipeline.diagnostics import MARKER_ERROR_MM, SPREAD_DEG, undetermined_segments
+    from ikfit._skeleton import make_skeleton
+
+    sk = make_skeleton([("Bar", None, (0, 0, 0), ("Xposition", "Yposition", "Zposition",
+                                                    "Zrotation", "Xrotation", "Yrotation"))],
+                       unit="mm", end_sites={"Bar": (0, 100, 0)})  # fmt: skip
+    markers = [ikfit.Marker("A", "Bar", (0.0, 0.0, 0.0)), ikfit.Marker("B", "Bar", (0.0, 100.0, 0.0)),
+               ikfit.Marker("C", "Bar", (lever_mm, 50.0, 0.0))]  # fmt: skip
+    model = MarkerModel.build(sk, markers)
+    rest = model_markers_batch(model, sk.zero_frame()[None])
+    noisy = rest + np.random.default_rng(0).normal(scale=1.0, size=(400, 3, 3))
+    r = fit(model, noisy, options=SolverOptions(dtype="float64").plain(), independent=True)
+    assert r.converged.all()
+    scatter = np.std(r.channels[:, sk.channel_index("Bar", "Yrotation")]) * MARKER_ERROR_MM
+    # the spread is computed at the answer of each frame: report at least this one
+    loose = undetermined_segments(r, noisy)
+    if named:
+        assert [u.joint for u in loose] == ["Bar"] and loose[0].about_bone
+        assert loose[0].spread_deg == pytest.approx(scatter, rel=0.15)
+        assert loose[0].spread_deg > SPREAD_DEG and loose[0].fraction == 1.0
+    else:
+        assert loose == [] and scatter < SPREAD_DEG

@@ -128,9 +128,9 @@ def channel_limits(skeleton, limits: dict) -> tuple[np.ndarray, np.ndarray]:
     return lower, upper
 
 
-def channel_leverage(model: MarkerModel, q: np.ndarray, free: np.ndarray) -> np.ndarray:
-    """(markers, free) how much each marker sees each free channel at pose ``q``: the squared
-    norm of d(marker)/d(channel) (skeleton units per degree or per unit), numpy, float64.
+def marker_moves(model: MarkerModel, q: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """(frames, markers, free, 3) d(marker)/d(channel) at each pose of ``q`` (frames, channels):
+    skeleton units per degree or per unit, numpy, float64.
 
     The Jacobian's closed form (``_kinematics.marker_jacobian``'s): a rotation channel moves a
     marker below it by ``axis x (marker - origin)`` per radian (times DEG: per degree, the
@@ -138,16 +138,22 @@ def channel_leverage(model: MarkerModel, q: np.ndarray, free: np.ndarray) -> np.
     from ``_fk.world_transforms``' channel axes and origins. numpy, so that nothing is compiled
     or loaded for it (a program of its own cost a warm run ~0.1 s to make ready)."""
     sk = model.skeleton
+    q = np.asarray(q, dtype=float)
     free = np.asarray(free, dtype=int)
     if free.size == 0 or not model.joints:
-        return np.zeros((len(model.joints), free.size))
-    r, p, axes, origins = world_transforms(sk, np.asarray(q, dtype=float)[None])
-    markers = marker_world(r, p, model.joints, np.asarray(model.offsets, dtype=float))[0]
-    a, o = axes[0, free], origins[0, free]  # (K, 3)
+        return np.zeros((len(q), len(model.joints), free.size, 3))
+    r, p, axes, origins = world_transforms(sk, q)
+    markers = marker_world(r, p, model.joints, np.asarray(model.offsets, dtype=float))
+    a, o = axes[:, None, free], origins[:, None, free]  # (F, 1, K, 3)
     rot = np.array([is_rotation(c) for _, c in sk.channel_labels()])[free]
-    move = np.where(rot[None, :, None], np.cross(a[None], markers[:, None] - o[None]) * DEG,
-                    a[None])  # fmt: skip
-    return np.sum(move**2, axis=2) * model.channel_mask()[:, free]
+    move = np.where(rot[:, None], np.cross(a, markers[:, :, None] - o) * DEG, a)
+    return move * model.channel_mask()[:, free, None]
+
+
+def channel_leverage(model: MarkerModel, q: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """(markers, free) how much each marker sees each free channel at pose ``q``: the squared
+    norm of d(marker)/d(channel) (``marker_moves``)."""
+    return np.sum(marker_moves(model, np.asarray(q, dtype=float)[None], free)[0] ** 2, axis=2)
 
 
 def channel_scale(model: MarkerModel, free: np.ndarray) -> np.ndarray:

@@ -11,11 +11,14 @@ import warnings
 import numpy as np
 
 from .._errors import IkfitError
+from .._fit.channels import channel_limits, marker_moves
 from .._fit.result import FRAME_BLOCK, FitResult
+from .._fk import world_transforms
 from .._kinematics import model_markers_batch
 from .._markers import MarkerData
 from .._metrics import abnormal_rotations, find_legs, leg_intersections
-from .._skeleton import Skeleton
+from .._rotations import DEG
+from .._skeleton import Skeleton, is_rotation
 from .._units import METRES_PER_UNIT, unit_scale
 from .inputs import Prepared, few
 
@@ -191,20 +194,122 @@ def markers_off(result: FitResult) -> list[MarkerOff]:
     return sorted(out, key=lambda m: -m.off.size / m.seen)
 
 
-def fit_checks(result: FitResult, data: MarkerData,
-               off: list[MarkerOff] | None = None) -> tuple[str, ...]:  # fmt: skip
+# A segment whose turn the markers barely determine. Its spread: the standard deviation of its
+# world orientation (the largest, over the axes it may turn about) for MARKER_ERROR_MM of
+# independent error on every marker coordinate, from the normal equations at the answer, the
+# joint limits counted as what they are, a uniform prior over their range (a knee's twist held
+# within +-30 deg is known to +-17 at worst). Segments that carry markers are judged, by their
+# world orientation and not channel by channel: two joints at one place (CMU's LHipJoint and
+# LeftHip) split a turn between them as they please, and the segment below is where it is all
+# the same. A segment with a spread beyond SPREAD_DEG in more than SPREAD_FRAMES of the fitted
+# frames is named: there its turn follows the limits and the frames before it more than the
+# markers. Measured (benchmarks/README.md, "Motions it was not tuned on"): a nearly straight
+# elbow leaves the upper arm's turn about its long axis to one lateral elbow marker, 20-35 deg in
+# 50-100 % of the frames, 20-45 deg from the truth; with the elbow flexed 70-90 deg it is not
+# named, nor on the shared lab captures.
+MARKER_ERROR_MM = 10.0
+SPREAD_DEG = 15.0
+SPREAD_FRAMES = 0.25
+_SPREAD_SAMPLE = 100  # fitted frames sampled, spread over the trial
+
+
+@dataclasses.dataclass(frozen=True)
+class Undetermined:
+    """A segment (the node ``joint``, which carries markers) whose turn the markers barely
+    determine: its median spread over the sampled frames (deg, for MARKER_ERROR_MM of marker
+    error), the fraction of them beyond SPREAD_DEG, and whether the turn is about its bone."""
+
+    joint: str
+    spread_deg: float
+    fraction: float
+    about_bone: bool = False
+
+    def describe(self) -> str:
+        about = " about its bone" if self.about_bone else ""
+        return (f"{self.joint}{about} (+-{self.spread_deg:.0f} deg, "
+                f"{100 * self.fraction:.0f} % of frames)")  # fmt: skip
+
+
+def undetermined_segments(result: FitResult, positions: np.ndarray, weights=None,
+                          limits: dict | None = None) -> list[Undetermined]:  # fmt: skip
+    """The segments carrying markers whose spread (``MARKER_ERROR_MM``, ``SPREAD_DEG``) is beyond
+    ``SPREAD_DEG`` in more than ``SPREAD_FRAMES`` of up to ``_SPREAD_SAMPLE`` fitted frames,
+    worst first: ``positions`` the fitted markers (NaN: not seen), ``weights`` theirs, ``limits``
+    the fit's. Each frame's normal matrix sums ``w_m J_m^T J_m`` over the markers it sees
+    (``marker_moves``: the closed-form Jacobian in numpy, nothing compiled), plus, for a limited
+    channel, ``12 (e / range)^2``; a segment's orientation moves with the world axes ``A`` of
+    the rotation channels at and above it, and its spread is ``e sqrt(largest eigenvalue of A
+    N^-1 A^T)``."""
+    model, free = result.model, np.asarray(result.free, dtype=int)
+    sk = model.skeleton
+    fitted = np.ones(result.n_frames, bool) if result.sparse is None else ~result.sparse
+    frames = np.flatnonzero(fitted)
+    if free.size == 0 or frames.size == 0 or not model.joints:
+        return []
+    frames = frames[np.unique(np.linspace(0, frames.size - 1, _SPREAD_SAMPLE).round().astype(int))]
+    q = np.asarray(result.channels[frames], float)
+    move = marker_moves(model, q, free) * unit_scale(sk.unit, "mm")  # (F, M, K, 3) mm per unit
+    seen = np.isfinite(np.asarray(positions[frames], float)).all(axis=2)
+    w = (np.ones(seen.shape[1]) if weights is None else np.asarray(weights, float))[None] * seen
+    jw = (move * np.sqrt(w)[:, :, None, None]).transpose(0, 1, 3, 2).reshape(len(q), -1, free.size)
+    normal = np.matmul(jw.transpose(0, 2, 1), jw)  # (F, K, K): sum over markers of w J^T J
+    lower, upper = channel_limits(sk, limits or {})
+    width = (upper - lower)[free]
+    normal += np.diag(np.where(np.isfinite(width),
+                               12.0 * (MARKER_ERROR_MM / np.maximum(width, 1e-9)) ** 2, 0.0))
+    normal += 1e-9 * np.trace(normal, axis1=1, axis2=2).max() * np.eye(free.size)
+    cov = np.linalg.inv(normal) * MARKER_ERROR_MM**2  # (F, K, K) unit^2
+    rotations, _, axes, _ = world_transforms(sk, q)
+    labels = sk.channel_labels()
+    node_of = np.repeat(np.arange(sk.n_nodes), [len(c) for c in sk.channels])[free]
+    rot = np.array([is_rotation(labels[c][1]) for c in free])
+    above = sk.descendant_matrix()  # above[a, j]: node a is j or above it
+    out = []
+    for j in sorted(set(int(n) for n in model.joints)):
+        k = np.flatnonzero(rot & above[node_of, j])
+        if k.size == 0:
+            continue
+        a = axes[:, free[k]] * DEG  # (F, k, 3) rad per degree
+        c = np.einsum("fkd,fkl,fle->fde", a, cov[:, k[:, None], k[None, :]], a)
+        vals, vecs = np.linalg.eigh(c)
+        spread = np.degrees(np.sqrt(np.maximum(vals[:, -1], 0.0)))
+        beyond = float(np.mean(spread > SPREAD_DEG))
+        if beyond <= SPREAD_FRAMES:
+            continue
+        kids = [i for i in sk.children(j) if np.linalg.norm(sk.offsets[i]) > 0]
+        bone = False
+        if len(kids) == 1:  # its bone: toward its one child (an End Site is a node too)
+            d = np.einsum("fij,j->fi", rotations[:, j], np.asarray(sk.offsets[kids[0]], float))
+            d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+            bone = bool(np.median(np.abs(np.sum(d * vecs[:, :, -1], axis=1))) > 0.9)
+        out.append(Undetermined(sk.names[j], float(np.median(spread)), beyond, bone))
+    return sorted(out, key=lambda u: -u.spread_deg)
+
+
+def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None = None,
+               undetermined: list[Undetermined] | None = None) -> tuple[str, ...]:  # fmt: skip
     """What a user should check although the fit is plausible, one line each (empty: nothing):
     markers the fit leaves beyond ``IMPLAUSIBLE_RMS_MM`` in a stretch of the frames where each
     is seen (more than ``IMPLAUSIBLE_FRAMES_MAX`` of them; a marker misplaced in most frames is
-    one of ``fit_problems`` instead). ``off``: ``markers_off(result)`` where known already."""
-    off = [m for m in (markers_off(result) if off is None else off) if not m.misplaced]
-    if not off:
-        return ()
+    one of ``fit_problems`` instead). ``off``: ``markers_off(result)`` where known already.
+    ``undetermined``: ``undetermined_segments``' answer, the segments whose turn the markers
+    barely determine."""
+    out = []
     where = f"{data.source}: " if data.source else ""
-    them, its = ("it", "its segment") if len(off) == 1 else ("them", "their segments")
-    return (f"{where}{_listed(off)} from the model: the fit does not follow {them} there ({its} "
-            "in a wrong pose, or the marker moving on the skin or mislabelled); look at those "
-            "frames",)  # fmt: skip
+    off = [m for m in (markers_off(result) if off is None else off) if not m.misplaced]
+    if off:
+        them, its = ("it", "its segment") if len(off) == 1 else ("them", "their segments")
+        out.append(f"{where}{_listed(off)} from the model: the fit does not follow {them} there "
+                   f"({its} in a wrong pose, or the marker moving on the skin or mislabelled); "
+                   "look at those frames")  # fmt: skip
+    if undetermined:
+        shown = ", ".join(u.describe() for u in undetermined[:4])
+        more = f" and {len(undetermined) - 4} more" if len(undetermined) > 4 else ""
+        out.append(f"{where}the markers barely determine the turn of {shown}{more} (the "
+                   f"spread for {MARKER_ERROR_MM:.0f} mm of marker error): there its angles "
+                   "follow the joint limits and the frames before more than the markers; read "
+                   "them with care, or add a marker that sees the turn")  # fmt: skip
+    return tuple(out)
 
 
 def _listed(markers: list[MarkerOff], far: bool = False, shown: int = 4) -> str:

@@ -21,7 +21,14 @@ from .._markers import MarkerData
 from .._metrics import LegReport, RotationReport
 from .._skeleton import Skeleton
 from .calibration import calibrated, calibrates_by_default
-from .diagnostics import fit_checks, fit_problems, markers_off, measure_problems, unit_mismatch
+from .diagnostics import (
+    fit_checks,
+    fit_problems,
+    markers_off,
+    measure_problems,
+    undetermined_segments,
+    unit_mismatch,
+)
 from .inputs import Prepared, choose_config, prepare, read_input, resolve_config, select_markers
 from .methods import fit_prepared
 from .outputs import write_result_bvh
@@ -175,7 +182,9 @@ def run(
             "estimated" if named else "")  # fmt: skip
     result, skeleton = fit_prepared(prepared, cfg, progress=progress)
     off = markers_off(result)  # each marker judged once, for both
-    problems, checks = fit_problems(prepared, result, data, off), fit_checks(result, data, off)
+    problems = fit_problems(prepared, result, data, off)
+    loose = undetermined_segments(result, prepared.positions, prepared.weights, cfg.limits)
+    checks = fit_checks(result, data, off, loose)
     for message in problems + checks:
         warnings.warn(message, IkfitWarning, stacklevel=2)
     if out is not None:
