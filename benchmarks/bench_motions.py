@@ -15,8 +15,9 @@ gaps (``ikfit.synth``). ``ikfit.run(data=...)``, no config and no options.
 
 Printed: mean joint-centre error (mm, hips, knees, ankles; for the full body every joint but
 the toes), flexion RMSE of hip / knee / ankle (deg, left; right), the knee's ab/adduction (true
-0), marker RMS and verdict, and the channels the verdict names as barely determined
-(``undetermined_segments``: their median spread, deg for 10 mm of marker error). For the full body the median and worst angle between each upper
+0), marker RMS and verdict, and what the verdict's checks name: segments barely determined
+(``undetermined_segments``: their median spread, deg for 10 mm of marker error) and channels
+held at a joint limit (``held_at_limits``: the share of the frames). For the full body the median and worst angle between each upper
 arm's (and the trunk's) orientation and the truth, with the preset as it is and with the limits
 of its legs only (the preset before the arm ranges, 237dbfe) in the same process.
 """
@@ -34,7 +35,7 @@ import numpy as np
 
 import ikfit
 from ikfit._metrics import joint_positions, joint_rotations
-from ikfit._pipeline.diagnostics import undetermined_segments
+from ikfit._pipeline.diagnostics import held_at_limits, undetermined_segments
 from ikfit._synth_artifacts import misplace_offsets
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -146,9 +147,11 @@ def trial(preset: str, name: str, seed: int, seconds: float, rate: float):
 
 
 def named(r) -> str:
-    """The segments the verdict names as barely determined (its check), e.g. ``LeftShoulder 28``."""
+    """What the verdict's checks name: segments barely determined (``LeftShoulder 28``: its
+    spread, deg) and channels held at a joint limit (``held LeftElbow:X 43 %``)."""
     u = undetermined_segments(r.fit, r.prepared.positions, r.prepared.weights, r.config.limits)
-    return ", ".join(f"{x.joint} {x.spread_deg:.0f}" for x in u) or "-"
+    held = [f"held {j}:{c[0]} {100 * s:.0f} %" for j, c, s, _ in held_at_limits(r.fit)]
+    return ", ".join([f"{x.joint} {x.spread_deg:.0f}" for x in u] + held) or "-"
 
 
 def run(data, **kw):
@@ -167,7 +170,7 @@ def main():
           f"--rate {args.rate:g}")  # fmt: skip
     print("\n(1) plug-in-gait-lower, the default\n")
     print("| motion | seed | joint centres mm | hip flex RMSE L; R | knee | ankle "
-          "| knee ab/ad RMS (true 0) | marker RMS mm | verdict | named barely determined (deg) | s |")
+          "| knee ab/ad RMS (true 0) | marker RMS mm | verdict | checks name | s |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name in LOWER:
         for seed in args.seeds:
@@ -190,7 +193,7 @@ def main():
     print("\n(2) plug-in-gait (full body), the default / with the limits of its legs only\n")
     segs = ("LeftShoulder", "RightShoulder", "Spine")
     print("| motion | seed | joint centres mm | " + " | ".join(f"{s} median / worst deg" for s in segs)
-          + " | marker RMS mm | verdict | named barely determined (deg), now | s |")  # fmt: skip
+          + " | marker RMS mm | verdict | checks name, now | s |")  # fmt: skip
     print("|---|---|---|" + "---|" * len(segs) + "---|---|---|---|")
     for name in FULL:
         for seed in args.seeds:

@@ -271,3 +271,27 @@ def test_the_spread_of_a_turn_is_the_fits_own_scatter(lever_mm, named):
         assert loose[0].spread_deg > SPREAD_DEG and loose[0].fraction == 1.0
     else:
         assert loose == [] and scatter < SPREAD_DEG
+
+
+def test_a_joint_held_at_its_limit_is_a_check():
+    """The demo walk's knees flex to ~60 deg; with the left knee's range cut to [-5, 20] its
+    fit sits on the limit through every swing: a check names the channel and its share of the
+    frames (the demo with the preset's ranges names nothing, as the lab captures' defaults)."""
+    from ikfit._pipeline.diagnostics import HELD_SHARE_MAX, held_at_limits
+
+    data, q = demo_markers()
+    cfg = preset_config("paper")
+    knee = cfg.skeleton.channel_index("Left Shin", "Xrotation")
+    truth_share = float(np.mean(q[:, knee] > 20))
+    assert truth_share > HELD_SHARE_MAX  # the motion goes past the cut range that often
+    plain = ikfit.run(data=data, config=cfg)
+    assert held_at_limits(plain.fit) == [] and not any("joint limit" in c for c in plain.checks)
+    limits = {**cfg.limits, "Left Shin": {"Xrotation": (-5.0, 20.0), "Zrotation": (-10.0, 10.0)}}
+    with pytest.warns(ikfit.IkfitWarning, match="held at a joint limit: Left Shin:Xrotation"):
+        r = ikfit.run(data=data, config=cfg.replace(limits=limits))
+    assert r.ok  # a check, not a failure
+    (joint, chan, share, first), *_ = held_at_limits(r.fit)
+    assert (joint, chan) == ("Left Shin", "Xrotation")
+    assert share == pytest.approx(truth_share, abs=0.05)
+    assert any(c.startswith(f"{data.source}: held at a joint limit" if data.source
+                            else "held at a joint limit") for c in r.checks)  # fmt: skip

@@ -286,12 +286,30 @@ def undetermined_segments(result: FitResult, positions: np.ndarray, weights=None
     return sorted(out, key=lambda u: -u.spread_deg)
 
 
+# A channel on its joint limit in more than this share of the fitted frames (and at least
+# HELD_FRAMES_MIN of them) is a check: the shared lab captures' defaults hold none there (0 %,
+# benchmarks/README.md); a fit that leans on a limit that often is fighting its markers.
+HELD_SHARE_MAX = 0.10
+HELD_FRAMES_MIN = 10
+
+
+def held_at_limits(result: FitResult) -> list[tuple[str, str, float, int]]:
+    """(joint, channel, share of the fitted frames, first frame) of every channel on its joint
+    limit in more than ``HELD_SHARE_MAX`` of the fitted frames, the most held first."""
+    fitted = np.ones(result.n_frames, bool) if result.sparse is None else ~result.sparse
+    n = max(int(fitted.sum()), 1)
+    out = [(j, c, frames.size / n, int(frames[0])) for j, c, frames in result.limit_hits()
+           if frames.size >= HELD_FRAMES_MIN and frames.size > HELD_SHARE_MAX * n]  # fmt: skip
+    return sorted(out, key=lambda h: -h[2])
+
+
 def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None = None,
                undetermined: list[Undetermined] | None = None) -> tuple[str, ...]:  # fmt: skip
     """What a user should check although the fit is plausible, one line each (empty: nothing):
     markers the fit leaves beyond ``IMPLAUSIBLE_RMS_MM`` in a stretch of the frames where each
     is seen (more than ``IMPLAUSIBLE_FRAMES_MAX`` of them; a marker misplaced in most frames is
-    one of ``fit_problems`` instead). ``off``: ``markers_off(result)`` where known already.
+    one of ``fit_problems`` instead); channels held at a joint limit (``held_at_limits``); segments
+    whose turn the markers barely determine. ``off``: ``markers_off(result)`` where known already.
     ``undetermined``: ``undetermined_segments``' answer, the segments whose turn the markers
     barely determine."""
     out = []
@@ -302,6 +320,14 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
         out.append(f"{where}{_listed(off)} from the model: the fit does not follow {them} there "
                    f"({its} in a wrong pose, or the marker moving on the skin or mislabelled); "
                    "look at those frames")  # fmt: skip
+    held = held_at_limits(result)
+    if held:
+        shown = ", ".join(f"{j}:{c} ({100 * share:.0f} % of frames from frame {first})"
+                          for j, c, share, first in held[:4])  # fmt: skip
+        more = f" and {len(held) - 4} more" if len(held) > 4 else ""
+        out.append(f"{where}held at a joint limit: {shown}{more}: the markers pull past the "
+                   "joint's range there (the joint turned the wrong way, a marker misplaced, "
+                   "or a range too narrow for this subject); look at those frames")  # fmt: skip
     if undetermined:
         shown = ", ".join(u.describe() for u in undetermined[:4])
         more = f" and {len(undetermined) - 4} more" if len(undetermined) > 4 else ""
