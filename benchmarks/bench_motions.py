@@ -4,7 +4,8 @@ on the trial, as ``ikfit run FILE`` does it (issue 14: captures, skeletons and m
     python benchmarks/bench_motions.py [--seeds 0 1] [--seconds 5] [--rate 100]
 
 Every synthetic trial and lab capture before was a walk. Here motions are written as channel
-curves on the presets' own skeletons (``configs/lower-body.bvh``, ``full-body.bvh``) -- a walk,
+curves on the presets' own skeletons (``configs/lower-body.bvh`` with the Plug-in Gait and Helen Hayes
+marker sets, ``full-body.bvh``) -- a walk,
 a run (3.5 m/s), a squat to 115 deg of knee flexion, side steps with hip rotation, a kick;
 and for the full body arm raises through the shoulder's Euler singularity (abduction to
 160 deg; a T pose held at it), forward flexion to 170 deg, a forward bend, a trunk twist with
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import sys
 import time
 import warnings
@@ -168,28 +170,28 @@ def main():
     args = ap.parse_args()
     start(f"bench_motions.py --seeds {' '.join(map(str, args.seeds))} --seconds {args.seconds:g} "
           f"--rate {args.rate:g}")  # fmt: skip
-    print("\n(1) plug-in-gait-lower, the default\n")
-    print("| motion | seed | joint centres mm | hip flex RMSE L; R | knee | ankle "
+    print("\n(1) the lower body (plug-in-gait-lower, helen-hayes), the default\n")
+    print("| preset | motion | seed | joint centres mm | hip flex RMSE L; R | knee | ankle "
           "| knee ab/ad RMS (true 0) | marker RMS mm | verdict | checks name | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for name in LOWER:
-        for seed in args.seeds:
-            t0 = time.perf_counter()
-            tr, truth, q, _ = trial("plug-in-gait-lower", name, seed, args.seconds, args.rate)
-            r = run(tr.data)
-            seen = [truth.names.index(j) for j in LEG_JOINTS]
-            jc = np.linalg.norm(joint_positions(r.skeleton, r.fit.channels)[:, seen]
-                                - joint_positions(truth, q)[:, seen], axis=2).mean()  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for preset, name, seed in itertools.product(("plug-in-gait-lower", "helen-hayes"), LOWER,
+                                                args.seeds):  # fmt: skip
+        t0 = time.perf_counter()
+        tr, truth, q, _ = trial(preset, name, seed, args.seconds, args.rate)
+        r = run(tr.data)
+        seen = [truth.names.index(j) for j in LEG_JOINTS]
+        jc = np.linalg.norm(joint_positions(r.skeleton, r.fit.channels)[:, seen]
+                            - joint_positions(truth, q)[:, seen], axis=2).mean()  # fmt: skip
 
-            def rmse(joint, chan="Xrotation", r=r, q=q, truth=truth):
-                k = truth.channel_index(joint, chan)
-                return np.sqrt(np.mean((r.fit.channels[:, k] - q[:, k]) ** 2))
+        def rmse(joint, chan="Xrotation", r=r, q=q, truth=truth):
+            k = truth.channel_index(joint, chan)
+            return np.sqrt(np.mean((r.fit.channels[:, k] - q[:, k]) ** 2))
 
-            flex = [f"{rmse('Left' + j):.1f}; {rmse('Right' + j):.1f}" for j in ("Hip", "Knee", "Ankle")]
-            abd = max(rmse(f"{s}Knee", "Zrotation") for s in ("Left", "Right"))
-            print(f"| {name} | {seed} | {jc:.1f} | {' | '.join(flex)} | {abd:.1f} "
-                  f"| {r.fit.rms_mm():.1f} | {'ok' if r.ok else 'IMPLAUSIBLE'} | {named(r)} "
-                  f"| {time.perf_counter() - t0:.0f} |")  # fmt: skip
+        flex = [f"{rmse('Left' + j):.1f}; {rmse('Right' + j):.1f}" for j in ("Hip", "Knee", "Ankle")]
+        abd = max(rmse(f"{s}Knee", "Zrotation") for s in ("Left", "Right"))
+        print(f"| {preset} | {name} | {seed} | {jc:.1f} | {' | '.join(flex)} | {abd:.1f} "
+              f"| {r.fit.rms_mm():.1f} | {'ok' if r.ok else 'IMPLAUSIBLE'} | {named(r)} "
+              f"| {time.perf_counter() - t0:.0f} |")  # fmt: skip
     print("\n(2) plug-in-gait (full body), the default / with the limits of its legs only\n")
     segs = ("LeftShoulder", "RightShoulder", "Spine")
     print("| motion | seed | joint centres mm | " + " | ".join(f"{s} median / worst deg" for s in segs)
