@@ -36,8 +36,6 @@ import warnings
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-import numpy as np
-
 from ._atomic import atomic_write
 from ._config import Config
 from ._errors import IkfitError, IkfitWarning
@@ -188,7 +186,7 @@ def run_trial(inp: str, out: str, config=None, cache: str | bool | None = None,
             )  # fmt: skip
         caught = _messages(seen)
     f = r.fit
-    sparse = np.zeros(f.n_frames, bool) if f.sparse is None else f.sparse
+    sparse = ~f.fitted
     return TrialRow(
         input=str(inp),
         output=str(out),

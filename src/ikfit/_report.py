@@ -39,7 +39,7 @@ def result_numbers(r: RunResult) -> dict:
             "valid_percent": float(100.0 * ok.mean()),
         })  # fmt: skip
     frame_rms = f.frame_rms_mm()
-    sparse = np.zeros(f.n_frames, bool) if f.sparse is None else f.sparse
+    sparse = ~f.fitted
     order = np.argsort(np.where(np.isfinite(frame_rms), -frame_rms, np.inf))[:10]
     flags = {
         "limit": _frames(f.at_limit.any(axis=1)) if f.at_limit is not None else [],

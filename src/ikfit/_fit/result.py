@@ -48,6 +48,11 @@ class FitResult:
     def n_frames(self) -> int:
         return self.channels.shape[0]
 
+    @property
+    def fitted(self) -> np.ndarray:
+        """(frames,) bool: the frames fitted, not held for want of markers (``sparse``)."""
+        return np.ones(self.n_frames, bool) if self.sparse is None else ~np.asarray(self.sparse)
+
     def _square_sums(self) -> tuple[np.ndarray, np.ndarray]:
         """(markers,) sums of the squared residuals present (float64) and their counts, taken
         a block of frames at a time: no trial-sized temporaries on long captures."""

@@ -103,7 +103,7 @@ def fit_problems(prepared: Prepared, result: FitResult, data: MarkerData,
     if message:
         out.append(message)
     where = f"{data.source}: " if data.source else ""
-    fitted = np.ones(result.n_frames, bool) if result.sparse is None else ~result.sparse
+    fitted = result.fitted
     n_fit = int(fitted.sum())
     if n_fit == 0:
         out.append(f"{where}no frame has the 3 markers a pose needs; nothing was fitted")
@@ -169,7 +169,7 @@ def markers_off(result: FitResult) -> list[MarkerOff]:
     frames where each is seen (held frames not counted), worst first; counted a block of frames
     at a time (no trial-sized temporaries)."""
     n = result.residual_mm.shape[1]
-    fitted = np.ones(result.n_frames, bool) if result.sparse is None else ~result.sparse
+    fitted = result.fitted
     seen, far = np.zeros(n, int), np.zeros(n, int)
     off: list[list[np.ndarray]] = [[] for _ in range(n)]
     worst, at = np.full(n, -np.inf), np.zeros(n, int)
@@ -242,7 +242,7 @@ def undetermined_segments(result: FitResult, positions: np.ndarray, weights=None
     N^-1 A^T)``."""
     model, free = result.model, np.asarray(result.free, dtype=int)
     sk = model.skeleton
-    fitted = np.ones(result.n_frames, bool) if result.sparse is None else ~result.sparse
+    fitted = result.fitted
     frames = np.flatnonzero(fitted)
     if free.size == 0 or frames.size == 0 or not model.joints:
         return []
@@ -296,7 +296,7 @@ HELD_FRAMES_MIN = 10
 def held_at_limits(result: FitResult) -> list[tuple[str, str, float, int]]:
     """(joint, channel, share of the fitted frames, first frame) of every channel on its joint
     limit in more than ``HELD_SHARE_MAX`` of the fitted frames, the most held first."""
-    fitted = np.ones(result.n_frames, bool) if result.sparse is None else ~result.sparse
+    fitted = result.fitted
     n = max(int(fitted.sum()), 1)
     out = [(j, c, frames.size / n, int(frames[0])) for j, c, frames in result.limit_hits()
            if frames.size >= HELD_FRAMES_MIN and frames.size > HELD_SHARE_MAX * n]  # fmt: skip

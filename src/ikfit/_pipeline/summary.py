@@ -25,7 +25,7 @@ def format_summary(r: RunResult) -> str:
         f"marker RMS {f.rms_mm():.2f} mm   max {f.max_mm():.2f} mm",
         "worst      " + ", ".join(f"{n} {v:.2f} mm" for n, v in f.worst_markers(3)),
     ]
-    sparse = np.zeros(f.n_frames, bool) if f.sparse is None else f.sparse
+    sparse = ~f.fitted
     bad = np.flatnonzero(~f.converged & ~sparse)
     lines.append(
         f"not converged  {bad.size} of {f.n_frames - int(sparse.sum())} fitted frames"
