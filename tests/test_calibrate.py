@@ -361,3 +361,30 @@ def test_the_schur_solver_finds_what_optimistixs_stock_solver_finds():
         return float(jnp.sqrt(jnp.mean(r**2)))
 
     assert marker_rms(y0) > 0.2 and marker_rms(ours) < 0.01  # the turns' own rows cost a little
+
+
+def test_a_marker_placed_far_from_nominal_is_found_and_a_glitch_is_not_followed(legs):
+    """Calibration's reweighting judges a sample by what of its residual the marker's offset
+    cannot take up. A marker placed 60 mm from its nominal place is off by the same vector in
+    every frame: that is placement, for calibration to find. Weighed by its whole distance (as
+    before) it counted as an outlier and stayed where the nominal placed it (59.5 mm from the
+    truth; as the gait2354 walk's acromia stayed 43-65 mm off). A marker with 80 mm glitches in
+    12 frames is not followed by its offset."""
+    sk, true, nominal, q, p = legs
+    far = next(k for k, m in enumerate(true) if m.joint == "Hip")
+    glitchy = [k for k, m in enumerate(true) if m.joint == "Left Shin"][1]
+    d = np.array([1.0, -1.0, 0.5]) / 1.5
+    nominal = list(nominal)
+    nominal[far] = dataclasses.replace(true[far], offset=tuple(np.add(true[far].offset, 60 * MM * d)))
+    p = p.copy()
+    rng = np.random.default_rng(0)
+    bad = rng.choice(len(p), 12, replace=False)
+    p[bad, glitchy] += 80 * MM * rng.normal(size=(12, 3)) / np.sqrt(3)
+    sub = calibrate(MarkerModel.build(sk, nominal), p, options=SolverOptions(lock=LOCK),
+                    n_frames=30, fit_scales=False)  # fmt: skip
+    assert set(bad) & set(sub.frames.tolist())  # glitched frames among those calibrated on
+    off, tru = np.array([m.offset for m in sub.markers]), np.array([m.offset for m in true])
+    err = np.linalg.norm(off - tru, axis=1) / MM
+    assert err[far] < 35.0, err[far]  # 22.4 mm now
+    assert err[glitchy] < 10.0, err[glitchy]  # 4.7 mm now, 6.5 before
+    assert sub.rms_mm < 0.5 * sub.nominal_rms_mm

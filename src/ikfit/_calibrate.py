@@ -9,7 +9,8 @@ segment (shared by Left/Right twins when ``symmetric``), a spin of each thigh, s
 marker frame about its bone, and every marker's offset -- in one block Levenberg-Marquardt solve
 (``_fit/schur_lm.SchurLevenbergMarquardt``: the poses are independent blocks coupled only
 through the shared parameters, solved by their Schur complement), a few times, each with the
-markers reweighted by their residuals (Cauchy). What pins them (learnt from AddBiomechanics and gait-lab practice):
+markers reweighted (Cauchy) by what of their residuals their offsets cannot take up. What pins
+them (learnt from AddBiomechanics and gait-lab practice):
 
 - **Scales** lie within about 10 % of one scale shared by the whole figure (a hierarchical
   prior: each segment's toward the mean of all, the mean itself only loosely toward 1): a
@@ -42,6 +43,7 @@ Each prior's weight grows with the number of frames, so its pull is the same for
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -62,7 +64,7 @@ from ._fit.problem import axis_rows, frame_rows, to_device
 from ._fit.schur_lm import SchurLevenbergMarquardt, SharedJacobian
 from ._kinematics import MarkerModel, model_markers_batch, motion_poses
 from ._markers import Marker
-from ._metrics import find_legs
+from ._metrics import find_legs, joint_rotations
 from ._rotations import DEG, kabsch
 from ._skeleton import Skeleton, is_rotation
 from ._units import unit_scale
@@ -76,6 +78,9 @@ TRACKING_MM = 25.0  # a tracking marker's, radially and along the bone (its spin
 FREE_MM = 1000.0  # an estimated marker's, and a tracking marker's spin
 SPIN_SIGMA_DEG = 15.0  # a segment's marker frame turned about its bone (hinge_channels)
 HINGE_MM_PER_DEG = 3.0  # a knee's ab/adduction and twist in calibration: a degree costs this
+# calibration's reweighting trusts a marker this far from the model to be misplaced, not wrong
+# (_robust_weights; on the shared captures calibration moves no landmark more than 50 mm)
+PLACEMENT_MM = 80.0
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -415,11 +420,39 @@ def _initial_offsets(skeleton: Skeleton, model: MarkerModel, markers) -> np.ndar
     return out
 
 
-def _robust_weights(residual: np.ndarray) -> np.ndarray:
-    """Cauchy weights of each sample's distance (frames, M), the scale twice the median."""
-    d = np.where(np.isfinite(residual), residual, np.nan)
-    c = max(2.0 * float(np.nanmedian(d)), 1e-9) if np.isfinite(d).any() else 1.0
-    return np.where(np.isfinite(d), 1.0 / (1.0 + (np.nan_to_num(d) / c) ** 2), 0.0)
+def _robust_weights(model: MarkerModel, q: np.ndarray, meas: np.ndarray, valid: np.ndarray,
+                    mm_unit: float, estimated: np.ndarray, dtype) -> np.ndarray:  # fmt: skip
+    """Cauchy weights (frames, M) by what of each residual the marker's offset can take up, its
+    scale twice the median distance. A sample is judged by its departure from the marker's
+    median residual in its segment's frame (the part no offset explains), or by as much of its
+    distance as lies beyond ``PLACEMENT_MM``, whichever is the more.
+
+    A marker placed 60 mm from where the model has it is off by the same vector in every frame:
+    calibration is there to find that placement. Weighed by its whole distance it counted as an
+    outlier, and the landmark prior held it at the nominal place (the gait2354 walk's acromia
+    stayed 43-65 mm off, the Vicon static trial's RBAK 28 mm). A glitch, a swap, soft tissue
+    depart from the marker's own placement: those samples are down-weighted. A marker further
+    than ``PLACEMENT_MM`` from the model is not trusted to be only misplaced (the shank's
+    marker under a thigh marker's label, ~250 mm off): it is down-weighted as before, and the
+    fit's verdict names it. No weight is below what the whole distance gives. A marker only
+    named (``estimated``) is judged by its whole distance: its offset starts at a guess, and
+    the first poses carry the guesses' errors, so its departures say little of its placement
+    (judged by them, ``test_clusters``' set of markers only named came out 0.4-3 mm worse at
+    its joint centres, by the rounding of the first poses: the ankle's centre along its own
+    axis is free there). ``dtype``: the fitter's, the distances as it computes them."""
+    d = model_markers_batch(model, q, dtype) - meas  # (frames, M, 3), skeleton units
+    rot = joint_rotations(model.skeleton, q)[:, list(model.joints)]  # (frames, M, 3, 3)
+    local = np.where(valid[..., None], np.einsum("kmji,kmj->kmi", rot, d), np.nan)
+    if not valid.any():
+        return np.zeros(valid.shape)
+    dist = np.linalg.norm(d, axis=2) / mm_unit
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a marker seen in no frame: all-NaN
+        dev = np.linalg.norm(local - np.nanmedian(local, axis=0)[None], axis=2) / mm_unit
+    judged = np.minimum(dist, np.maximum(np.nan_to_num(dev), dist - PLACEMENT_MM))
+    judged = np.where(estimated[None, :], dist, judged)
+    c = max(2.0 * float(np.median(dist[valid])), 1e-9)
+    return np.where(valid, 1.0 / (1.0 + (np.nan_to_num(judged) / c) ** 2), 0.0)
 
 
 class _Joint(eqx.Module):
@@ -615,7 +648,8 @@ def calibrate(
     with their poses: one compiled block Levenberg-Marquardt solve
     (:class:`~ikfit._fit.schur_lm.SchurLevenbergMarquardt`) over the frames' poses and the
     subject's parameters, ``iterations`` times, each with the markers reweighted by their
-    residuals (a Cauchy loss, its scale twice the median distance).
+    residuals' departures from their own median in their segments' frames, up to
+    ``PLACEMENT_MM`` (``_robust_weights``: a Cauchy loss, its scale twice the median distance).
 
     ``markers``: the config's rows for the model's markers (matched by name), whose weight,
     ``stiffness``, ``slack_mm``, ``tracking`` and ``estimated`` are used and kept (default: the
@@ -714,19 +748,18 @@ def calibrate(
     p0 = np.zeros(n_p)
     p0[: len(groups)] = 1.0  # scales 1, spins 0, offsets nominal
     y = (cast(first.channels[:, s.free]), cast(p0))
-    residual = first.residual_mm
-    steps = 0
+    q = np.asarray(s.base, float)[None].repeat(len(pick), 0)
+    q[:, s.free] = np.asarray(y[0], float)
+    current, steps = nominal_model, 0
     for _ in range(iterations):
-        w = np.sqrt(_robust_weights(residual) * w_marker[None, :] * valid)
+        w = np.sqrt(_robust_weights(current, q, meas, valid, mm_unit, estimated,
+                                   s.dtype) * w_marker[None, :])
         y, n_steps = _joint_solve(solver, y, (joint, cast(meas0), cast(w)), max_steps)
         steps += int(n_steps)
         offsets_sk, marker_off, turned = joint.subject(np.asarray(y[1], float), np)[:3]
         current = MarkerModel(sk0.with_offsets(np.asarray(offsets_sk, float)), model.joints,
                               np.asarray(marker_off, float), model.names)  # fmt: skip
-        q = np.asarray(s.base, float)[None].repeat(len(pick), 0)
         q[:, s.free] = np.asarray(y[0], float)
-        residual = np.where(valid, np.linalg.norm(model_markers_batch(current, q, s.dtype) - meas,
-                                                  axis=2) / mm_unit, np.nan)  # fmt: skip
     scales = np.clip(np.asarray(y[1], float)[: len(groups)], *scale_range)
     offsets = np.asarray(marker_off, float)
     target = np.asarray(turned, float) * (scales.mean() if len(groups) else 1.0)
