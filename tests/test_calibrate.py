@@ -369,7 +369,7 @@ def test_a_marker_placed_far_from_nominal_is_found_and_a_glitch_is_not_followed(
     every frame: that is placement, for calibration to find. Weighed by its whole distance (as
     before) it counted as an outlier and stayed where the nominal placed it (59.5 mm from the
     truth; as the gait2354 walk's acromia stayed 43-65 mm off). A marker with 80 mm glitches in
-    12 frames is not followed by its offset."""
+    12 frames is not followed by its offset. The summary names the marker moved furthest."""
     sk, true, nominal, q, p = legs
     far = next(k for k, m in enumerate(true) if m.joint == "Hip")
     glitchy = [k for k, m in enumerate(true) if m.joint == "Left Shin"][1]
@@ -388,3 +388,7 @@ def test_a_marker_placed_far_from_nominal_is_found_and_a_glitch_is_not_followed(
     assert err[far] < 35.0, err[far]  # 22.4 mm now
     assert err[glitchy] < 10.0, err[glitchy]  # 4.7 mm now, 6.5 before
     assert sub.rms_mm < 0.5 * sub.nominal_rms_mm
+    # ... and the summary's subject line says how far calibration moved it
+    assert sub.moved_mm[true[far].name] > 30.0
+    said = sub.describe().split("landmarks placed furthest from the config's places: ")[1]
+    assert said.startswith(f"{true[far].name} {sub.moved_mm[true[far].name]:.0f}"), said

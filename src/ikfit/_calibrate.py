@@ -81,6 +81,7 @@ HINGE_MM_PER_DEG = 3.0  # a knee's ab/adduction and twist in calibration: a degr
 # calibration's reweighting trusts a marker this far from the model to be misplaced, not wrong
 # (_robust_weights; on the shared captures calibration moves no landmark more than 50 mm)
 PLACEMENT_MM = 80.0
+MOVED_SAID_MM = 2 * LANDMARK_MM  # a landmark calibration moved this far is said (describe)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -94,6 +95,9 @@ class Subject:
     frames: np.ndarray  # the frames used
     steps: int = 0  # the joint solve's steps, all reweighting rounds
     nominal_rms_mm: float = float("nan")  # the nominal model's, on the same frames
+    # each landmark's distance (mm) from its nominal place (scaled with the figure); markers only
+    # named and tracking markers (placed by the data) are not in it
+    moved_mm: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def config(self, base: Config) -> Config:
         """``base`` with this subject's skeleton and markers (solver, limits kept), marked
@@ -104,8 +108,12 @@ class Subject:
         scales = list(self.scales.values())
         spread = f" (segments {min(scales):.3f}-{max(scales):.3f})" if scales else ""
         figure = f"figure scale {np.mean(scales):.3f}{spread}; " if scales else ""
+        far = sorted(((mm, name) for name, mm in self.moved_mm.items() if mm >= MOVED_SAID_MM),
+                     reverse=True)[:3]  # fmt: skip
+        moved = ("; landmarks placed furthest from the config's places: "
+                 + ", ".join(f"{name} {mm:.0f}" for mm, name in far) + " mm") if far else ""  # fmt: skip
         return (f"{len(self.frames)} frames: {figure}marker RMS {self.nominal_rms_mm:.1f} -> "
-                f"{self.rms_mm:.1f} mm on them")
+                f"{self.rms_mm:.1f} mm on them{moved}")
 
 
 def _twin(name: str) -> str:
@@ -769,6 +777,10 @@ def calibrate(
                        target + delta * np.minimum(1.0, cap_mm * mm_unit / np.maximum(norm, 1e-12)))  # fmt: skip
     turns = landmark_turns(sk0, model.joints, markers, offsets, target) if gauge else {}
     offsets = _turn_markers(offsets, model.joints, turns)
+    scale = scales.mean() if len(groups) else 1.0
+    moved = {m.name: float(np.linalg.norm(o - n * scale) / mm_unit)
+             for m, o, n in zip(markers, offsets, nominal, strict=True)
+             if not (m.tracking or m.estimated)}  # fmt: skip
     rows = [dataclasses.replace(m, offset=tuple(map(float, o)), estimated=False)
             for m, o in zip(markers, offsets, strict=True)]  # fmt: skip
     result = _subject_model(sk0, groups, scales, rows, offsets, turns)
@@ -783,7 +795,7 @@ def calibrate(
     names = {sk0.names[idx[0]]: float(scales[g]) for g, idx in enumerate(groups)}
     return Subject(skeleton=result.skeleton, markers=tuple(rows), scales=names,
                    rms_mm=calibrated.rms_mm(), frames=pick, steps=steps,
-                   nominal_rms_mm=nominal_fit.rms_mm())  # fmt: skip
+                   nominal_rms_mm=nominal_fit.rms_mm(), moved_mm=moved)  # fmt: skip
 
 
 def _subject_model(sk0: Skeleton, groups, scales, markers, offsets, turns=None) -> MarkerModel:
