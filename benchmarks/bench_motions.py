@@ -1,7 +1,7 @@
 """The default on motions it was not tuned on: the preset chosen by the marker names, calibrated
 on the trial, as ``ikfit run FILE`` does it (issue 14: captures, skeletons and motions not seen).
 
-    python benchmarks/bench_motions.py [--seeds 0 1] [--seconds 5] [--rate 100]
+    python benchmarks/bench_motions.py [--seeds 0 1] [--seconds 5] [--rate 100] [--far-mm 0]
 
 Every synthetic trial and lab capture before was a walk. Here motions are written as channel
 curves on the presets' own skeletons (``configs/lower-body.bvh`` with the Plug-in Gait and Helen Hayes
@@ -11,7 +11,8 @@ and for the full body arm raises through the shoulder's Euler singularity (abduc
 160 deg; a T pose held at it), forward flexion to 170 deg, a forward bend, a trunk twist with
 pronation, humeral rotation with the elbow flexed and with it straight. The subject is not the
 preset's: 0.92x (lower body; pelvis 1.1x as wide) or 0.95x (full body) its figure, every marker
-12 mm off the preset's placement (``misplace_offsets``), 15 mm soft tissue, 1 mm noise, 3 %
+12 mm off the preset's placement (``misplace_offsets``; with ``--far-mm``, three landmarks
+that much further: ``placed``), 15 mm soft tissue, 1 mm noise, 3 %
 gaps (``ikfit.synth``). ``ikfit.run(data=...)``, no config and no options.
 
 Printed: mean joint-centre error (mm, hips, knees, ankles; for the full body every joint but
@@ -125,7 +126,20 @@ def _angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos, -1, 1)))
 
 
-def trial(preset: str, name: str, seed: int, seconds: float, rate: float):
+def placed(markers, seed: int, far_mm: float = 0.0):
+    """The subject's markers: every one 12 mm off the preset's placement, and with ``far_mm``
+    three landmarks (not wands) that much further, as an acromion or a back marker sits."""
+    out = misplace_offsets(markers, 12.0, mm_per_unit=1.0, seed=seed + 50)
+    if far_mm:
+        rng = np.random.default_rng(seed + 1000)
+        for k in rng.choice([k for k, m in enumerate(markers) if not m.tracking], 3, replace=False):
+            d = rng.normal(size=3)
+            out[k] = dataclasses.replace(out[k], offset=tuple(out[k].offset + far_mm * d
+                                                              / np.linalg.norm(d)))  # fmt: skip
+    return out
+
+
+def trial(preset: str, name: str, seed: int, seconds: float, rate: float, far_mm: float = 0.0):
     cfg = ikfit.preset_config(preset)
     sk = cfg.skeleton
     full = preset == "plug-in-gait"
@@ -142,7 +156,7 @@ def trial(preset: str, name: str, seed: int, seconds: float, rate: float):
         q[:, sk.channel_index(*key.split(":"))] = v
     q[:, sk.channel_index("Pelvis", "Yposition")] *= s
     markers = [dataclasses.replace(m, offset=tuple(np.asarray(m.offset) * s))
-               for m in misplace_offsets(cfg.markers, 12.0, mm_per_unit=1.0, seed=seed + 50)]  # fmt: skip
+               for m in placed(cfg.markers, seed, far_mm)]  # fmt: skip
     tr = ikfit.synth(truth, q, markers, rate=rate, soft_tissue_mm=15, noise_mm=1, gaps=0.03,
                      misplace_mm=0, seed=seed, config=cfg)  # fmt: skip
     return tr, truth, q, cfg
@@ -167,9 +181,11 @@ def main():
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--far-mm", type=float, default=0.0,
+                    help="three landmarks of each trial this much further off (placed)")
     args = ap.parse_args()
     start(f"bench_motions.py --seeds {' '.join(map(str, args.seeds))} --seconds {args.seconds:g} "
-          f"--rate {args.rate:g}")  # fmt: skip
+          f"--rate {args.rate:g} --far-mm {args.far_mm:g}")  # fmt: skip
     print("\n(1) the lower body (plug-in-gait-lower, helen-hayes), the default\n")
     print("| preset | motion | seed | joint centres mm | hip flex RMSE L; R | knee | ankle "
           "| knee ab/ad RMS (true 0) | marker RMS mm | verdict | checks name | s |")
@@ -177,7 +193,7 @@ def main():
     for preset, name, seed in itertools.product(("plug-in-gait-lower", "helen-hayes"), LOWER,
                                                 args.seeds):  # fmt: skip
         t0 = time.perf_counter()
-        tr, truth, q, _ = trial(preset, name, seed, args.seconds, args.rate)
+        tr, truth, q, _ = trial(preset, name, seed, args.seconds, args.rate, args.far_mm)
         r = run(tr.data)
         seen = [truth.names.index(j) for j in LEG_JOINTS]
         jc = np.linalg.norm(joint_positions(r.skeleton, r.fit.channels)[:, seen]
@@ -200,7 +216,8 @@ def main():
     for name in FULL:
         for seed in args.seeds:
             t0 = time.perf_counter()
-            tr, truth, q, cfg = trial("plug-in-gait", name, seed, args.seconds, args.rate)
+            tr, truth, q, cfg = trial("plug-in-gait", name, seed, args.seconds, args.rate,
+                                      args.far_mm)  # fmt: skip
             legs = {j: v for j, v in cfg.limits.items() if j.endswith(("Hip", "Knee", "Ankle"))}
             now, before = run(tr.data), run(tr.data, config=cfg.replace(limits=legs))
             seen = [k for k, n in enumerate(truth.names) if "Toe" not in n]

@@ -368,8 +368,9 @@ def test_a_marker_placed_far_from_nominal_is_found_and_a_glitch_is_not_followed(
     cannot take up. A marker placed 60 mm from its nominal place is off by the same vector in
     every frame: that is placement, for calibration to find. Weighed by its whole distance (as
     before) it counted as an outlier and stayed where the nominal placed it (59.5 mm from the
-    truth; as the gait2354 walk's acromia stayed 43-65 mm off). A marker with 80 mm glitches in
-    12 frames is not followed by its offset. The summary names the marker moved furthest."""
+    truth; as the gait2354 walk's acromia stayed 43-65 mm off), and a prior quadratic in its
+    distance from nominal spread it over the pelvis' other markers. A marker with 80 mm
+    glitches in 12 frames is not followed by its offset. The summary names the marker moved furthest."""
     sk, true, nominal, q, p = legs
     far = next(k for k, m in enumerate(true) if m.joint == "Hip")
     glitchy = [k for k, m in enumerate(true) if m.joint == "Left Shin"][1]
@@ -385,8 +386,9 @@ def test_a_marker_placed_far_from_nominal_is_found_and_a_glitch_is_not_followed(
     assert set(bad) & set(sub.frames.tolist())  # glitched frames among those calibrated on
     off, tru = np.array([m.offset for m in sub.markers]), np.array([m.offset for m in true])
     err = np.linalg.norm(off - tru, axis=1) / MM
-    assert err[far] < 35.0, err[far]  # 22.4 mm now
-    assert err[glitchy] < 10.0, err[glitchy]  # 4.7 mm now, 6.5 before
+    # 16.9 mm now; 22.4 with the landmarks' prior quadratic at any distance (_huber_weights)
+    assert err[far] < 20.0, err[far]
+    assert err[glitchy] < 10.0, err[glitchy]  # 5.6 mm now, 6.5 before
     assert sub.rms_mm < 0.5 * sub.nominal_rms_mm
     # ... and the summary's subject line says how far calibration moved it
     assert sub.moved_mm[true[far].name] > 30.0

@@ -17,7 +17,8 @@ them (learnt from AddBiomechanics and gait-lab practice):
   subject taller or shorter than the preset's figure is scaled as a whole, a segment only where
   the data insist. The nominal offsets of the markers scale with the figure too.
 - **Bony landmarks** (every marker unless marked ``tracking``) are held near their nominal
-  placement, 10 mm being one prior unit, times the marker's ``stiffness``; **tracking markers**
+  placement, 10 mm being one prior unit, times the marker's ``stiffness`` (quadratic within 1.5
+  units, linear beyond: a few markers far off is likelier than all a little); **tracking markers**
   (wands and clusters, ``tracking = true``) turn freely about their segment's long axis (where
   a thigh wand sits around the thigh is placement, not anatomy) and are held more loosely
   otherwise; markers **only named** (``estimated``) start at the middle of their segment's bone
@@ -81,6 +82,7 @@ HINGE_MM_PER_DEG = 3.0  # a knee's ab/adduction and twist in calibration: a degr
 # calibration's reweighting trusts a marker this far from the model to be misplaced, not wrong
 # (_robust_weights; on the shared captures calibration moves no landmark more than 50 mm)
 PLACEMENT_MM = 80.0
+HUBER_UNITS = 1.5  # a landmark's prior is quadratic within this many units, linear beyond
 MOVED_SAID_MM = 2 * LANDMARK_MM  # a landmark calibration moved this far is said (describe)
 
 
@@ -463,6 +465,19 @@ def _robust_weights(model: MarkerModel, q: np.ndarray, meas: np.ndarray, valid: 
     return np.where(valid, 1.0 / (1.0 + (np.nan_to_num(judged) / c) ** 2), 0.0)
 
 
+def _huber_weights(deviation: np.ndarray, landmark: np.ndarray, mm_unit: float) -> np.ndarray:
+    """(M,) the weight of each marker's offset prior for its current deviation from nominal
+    ((M, 3), skeleton units): 1 within ``HUBER_UNITS`` prior units (``LANDMARK_MM``), falling
+    as 1/distance beyond (a Huber loss: linear, not quadratic, in the distance), landmarks
+    only. Misplacement is sparse -- one marker 50 mm off, not all of them 10 mm -- and the
+    quadratic prior spread one far marker's misplacement over its segment's others and its
+    pose (``bench_motions.py --far-mm 50``: joint centres 0.9 mm better on the mean of ten
+    trials, and the same to 0.01 mm with every marker 12 mm off)."""
+    d = np.linalg.norm(deviation, axis=1) / mm_unit
+    k = HUBER_UNITS * LANDMARK_MM
+    return np.where(landmark & (d > k), k / np.maximum(d, 1e-12), 1.0)
+
+
 class _Joint(eqx.Module):
     """The joint problem of ``calibrate``: the poses of K frames and the subject's parameters
     ``p = (scales (G), spins (J), offset deviations (M, 3))``. Marker m on node j sits at
@@ -759,7 +774,15 @@ def calibrate(
     q = np.asarray(s.base, float)[None].repeat(len(pick), 0)
     q[:, s.free] = np.asarray(y[0], float)
     current, steps = nominal_model, 0
-    for _ in range(iterations):
+    # each landmark's three prior rows (offsets are the last 3 M of p, as of _prior_rows)
+    landmark = np.array([not (m.tracking or m.estimated) for m in markers])
+    first_offset_row = len(c) - 3 * len(markers)
+    for it in range(iterations):
+        if it and fit_offsets:  # the landmarks' prior, Huber: each round from the last offsets
+            row = np.ones(len(c))
+            row[first_offset_row:] = np.repeat(np.sqrt(_huber_weights(
+                joint.unpack(np.asarray(y[1], float))[2], landmark, mm_unit)), 3)  # fmt: skip
+            joint = eqx.tree_at(lambda jt: jt.prior_c, joint, cast(c * row[:, None]))
         w = np.sqrt(_robust_weights(current, q, meas, valid, mm_unit, estimated,
                                    s.dtype) * w_marker[None, :])
         y, n_steps = _joint_solve(solver, y, (joint, cast(meas0), cast(w)), max_steps)
