@@ -239,6 +239,33 @@ def test_landmark_turns_undo_a_turn_of_a_pelvis_and_leave_long_bones_alone():
     assert landmark_turns(sk, joints, tracking, offsets, nominal) == {}
 
 
+def test_a_landmark_placed_far_off_does_not_turn_its_segment():
+    """A pelvis with four landmarks, turned 8.7 deg by calibration, one of them also 50 mm from
+    its nominal place (found so by calibration: a misplaced marker). The robust turn back is
+    within 2 deg of the 8.7 (1.1 here); a plain least-squares turn is 8.4 deg off, as a
+    misplaced CLAV turned the full body's thorax."""
+    from ikfit._calibrate import landmark_turns
+    from ikfit._rotations import kabsch
+
+    sk = preset_config("paper").skeleton
+    rng = np.random.default_rng(0)
+    nominal = rng.normal(scale=80 * MM, size=(4, 3))
+    markers = [Marker(f"m{k}", "Hip", tuple(o)) for k, o in enumerate(nominal)]
+    joints = [sk.index("Hip")] * 4
+    turn = _rotation(np.array([0.0, 0.0, 1.0]), np.radians(8.7))
+    offsets = nominal @ turn.T
+    d = rng.normal(size=3)
+    offsets[1] += d / np.linalg.norm(d) * 50 * MM
+
+    def off_deg(rot):  # from the turn back, turn.T
+        return np.degrees(np.arccos(np.clip((np.trace(rot @ turn) - 1) / 2, -1, 1)))
+
+    found = landmark_turns(sk, joints, markers, offsets, nominal)[sk.index("Hip")]
+    assert off_deg(found) < 2.0, off_deg(found)
+    plain = np.asarray(kabsch(np, offsets, nominal, np.ones(4))[0])
+    assert off_deg(plain) > 6.0, off_deg(plain)
+
+
 def test_pose_fits_share_the_trials_scan_unless_it_is_mostly_padding(legs, monkeypatch):
     """The pose fits of ~n_frames independent frames (5 passes each) run the trial's compiled
     scan when its chunk is at most SHARED_SCAN_MAX times what they need (one program fewer to

@@ -83,6 +83,7 @@ HINGE_MM_PER_DEG = 3.0  # a knee's ab/adduction and twist in calibration: a degr
 # (_robust_weights; on the shared captures calibration moves no landmark more than 50 mm)
 PLACEMENT_MM = 80.0
 HUBER_UNITS = 1.5  # a landmark's prior is quadratic within this many units, linear beyond
+LANDMARK_TURN_ROUNDS = 10  # reweighting rounds of a landmark-defined segment's turn
 MOVED_SAID_MM = 2 * LANDMARK_MM  # a landmark calibration moved this far is said (describe)
 
 
@@ -194,10 +195,16 @@ def landmark_turns(skeleton: Skeleton, joints, markers, offsets, nominal) -> dic
     markers' offsets and its children's OFFSETs by R; the poses take R^T up, so every marker and
     joint centre stays where it is in the room) restores the landmarks' definition. Segments with
     fewer than 3 non-collinear landmarks (``tracking`` and ``estimated`` markers are none) are
-    left as they are."""
+    left as they are. The turn is robust (iteratively reweighted, a Cauchy loss, its scale
+    ``HUBER_UNITS`` prior units): a landmark calibration found far from its nominal place is a
+    misplaced one, and the frame is mostly defined by the others (with the full body's CLAV
+    50 mm off, a plain least-squares turn took the thorax 2-3 deg with it). With four landmarks
+    and one of them off, the others do not always outvote it: a misplacement that a turn of the
+    other three explains nearly as well is split between them."""
     carries = np.zeros(skeleton.n_nodes, dtype=bool)
     carries[list(joints)] = True
     joints = np.asarray(joints)
+    mm, k = unit_scale("mm", skeleton.unit), HUBER_UNITS * LANDMARK_MM
     out: dict[int, np.ndarray] = {}
     for node in sorted(set(joints.tolist())):
         if _bone_axis(skeleton, node, carries) is not None:
@@ -211,7 +218,16 @@ def landmark_turns(skeleton: Skeleton, joints, markers, offsets, nominal) -> dic
         sv = np.linalg.svd(b - np.average(b, axis=0, weights=w), compute_uv=False)
         if sv[1] < 1e-3 * max(sv[0], 1e-12):  # collinear: no orientation
             continue
-        rot, _, _ = kabsch(np, np.asarray(offsets, float)[idx], b, w)  # R a ~ b about the centroids
+        a = np.asarray(offsets, float)[idx]
+
+        def miss(weights, a=a, b=b):  # R a ~ b about the centroids: each landmark's miss, mm
+            rot, ca, cb = kabsch(np, a, b, weights)
+            return np.asarray(rot), np.linalg.norm((a - ca) @ np.asarray(rot).T + cb - b, axis=1) / mm
+
+        weights = w
+        for _ in range(LANDMARK_TURN_ROUNDS):  # robust: Cauchy, its scale k
+            rot, d = miss(weights)
+            weights = w / (1.0 + (d / k) ** 2)
         out[node] = np.asarray(rot, dtype=float)
     return out
 
