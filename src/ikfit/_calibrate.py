@@ -809,17 +809,17 @@ def calibrate(
         q[:, s.free] = np.asarray(y[0], float)
     scales = np.clip(np.asarray(y[1], float)[: len(groups)], *scale_range)
     offsets = np.asarray(marker_off, float)
-    target = np.asarray(turned, float) * (scales.mean() if len(groups) else 1.0)
+    scale = scales.mean() if len(groups) else 1.0
+    target = np.asarray(turned, float) * scale
     delta = offsets - target
     norm = np.linalg.norm(delta, axis=1, keepdims=True)
     offsets = np.where(estimated[:, None], offsets,
                        target + delta * np.minimum(1.0, cap_mm * mm_unit / np.maximum(norm, 1e-12)))  # fmt: skip
     turns = landmark_turns(sk0, model.joints, markers, offsets, target) if gauge else {}
     offsets = _turn_markers(offsets, model.joints, turns)
-    scale = scales.mean() if len(groups) else 1.0
     moved = {m.name: float(np.linalg.norm(o - n * scale) / mm_unit)
-             for m, o, n in zip(markers, offsets, nominal, strict=True)
-             if not (m.tracking or m.estimated)}  # fmt: skip
+             for m, o, n, is_landmark in zip(markers, offsets, nominal, landmark, strict=True)
+             if is_landmark}  # fmt: skip
     rows = [dataclasses.replace(m, offset=tuple(map(float, o)), estimated=False)
             for m, o in zip(markers, offsets, strict=True)]  # fmt: skip
     result = _subject_model(sk0, groups, scales, rows, offsets, turns)
