@@ -21,7 +21,9 @@ captures come out right by default").
     mean frame marker RMS over those frames against OpenSim's own 21.94 mm (bench_accuracy).
     Also with ``--no-calibrate``, the preset as it is -- OpenSim's own scaled model and marker
     placement, the model the reference was computed on -- with its ankles hinged
-    (``[solver.hinge]``, as the reference's IK setup holds the subtalar) and not.
+    (``[solver.hinge]``, as the reference's IK setup holds the subtalar) and not. And OpenSim's
+    own IK on the subject the default calibrated (``--method opensim``, needs ``opensim``): where
+    it agrees with the default and not with the reference, the model differs, not the solver.
 (4b) A capture whose truth is OpenSim's reference: the markers of OpenSim's own scaled model
     moved through the reference .mot (``_opensim.markers_from_mot``), noise and gaps, the preset
     as it is and with its offsets 10 mm wrong; the default and ``--no-calibrate`` against the
@@ -35,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import subprocess
 import sys
 import tempfile
@@ -176,11 +179,18 @@ def gait2354_reference():
     rms_rows = []
     free_ankle = ikfit.preset_config("gait2354")
     free_ankle = free_ankle.replace(solver=dataclasses.replace(free_ankle.solver, hinge=()))
-    for name, kw in (("default", {}), ("--static", {"static": folder / "subject01_static.trc"}),
-                     ("--no-calibrate (OpenSim's scaled model)", {"self_calibrate": False}),
-                     ("--no-calibrate, ankle not hinged", {"self_calibrate": False,
-                                                          "config": free_ankle})):  # fmt: skip
+    runs = [("default", {}), ("--static", {"static": folder / "subject01_static.trc"}),
+            ("--no-calibrate (OpenSim's scaled model)", {"self_calibrate": False}),
+            ("--no-calibrate, ankle not hinged", {"self_calibrate": False, "config": free_ankle})]
+    if importlib.util.find_spec("opensim") is not None:
+        runs.append(("OpenSim's IK on the default's calibrated model", {"method": "opensim"}))
+    subject, fits = None, {}
+    for name, kw in runs:
+        if kw.get("method") == "opensim":  # the same subject: what differs is the solver only
+            kw = {**kw, "config": subject.config(ikfit.preset_config("gait2354"))}
         r = _quiet_run(data=ikfit.read_markers(folder / "subject01_walk1.trc"), **kw)
+        subject = r.subject if name == "default" else subject
+        fits[name] = r
         t = np.arange(r.fit.n_frames) / r.rate
         sel = (t >= 0.4 - 1e-9) & (t <= 1.6 + 1e-9)
         rms_rows.append((name, float(np.nanmean(r.fit.frame_rms_mm()[sel]))))
@@ -194,6 +204,15 @@ def gait2354_reference():
             print(f"| {name} | {coord} | {cor:.3f} | {rms:.1f} | {off:+.1f} |")
     for name, rms in rms_rows:
         print(f"mean frame marker RMS, 0.4-1.6 s, {name}: {rms:.2f} mm (OpenSim 4.6: 21.94 mm)")
+    peer = fits.get(runs[-1][0]) if runs[-1][1].get("method") == "opensim" else None
+    if peer is not None:
+        a = fits["default"]
+        cells = []
+        for joint in ("femur_r", "tibia_r", "talus_r", "femur_l", "tibia_l", "talus_l"):
+            cor, rms, _ = _stats(a.fit.channels[:, a.skeleton.channel_index(joint, "Zrotation")],
+                                 peer.fit.channels[:, peer.skeleton.channel_index(joint, "Zrotation")])  # fmt: skip
+            cells.append(f"{joint} r {cor:.3f} / {rms:.2f} deg")
+        print("the default against OpenSim's IK on its calibrated model: " + ", ".join(cells))
 
 
 def gait2354_model_markers(seeds):

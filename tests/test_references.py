@@ -118,6 +118,31 @@ def test_on_markers_opensims_model_places_the_default_finds_opensims_angles(data
     assert min(cor for cor, _, _ in figures["nominal"].values()) < 0.99, figures["nominal"]
 
 
+def test_opensims_ik_on_the_defaults_calibrated_model_finds_the_defaults_angles(data_dir):
+    """Where the default departs from OpenSim's reference on the real walk (the ankle: r
+    0.95-0.97, 1.5 deg RMS), the model is what differs, not the solver: OpenSim 4.6's own IK on
+    the subject ikfit calibrated from the trial (``--method opensim`` with its config) finds
+    ikfit's knee and ankle flexion (measured r 0.999-1.000, 0.1-0.5 deg RMS) and fits the markers
+    at ~10 mm, not the 21.9 mm of OpenSim's scaled model. Calibration moved the markers (the
+    scales alone, with the preset's markers, leave the ankle at r 0.993-0.995)."""
+    pytest.importorskip("opensim")
+    folder = data_dir / "opensim-gait2354"
+    data = ikfit.read_markers(folder / "subject01_walk1.trc")
+    r = _default_run(folder / "subject01_walk1.trc")
+    assert r.ok and r.subject is not None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        peer = ikfit.run(data=data, method="opensim",
+                         config=r.subject.config(ikfit.preset_config("gait2354")))  # fmt: skip
+    assert peer.subject is None  # the same subject, not calibrated again
+    assert peer.fit.rms_mm() < 15.0, peer.fit.rms_mm()
+    for joint in ("tibia_r", "talus_r", "tibia_l", "talus_l"):
+        ours = r.fit.channels[:, r.skeleton.channel_index(joint, "Zrotation")]
+        theirs = peer.fit.channels[:, peer.skeleton.channel_index(joint, "Zrotation")]
+        cor, rms, off = _stats(ours, theirs)
+        assert cor >= 0.995 and rms <= 1.0, (joint, cor, rms, off)
+
+
 def test_gait2354_walk_with_its_static_trial_fits_closer_than_opensim(data_dir):
     """With ``--static``: mean frame marker RMS over 0.4-1.6 s below OpenSim 4.6's own IK of the
     example (its setup file and scaled model: 21.94 mm, ``bench_accuracy.opensim_setup_rms_mm``;
