@@ -104,6 +104,25 @@ def test_a_name_the_preset_has_keeps_its_row_beside_clusters():
     assert rows["R_THIGH_1"].estimated and rows["R_THIGH_1"].joint == "RightHip"
 
 
+def test_another_sets_name_for_a_landmark_keeps_the_presets_row():
+    """``L_IAS`` (Qualisys' name for the left ASIS), ``R_FLE``, ``L.Ankle.Lat``, ``R_FCC``,
+    ``L_THI`` are Plug-in Gait's LASI, RKNE, LANK, RHEE, LTHI: the preset's rows, renamed. A
+    medial marker, a joint centre's name and a cluster's numbered marker are only named, and a
+    row the file's own preset name takes is not given twice."""
+    p = propose(["L_IAS", "R_FLE", "L.Ankle.Lat", "R_FCC", "L_THI", "R.Knee.Med", "LeftKnee",
+                 "L_TH1", "RASI", "R_IAS"])  # fmt: skip
+    rows = {m.name: m for m in p.config().markers}
+    preset = {m.name: m for m in preset_config("plug-in-gait-lower").markers}
+    for name, same in (("L_IAS", "LASI"), ("R_FLE", "RKNE"), ("L.Ankle.Lat", "LANK"),
+                       ("R_FCC", "RHEE"), ("L_THI", "LTHI"), ("RASI", "RASI")):  # fmt: skip
+        assert not rows[name].estimated, name
+        assert (rows[name].joint, rows[name].offset, rows[name].tracking) == (
+            preset[same].joint, preset[same].offset, preset[same].tracking), name
+    for name in ("R.Knee.Med", "LeftKnee", "L_TH1", "R_IAS"):  # R_IAS: RASI has that row
+        assert rows[name].estimated, name
+    assert "at plug-in-gait-lower's places: L_IAS as LASI, R_FLE as RKNE" in p.placement()
+
+
 # what each OpenSim gait2354 body is among the proposal's segments (that model has no separate
 # head or shoulder girdle: its torso carries the sternum, acromion and head markers)
 GAIT2354_BODY = {"pelvis": {"pelvis"}, "femur": {"thigh"}, "tibia": {"shank"}, "calcn": {"foot"},

@@ -187,3 +187,45 @@ def test_pycgm2_walk_agrees_with_the_plug_in_gait_angles_it_stores(data_dir):
             ref[ref == 0.0] = np.nan  # frames pyCGM2 did not compute
             cor, rms, off = _stats(ours, ref)
             assert cor >= 0.99 and rms <= 5.0, (joint, cor, rms, off)
+
+
+# the pyCGM2 walk's Plug-in Gait names as a Qualisys / IOR lab names the same bony points
+# (and its extra wand and foot markers, which no name of Plug-in Gait's says)
+OTHER_LABS_NAMES = {"ASI": "IAS", "PSI": "IPS", "THI": "THI", "THAP": "TH1", "THAD": "TH2",
+                    "KNE": "FLE", "TIB": "SHA", "TIAP": "SH1", "TIAD": "SH2", "ANK": "FAL",
+                    "HEE": "FCC", "TOE": "FM2", "FMH": "FM1", "VMH": "FM5"}  # fmt: skip
+
+
+def test_the_same_walk_under_another_labs_names_gives_the_same_angles(data_dir):
+    """The pyCGM2 walk with its markers renamed as a Qualisys lab names them (``L_IAS``,
+    ``R_FLE``, ``L_FAL``, ``R_FCC``, ``L_TH1`` ...): no preset matches, the markers are placed by
+    name, and the landmarks among them keep Plug-in Gait's places (``_clusters._landmark``). The
+    default's hip, knee and ankle flexion are within 1.5 deg on average of its run on the
+    Plug-in Gait names, and hip and knee within r >= 0.99 and 5 deg RMS of the angles pyCGM2
+    stored. Before, every marker only named, the pelvis's tilt and the feet's pitch were free:
+    hip flexion 18-19 deg and the left ankle 11 deg off the same run (now 0.0-0.6 deg)."""
+    ezc3d = pytest.importorskip("ezc3d")
+    path = data_dir / "c3d" / "vicon-nexus_pycgm2-cgm24_walking01.c3d"
+    c3d = ezc3d.c3d(str(path))
+    labels = [s.strip() for s in c3d["parameters"]["POINT"]["LABELS"]["value"]]
+    points = c3d["data"]["points"]
+    data = ikfit.read_markers(path)
+    renamed = data.replace(names=tuple(f"{n[0]}_{OTHER_LABS_NAMES[n[1:]]}" for n in data.names))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain, other = ikfit.run(data=data), ikfit.run(data=renamed)
+    assert plain.ok and other.ok
+    assert "by marker names" in other.chosen.describe()
+    for side, prefix in (("Left", "L"), ("Right", "R")):
+        for joint, label in ((f"{side}Hip", "HipAngles"), (f"{side}Knee", "KneeAngles"),
+                             (f"{side}Ankle", "AnkleAngles")):  # fmt: skip
+            a = plain.fit.channels[:, plain.skeleton.channel_index(joint, "Xrotation")]
+            b = other.fit.channels[:, other.skeleton.channel_index(joint, "Xrotation")]
+            assert abs(np.mean(b - a)) <= 1.5, (joint, np.mean(b - a))
+            if "Ankle" in joint:
+                continue
+            sign = 1.0 if "Knee" in joint else -1.0  # ikfit's hip +X is extension
+            ref = points[0, labels.index(prefix + label), : len(b)].astype(float)
+            ref[ref == 0.0] = np.nan
+            cor, rms, off = _stats(sign * b, ref)
+            assert cor >= 0.99 and rms <= 5.0, (joint, cor, rms, off)

@@ -15,7 +15,8 @@ The proposal is a config on a preset's skeleton, solver options and limits: ``pl
 (``configs/lower-body.bvh``) for a lower-body set, ``plug-in-gait`` (``configs/full-body.bvh``)
 when an upper-body segment is present; each marker only named (``R_THIGH_1 = { joint =
 "RightHip" }``), so calibration estimates its offset from the trial (a name the preset has,
-``LASI`` beside clusters, keeps the preset's row). A joint of these skeletons moves the segment
+``LASI`` beside clusters, keeps the preset's row, and so does a landmark under another set's
+name for it: ``L_IAS``, ``R.ASIS``, ``R_FLE``, ``LSAE``, ``LANDMARK_SYNONYMS``). A joint of these skeletons moves the segment
 below it: the thigh rides on ``RightHip``, the shank on ``RightKnee``, the foot on
 ``RightAnkle``. Landmark names go where Plug-in Gait puts them (a knee marker on the thigh, an
 ankle marker on the shank, an elbow marker on the upper arm).
@@ -36,7 +37,7 @@ from ._config import Config, config_from_dict, config_toml, configs_dir, preset_
 from ._markers import Marker
 from .io._labels import label_key, side_and_stem
 
-__all__ = ["MIN_SEGMENTS", "SEGMENTS", "Proposal", "place", "propose"]
+__all__ = ["LANDMARK_SYNONYMS", "MIN_SEGMENTS", "SEGMENTS", "Proposal", "place", "propose"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,6 +91,33 @@ SEGMENTS: dict[str, Segment] = {
                     ("hnd", "ha", "fin", "mcp", "mc")),
 }
 # fmt: on
+# Plug-in Gait's landmarks under the names other marker sets give them: the preset's stem (its
+# name without the side: ``ASI`` of ``LASI``) -> the stems (side and separators removed, lower
+# case) that name the same bony point -- Qualisys' sports and IOR sets (``L_IAS``, ``R_FLE``,
+# ``R_FAL``, ``L_FCC``, ``L_FM2``), OpenSim's (``R.ASIS``, ``R.Knee.Lat``) and the plain words. A
+# name here keeps the preset's row (its place on the segment, a bony landmark: what pins the
+# pelvis's tilt and the foot's pitch, which markers only named leave free). Names a joint centre
+# also goes by (``LeftKnee``, ``R.Elbow``) are not among them: a virtual centre is not the lateral
+# marker.
+LANDMARK_SYNONYMS: dict[str, tuple[str, ...]] = {
+    "asi": ("asis", "ias"),
+    "psi": ("psis", "ips"),
+    "sacr": ("sacrum", "sacral", "vsacral", "vsac", "sac"),
+    "kne": ("kneelat", "latknee", "lateralknee", "fle", "lfe"),
+    "ank": ("anklelat", "latankle", "lateralankle", "fal", "lmal", "latmal", "lateralmalleolus"),
+    "tib": ("sha",),  # Helen Hayes' shank wand
+    "hee": ("heel", "fcc", "cal", "calc", "calcaneus"),
+    "toe": ("fm2", "mt2", "mth2"),
+    "sho": ("acr", "acromion", "acromium", "sae"),
+    "elb": ("elbowlat", "latelbow", "hle"),
+    "wra": ("rsp", "wristrad", "radialstyloid"),
+    "wrb": ("usp", "wristuln", "ulnarstyloid"),
+    "c7": ("cv7", "vc7"),
+    "t10": ("tv10",),
+    "clav": ("ij", "jugular", "jugularnotch", "suprasternal"),
+    "strn": ("px", "xiphoid"),
+}
+_SYNONYM = {alias: stem for stem, aliases in LANDMARK_SYNONYMS.items() for alias in aliases}
 _WORDS = sorted(
     ((w, s) for s, seg in SEGMENTS.items() for w in seg.words), key=lambda ws: -len(ws[0])
 )
@@ -127,6 +155,8 @@ class Proposal:
     preset: str  # whose skeleton, solver options and limits the config takes
     placed: tuple[tuple[str, str, str | None, Marker], ...]  # (name, segment, side, marker)
     unplaced: tuple[tuple[str, str], ...]  # (name, why)
+    # (name, the preset's marker) for each name that took a preset's row under another name
+    renamed: tuple[tuple[str, str], ...] = ()
 
     @property
     def markers(self) -> tuple[Marker, ...]:
@@ -183,8 +213,11 @@ class Proposal:
         plug-in-gait-lower's skeleton``."""
         n = len(self.placed) + len(self.unplaced)
         segs = ", ".join(f"{_label(side, seg)} {k}" for (side, seg), k in self.segments.items())
+        said = ", ".join(f"{name} as {row}" for name, row in self.renamed[:4])
+        more = f" and {len(self.renamed) - 4} more" if len(self.renamed) > 4 else ""
+        landmarks = f"; at {self.preset}'s places: {said}{more}" if self.renamed else ""
         return (f"{len(self.placed)} of {n} markers on {len(self.segments)} segments "
-                f"({segs or 'none'}) of {self.preset}'s skeleton")  # fmt: skip
+                f"({segs or 'none'}) of {self.preset}'s skeleton{landmarks}")  # fmt: skip
 
     def describe(self) -> str:
         """One line for a run's summary: ``by marker names (no preset matches): 28 of 28 ...``."""
@@ -215,15 +248,20 @@ class Proposal:
 
 def propose(names: Iterable[str]) -> Proposal:
     """Place each marker name (``place``) and choose the preset skeleton that holds them. A
-    name the preset itself has (``LASI`` beside a set of clusters) keeps the preset's row, its
-    offset a known start for calibration; every other marker is only named."""
+    name the preset itself has (``LASI`` beside a set of clusters), or another set's name for one
+    of its landmarks (``L_IAS``, ``_landmark``), keeps the preset's row (renamed), its offset a
+    known start for calibration and a landmark's prior; every other marker is only named."""
     found = [(name, *place(name)) for name in dict.fromkeys(names)]
     upper = any(seg is not None and SEGMENTS[seg].upper_body for _, _, seg in found)
     preset = PRESETS[upper]
-    known = {label_key(m.name): m for m in preset_config(preset).markers}
-    placed, unplaced = [], []
+    rows = preset_config(preset).markers
+    known = {label_key(m.name): m for m in rows}
+    taken = {label_key(name) for name in names} & set(known)  # the preset's own names come first
+    placed, unplaced, renamed = [], [], []
     for name, side, seg in found:
-        row = known.get(label_key(name))
+        row = known.get(label_key(name)) or _landmark(name, rows, taken)
+        if row is not None and label_key(row.name) != label_key(name):
+            renamed.append((name, row.name))
         if seg is None and row is None:
             unplaced.append((name, "no segment recognised in the name"))
         elif seg is not None and SEGMENTS[seg].sided and side is None and row is None:
@@ -234,7 +272,21 @@ def propose(names: Iterable[str]) -> Proposal:
         else:
             joint = SEGMENTS[seg].joint.format(side=SIDES.get(side or "", ""))
             placed.append((name, seg, side, _named(name, joint)))
-    return Proposal(preset, tuple(placed), tuple(unplaced))
+    return Proposal(preset, tuple(placed), tuple(unplaced), tuple(renamed))
+
+
+def _landmark(name: str, rows, taken: set[str]) -> Marker | None:
+    """The preset's row that ``name`` names in another spelling (``L_THI``, ``Left.ASI``) or by
+    another set's word for its bony point (``LANDMARK_SYNONYMS``: ``L_IAS`` is ``LASI``), on the
+    name's side; None where it names none or that row is taken (by the preset's own name, or by
+    an earlier name)."""
+    side, stem = side_and_stem(label_key(name))
+    canonical = _SYNONYM.get(stem, stem)  # L_THI is LTHI too
+    for row in rows:
+        if side_and_stem(row.name) == (side, canonical) and label_key(row.name) not in taken:
+            taken.add(label_key(row.name))
+            return row
+    return None
 
 
 def _adjacent(a: tuple[str | None, str], b: tuple[str | None, str]) -> bool:
