@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import ikfit
+from ikfit._calibrate import FIGURE_RANGE
 from ikfit.io._angles import read_angles
 
 
@@ -228,4 +229,35 @@ def test_the_same_walk_under_another_labs_names_gives_the_same_angles(data_dir):
             ref = points[0, labels.index(prefix + label), : len(b)].astype(float)
             ref[ref == 0.0] = np.nan
             cor, rms, off = _stats(sign * b, ref)
+            assert cor >= 0.99 and rms <= 5.0, (joint, cor, rms, off)
+
+
+def test_a_childs_walk_is_scaled_to_the_child_and_keeps_its_angles(data_dir):
+    """The pyCGM2 walk scaled by 0.55 about its centre: a child of ~0.95 m, as clinical gait labs
+    see at 3-4 years, on the presets' 1.74 m figure. Calibration scales the figure to it (0.545;
+    before, segment scales were clipped at 0.6 and the hip's turn came out 6.5 deg off) and the
+    hip, knee and ankle flexion agree with the angles pyCGM2 stored for the adult-sized file as
+    well as the file's own run does (r >= 0.99, RMS <= 5 deg)."""
+    ezc3d = pytest.importorskip("ezc3d")
+    path = data_dir / "c3d" / "vicon-nexus_pycgm2-cgm24_walking01.c3d"
+    c3d = ezc3d.c3d(str(path))
+    labels = [s.strip() for s in c3d["parameters"]["POINT"]["LABELS"]["value"]]
+    points = c3d["data"]["points"]
+    data = ikfit.read_markers(path)
+    centre = np.nanmean(data.positions, axis=(0, 1))
+    child = data.replace(positions=(data.positions - centre) * 0.55 + centre)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = ikfit.run(data=child)
+    assert r.ok and r.subject is not None
+    scales = np.array(list(r.subject.scales.values()))
+    assert 0.52 <= scales.mean() <= 0.57 and scales.min() > FIGURE_RANGE[0], r.subject.describe()
+    sk, q = r.skeleton, r.fit.channels
+    for side, prefix in (("Left", "L"), ("Right", "R")):
+        for joint, label, sign in ((f"{side}Hip", "HipAngles", -1.0),
+                                   (f"{side}Knee", "KneeAngles", 1.0),
+                                   (f"{side}Ankle", "AnkleAngles", -1.0)):  # fmt: skip
+            ref = points[0, labels.index(prefix + label), : len(q)].astype(float)
+            ref[ref == 0.0] = np.nan
+            cor, rms, off = _stats(sign * q[:, sk.channel_index(joint, "Xrotation")], ref)
             assert cor >= 0.99 and rms <= 5.0, (joint, cor, rms, off)

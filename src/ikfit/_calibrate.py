@@ -85,6 +85,11 @@ PLACEMENT_MM = 80.0
 HUBER_UNITS = 1.5  # a landmark's prior is quadratic within this many units, linear beyond
 LANDMARK_TURN_ROUNDS = 10  # reweighting rounds of a landmark-defined segment's turn
 MOVED_SAID_MM = 2 * LANDMARK_MM  # a landmark calibration moved this far is said (describe)
+# A subject's figure against the preset's (segment scales are clipped to it): 0.4 is a toddler of
+# 0.7 m on the presets' 1.74-1.78 m figures -- clinical gait labs see children of 3-5 years, 0.95-
+# 1.1 m, 0.55-0.63 -- and 2.0 is beyond any adult. The same window tells a unit error from a body
+# (``_pipeline.diagnostics.PLAUSIBLE_SCALE``): the nearest units, cm and inches, are 2.54 apart.
+FIGURE_RANGE = (0.4, 2.0)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -672,7 +677,7 @@ def calibrate(
     iterations: int = 3,
     symmetric: bool = True,
     cap_mm: float = 150.0,
-    scale_range: tuple[float, float] = (0.6, 1.6),
+    scale_range: tuple[float, float] = FIGURE_RANGE,
     q_init: np.ndarray | None = None,
     fit_scales: bool = True,
     fit_offsets: bool = True,

@@ -10,6 +10,7 @@ import warnings
 
 import numpy as np
 
+from .._calibrate import FIGURE_RANGE
 from .._errors import IkfitError
 from .._fit.channels import channel_limits, marker_moves
 from .._fit.result import FRAME_BLOCK, FitResult
@@ -27,7 +28,9 @@ from .inputs import Prepared, few
 # beyond that, or markers that span a very different size from the skeleton, the output is
 # garbage with a cause a user can fix: the unit, the marker-to-joint table, the preset.
 IMPLAUSIBLE_RMS_MM = 60.0
-PLAUSIBLE_SCALE = (0.5, 2.0)  # measured marker spread / the skeleton's, at rest
+# measured marker spread / the skeleton's, at rest: a body calibration can scale to, else a unit
+# error (a toddler to beyond any adult)
+PLAUSIBLE_SCALE = FIGURE_RANGE
 _SCALE_FRAMES = 200  # frames sampled for the spread
 
 
