@@ -18,7 +18,7 @@ from .._fk import world_transforms
 from .._kinematics import model_markers_batch
 from .._markers import MarkerData
 from .._metrics import abnormal_rotations, find_legs, leg_intersections
-from .._rotations import DEG
+from .._rotations import DEG, kabsch
 from .._skeleton import Skeleton, is_rotation
 from .._units import METRES_PER_UNIT, unit_scale
 from .inputs import Prepared, few
@@ -90,18 +90,88 @@ def plausibility_warning(prepared: Prepared, result: FitResult, data: MarkerData
     return None
 
 
+# A mirrored capture (left and right labels swapped throughout, or left-handed axes) has no
+# right answer: the nominal pelvis and legs do not turn onto it, their mirror image does. Its
+# signature is the pelvis's landmarks and the centroid of the legs' markers (the legs hang below
+# the pelvis in any pose a gait lab records), aligned to the nominal model's at rest (scale
+# free): on the shared captures 3-22 mm as labelled and 146-164 mm mirrored, and the reverse
+# with their labels or an axis flipped (benchmarks/README.md).
+MIRROR_RATIO = 0.5  # the mirror image fits in less than this share of the labelled residual
+MIRROR_MIN_MM = 50.0  # ... and the labelled one is worse than this
+_MIRROR_FRAMES = 50  # frames sampled, spread over the trial
+
+
+def _aligned_rms(a: np.ndarray, b: np.ndarray) -> float:
+    """RMS of ``a`` (n, 3) onto ``b`` after the best proper turn and uniform scale."""
+    a0, b0 = a - a.mean(axis=0), b - b.mean(axis=0)
+    a0 = a0 * np.sqrt((b0**2).sum() / max((a0**2).sum(), 1e-12))
+    rot = np.asarray(kabsch(np, a0, b0, np.ones(len(a0)))[0])
+    return float(np.sqrt(np.mean(np.sum((a0 @ rot.T - b0) ** 2, axis=1))))
+
+
+def mirror_problem(prepared: Prepared, markers, data: MarkerData) -> str | None:
+    """One line when the capture is the mirror image of the model (``MIRROR_RATIO``), else None:
+    judged on the pelvis's markers with a known place (at least 3, ``markers``: the config's rows,
+    those only named left out) and the centroid of the legs' markers, in up to
+    ``_MIRROR_FRAMES`` frames (the median of each fit). No legs, or fewer pelvis markers: None."""
+    model = prepared.model
+    sk = model.skeleton
+    try:
+        legs = find_legs(sk)
+    except IkfitError:
+        return None
+    hips = [sk.index(legs[side][0][0]) for side in ("left", "right")]
+    pelvis = max(set(sk.ancestors(hips[0])) & set(sk.ancestors(hips[1])),
+                 key=lambda i: len(sk.ancestors(i)), default=None)  # fmt: skip
+    if pelvis is None:
+        return None
+    named = {m.name for m in markers if m.estimated}
+    joints = np.asarray(model.joints)
+    below = np.asarray(sk.descendant_matrix())[hips].any(axis=0)  # the legs' nodes
+    below[hips] = True
+    root = [k for k, n in enumerate(model.names) if joints[k] == pelvis and n not in named]
+    leg = np.flatnonzero(below[joints])
+    if len(root) < 3 or leg.size == 0:
+        return None
+    rest = model_markers_batch(model, sk.zero_frame()[None])[0]
+    pos = prepared.positions
+    flip = np.array([-1.0, 1.0, 1.0])
+    fits = []
+    for f in np.unique(np.linspace(0, len(pos) - 1, _MIRROR_FRAMES).astype(int)):
+        seen = np.isfinite(np.asarray(pos[f], float)).all(axis=1)
+        r, g = [k for k in root if seen[k]], leg[seen[leg]]
+        if len(r) < 3 or g.size == 0:
+            continue
+        a = np.vstack([np.asarray(pos[f, r], float), np.asarray(pos[f, g], float).mean(axis=0)])
+        b = np.vstack([rest[r], rest[g].mean(axis=0)])
+        fits.append((_aligned_rms(a, b), _aligned_rms(a * flip, b)))
+    if not fits:
+        return None
+    mm = unit_scale(sk.unit, "mm")
+    labelled, mirror = (float(np.median(x)) * mm for x in zip(*fits, strict=True))
+    if not (labelled > MIRROR_MIN_MM and mirror < MIRROR_RATIO * labelled):
+        return None
+    where = f"{data.source}: " if data.source else ""
+    return (f"{where}the capture is mirrored: its pelvis and legs match the model's mirror image "
+            f"({mirror:.0f} mm, as labelled {labelled:.0f} mm; median of {len(fits)} frames): its "
+            "left and right labels are swapped throughout, or its axes are left-handed; relabel "
+            "the sides or flip one axis")  # fmt: skip
+
+
 NOT_CONVERGED_MAX = 0.05  # a fit with more of its fitted frames not converged is implausible
 IMPLAUSIBLE_FRAMES_MAX = 0.05  # ... or with more frames whose RMS is beyond IMPLAUSIBLE_RMS_MM
 
 
 def fit_problems(prepared: Prepared, result: FitResult, data: MarkerData,
-                 off: list[MarkerOff] | None = None) -> tuple[str, ...]:  # fmt: skip
+                 off: list[MarkerOff] | None = None, mirrored: str | None = None
+                 ) -> tuple[str, ...]:  # fmt: skip
     """Why a fit cannot be trusted, one line each (empty: plausible): the markers' size against
     the skeleton's (a unit error), an RMS no matching marker set leaves, more than
     ``NOT_CONVERGED_MAX`` of the fitted frames not converged (after their retries), more than
     ``IMPLAUSIBLE_FRAMES_MAX`` of them fitting worse than ``IMPLAUSIBLE_RMS_MM``, or no frame
-    with the markers a pose needs."""
-    out = []
+    with the markers a pose needs; ``mirrored`` (``mirror_problem``'s line, judged on the
+    nominal model before calibration) first."""
+    out = [mirrored] if mirrored else []
     message = plausibility_warning(prepared, result, data)
     if message:
         out.append(message)

@@ -26,6 +26,7 @@ from .diagnostics import (
     fit_problems,
     markers_off,
     measure_problems,
+    mirror_problem,
     undetermined_segments,
     unit_mismatch,
 )
@@ -162,6 +163,7 @@ def run(
     subject, calibration = None, "nominal (the preset's figure)" if not cfg.calibrated else \
         "the config's (a calibrated subject)"  # fmt: skip
     named = [m.name for m in cfg.markers if m.estimated and m.name in set(prepared.model.names)]
+    mirrored = mirror_problem(prepared, cfg.markers, data)  # on the nominal model
     if static is not None:
         static_data = static if isinstance(static, MarkerData) else read_input(static, cfg,
                                                                                rate=rate)  # fmt: skip
@@ -173,6 +175,8 @@ def run(
         if unit_mismatch(prepared):  # scales would absorb part of it and hide the cause
             calibration = ("nominal: not calibrated, the markers' size is unlike the "
                            "skeleton's (see the verdict)")  # fmt: skip
+        elif mirrored:
+            calibration = "nominal: not calibrated, the capture is mirrored (see the verdict)"
         else:
             cfg, prepared, subject = calibrated(data, prepared, cfg)
             where = "the trial itself"
@@ -182,7 +186,7 @@ def run(
             "estimated" if named else "")  # fmt: skip
     result, skeleton = fit_prepared(prepared, cfg, progress=progress)
     off = markers_off(result)  # each marker judged once, for both
-    problems = fit_problems(prepared, result, data, off)
+    problems = fit_problems(prepared, result, data, off, mirrored)
     loose = undetermined_segments(result, prepared.positions, prepared.weights, cfg.limits)
     checks = fit_checks(result, data, off, loose)
     for message in problems + checks:
