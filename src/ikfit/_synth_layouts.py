@@ -14,6 +14,9 @@ same poses:
   time; for a synthetic truth, the resampled channels *are* the truth).
 
 Each returns ``(skeleton, channels)``; channels are BVH values (degrees, skeleton units).
+
+And the same markers under another lab's names: :func:`qualisys_names` (Plug-in Gait's
+``LASI`` ... as a Qualisys / IOR lab names the same points, ``L_IAS`` ...).
 """
 
 from __future__ import annotations
@@ -85,3 +88,18 @@ def resample(channels: np.ndarray, rate: float, new_rate: float) -> np.ndarray:
     t = np.arange(len(q)) / rate
     t_new = np.arange(0.0, t[-1] + 1e-9, 1.0 / new_rate)
     return np.stack([np.interp(t_new, t, q[:, c]) for c in range(q.shape[1])], axis=1)
+
+
+# Plug-in Gait's lower-body names (and pyCGM2's extra wand and foot markers) as a Qualisys / IOR
+# lab names the same points: the iliac spines, the lateral femoral epicondyle, the lateral
+# malleolus, the calcaneus, the metatarsal heads; the extra wands numbered
+QUALISYS = {"ASI": "IAS", "PSI": "IPS", "THI": "THI", "THAP": "TH1", "THAD": "TH2", "KNE": "FLE",
+            "TIB": "SHA", "TIAP": "SH1", "TIAD": "SH2", "ANK": "FAL", "HEE": "FCC", "TOE": "FM2",
+            "FMH": "FM1", "VMH": "FM5"}  # fmt: skip
+
+
+def qualisys_names(names: Sequence[str]) -> tuple[str, ...]:
+    """Plug-in Gait's sided lower-body names (``LASI``, ``RTHAP`` ...) as ``L_IAS``, ``R_TH1``
+    ...; other names as they are."""
+    return tuple(f"{n[0]}_{QUALISYS[n[1:]]}" if n[:1] in ("L", "R") and n[1:] in QUALISYS else n
+                 for n in names)  # fmt: skip

@@ -109,11 +109,12 @@ def _aligned_rms(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((a0 @ rot.T - b0) ** 2, axis=1))))
 
 
-def mirror_problem(prepared: Prepared, markers, data: MarkerData) -> str | None:
-    """One line when the capture is the mirror image of the model (``MIRROR_RATIO``), else None:
-    judged on the pelvis's markers with a known place (at least 3, ``markers``: the config's rows,
-    those only named left out) and the centroid of the legs' markers, in up to
-    ``_MIRROR_FRAMES`` frames (the median of each fit). No legs, or fewer pelvis markers: None."""
+def mirror_fits(prepared: Prepared, markers) -> tuple[float, float, int] | None:
+    """``(as labelled, mirrored, frames)``: the median RMS (mm) of the pelvis's markers with a
+    known place (at least 3, ``markers``: the config's rows, those only named left out) and the
+    centroid of the legs' markers aligned to the nominal model at rest (``_aligned_rms``), as
+    they are and mirrored, over up to ``_MIRROR_FRAMES`` frames; None without legs or with
+    fewer pelvis markers."""
     model = prepared.model
     sk = model.skeleton
     try:
@@ -149,11 +150,22 @@ def mirror_problem(prepared: Prepared, markers, data: MarkerData) -> str | None:
         return None
     mm = unit_scale(sk.unit, "mm")
     labelled, mirror = (float(np.median(x)) * mm for x in zip(*fits, strict=True))
+    return labelled, mirror, len(fits)
+
+
+def mirror_problem(prepared: Prepared, markers, data: MarkerData) -> str | None:
+    """One line when the capture is the mirror image of the model (``mirror_fits``: the mirror
+    image fits in less than ``MIRROR_RATIO`` of the labelled residual, itself beyond
+    ``MIRROR_MIN_MM``), else None."""
+    fits = mirror_fits(prepared, markers)
+    if fits is None:
+        return None
+    labelled, mirror, frames = fits
     if not (labelled > MIRROR_MIN_MM and mirror < MIRROR_RATIO * labelled):
         return None
     where = f"{data.source}: " if data.source else ""
     return (f"{where}the capture is mirrored: its pelvis and legs match the model's mirror image "
-            f"({mirror:.0f} mm, as labelled {labelled:.0f} mm; median of {len(fits)} frames): its "
+            f"({mirror:.0f} mm, as labelled {labelled:.0f} mm; median of {frames} frames): its "
             "left and right labels are swapped throughout, or its axes are left-handed; relabel "
             "the sides or flip one axis")  # fmt: skip
 
