@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
+from collections.abc import Sequence
 
 import numpy as np
 
 from .._calibrate import FIGURE_RANGE
 from .._errors import IkfitError
-from .._fit.channels import channel_limits, marker_moves
+from .._fit.channels import channel_limits, locked_channels, marker_moves
 from .._fit.result import FRAME_BLOCK, FitResult
 from .._fk import world_transforms
 from .._kinematics import model_markers_batch
@@ -388,15 +389,47 @@ def held_at_limits(result: FitResult) -> list[tuple[str, str, float, int]]:
     return sorted(out, key=lambda h: -h[2])
 
 
+def unmeasured_joints(markers, prepared: Prepared, options) -> tuple[list[str], list[str]]:
+    """``(joints, missing)``: the joints whose rotation no marker of the capture measures (none at
+    or below them) although the config's ``markers`` would (the file lacks them all), or which
+    are a leg's hip, knee or ankle (``find_legs``; a set placed by name lists only what the file
+    has), and the config's markers at or below them that the file lacks. The fit holds those
+    joints' free channels at rest (``free_channels``: a channel no marker moves is not varied),
+    so their written angles are zeros, not data. Locked channels are left out (the config holds
+    them)."""
+    sk = prepared.model.skeleton
+    desc = np.asarray(sk.descendant_matrix(), dtype=bool)
+    owner = np.repeat(np.arange(sk.n_nodes), [len(c) for c in sk.channels])
+
+    def seen(joints) -> np.ndarray:  # (channels,) a marker on or below the channel's joint
+        j = np.asarray(list(joints), dtype=int)
+        return desc[owner][:, j].any(axis=1) if j.size else np.zeros(len(owner), bool)
+
+    rows = {m.name: sk.index(m.joint) for m in markers if m.joint in sk.names}
+    wanted = seen(rows.values())
+    try:
+        legs = find_legs(sk)
+        wanted |= np.isin(owner, [sk.index(n) for side in legs.values() for seg in side for n in seg])
+    except IkfitError:
+        pass
+    lost = wanted & ~seen(prepared.model.joints)
+    lost[locked_channels(prepared.model, options)] = False
+    nodes = sorted(set(owner[lost].tolist()))
+    gone = [n for n in prepared.missing if n in rows and desc[nodes, rows[n]].any()] if nodes else []
+    return [sk.names[j] for j in nodes], gone
+
+
 def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None = None,
-               undetermined: list[Undetermined] | None = None) -> tuple[str, ...]:  # fmt: skip
+               undetermined: list[Undetermined] | None = None, unmeasured: Sequence[str] = (),
+               missing: Sequence[str] = ()) -> tuple[str, ...]:  # fmt: skip
     """What a user should check although the fit is plausible, one line each (empty: nothing):
     markers the fit leaves beyond ``IMPLAUSIBLE_RMS_MM`` in a stretch of the frames where each
     is seen (more than ``IMPLAUSIBLE_FRAMES_MAX`` of them; a marker misplaced in most frames is
     one of ``fit_problems`` instead); channels held at a joint limit (``held_at_limits``); segments
     whose turn the markers barely determine. ``off``: ``markers_off(result)`` where known already.
     ``undetermined``: ``undetermined_segments``' answer, the segments whose turn the markers
-    barely determine."""
+    barely determine. ``unmeasured``, ``missing``: ``unmeasured_joints``' answer, joints written
+    at rest for want of markers and the config's markers there that the file lacks."""
     out = []
     where = f"{data.source}: " if data.source else ""
     off = [m for m in (markers_off(result) if off is None else off) if not m.misplaced]
@@ -420,6 +453,10 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
                    f"spread for {MARKER_ERROR_MM:.0f} mm of marker error): there its angles "
                    "follow the joint limits and the frames before more than the markers; read "
                    "them with care, or add a marker that sees the turn")  # fmt: skip
+    if unmeasured:
+        gone = f" (missing from the file: {few(missing, 6)})" if missing else ""
+        out.append(f"{where}no marker sits on or below {few(unmeasured, 6)}{gone}: their angles "
+                   "are written at rest (0), not measured")  # fmt: skip
     return tuple(out)
 
 

@@ -29,6 +29,7 @@ from .diagnostics import (
     mirror_problem,
     undetermined_segments,
     unit_mismatch,
+    unmeasured_joints,
 )
 from .inputs import Prepared, choose_config, prepare, read_input, resolve_config, select_markers
 from .methods import fit_prepared
@@ -164,6 +165,7 @@ def run(
         "the config's (a calibrated subject)"  # fmt: skip
     named = [m.name for m in cfg.markers if m.estimated and m.name in set(prepared.model.names)]
     mirrored = mirror_problem(prepared, cfg.markers, data)  # on the nominal model
+    unmeasured, gone = unmeasured_joints(cfg.markers, prepared, cfg.solver)  # (a subject: fewer)
     if static is not None:
         static_data = static if isinstance(static, MarkerData) else read_input(static, cfg,
                                                                                rate=rate)  # fmt: skip
@@ -188,7 +190,7 @@ def run(
     off = markers_off(result)  # each marker judged once, for both
     problems = fit_problems(prepared, result, data, off, mirrored)
     loose = undetermined_segments(result, prepared.positions, prepared.weights, cfg.limits)
-    checks = fit_checks(result, data, off, loose)
+    checks = fit_checks(result, data, off, loose, unmeasured, gone)
     for message in problems + checks:
         warnings.warn(message, IkfitWarning, stacklevel=2)
     if out is not None:
