@@ -87,3 +87,43 @@ def read_angles(path) -> tuple[list[str], np.ndarray, np.ndarray]:
     if rows.size == 0:
         rows = np.zeros((0, len(labels) + 1))
     return labels, rows[:, 0], rows[:, 1:]
+
+
+def read_c3d_angles(path) -> dict[str, np.ndarray]:
+    """The joint angles a gait model stored in a C3D as points (Vicon's and pyCGM2's
+    ``LKneeAngles``, ``RHipAngles_CGM_2.4`` ...): ``{label: (frames, 3) degrees}`` for every
+    point label ending in ``Angles`` (before any ``_`` suffix), NaN in the frames the model left
+    at 0, 0, 0 (it computed nothing there). Needs ezc3d."""
+    import ezc3d
+
+    c3d = ezc3d.c3d(str(path))
+    labels = [s.strip() for s in c3d["parameters"]["POINT"]["LABELS"]["value"]]
+    points = c3d["data"]["points"]
+    out = {}
+    for k, label in enumerate(labels):
+        if label.split("_", 1)[0].endswith("Angles"):
+            values = np.asarray(points[:3, k, :], dtype=float).T
+            values[(values == 0.0).all(axis=1)] = np.nan
+            out[label] = values
+    return out
+
+
+# ikfit's plug-in-gait presets against Plug-in Gait's sagittal angles (the first column of
+# ``LHipAngles`` ...: hip and knee flexion, ankle dorsiflexion positive): the knee's +Xrotation is
+# flexion, the hip's and ankle's +Xrotation extension and plantarflexion
+PIG_FLEXION = (("Hip", "HipAngles", -1.0), ("Knee", "KneeAngles", 1.0),
+               ("Ankle", "AnkleAngles", -1.0))  # fmt: skip
+
+
+def plug_in_gait_flexion(skeleton: Skeleton, channels, stored: dict[str, np.ndarray],
+                         suffix: str = "") -> dict[str, tuple[np.ndarray, np.ndarray]]:  # fmt: skip
+    """``{joint: (ikfit's flexion in Plug-in Gait's sign, the stored one)}`` for each side's hip,
+    knee and ankle (``PIG_FLEXION``), the stored ``{L,R}{label}{suffix}`` of ``stored``
+    (``read_c3d_angles``) cut to the fit's frames."""
+    q = np.asarray(channels, dtype=float)
+    out = {}
+    for side, prefix in (("Left", "L"), ("Right", "R")):
+        for joint, label, sign in PIG_FLEXION:
+            ref = stored[f"{prefix}{label}{suffix}"][: len(q), 0]
+            out[f"{side}{joint}"] = (sign * q[:, skeleton.channel_index(f"{side}{joint}", "Xrotation")], ref)
+    return out
