@@ -58,7 +58,7 @@ import numpy as np
 import ikfit
 from ikfit._compare import observed_joints
 from ikfit._metrics import joint_positions
-from ikfit._synth_layouts import qualisys_names, resample
+from ikfit._synth_layouts import qualisys_names, resample, swapped_sides
 from ikfit.io._angles import PIG_FLEXION, plug_in_gait_flexion, read_c3d_angles
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -167,10 +167,6 @@ def lab_files():
     mirrored()
 
 
-def _swap_sides(name: str) -> str:
-    return {"L": "R", "R": "L"}.get(name[0], name[0]) + name[1:]
-
-
 def mirrored():
     """(2c) The mirror test (``diagnostics.mirror_fits``) on every lab capture as labelled, with
     its sides swapped and with one axis negated: the pelvis and legs' residual (mm) aligned to the
@@ -185,7 +181,7 @@ def mirrored():
     for rel in FILES:
         data = ikfit.read_markers(DATA / rel)
         cells = []
-        for d in (data, data.replace(names=tuple(map(_swap_sides, data.names))),
+        for d in (data, data.replace(names=swapped_sides(data.names)),
                   data.replace(positions=data.positions * np.float32([-1, 1, 1]))):  # fmt: skip
             cfg, _ = choose_config(d)
             fits = mirror_fits(prepare(d, cfg), cfg.markers)

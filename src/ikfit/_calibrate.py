@@ -209,7 +209,7 @@ def landmark_turns(skeleton: Skeleton, joints, markers, offsets, nominal) -> dic
     carries = np.zeros(skeleton.n_nodes, dtype=bool)
     carries[list(joints)] = True
     joints = np.asarray(joints)
-    mm, k = unit_scale("mm", skeleton.unit), HUBER_UNITS * LANDMARK_MM
+    mm, scale_mm = unit_scale("mm", skeleton.unit), HUBER_UNITS * LANDMARK_MM
     out: dict[int, np.ndarray] = {}
     for node in sorted(set(joints.tolist())):
         if _bone_axis(skeleton, node, carries) is not None:
@@ -230,9 +230,9 @@ def landmark_turns(skeleton: Skeleton, joints, markers, offsets, nominal) -> dic
             return np.asarray(rot), np.linalg.norm((a - ca) @ np.asarray(rot).T + cb - b, axis=1) / mm
 
         weights = w
-        for _ in range(LANDMARK_TURN_ROUNDS):  # robust: Cauchy, its scale k
+        for _ in range(LANDMARK_TURN_ROUNDS):  # robust: Cauchy, its scale scale_mm
             rot, d = miss(weights)
-            weights = w / (1.0 + (d / k) ** 2)
+            weights = w / (1.0 + (d / scale_mm) ** 2)
         out[node] = np.asarray(rot, dtype=float)
     return out
 

@@ -251,15 +251,17 @@ def propose(names: Iterable[str]) -> Proposal:
     name the preset itself has (``LASI`` beside a set of clusters), or another set's name for one
     of its landmarks (``L_IAS``, ``_landmark``), keeps the preset's row (renamed), its offset a
     known start for calibration and a landmark's prior; every other marker is only named."""
-    found = [(name, *place(name)) for name in dict.fromkeys(names)]
+    names = list(dict.fromkeys(names))  # read twice below: a generator once
+    found = [(name, *place(name)) for name in names]
     upper = any(seg is not None and SEGMENTS[seg].upper_body for _, _, seg in found)
     preset = PRESETS[upper]
     rows = preset_config(preset).markers
     known = {label_key(m.name): m for m in rows}
+    by_stem = {side_and_stem(m.name): m for m in rows}  # (side, stem): LASI is ("left", "asi")
     taken = {label_key(name) for name in names} & set(known)  # the preset's own names come first
     placed, unplaced, renamed = [], [], []
     for name, side, seg in found:
-        row = known.get(label_key(name)) or _landmark(name, rows, taken)
+        row = known.get(label_key(name)) or _landmark(name, by_stem, taken)
         if row is not None and label_key(row.name) != label_key(name):
             renamed.append((name, row.name))
         if seg is None and row is None:
@@ -275,18 +277,17 @@ def propose(names: Iterable[str]) -> Proposal:
     return Proposal(preset, tuple(placed), tuple(unplaced), tuple(renamed))
 
 
-def _landmark(name: str, rows, taken: set[str]) -> Marker | None:
-    """The preset's row that ``name`` names in another spelling (``L_THI``, ``Left.ASI``) or by
-    another set's word for its bony point (``LANDMARK_SYNONYMS``: ``L_IAS`` is ``LASI``), on the
-    name's side; None where it names none or that row is taken (by the preset's own name, or by
-    an earlier name)."""
+def _landmark(name: str, by_stem: dict, taken: set[str]) -> Marker | None:
+    """The preset's row (``by_stem``: its rows by ``side_and_stem`` of their names) that ``name``
+    names in another spelling (``L_THI``, ``Left.ASI``) or by another set's word for its bony
+    point (``LANDMARK_SYNONYMS``: ``L_IAS`` is ``LASI``), on the name's side; None where it names
+    none or that row is taken (by the preset's own name, or by an earlier name)."""
     side, stem = side_and_stem(label_key(name))
-    canonical = _SYNONYM.get(stem, stem)  # L_THI is LTHI too
-    for row in rows:
-        if side_and_stem(row.name) == (side, canonical) and label_key(row.name) not in taken:
-            taken.add(label_key(row.name))
-            return row
-    return None
+    row = by_stem.get((side, _SYNONYM.get(stem, stem)))  # L_THI is LTHI too
+    if row is None or label_key(row.name) in taken:
+        return None
+    taken.add(label_key(row.name))
+    return row
 
 
 def _adjacent(a: tuple[str | None, str], b: tuple[str | None, str]) -> bool:

@@ -16,7 +16,8 @@ same poses:
 Each returns ``(skeleton, channels)``; channels are BVH values (degrees, skeleton units).
 
 And the same markers under another lab's names: :func:`qualisys_names` (Plug-in Gait's
-``LASI`` ... as a Qualisys / IOR lab names the same points, ``L_IAS`` ...).
+``LASI`` ... as a Qualisys / IOR lab names the same points, ``L_IAS`` ...), and under a
+mirrored labelling: :func:`swapped_sides` (every left label the right's).
 """
 
 from __future__ import annotations
@@ -103,3 +104,9 @@ def qualisys_names(names: Sequence[str]) -> tuple[str, ...]:
     ...; other names as they are."""
     return tuple(f"{n[0]}_{QUALISYS[n[1:]]}" if n[:1] in ("L", "R") and n[1:] in QUALISYS else n
                  for n in names)  # fmt: skip
+
+
+def swapped_sides(names: Sequence[str]) -> tuple[str, ...]:
+    """Every name's leading ``L`` a ``R`` and back (``LASI`` <-> ``RASI``, ``L.Heel`` <->
+    ``R.Heel``): a capture labelled as its own mirror image."""
+    return tuple({"L": "R", "R": "L"}.get(n[:1], n[:1]) + n[1:] for n in names)

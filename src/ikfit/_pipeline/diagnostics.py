@@ -95,7 +95,7 @@ def plausibility_warning(prepared: Prepared, result: FitResult, data: MarkerData
 # right answer: the nominal pelvis and legs do not turn onto it, their mirror image does. Its
 # signature is the pelvis's landmarks and the centroid of the legs' markers (the legs hang below
 # the pelvis in any pose a gait lab records), aligned to the nominal model's at rest (scale
-# free): on the shared captures 3-22 mm as labelled and 146-164 mm mirrored, and the reverse
+# free): on the shared captures 3-22 mm as labelled and 151-169 mm mirrored, and the reverse
 # with their labels or an axis flipped (benchmarks/README.md).
 MIRROR_RATIO = 0.5  # the mirror image fits in less than this share of the labelled residual
 MIRROR_MIN_MM = 50.0  # ... and the labelled one is worse than this

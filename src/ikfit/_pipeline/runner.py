@@ -164,8 +164,10 @@ def run(
     subject, calibration = None, "nominal (the preset's figure)" if not cfg.calibrated else \
         "the config's (a calibrated subject)"  # fmt: skip
     named = [m.name for m in cfg.markers if m.estimated and m.name in set(prepared.model.names)]
-    mirrored = mirror_problem(prepared, cfg.markers, data)  # on the nominal model
-    unmeasured, gone = unmeasured_joints(cfg.markers, prepared, cfg.solver)  # (a subject: fewer)
+    # judged on the nominal config: a calibrated subject's lists only the markers present, and
+    # calibration could absorb part of a mirror
+    mirrored = mirror_problem(prepared, cfg.markers, data)
+    unmeasured, gone = unmeasured_joints(cfg.markers, prepared, cfg.solver)
     if static is not None:
         static_data = static if isinstance(static, MarkerData) else read_input(static, cfg,
                                                                                rate=rate)  # fmt: skip

@@ -93,11 +93,12 @@ def read_c3d_angles(path) -> dict[str, np.ndarray]:
     """The joint angles a gait model stored in a C3D as points (Vicon's and pyCGM2's
     ``LKneeAngles``, ``RHipAngles_CGM_2.4`` ...): ``{label: (frames, 3) degrees}`` for every
     point label ending in ``Angles`` (before any ``_`` suffix), NaN in the frames the model left
-    at 0, 0, 0 (it computed nothing there). Needs ezc3d."""
-    import ezc3d
+    at 0, 0, 0 (it computed nothing there). Needs ezc3d; the labels as ``read_c3d`` reads them
+    (``LABELS2`` ... after ``LABELS``)."""
+    from ._c3d import _ezc3d, _strings
 
-    c3d = ezc3d.c3d(str(path))
-    labels = [s.strip() for s in c3d["parameters"]["POINT"]["LABELS"]["value"]]
+    c3d = _ezc3d().c3d(str(path))
+    labels = _strings(c3d["parameters"], "POINT", "LABELS")
     points = c3d["data"]["points"]
     out = {}
     for k, label in enumerate(labels):
