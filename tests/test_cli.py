@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from ikfit._cli import main
+from ikfit._markers import MarkerData
 from ikfit.io._bvh import read_bvh
 from ikfit.io._csv import read_csv
+from ikfit.io._trc import write_trc
 
 
 @pytest.fixture(scope="module")
@@ -140,6 +142,31 @@ def test_markers_the_file_lacks_are_a_warning_and_left_out(demo, tmp_path, capsy
     assert code == 0
     assert "HEAD" in cap.err and "missing" in cap.err
     assert "missing    HEAD" in cap.out
+
+
+def test_labels_with_a_subject_prefix_fit_as_the_plain_names(demo, tmp_path, capsys):
+    """A TRC (its reader keeps labels as written) whose every label is ``Sub01:NAME``: the
+    preset is chosen by the names without the prefix, and the markers are found the same way
+    (before, the preset was chosen and then none of its markers was found: exit 2). Two
+    subjects' labels are one line and exit 2, nothing written."""
+    _, folder, out = demo
+    data = read_csv(folder / "walk.csv")
+    prefixed = tmp_path / "prefixed.trc"
+    write_trc(prefixed, data.replace(names=tuple("Sub01:" + n for n in data.names)))
+    plain = tmp_path / "plain.trc"
+    write_trc(plain, data)
+    assert main(["run", str(plain)]) == 0
+    assert main(["run", str(prefixed)]) == 0
+    capsys.readouterr()
+    a, b = read_bvh(plain.with_suffix(".bvh"), unit="in"), read_bvh(prefixed.with_suffix(".bvh"), unit="in")
+    np.testing.assert_array_equal(a.motion, b.motion)
+    two = tmp_path / "two.trc"
+    write_trc(two, MarkerData(tuple("A:" + n for n in data.names) + tuple("B:" + n for n in data.names),
+                              np.concatenate([data.positions, data.positions + 1000.0], axis=1),
+                              data.rate, up=data.up))  # fmt: skip
+    err = _fails(capsys, ["run", str(two)])
+    assert "marker " in err and "is in the file 2 times" in err and "several subjects" in err
+    assert not two.with_suffix(".bvh").exists()
 
 
 def test_inspect_prints_the_table(demo, capsys):

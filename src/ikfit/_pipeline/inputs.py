@@ -21,6 +21,7 @@ from .._markers import MarkerData, turned_y_up
 from .._units import unit_scale
 from .._up_axis import UpGuess, resolve_up
 from ..io._detect import detect_format, read_markers
+from ..io._labels import label_key
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -106,6 +107,28 @@ class Selection:
     up_guess: UpGuess | None
 
 
+def file_names(names, wanted, *, source: str = "") -> dict[str, str]:
+    """Config marker name -> the file's name for it: the same name, else the one name equal to
+    it without a subject prefix and in any case (``Sub01:lasi`` for ``LASI``: ``label_key``,
+    as the preset was chosen). A name that two of the file's labels take (two subjects'
+    ``A:LASI`` and ``B:LASI``) is an error: one subject is fitted, and mixing two is no fit."""
+    exact = set(names)
+    by_key: dict[str, list[str]] = {}
+    for n in names:
+        by_key.setdefault(label_key(n), []).append(n)
+    out = {}
+    for w in wanted:
+        found = [w] if w in exact else by_key.get(label_key(w), [])
+        if len(found) > 1:
+            raise IkfitError(
+                f"marker {w} is in the file {len(found)} times ({', '.join(found)}: several "
+                "subjects?); ikfit fits one subject: keep one subject's markers, or name them "
+                "in a config", path=source or None)  # fmt: skip
+        if found:
+            out[w] = found[0]
+    return out
+
+
 def select_markers(data: MarkerData, config: Config, *, up: str | None = None) -> Selection:
     """The first half of ``prepare``: the up axis decided (``up``: argument, else config [input]
     up, else the file's, else the markers': ``ikfit._up_axis.resolve_up``) and the config's
@@ -117,8 +140,7 @@ def select_markers(data: MarkerData, config: Config, *, up: str | None = None) -
             path=data.source or None,
         )
     up, up_guess = resolve_up(data, up or config.input_up)  # else the file's, else the markers'
-    by_key = {n.lower(): n for n in data.names}  # preset names match the file's case-insensitively
-    rename = {m.name: by_key[m.name.lower()] for m in config.markers if m.name.lower() in by_key}
+    rename = file_names(data.names, [m.name for m in config.markers], source=data.source)
     if any(k != v for k, v in rename.items()):
         data = data.replace(
             names=tuple({v: k for k, v in rename.items()}.get(n, n) for n in data.names)
