@@ -120,8 +120,13 @@ def test_missing_markers_are_zero_weights_and_the_rest_still_fit(paper):
     assert np.isnan(res.residual_mm[10:20, 2]).all() and np.isnan(res.residual_mm[30]).all()
     ok = np.isfinite(res.residual_mm)
     assert res.residual_mm[ok].max() < 1e-4  # mm
-    # the empty frame holds the previous frame's pose
-    np.testing.assert_allclose(res.channels[30], res.channels[29], atol=1e-9)
+    # the empty frame's pose is the midpoint of its neighbours' (not fitted: nothing to fit),
+    # nearer the truth than the previous frame's pose held
+    np.testing.assert_allclose(res.channels[30], (res.channels[29] + res.channels[31]) / 2,
+                               atol=1e-9)  # fmt: skip
+    f = res.free
+    near, held = np.abs(res.channels[30, f] - q[30, f]), np.abs(res.channels[29, f] - q[30, f])
+    assert near.max() < 0.5 * held.max()
 
 
 def test_float32_default_is_accurate_to_well_under_a_millimetre(paper):

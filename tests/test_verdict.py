@@ -77,7 +77,10 @@ def test_a_frame_without_markers_is_held_and_not_converged():
     held[30:35] = held[50] = True
     assert np.array_equal(f.sparse, held)
     assert not f.converged[held].any() and f.converged[~held].all()
-    np.testing.assert_allclose(f.channels[30:35], f.channels[29][None].repeat(5, 0), atol=1e-3)
+    # not fitted: the pose between the fitted frames around them, along the line from one to the
+    # other (before: frame 29's held, then a jump to frame 35's)
+    line = f.channels[29] + (f.channels[35] - f.channels[29]) * np.arange(1, 6)[:, None] / 6
+    np.testing.assert_allclose(f.channels[30:35], line, atol=1e-3)
     text = ikfit.format_summary(r)
     assert "not converged  0 of 74 fitted frames" in text
     assert "held       6 frames with fewer than 3 markers" in text
@@ -339,6 +342,37 @@ def test_a_mirrored_capture_is_implausible_and_says_why(data_dir, tmp_path, caps
     verdict = next(ln for ln in out.out.splitlines() if ln.startswith("verdict"))
     assert verdict.startswith(f"verdict    IMPLAUSIBLE: {path}: the capture is mirrored"), verdict
     assert "not calibrated, the capture is mirrored" in out.out
+
+
+def test_a_joint_no_marker_sees_for_a_while_is_interpolated_and_said():
+    """The demo with its left toe marker (the one marker that turns the left foot) gone in
+    frames 0-14 and 90-119: there the foot's angles are the fit's guess. Before, the scan held
+    what came before, so the trial read backwards gave other values (8.3 deg apart in the gap);
+    now both readings interpolate between the frames that see the foot (within 1.5 deg
+    everywhere), nearer the truth in the interior gap than the held value, and a check names the
+    joint."""
+    data, truth = demo_markers(n_frames=200)
+    pos = data.positions.copy()
+    k = data.names.index("LTOE")
+    pos[:15, k] = pos[90:120, k] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fwd = ikfit.run(data=data.replace(positions=pos), config="paper")
+        bwd = ikfit.run(data=data.replace(positions=pos[::-1].copy()), config="paper")
+    sk = fwd.skeleton
+    c = sk.channel_index("Left Foot", "Xrotation")
+    a, b = fwd.fit.channels[:, c], bwd.fit.channels[::-1, c]
+    assert np.abs(a - b).max() < 1.5, np.abs(a - b).max()
+    np.testing.assert_allclose(a[:15], a[15])
+    err = np.sqrt(np.mean((a[90:120] - truth[90:120, c]) ** 2))
+    held = np.sqrt(np.mean((a[89] - truth[90:120, c]) ** 2))
+    assert err < 0.85 * held, (err, held)  # 9.8 against 12.7 deg
+    said = [m for m in fwd.checks if "no marker is seen on or below" in m]
+    assert said == ["demo: no marker is seen on or below Left Foot (45 frames from frame 0, the "
+                    "longest 0.50 s): the angles there are interpolated from the frames around "
+                    "them, not measured"]  # fmt: skip
+    assert fwd.ok and not [m for m in ikfit.run(data=data, config="paper").checks
+                           if "no marker is seen" in m]  # fmt: skip
 
 
 # -- joints no marker measures ------------------------------------------------------------------

@@ -50,8 +50,10 @@ from .channels import (
     channel_limits,
     channel_scale,
     free_channels,
+    interpolate_rows,
     locked_channels,
     on_limit,
+    unseen_frames,
 )
 from .options import SolverOptions
 from .problem import _align_layout, _make_solver, _Problem, _Static, to_device
@@ -342,13 +344,24 @@ class _Outputs:
         self.residual_mm[at] = residual_mm(p_np, self.s.positions[at], self.to_mm)
 
     def finish(self) -> None:
-        """Frames before the first with enough markers hold that frame's pose (the rows before
-        it had nothing to start from: a T-pose at the origin is no pose of this trial)."""
-        fitted = np.flatnonzero(~self.sparse)
-        if fitted.size and fitted[0] > 0:
-            f = fitted[0]
-            self.channels[:f] = self.channels[f]
-            self.at_limit[:f] = False
+        """Values no marker measured come from the frames that measure them: in a frame held for
+        want of markers (``sparse``) every free channel, and in a fitted frame the channels that
+        move no marker seen there (a foot whose markers are all in a gap: ``unseen_frames``),
+        interpolated linearly between the nearest frames that measure them, and before the
+        first or after the last of those, that frame's value. The scan had held them from
+        whatever came before (a T-pose at the origin before the first fitted frame; read
+        backwards, the same trial gave a foot 18 deg from the forward reading). No marker seen
+        there moves with those channels, so the residuals stay as they are."""
+        fitted = ~self.sparse
+        if not fitted.any():
+            return
+        s = self.s
+        for cols, seen in [(s.free, fitted)] + unseen_frames(s.problem.mask.a, s.valid, s.free):
+            seen = seen & fitted
+            if seen.all() or not seen.any():
+                continue
+            interpolate_rows(self.channels, seen, cols)
+            self.at_limit[np.ix_(~seen, cols)] = False
 
     def result(self, model, options, seconds, compile_seconds, steady_fps=None) -> FitResult:
         return FitResult(
@@ -399,8 +412,9 @@ def fit(
     (``_robust_weights``); without it, every frame is weighed on its own.
 
     A frame has converged when its solve ends at an optimum (``NormalLevenbergMarquardt``'s
-    test); frames with fewer than ``MIN_MARKERS`` markers (``FitResult.sparse``) are held, not
-    fitted, and never count as converged. Frames that did not converge are solved again from a
+    test); frames with fewer than ``MIN_MARKERS`` markers (``FitResult.sparse``) are not
+    fitted (their pose interpolated between the fitted frames around them: ``_Outputs.finish``)
+    and never count as converged. Frames that did not converge are solved again from a
     fresh start (``_retry``).
 
     Memory: the inputs are read chunk by chunk (no full copy), the outputs allocated once and

@@ -30,7 +30,7 @@ class FitResult:
     # frames/s of the chunks after the first (compiled; None for a trial of one chunk, whose
     # first call compiles and runs the whole scan, inseparably)
     steady_fps: float | None = None
-    # (frames,) bool: fewer than MIN_MARKERS markers, the pose held (not fitted, not converged)
+    # (frames,) bool: fewer than MIN_MARKERS markers, not fitted (the pose interpolated, not converged)
     sparse: np.ndarray | None = None
 
     @functools.cached_property
@@ -58,7 +58,7 @@ class FitResult:
         a block of frames at a time: no trial-sized temporaries on long captures."""
         n = self.residual_mm.shape[1]
         total, count = np.zeros(n), np.zeros(n, dtype=int)
-        for r in _frame_blocks(self.residual_mm):
+        for r in frame_blocks(self.residual_mm):
             ok = np.isfinite(r)
             total += np.square(np.where(ok, r, 0.0), dtype=float).sum(axis=0)
             count += ok.sum(axis=0)
@@ -70,7 +70,7 @@ class FitResult:
         return float(np.sqrt(total.sum() / count.sum())) if count.sum() else float("nan")
 
     def max_mm(self) -> float:
-        peaks = [np.nanmax(r, initial=-np.inf) for r in _frame_blocks(self.residual_mm)]
+        peaks = [np.nanmax(r, initial=-np.inf) for r in frame_blocks(self.residual_mm)]
         peak = float(max(peaks, default=-np.inf))
         return peak if np.isfinite(peak) else float("nan")
 
@@ -78,7 +78,7 @@ class FitResult:
         """(frames,) RMS over the markers present in each frame (NaN where none)."""
         out = np.empty(self.n_frames)
         start = 0
-        for r in _frame_blocks(self.residual_mm):
+        for r in frame_blocks(self.residual_mm):
             n = np.isfinite(r).sum(axis=1)
             s = np.nansum(np.square(r, dtype=float), axis=1)
             with np.errstate(invalid="ignore", divide="ignore"):
@@ -108,7 +108,7 @@ class FitResult:
 FRAME_BLOCK = 8192  # frames a block for the whole-trial summaries
 
 
-def _frame_blocks(a: np.ndarray):
+def frame_blocks(a: np.ndarray):
     for start in range(0, a.shape[0], FRAME_BLOCK):
         yield a[start : start + FRAME_BLOCK]
 

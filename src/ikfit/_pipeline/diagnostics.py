@@ -13,8 +13,8 @@ import numpy as np
 
 from .._calibrate import FIGURE_RANGE
 from .._errors import IkfitError
-from .._fit.channels import channel_limits, locked_channels, marker_moves
-from .._fit.result import FRAME_BLOCK, FitResult
+from .._fit.channels import channel_limits, locked_channels, marker_moves, unseen_frames
+from .._fit.result import FRAME_BLOCK, FitResult, frame_blocks
 from .._fk import world_transforms
 from .._kinematics import model_markers_batch
 from .._markers import MarkerData
@@ -419,9 +419,53 @@ def unmeasured_joints(markers, prepared: Prepared, options) -> tuple[list[str], 
     return [sk.names[j] for j in nodes], gone
 
 
+UNSEEN_RUN_S = 0.1  # a joint no marker sees for this long in a row is named (shorter: a gap fill)
+
+
+@dataclasses.dataclass(frozen=True)
+class Unseen:
+    """A joint no marker on or below it sees in some fitted frames (``unseen_stretches``)."""
+
+    joint: str
+    frames: int  # fitted frames without a marker seen on or below the joint
+    first: int  # the first of them
+    longest_s: float  # the longest run of them, seconds
+
+    def describe(self) -> str:
+        return (f"{self.joint} ({self.frames} frames from frame {self.first}, the longest "
+                f"{self.longest_s:.2f} s)")  # fmt: skip
+
+
+def unseen_stretches(result: FitResult, positions: np.ndarray, rate: float) -> list[Unseen]:
+    """The joints whose free channels move no marker seen in a run of fitted frames of at least
+    ``UNSEEN_RUN_S`` (``positions``: the fitted markers, NaN where not seen): their values there
+    are interpolated from the frames that see them (the scan's ``finish``), not measured. A
+    joint below one named for the same frames is not named again."""
+    valid = np.concatenate([np.isfinite(b).all(axis=2) for b in frame_blocks(positions)])
+    fitted = result.fitted
+    labels = result.model.skeleton.channel_labels()
+    sk = result.model.skeleton
+    out: list[Unseen] = []
+    named: list[tuple[int, np.ndarray]] = []
+    for cols, seen in unseen_frames(result.model.channel_mask(), valid, result.free):
+        gap = fitted & ~seen
+        if not gap.any():
+            continue
+        j = sk.index(labels[cols[0]][0])
+        if any(a in sk.ancestors(j) and not (gap & ~g).any() for a, g in named):
+            continue
+        edges = np.diff(np.concatenate([[0], gap.astype(np.int8), [0]]))
+        longest = int((np.flatnonzero(edges < 0) - np.flatnonzero(edges > 0)).max())
+        if longest / rate >= UNSEEN_RUN_S:
+            named.append((j, gap))
+            out.append(Unseen(sk.names[j], int(gap.sum()), int(np.argmax(gap)), longest / rate))
+    return out
+
+
 def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None = None,
                undetermined: list[Undetermined] | None = None, unmeasured: Sequence[str] = (),
-               missing: Sequence[str] = ()) -> tuple[str, ...]:  # fmt: skip
+               missing: Sequence[str] = (),
+               unseen: Sequence[Unseen] = ()) -> tuple[str, ...]:  # fmt: skip
     """What a user should check although the fit is plausible, one line each (empty: nothing):
     markers the fit leaves beyond ``IMPLAUSIBLE_RMS_MM`` in a stretch of the frames where each
     is seen (more than ``IMPLAUSIBLE_FRAMES_MAX`` of them; a marker misplaced in most frames is
@@ -429,7 +473,8 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
     whose turn the markers barely determine. ``off``: ``markers_off(result)`` where known already.
     ``undetermined``: ``undetermined_segments``' answer, the segments whose turn the markers
     barely determine. ``unmeasured``, ``missing``: ``unmeasured_joints``' answer, joints written
-    at rest for want of markers and the config's markers there that the file lacks."""
+    at rest for want of markers and the config's markers there that the file lacks.
+    ``unseen``: ``unseen_stretches``' answer, joints no marker sees for a while."""
     out = []
     where = f"{data.source}: " if data.source else ""
     off = [m for m in (markers_off(result) if off is None else off) if not m.misplaced]
@@ -457,6 +502,11 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
         gone = f" (missing from the file: {few(missing, 6)})" if missing else ""
         out.append(f"{where}no marker sits on or below {few(unmeasured, 6)}{gone}: their angles "
                    "are written at rest (0), not measured")  # fmt: skip
+    if unseen:
+        shown = ", ".join(u.describe() for u in unseen[:4])
+        more = f" and {len(unseen) - 4} more" if len(unseen) > 4 else ""
+        out.append(f"{where}no marker is seen on or below {shown}{more}: the angles there are "
+                   "interpolated from the frames around them, not measured")  # fmt: skip
     return tuple(out)
 
 

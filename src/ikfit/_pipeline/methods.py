@@ -13,7 +13,13 @@ import numpy as np
 from .._config import Config
 from .._errors import IkfitError
 from .._fit.analytic import PAPER_MARKERS, solve_analytic
-from .._fit.channels import channel_limits, fixed_channels, free_channels, on_limit
+from .._fit.channels import (
+    channel_limits,
+    fixed_channels,
+    free_channels,
+    interpolate_rows,
+    on_limit,
+)
 from .._fit.driver import fit, optimality_mm
 from .._fit.result import FitResult, residual_mm
 from .._kinematics import MarkerModel, model_markers_batch
@@ -123,18 +129,14 @@ def _result_from_channels(model: MarkerModel, channels, prepared: Prepared, meth
 
 
 def _fill_gaps(frames: np.ndarray) -> np.ndarray:
-    """Channels the analytic solver could not compute (gaps) hold their last value (else 0):
-    no NaN ever reaches a BVH."""
+    """Channels the analytic solver could not compute (gaps) are interpolated between the frames
+    that have them, as the fitted methods' unseen channels are (``interpolate_rows``; a channel
+    never computed is 0): no NaN ever reaches a BVH."""
     out = np.array(frames, dtype=float)
     for c in range(out.shape[1]):
-        col = out[:, c]
-        bad = ~np.isfinite(col)
-        if bad.all():
-            col[:] = 0.0
-        elif bad.any():
-            idx = np.where(~bad, np.arange(len(col)), 0)
-            np.maximum.accumulate(idx, out=idx)
-            first = np.flatnonzero(~bad)[0]
-            col[:] = col[idx]
-            col[:first] = col[first]
+        known = np.isfinite(out[:, c])
+        if not known.any():
+            out[:, c] = 0.0
+        elif not known.all():
+            interpolate_rows(out, known, [c])
     return out

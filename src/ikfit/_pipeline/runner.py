@@ -30,6 +30,7 @@ from .diagnostics import (
     undetermined_segments,
     unit_mismatch,
     unmeasured_joints,
+    unseen_stretches,
 )
 from .inputs import Prepared, choose_config, prepare, read_input, resolve_config, select_markers
 from .methods import fit_prepared
@@ -192,7 +193,8 @@ def run(
     off = markers_off(result)  # each marker judged once, for both
     problems = fit_problems(prepared, result, data, off, mirrored)
     loose = undetermined_segments(result, prepared.positions, prepared.weights, cfg.limits)
-    checks = fit_checks(result, data, off, loose, unmeasured, gone)
+    unseen = unseen_stretches(result, prepared.positions, prepared.rate)
+    checks = fit_checks(result, data, off, loose, unmeasured, gone, unseen)
     for message in problems + checks:
         warnings.warn(message, IkfitWarning, stacklevel=2)
     if out is not None:

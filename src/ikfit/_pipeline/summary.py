@@ -38,7 +38,8 @@ def format_summary(r: RunResult) -> str:
     )
     if sparse.any():
         lines.append(f"held       {int(sparse.sum())} frames with fewer than 3 markers (first: "
-                     f"{few(np.flatnonzero(sparse).tolist(), 4)}): the pose held, not fitted")  # fmt: skip
+                     f"{few(np.flatnonzero(sparse).tolist(), 4)}): not fitted, the pose "
+                     "interpolated")  # fmt: skip
     p = r.prepared
     if p.jumps is not None:
         lines.append(f"left out  {int(p.jumps.sum())} jump samples"
