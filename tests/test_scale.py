@@ -194,6 +194,31 @@ def test_compiled_programs_are_released_before_the_map_limit():
     assert _map_counts()[0] < grown - 40
 
 
+def test_a_run_and_a_fit_drop_the_compiled_programs_near_the_map_limit(monkeypatch):
+    """A script that runs captures in a loop compiles ~1,200 memory maps' worth of programs for
+    each new marker set (measured on vicon370's walk less one or two markers), and at 65,530 XLA
+    died ("LLVM ERROR: Unable to allocate section memory", the 75th run of
+    bench_invariance.py). Near the limit (here: the kernel's count said to be at it) ``run``
+    and ``fit`` drop the compiled programs first, and the run still gives the same answer."""
+    import jax
+
+    import ikfit
+    import ikfit._cache as cache
+
+    data, _ = demo_markers(n_frames=40)
+    first = ikfit.run(data=data, config="paper", self_calibrate=False)
+    cleared = []
+    monkeypatch.setattr(cache, "_map_counts", lambda: (64_000, 65_530))
+    monkeypatch.setattr(jax, "clear_caches", lambda: cleared.append("cleared"))
+    again = ikfit.run(data=data, config="paper", self_calibrate=False)
+    assert cleared == ["cleared", "cleared"]  # run's own, and the fit's
+    np.testing.assert_array_equal(again.fit.channels, first.fit.channels)
+    monkeypatch.setattr(cache, "_map_counts", lambda: (1_000, 65_530))
+    cleared.clear()
+    ikfit.run(data=data, config="paper", self_calibrate=False)
+    assert cleared == []
+
+
 def test_a_run_from_a_file_holds_one_float32_copy_of_its_markers(tmp_path):
     # A long trial's markers are held once, as the prepared float32 copy the fit reads (the
     # capture as read is not kept: an hour of it is 0.5 GB): the result keeps the capture's

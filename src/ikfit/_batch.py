@@ -154,9 +154,6 @@ def run_trial(inp: str, out: str, config=None, cache: str | bool | None = None,
     default one, ``None`` to leave JAX's setting alone; ``options``: the ``RunOptions`` of
     every trial; ``extras``: the other outputs to write beside the BVH, see :func:`batch`)."""
     t0 = time.perf_counter()
-    from ._cache import release_compiled_if_crowded
-
-    release_compiled_if_crowded()  # a worker meeting many marker sets compiles many programs
     if cache is not None:  # a worker process (or the CLI's): set up as ikfit run sets up
         from ._blas import scipy_lapack_alone
         from ._cache import enable_compilation_cache, return_freed_memory

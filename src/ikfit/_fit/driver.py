@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _exported
+from .._cache import release_compiled_if_crowded
 from .._errors import IkfitError
 from .._exported import filter_jit
 from .._kinematics import MarkerModel
@@ -450,6 +451,7 @@ def drive(setups: Sequence[_Setup], options: SolverOptions, *, progress=None,
     seconds: what the first chunk's call spent tracing, lowering, compiling or loading its
     program, not running it (``_exported.compile_seconds``); 0 when this process had it
     already, frames/s of the chunks after the first or None)."""
+    release_compiled_if_crowded()  # a script fitting many models in one process (``run``'s note)
     s0 = setups[0]
     cast = to_device(s0.dtype)
     total = max(s.n_rows for s in setups)

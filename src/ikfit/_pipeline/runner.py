@@ -11,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from .. import _exported
+from .._cache import release_compiled_if_crowded
 from .._calibrate import Subject
 from .._clusters import Proposal
 from .._config import Config, method_config, with_overrides
@@ -138,6 +139,10 @@ def run(
     forces it on or off. The result's ``ok`` / ``problems`` say whether the fit is plausible; an
     implausible fit is still written (for inspection) and warned about."""
     t0, wall0 = time.perf_counter(), time.time()
+    # a script that runs many captures in one process (each new marker set or length compiles
+    # ~1,200 memory maps' worth of programs) would crash inside XLA at the kernel's map limit
+    # after ~50 of them: past 60 % of it the compiled programs are dropped first
+    release_compiled_if_crowded()
     chosen, reread = None, None
     cfg = None if config is None else resolve_config(config)
     if data is None:
