@@ -3,6 +3,8 @@ the rigid motion lives), joint limits as per-channel bounds, and each channel's 
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 
 from .._fk import marker_world, world_transforms
@@ -108,22 +110,20 @@ def locked_channels(model: MarkerModel, options: SolverOptions) -> np.ndarray:
     return np.flatnonzero(_at_rest(model, options)).astype(np.int64)
 
 
-def unseen_frames(moves: np.ndarray, valid: np.ndarray,
+def unseen_frames(moves: np.ndarray, valid: Iterable[np.ndarray],
                   free: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:  # fmt: skip
     """``(channels, seen)`` for each set of ``free`` channels that move the same markers (a
     joint's, and a chain's above one segment) when some frames see none of those markers:
-    ``seen`` (frames,) bool, from ``valid`` ((frames, markers) bool, the marker seen) and
-    ``moves`` (``MarkerModel.channel_mask``). There those channels' values are no measurement
-    (the fit holds what came before). Channels in index order: a set's first is its topmost
-    joint's."""
+    ``seen`` (frames,) bool, from ``valid`` (blocks of consecutive frames, each (frames,
+    markers) bool: the marker seen; no trial-sized copy) and ``moves``
+    (``MarkerModel.channel_mask``). There those channels' values are no measurement (the fit
+    holds what came before). Channels in index order: a set's first is its topmost joint's."""
     mask = np.asarray(moves)[:, free]  # (markers, free): the markers each channel moves
     groups, inverse = np.unique(mask.T, axis=0, return_inverse=True)
     inverse = np.ravel(inverse)
     g = groups.T.astype(np.float32)
-    seen = np.empty((valid.shape[0], len(groups)), dtype=bool)
-    for start in range(0, valid.shape[0], 8192):  # blocks: no trial-sized float temporaries
-        seen[start : start + 8192] = valid[start : start + 8192].astype(np.float32) @ g > 0
-    return [(free[inverse == k], seen[:, k].copy()) for k in range(len(groups))
+    seen = np.concatenate([v.astype(np.float32) @ g > 0 for v in valid])  # (frames, groups)
+    return [(free[inverse == k], seen[:, k]) for k in range(len(groups))
             if groups[k].any() and not seen[:, k].all()]  # fmt: skip
 
 

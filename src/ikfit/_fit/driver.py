@@ -58,7 +58,7 @@ from .channels import (
 )
 from .options import SolverOptions
 from .problem import _align_layout, _make_solver, _Problem, _Static, to_device
-from .result import FitResult, residual_mm
+from .result import FitResult, frame_blocks, residual_mm
 from .scan import _fit_chunk, _scan_chunk, no_warm
 
 MIN_MARKERS = 3  # fewer markers than this in a frame: the pose is held, not fitted
@@ -357,7 +357,7 @@ class _Outputs:
         if not fitted.any():
             return
         s = self.s
-        for cols, seen in [(s.free, fitted)] + unseen_frames(s.problem.mask.a, s.valid, s.free):
+        for cols, seen in [(s.free, fitted)] + unseen_frames(s.problem.mask.a, frame_blocks(s.valid), s.free):
             seen = seen & fitted
             if seen.all() or not seen.any():
                 continue

@@ -441,7 +441,7 @@ def unseen_stretches(result: FitResult, positions: np.ndarray, rate: float) -> l
     ``UNSEEN_RUN_S`` (``positions``: the fitted markers, NaN where not seen): their values there
     are interpolated from the frames that see them (the scan's ``finish``), not measured. A
     joint below one named for the same frames is not named again."""
-    valid = np.concatenate([np.isfinite(b).all(axis=2) for b in frame_blocks(positions)])
+    valid = (np.isfinite(b).all(axis=2) for b in frame_blocks(positions))
     fitted = result.fitted
     labels = result.model.skeleton.channel_labels()
     sk = result.model.skeleton
