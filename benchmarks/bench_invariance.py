@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 import ikfit
+from ikfit._synth_layouts import turned_on_floor
 from ikfit._units import unit_scale
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -47,23 +48,11 @@ FILES = {
 }
 
 
-def turned(data, deg: float, shift_mm: tuple[float, float]):
-    """``data`` turned ``deg`` about its vertical and moved along the floor (its unit)."""
-    up = "xyz".index(data.up or "y")
-    i, j = [k for k in range(3) if k != up]
-    a = np.radians(deg)
-    R = np.eye(3)
-    R[i, i], R[i, j], R[j, i], R[j, j] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a)
-    shift = np.zeros(3)
-    shift[i], shift[j] = shift_mm
-    return data.replace(positions=data.positions @ R.T + shift / unit_scale(data.unit, "mm"))
-
-
 def changes(data, *, rates: bool, drops: bool, names: tuple[str, ...]):
     """(name, changed data, frames of the base answer, frames of the changed answer)."""
     p, n = data.positions, data.n_frames
     every = slice(None)
-    yield "turned 137 deg, moved 4.7 m", turned(data, 137.0, (4000.0, -2500.0)), every, every
+    yield "turned 137 deg, moved 4.7 m", turned_on_floor(data, 137.0, (4000.0, -2500.0)), every, every
     yield "in metres", data.replace(positions=p / 1000.0 * unit_scale(data.unit, "mm"),
                                     unit="m"), every, every  # fmt: skip
     yield "in inches", data.replace(positions=p / 25.4 * unit_scale(data.unit, "mm"),

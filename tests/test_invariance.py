@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import ikfit
+from ikfit._synth_layouts import turned_on_floor
 from ikfit._units import unit_scale
 
 
@@ -40,19 +41,8 @@ def capture(data_dir):
     return data, _joint_angles(_run(data))
 
 
-def _turned(data, deg, shift_mm):
-    up = "xyz".index(data.up)
-    i, j = [k for k in range(3) if k != up]
-    a = np.radians(deg)
-    R = np.eye(3)
-    R[i, i], R[i, j], R[j, i], R[j, j] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a)
-    shift = np.zeros(3)
-    shift[i], shift[j] = shift_mm
-    return data.replace(positions=data.positions @ R.T + shift / unit_scale(data.unit, "mm"))
-
-
 CHANGES = {
-    "turned 137 deg, moved 4.7 m": lambda d: _turned(d, 137.0, (4000.0, -2500.0)),
+    "turned 137 deg, moved 4.7 m": lambda d: turned_on_floor(d, 137.0, (4000.0, -2500.0)),
     "in metres": lambda d: d.replace(positions=d.positions * unit_scale(d.unit, "m"), unit="m"),
     "in inches": lambda d: d.replace(positions=d.positions * unit_scale(d.unit, "in"), unit="in"),
     "columns in another order": lambda d: d.replace(

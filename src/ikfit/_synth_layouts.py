@@ -16,8 +16,9 @@ same poses:
 Each returns ``(skeleton, channels)``; channels are BVH values (degrees, skeleton units).
 
 And the same markers under another lab's names: :func:`qualisys_names` (Plug-in Gait's
-``LASI`` ... as a Qualisys / IOR lab names the same points, ``L_IAS`` ...), and under a
-mirrored labelling: :func:`swapped_sides` (every left label the right's).
+``LASI`` ... as a Qualisys / IOR lab names the same points, ``L_IAS`` ...), under a
+mirrored labelling: :func:`swapped_sides` (every left label the right's), and elsewhere in the
+lab: :func:`turned_on_floor`.
 """
 
 from __future__ import annotations
@@ -110,3 +111,17 @@ def swapped_sides(names: Sequence[str]) -> tuple[str, ...]:
     """Every name's leading ``L`` a ``R`` and back (``LASI`` <-> ``RASI``, ``L.Heel`` <->
     ``R.Heel``): a capture labelled as its own mirror image."""
     return tuple({"L": "R", "R": "L"}.get(n[:1], n[:1]) + n[1:] for n in names)
+
+
+def turned_on_floor(data, deg: float, shift_mm: tuple[float, float]):
+    """``data`` (MarkerData, its up axis stated, else Y) turned ``deg`` about its vertical and
+    moved ``shift_mm`` along its two floor axes (in the order x, y, z less the vertical): the
+    same motion in another place of the lab."""
+    up = "xyz".index(data.up or "y")
+    i, j = [k for k in range(3) if k != up]
+    a = np.radians(deg)
+    R = np.eye(3)
+    R[i, i], R[i, j], R[j, i], R[j, j] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a)
+    shift = np.zeros(3)
+    shift[i], shift[j] = shift_mm
+    return data.replace(positions=data.positions @ R.T + shift / unit_scale(data.unit, "mm"))
