@@ -52,7 +52,8 @@ def changes(data, *, rates: bool, drops: bool, names: tuple[str, ...]):
     """(name, changed data, frames of the base answer, frames of the changed answer)."""
     p, n = data.positions, data.n_frames
     every = slice(None)
-    yield "turned 137 deg, moved 4.7 m", turned_on_floor(data, 137.0, (4000.0, -2500.0)), every, every
+    yield "turned 137 deg, moved 4.7 m", turned_on_floor(data, 137.0, (4000.0, -2500.0)), \
+        every, every  # fmt: skip
     yield "in metres", data.replace(positions=p / 1000.0 * unit_scale(data.unit, "mm"),
                                     unit="m"), every, every  # fmt: skip
     yield "in inches", data.replace(positions=p / 25.4 * unit_scale(data.unit, "mm"),
@@ -79,8 +80,9 @@ def changes(data, *, rates: bool, drops: bool, names: tuple[str, ...]):
     if drops:
         for name in names:
             keep = [k for k, m in enumerate(data.names) if m != name]
-            yield f"without {name}", data.replace(names=tuple(data.names[k] for k in keep),
-                                                  positions=p[:, keep].copy()), every, every  # fmt: skip
+            less = data.replace(names=tuple(data.names[k] for k in keep),
+                                positions=p[:, keep].copy())  # fmt: skip
+            yield f"without {name}", less, every, every
 
 
 def joint_angles(result) -> tuple[np.ndarray, list[str]]:

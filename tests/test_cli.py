@@ -158,12 +158,13 @@ def test_labels_with_a_subject_prefix_fit_as_the_plain_names(demo, tmp_path, cap
     assert main(["run", str(plain)]) == 0
     assert main(["run", str(prefixed)]) == 0
     capsys.readouterr()
-    a, b = read_bvh(plain.with_suffix(".bvh"), unit="in"), read_bvh(prefixed.with_suffix(".bvh"), unit="in")
+    a = read_bvh(plain.with_suffix(".bvh"), unit="in")
+    b = read_bvh(prefixed.with_suffix(".bvh"), unit="in")
     np.testing.assert_array_equal(a.motion, b.motion)
     two = tmp_path / "two.trc"
-    write_trc(two, MarkerData(tuple("A:" + n for n in data.names) + tuple("B:" + n for n in data.names),
-                              np.concatenate([data.positions, data.positions + 1000.0], axis=1),
-                              data.rate, up=data.up))  # fmt: skip
+    names = tuple("A:" + n for n in data.names) + tuple("B:" + n for n in data.names)
+    both = np.concatenate([data.positions, data.positions + 1000.0], axis=1)
+    write_trc(two, MarkerData(names, both, data.rate, up=data.up))
     err = _fails(capsys, ["run", str(two)])
     assert "marker " in err and "is in the file 2 times" in err and "several subjects" in err
     assert not two.with_suffix(".bvh").exists()

@@ -44,7 +44,7 @@ def result_numbers(r: RunResult) -> dict:
     flags = {
         "limit": _frames(f.at_limit.any(axis=1)) if f.at_limit is not None else [],
         "not_converged": _frames(~f.converged & ~sparse),
-        "held_few_markers": _frames(sparse),  # fewer than 3 markers: not fitted, the pose interpolated
+        "held_few_markers": _frames(sparse),  # fewer than 3 markers: not fitted, interpolated
     }
     p = r.prepared
     if p.jumps is not None:

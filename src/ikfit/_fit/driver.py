@@ -357,7 +357,8 @@ class _Outputs:
         if not fitted.any():
             return
         s = self.s
-        for cols, seen in [(s.free, fitted)] + unseen_frames(s.problem.mask.a, frame_blocks(s.valid), s.free):
+        unseen = unseen_frames(s.problem.mask.a, frame_blocks(s.valid), s.free)
+        for cols, seen in [(s.free, fitted)] + unseen:
             seen = seen & fitted
             if seen.all() or not seen.any():
                 continue

@@ -30,7 +30,8 @@ class FitResult:
     # frames/s of the chunks after the first (compiled; None for a trial of one chunk, whose
     # first call compiles and runs the whole scan, inseparably)
     steady_fps: float | None = None
-    # (frames,) bool: fewer than MIN_MARKERS markers, not fitted (the pose interpolated, not converged)
+    # (frames,) bool: fewer than MIN_MARKERS markers, not fitted (the pose interpolated, not
+    # converged)
     sparse: np.ndarray | None = None
 
     @functools.cached_property
