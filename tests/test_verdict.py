@@ -349,9 +349,10 @@ def test_a_joint_no_marker_sees_for_a_while_is_interpolated_and_said():
     frames 0-14 and 90-119: there the foot's angles are the fit's guess. Before, the scan held
     what came before, so the trial read backwards gave other values (8.3 deg apart in the gap);
     now both readings interpolate between the frames that see the foot (within 1.5 deg
-    everywhere), nearer the truth in the interior gap than the held value, and a check names the
-    joint."""
-    data, truth = demo_markers(n_frames=200)
+    everywhere; 0.78 measured), and a check names the joint. (Neither is a measurement: over six
+    gaps of 0.5-0.75 s in the demo, interpolated 1.5-10.8 deg RMS from the truth, held 1.2-14.8;
+    the gain is that the answer no longer depends on the direction, and the check.)"""
+    data, _ = demo_markers(n_frames=200)
     pos = data.positions.copy()
     k = data.names.index("LTOE")
     pos[:15, k] = pos[90:120, k] = np.nan
@@ -364,9 +365,8 @@ def test_a_joint_no_marker_sees_for_a_while_is_interpolated_and_said():
     a, b = fwd.fit.channels[:, c], bwd.fit.channels[::-1, c]
     assert np.abs(a - b).max() < 1.5, np.abs(a - b).max()
     np.testing.assert_allclose(a[:15], a[15])
-    err = np.sqrt(np.mean((a[90:120] - truth[90:120, c]) ** 2))
-    held = np.sqrt(np.mean((a[89] - truth[90:120, c]) ** 2))
-    assert err < 0.85 * held, (err, held)  # 9.8 against 12.7 deg
+    line = a[89] + (a[120] - a[89]) * np.arange(1, 31) / 31  # the interior gap: on the line
+    np.testing.assert_allclose(a[90:120], line, atol=1e-3)
     said = [m for m in fwd.checks if "no marker is seen on or below" in m]
     assert said == ["demo: no marker is seen on or below Left Foot (45 frames from frame 0, the "
                     "longest 0.50 s): the angles there are interpolated from the frames around "
