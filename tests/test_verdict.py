@@ -90,6 +90,30 @@ def test_a_frame_without_markers_is_held_and_not_converged():
     assert r.ok  # a few held frames are the capture's, not a failure of the fit
 
 
+def test_a_stretch_without_markers_is_said_interpolated():
+    """Every marker gone for a third of a second (the subject out of the volume, a camera
+    dropout): the whole pose there is interpolated, and a check says so with its frames. Before,
+    only the summary's count said it and the run read "ok" with no check; a joint unseen as long
+    was already a check. Five frames (83 ms) are a gap fill and say nothing."""
+    data, _ = demo_markers(n_frames=120)
+    pos = data.positions.copy()
+    pos[40:60] = np.nan
+    pos[90:95] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = ikfit.run(data=data.replace(positions=pos), config="paper")
+    assert r.ok and np.array_equal(np.flatnonzero(r.fit.sparse), np.r_[40:60, 90:95])
+    assert r.checks == ("demo: fewer than 3 markers are seen in 25 frames from frame 40 (the "
+                        "longest run 0.33 s): the whole pose there is interpolated from the "
+                        "frames around them (held before the first fitted frame and after the "
+                        "last), not measured",)  # fmt: skip
+    short = pos.copy()
+    short[40:60] = data.positions[40:60]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert not ikfit.run(data=data.replace(positions=short), config="paper").checks
+
+
 def _misplaced(cfg, mm: float, seed: int = 1):
     """``cfg`` with every marker offset moved ``mm`` in a random direction: a nominal model that
     misses the subject's markers."""

@@ -58,11 +58,8 @@ from .channels import (
 )
 from .options import SolverOptions
 from .problem import _align_layout, _make_solver, _Problem, _Static, to_device
-from .result import FitResult, frame_blocks, residual_mm
+from .result import MIN_MARKERS, FitResult, frame_blocks, residual_mm
 from .scan import _fit_chunk, _scan_chunk, no_warm
-
-MIN_MARKERS = 3  # fewer markers than this in a frame: the pose is held, not fitted
-
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class _Plan:

@@ -106,6 +106,7 @@ class FitResult:
         return sorted(items, key=lambda kv: -kv[1])[:n]
 
 
+MIN_MARKERS = 3  # fewer markers than this in a frame: not fitted, the pose interpolated
 FRAME_BLOCK = 8192  # frames a block for the whole-trial summaries
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from .._calibrate import FIGURE_RANGE
 from .._errors import IkfitError
 from .._fit.channels import channel_limits, locked_channels, marker_moves, unseen_frames
-from .._fit.result import FRAME_BLOCK, FitResult, frame_blocks
+from .._fit.result import FRAME_BLOCK, MIN_MARKERS, FitResult, frame_blocks
 from .._fk import world_transforms
 from .._kinematics import model_markers_batch
 from .._markers import MarkerData
@@ -426,26 +426,38 @@ UNSEEN_RUN_S = 0.1  # a joint no marker sees for this long in a row is named (sh
 class Unseen:
     """A joint no marker on or below it sees in some fitted frames (``unseen_stretches``)."""
 
-    joint: str
-    frames: int  # fitted frames without a marker seen on or below the joint
+    joint: str | None  # None: the whole figure, frames with too few markers to fit at all
+    frames: int  # fitted frames without a marker seen on or below the joint (None: not fitted)
     first: int  # the first of them
     longest_s: float  # the longest run of them, seconds
 
     def describe(self) -> str:
-        return (f"{self.joint} ({self.frames} frames from frame {self.first}, the longest "
-                f"{self.longest_s:.2f} s)")  # fmt: skip
+        where = f"{self.frames} frames from frame {self.first}"
+        if self.joint is None:
+            return f"{where} (the longest run {self.longest_s:.2f} s)"
+        return f"{self.joint} ({where}, the longest {self.longest_s:.2f} s)"
+
+
+def _longest_run(mask: np.ndarray) -> int:
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return int((np.flatnonzero(edges < 0) - np.flatnonzero(edges > 0)).max())
 
 
 def unseen_stretches(result: FitResult, positions: np.ndarray, rate: float) -> list[Unseen]:
     """The joints whose free channels move no marker seen in a run of fitted frames of at least
     ``UNSEEN_RUN_S`` (``positions``: the fitted markers, NaN where not seen): their values there
     are interpolated from the frames that see them (the scan's ``finish``), not measured. A
-    joint below one named for the same frames is not named again."""
+    joint below one named for the same frames is not named again. First, as joint None, the
+    frames not fitted at all (fewer than ``MIN_MARKERS`` markers: a subject out of the volume,
+    every marker gone) where they run that long: the whole pose there is interpolated."""
     valid = (np.isfinite(b).all(axis=2) for b in frame_blocks(positions))
     fitted = result.fitted
     labels = result.model.skeleton.channel_labels()
     sk = result.model.skeleton
     out: list[Unseen] = []
+    if not fitted.all() and _longest_run(~fitted) / rate >= UNSEEN_RUN_S:
+        out.append(Unseen(None, int((~fitted).sum()), int(np.argmin(fitted)),
+                          _longest_run(~fitted) / rate))  # fmt: skip
     named: list[tuple[int, np.ndarray]] = []
     for cols, seen in unseen_frames(result.model.channel_mask(), valid, result.free):
         gap = fitted & ~seen
@@ -454,8 +466,7 @@ def unseen_stretches(result: FitResult, positions: np.ndarray, rate: float) -> l
         j = sk.index(labels[cols[0]][0])
         if any(a in sk.ancestors(j) and not (gap & ~g).any() for a, g in named):
             continue
-        edges = np.diff(np.concatenate([[0], gap.astype(np.int8), [0]]))
-        longest = int((np.flatnonzero(edges < 0) - np.flatnonzero(edges > 0)).max())
+        longest = _longest_run(gap)
         if longest / rate >= UNSEEN_RUN_S:
             named.append((j, gap))
             out.append(Unseen(sk.names[j], int(gap.sum()), int(np.argmax(gap)), longest / rate))
@@ -502,6 +513,11 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
         gone = f" (missing from the file: {few(missing, 6)})" if missing else ""
         out.append(f"{where}no marker sits on or below {few(unmeasured, 6)}{gone}: their angles "
                    "are written at rest (0), not measured")  # fmt: skip
+    if unseen and unseen[0].joint is None:
+        out.append(f"{where}fewer than {MIN_MARKERS} markers are seen in {unseen[0].describe()}: "
+                   "the whole pose there is interpolated from the frames around them (held "
+                   "before the first fitted frame and after the last), not measured")  # fmt: skip
+        unseen = unseen[1:]
     if unseen:
         shown = ", ".join(u.describe() for u in unseen[:4])
         more = f" and {len(unseen) - 4} more" if len(unseen) > 4 else ""
