@@ -20,7 +20,8 @@ def format_summary(r: RunResult) -> str:
         f"config     {r.config.name or r.config.path}  ({len(r.prepared.model.names)} markers used, "
         f"skeleton {len(r.skeleton.joint_names)} joints, {r.skeleton.unit})",
         *([f"subject    {r.calibration}"] if r.calibration else []),
-        f"frames     {f.n_frames} at {r.rate:g} Hz ({f.n_frames / r.rate:.2f} s)",
+        f"frames     {f.n_frames} at {r.rate:g} Hz ({f.n_frames / r.rate:.2f} s), numbered from 0 "
+        f"here and in the checks (the file's frame {r.capture.first_frame} is frame 0)",
         f"method     {f.method}",
         f"marker RMS {f.rms_mm():.2f} mm   max {f.max_mm():.2f} mm",
         "worst      " + ", ".join(f"{n} {v:.2f} mm" for n, v in f.worst_markers(3)),
