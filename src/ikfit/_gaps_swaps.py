@@ -10,14 +10,16 @@ as :class:`ikfit._markers.MarkerData` holds them. Flags are ``(frames, markers)`
   (:func:`rigid_partners`), so that a fast real motion, which moves the partner with it, is not
   taken for a jump.
 - :func:`detect_swaps`: two markers that trade labels for a stretch of frames (left/right pairs
-  by name, and each marker's nearest neighbour), found by tracking the pair with a constant-
-  velocity prediction and asking, frame by frame, which labelling the motion supports.
+  by name, each marker's nearest neighbour, and any two seen to trade places in a frame), found
+  by tracking the pair with a constant-velocity prediction and asking, frame by frame, which
+  labelling the motion supports.
 - :func:`gap_report`: per marker, the share of frames seen and every gap (start, length).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -39,6 +41,7 @@ __all__ = [
     "gap_report",
     "mask_flagged",
     "rigid_partners",
+    "trading_pairs",
 ]
 
 ACCEL_GATE = 100.0
@@ -347,6 +350,59 @@ def candidate_pairs(
     return sorted(pairs)
 
 
+TRADERS_MAX = 12  # markers leaving their paths in one frame beyond which no pair is tried
+TRADE_NOISE_K = 8.0  # a trade's miss, at least this many times the marker's median miss
+TRADE_CONFIRM = 3  # frames after a trade that must hold it too (a glitch of 1-3 frames returns)
+
+
+def trading_pairs(positions: np.ndarray, margin: float, ratio: float = 0.5) -> set[tuple[int, int]]:
+    """Index pairs ``(i, j)``, ``i < j``, that trade places in some frame ``t``, as
+    :func:`detect_swaps`' test has it on the labels as read (both markers miss their
+    constant-velocity predictions, each lands nearer the other's, and exchanging the two cuts
+    the summed miss to less than ``ratio`` of it and by more than ``margin``), and stay traded in
+    the ``TRADE_CONFIRM`` frames after it: each marker there nearer the other's path, carried on
+    from before ``t``, than its own. Two markers on different segments far apart (``LKNE`` and
+    ``LANK`` in a labelling error) are neither twins by name nor nearest neighbours, and are
+    found here; two markers that glitch in the same frame return to their paths, and are not.
+    Frames where more than ``TRADERS_MAX`` markers leave their paths (the whole capture moved)
+    are not tried. A window of frames at a time: no trial-sized copy."""
+    p = _check_positions(positions)
+    n = p.shape[0]
+    out: set[tuple[int, int]] = set()
+    for t0 in range(2, n - TRADE_CONFIRM, SWAP_WINDOW):
+        t1 = min(n - TRADE_CONFIRM, t0 + SWAP_WINDOW)
+        h = np.asarray(p[t0 - 2 : t1 + TRADE_CONFIRM], float)
+        v = h[1:] - h[:-1]
+        pred, now = h[1 : t1 - t0 + 1] + v[: t1 - t0], h[2 : t1 - t0 + 2]
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a marker unseen in the window
+            miss = np.linalg.norm(now - pred, axis=-1)
+            # off its path beyond the motion's margin and far beyond its own noise (a marker's
+            # median miss in the window: 1 mm of noise misses by ~2.4 mm, every frame, at 240 Hz)
+            off = (miss > 0.5 * margin) & (miss > TRADE_NOISE_K * np.nanmedian(miss, axis=0))
+        count = off.sum(axis=1)
+        for r in np.flatnonzero((count >= 2) & (count <= TRADERS_MAX)):
+            k = np.flatnonzero(off[r])
+            # cross[x, y]: marker y's position against marker x's prediction (y under x's label)
+            cross = np.linalg.norm(now[r, k][None, :] - pred[r, k][:, None], axis=-1)
+            e = miss[r, k]
+            # the paths carried on from before the trade, and the markers, in the frames after
+            steps = np.arange(2, TRADE_CONFIRM + 2)[:, None, None]
+            path = h[r + 1, k][None] + steps * v[r, k][None]
+            later = h[r + 3 : r + 3 + TRADE_CONFIRM, k]
+            for x in range(k.size):
+                for y in range(x + 1, k.size):
+                    fx, fy, keep = cross[x, y], cross[y, x], e[x] + e[y]
+                    if not (fx < e[x] and fy < e[y] and fx + fy < ratio * keep
+                            and keep - (fx + fy) > margin):  # fmt: skip
+                        continue
+                    own = np.linalg.norm(later[:, [x, y]] - path[:, [x, y]], axis=-1)
+                    other = np.linalg.norm(later[:, [y, x]] - path[:, [x, y]], axis=-1)
+                    if (other < own).all():  # NaN (a marker unseen there): not confirmed
+                        out.add((int(k[x]), int(k[y])))
+    return out
+
+
 def detect_swaps(
     names: Sequence[str],
     positions: np.ndarray,
@@ -359,7 +415,8 @@ def detect_swaps(
 ) -> list[Swap]:
     """Frame ranges where two markers' labels are exchanged.
 
-    Each candidate pair (``pairs`` by name, default :func:`candidate_pairs`) is tracked through
+    Each candidate pair (``pairs`` by name, default :func:`candidate_pairs` and
+    :func:`trading_pairs`) is tracked through
     the trial: from the two previous frames, already relabelled where a swap was found, each
     marker's position is predicted at constant velocity; the labelling now in force is exchanged
     when the other one brings *both* markers closer to their predictions, and cuts the summed
@@ -373,8 +430,9 @@ def detect_swaps(
     rate = _check_rate(rate)
     if len(names) != p.shape[1]:
         raise IkfitError(f"{len(names)} names for {p.shape[1]} markers")
+    margin = 2.0 * accel_gate / rate**2 / unit_scale(unit, "m")  # in `unit`
     if pairs is None:
-        idx_pairs = candidate_pairs(names, p)
+        idx_pairs = sorted(set(candidate_pairs(names, p)) | trading_pairs(p, margin, ratio))
     else:
         lookup = {n: k for k, n in enumerate(names)}
         try:
@@ -383,7 +441,6 @@ def detect_swaps(
             raise IkfitError(f"swap pair names an unknown marker {e.args[0]!r}") from None
     if not idx_pairs or p.shape[0] < 3:
         return []
-    margin = 2.0 * accel_gate / rate**2 / unit_scale(unit, "m")  # in `unit`
     ii = np.array([a for a, _ in idx_pairs])
     jj = np.array([b for _, b in idx_pairs])
     n = p.shape[0]

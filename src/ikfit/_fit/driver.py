@@ -61,6 +61,7 @@ from .problem import _align_layout, _make_solver, _Problem, _Static, to_device
 from .result import MIN_MARKERS, FitResult, frame_blocks, residual_mm
 from .scan import _fit_chunk, _scan_chunk, no_warm
 
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class _Plan:
     """The scan rows of a trial: which frame each row solves and how it starts.

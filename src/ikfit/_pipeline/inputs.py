@@ -191,8 +191,9 @@ def prepare(data: MarkerData | Selection, config: Config, *, up: str | None = No
     jumps, swaps = None, ()
     if config.input_clean if clean is None else clean:
         jumps = detect_jumps(sel.positions, sel.rate, unit=sel.unit)
+        sel.positions[jumps] = np.nan  # before the swaps: two markers glitching at once, a
+        # step of each nearer the other's path, are not a trade of labels
         swaps = tuple(detect_swaps(sel.names, sel.positions, sel.rate, unit=sel.unit))
-        sel.positions[jumps] = np.nan
         for sw in swaps:
             for name in (sw.a, sw.b):
                 sel.positions[sw.start : sw.stop, sel.index(name)] = np.nan
