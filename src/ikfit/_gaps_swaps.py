@@ -40,6 +40,8 @@ __all__ = [
     "detect_swaps",
     "gap_report",
     "mask_flagged",
+    "gap_labels",
+    "returning_pairs",
     "rigid_partners",
     "trading_pairs",
 ]
@@ -403,6 +405,109 @@ def trading_pairs(positions: np.ndarray, margin: float, ratio: float = 0.5) -> s
     return out
 
 
+MATE_FRAMES = 500  # frames, spread over the trial, that choose each marker's mates
+MATES = 3  # markers a marker's distances to judge a trade across a gap
+MATE_SPREAD_MM = 25.0  # a mate's distance to the marker varies less than this (sd) over the trial
+GAP_TRADE_MM = 20.0  # a trade across a gap cuts the mates' distance change by more than this
+
+
+def returning_pairs(positions: np.ndarray) -> set[tuple[int, int]]:
+    """Index pairs ``(i, j)``, ``i < j``, that come back from a gap in the same frame (both
+    unseen in the two frames before, both seen in it; not in frames where more than
+    ``TRADERS_MAX`` markers come back): where a tracker that lost two markers may name them crossed, whichever
+    segments they are on. A window of frames at a time."""
+    p = _check_positions(positions)
+    n = p.shape[0]
+    out: set[tuple[int, int]] = set()
+    for t0 in range(2, n, SWAP_WINDOW):
+        seen = np.isfinite(np.asarray(p[t0 - 2 : min(n, t0 + SWAP_WINDOW)])).all(axis=-1)
+        back = seen[2:] & ~seen[1:-1] & ~seen[:-2]
+        count = back.sum(axis=1)
+        for r in np.flatnonzero((count >= 2) & (count <= TRADERS_MAX)):
+            k = np.flatnonzero(back[r]).tolist()
+            out.update((a, b) for x, a in enumerate(k) for b in k[x + 1 :])
+    return out
+
+
+def _distance_spread(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(markers, markers)`` twice: the spread of each two markers' distance over up to
+    ``MATE_FRAMES`` frames spread over the trial, robustly (the interquartile range / 1.35, a
+    standard deviation where the distances are normal: a stretch of swapped labels in a quarter
+    of the frames does not move it; inf where seen together in fewer than 10 of them): small for
+    two markers on one segment, whatever it does), and its median."""
+    n = p.shape[0]
+    idx = np.unique(np.linspace(0, n - 1, min(n, MATE_FRAMES)).astype(int))
+    q = np.asarray(p[idx], float)
+    d = np.linalg.norm(q[:, :, None] - q[:, None, :], axis=-1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # two markers never seen together
+        lo, hi = np.nanpercentile(d, [25, 75], axis=0)
+        usual = np.nanmedian(d, axis=0)
+    sd = (hi - lo) / 1.35
+    sd[(np.isfinite(d).sum(axis=0) < 10) | ~np.isfinite(sd)] = np.inf
+    np.fill_diagonal(sd, np.inf)
+    return sd, usual
+
+
+def gap_labels(positions: np.ndarray, idx_pairs: Sequence[tuple[int, int]], *, unit: str = "mm",
+               ratio: float = 0.5) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:  # fmt: skip
+    """For each pair, ``(frames, swapped)``: the labelling its markers carry at each frame where
+    both are seen, not both in the two frames before, and each in some frame before (they come
+    back from a gap: a tracker that loses two markers and names them crossed when they return
+    makes the commonest labelling error), where :func:`detect_swaps`' constant-velocity test
+    cannot judge. (Not the trial's first frames: a labelling is judged by its mates, and two
+    pairs of mates swapped from the start, the shoulders and the hips of the paper's markers,
+    each make the other look swapped.) Each marker has ``MATES`` mates: the other markers whose distance to it varies
+    least over the trial (robustly, under ``MATE_SPREAD_MM``: markers on its segment). A
+    labelling is judged by how far each marker's distances to its mates are from their usual
+    (median) values: swapped where exchanging the two cuts that to less than ``ratio`` and by
+    more than ``GAP_TRADE_MM``, as read where the reverse holds, not judged otherwise. A
+    distance does not change as the segment turns, so a gap of any length is judged."""
+    p = _check_positions(positions)
+    n = p.shape[0]
+    to_mm = unit_scale(unit, "mm")
+    spread, usual = _distance_spread(p)
+    spread = spread * to_mm
+    seen = np.zeros(p.shape[:2], bool)
+    step = SWAP_WINDOW * 16
+    for a in range(0, n, step):
+        seen[a : a + step] = np.isfinite(np.asarray(p[a : a + step])).all(axis=-1)
+    out: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+    for i, j in idx_pairs:
+        mates = []
+        for a, b in ((i, j), (j, i)):
+            order = [k for k in np.argsort(spread[a])
+                     if k not in (a, b) and spread[a, k] < MATE_SPREAD_MM]  # fmt: skip
+            mates.append(np.array(order[:MATES], int))
+        if not (mates[0].size and mates[1].size):
+            continue
+        both = seen[:, i] & seen[:, j]
+        history = np.ones(n, bool)  # the first two frames: the tracker's start, not judged
+        history[2:] = both[1:-1] & both[:-2]
+        t = np.flatnonzero(both & ~history)
+        t = t[t > max(np.argmax(seen[:, i]), np.argmax(seen[:, j]))]  # back: each seen before
+        if not t.size:
+            continue
+        q = np.asarray(p[t[:, None], np.r_[i, j, mates[0], mates[1]][None, :]], float)
+        qi, qj = q[:, :1], q[:, 1:2]
+        mi, mj = q[:, 2 : 2 + mates[0].size], q[:, 2 + mates[0].size :]
+
+        def miss(x, m, k, ks):  # (events,) how far x's distances to m are from k's usual ones
+            d = np.linalg.norm(x - m, axis=-1)
+            return np.nanmean(abs(d - usual[k, ks]), axis=1) * to_mm
+
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # mates unseen: no judgement
+            read = miss(qi, mi, i, mates[0]) + miss(qj, mj, j, mates[1])
+            other = miss(qj, mi, i, mates[0]) + miss(qi, mj, j, mates[1])
+            swapped = (other < ratio * read) & (read - other > GAP_TRADE_MM)
+            as_read = (read < ratio * other) & (other - read > GAP_TRADE_MM)
+        judged = swapped | as_read
+        if judged.any():
+            out[(i, j)] = (t[judged], swapped[judged])
+    return out
+
+
 def detect_swaps(
     names: Sequence[str],
     positions: np.ndarray,
@@ -432,7 +537,8 @@ def detect_swaps(
         raise IkfitError(f"{len(names)} names for {p.shape[1]} markers")
     margin = 2.0 * accel_gate / rate**2 / unit_scale(unit, "m")  # in `unit`
     if pairs is None:
-        idx_pairs = sorted(set(candidate_pairs(names, p)) | trading_pairs(p, margin, ratio))
+        idx_pairs = sorted(set(candidate_pairs(names, p)) | trading_pairs(p, margin, ratio)
+                           | returning_pairs(p))  # fmt: skip
     else:
         lookup = {n: k for k, n in enumerate(names)}
         try:
@@ -487,6 +593,29 @@ def detect_swaps(
         t0 = t + 1
     for k in np.flatnonzero(swapped):
         found.append(Swap(names[ii[k]], names[jj[k]], int(starts[k]), n))
+    # where the tracker cannot judge (the first frames, the frames after a gap), the labelling
+    # each pair carries there, told from its markers' mates: a trade wherever it differs from
+    # the one in force. The tracker's trades stand whichever labelling is in force (its test is
+    # the same with the two markers exchanged); the swaps are the stretches between trades.
+    trades: dict[tuple[str, str], set[int]] = {}
+    for s in found:
+        trades.setdefault((s.a, s.b), set()).symmetric_difference_update({s.start, s.stop} - {n})
+    for (i, j), (frames, swapped) in gap_labels(p, idx_pairs, unit=unit, ratio=ratio).items():
+        key = (names[i], names[j])
+        tracked = sorted(trades.get(key, ()))
+        state, cuts, k = False, [], 0
+        for t, label in zip(frames.tolist(), swapped.tolist(), strict=True):
+            while k < len(tracked) and tracked[k] < t:
+                state, k = not state, k + 1
+                cuts.append(tracked[k - 1])
+            if label != state:
+                state = label
+                cuts.append(t)
+        trades[key] = set(cuts + tracked[k:])
+    found = []
+    for (a, b), frames in trades.items():
+        cuts = sorted(frames) + ([n] if len(frames) % 2 else [])
+        found += [Swap(a, b, cuts[k], cuts[k + 1]) for k in range(0, len(cuts), 2)]
     return sorted(found, key=lambda s: (s.start, s.a, s.b))
 
 
