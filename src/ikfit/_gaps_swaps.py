@@ -381,7 +381,9 @@ def trading_pairs(positions: np.ndarray, margin: float, ratio: float = 0.5) -> s
             miss = np.linalg.norm(now - pred, axis=-1)
             # off its path beyond the motion's margin and far beyond its own noise (a marker's
             # median miss in the window: 1 mm of noise misses by ~2.4 mm, every frame, at 240 Hz)
-            off = (miss > 0.5 * margin) & (miss > TRADE_NOISE_K * np.nanmedian(miss, axis=0))
+            # (unseen samples as inf: a marker seen in less than half the window is not tried)
+            usual = np.median(np.where(np.isfinite(miss), miss, np.inf), axis=0)
+            off = (miss > 0.5 * margin) & (miss > TRADE_NOISE_K * usual)
         count = off.sum(axis=1)
         for r in np.flatnonzero((count >= 2) & (count <= TRADERS_MAX)):
             k = np.flatnonzero(off[r])
@@ -407,7 +409,7 @@ def trading_pairs(positions: np.ndarray, margin: float, ratio: float = 0.5) -> s
 
 MATE_FRAMES = 500  # frames, spread over the trial, that choose each marker's mates
 MATES = 3  # markers a marker's distances to judge a trade across a gap
-MATE_SPREAD_MM = 25.0  # a mate's distance to the marker varies less than this (sd) over the trial
+MATE_SPREAD_MM = 15.0  # a mate's distance to the marker varies less than this (sd) over the trial
 GAP_TRADE_MM = 20.0  # a trade across a gap cuts the mates' distance change by more than this
 
 
@@ -449,63 +451,244 @@ def _distance_spread(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return sd, usual
 
 
-def gap_labels(positions: np.ndarray, idx_pairs: Sequence[tuple[int, int]], *, unit: str = "mm",
-               ratio: float = 0.5) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:  # fmt: skip
-    """For each pair, ``(frames, swapped)``: the labelling its markers carry at each frame where
-    both are seen, not both in the two frames before, and each in some frame before (they come
-    back from a gap: a tracker that loses two markers and names them crossed when they return
-    makes the commonest labelling error), where :func:`detect_swaps`' constant-velocity test
-    cannot judge. (Not the trial's first frames: a labelling is judged by its mates, and two
-    pairs of mates swapped from the start, the shoulders and the hips of the paper's markers,
-    each make the other look swapped.) Each marker has ``MATES`` mates: the other markers whose distance to it varies
-    least over the trial (robustly, under ``MATE_SPREAD_MM``: markers on its segment). A
-    labelling is judged by how far each marker's distances to its mates are from their usual
-    (median) values: swapped where exchanging the two cuts that to less than ``ratio`` and by
-    more than ``GAP_TRADE_MM``, as read where the reverse holds, not judged otherwise. A
-    distance does not change as the segment turns, so a gap of any length is judged."""
-    p = _check_positions(positions)
-    n = p.shape[0]
-    to_mm = unit_scale(unit, "mm")
-    spread, usual = _distance_spread(p)
-    spread = spread * to_mm
-    seen = np.zeros(p.shape[:2], bool)
-    step = SWAP_WINDOW * 16
-    for a in range(0, n, step):
-        seen[a : a + step] = np.isfinite(np.asarray(p[a : a + step])).all(axis=-1)
-    out: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
-    for i, j in idx_pairs:
+class _Mates:
+    """Each marker's ``MATES`` mates: the other markers whose distance to it varies least over
+    the trial (robustly, under ``MATE_SPREAD_MM``: markers on its segment, whatever it does),
+    and the labelling of a pair judged by them at given frames (``judge``)."""
+
+    def __init__(self, p: np.ndarray, unit: str, ratio: float):
+        self.p, self.to_mm, self.ratio = p, unit_scale(unit, "mm"), ratio
+        spread, self.usual = _distance_spread(p)
+        self.spread = spread * self.to_mm
+
+    def of(self, i: int, j: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """(i's mates, j's mates), neither of them i or j; None where one has none."""
         mates = []
         for a, b in ((i, j), (j, i)):
-            order = [k for k in np.argsort(spread[a])
-                     if k not in (a, b) and spread[a, k] < MATE_SPREAD_MM]  # fmt: skip
+            order = [k for k in np.argsort(self.spread[a])
+                     if k not in (a, b) and self.spread[a, k] < MATE_SPREAD_MM]  # fmt: skip
             mates.append(np.array(order[:MATES], int))
-        if not (mates[0].size and mates[1].size):
-            continue
+        return (mates[0], mates[1]) if mates[0].size and mates[1].size else None
+
+    def judge(self, i: int, j: int, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(swapped, as read), each ``(frames,)`` bool, neither where not judged: how far each
+        marker's distances to its mates are from their usual (median) values, as read and with
+        the two exchanged; a labelling holds where the other misses by less than ``ratio`` of it
+        and by more than ``GAP_TRADE_MM``."""
+        read, other = self.misses(i, j, frames)
+        with np.errstate(invalid="ignore"):
+            swapped = (other < self.ratio * read) & (read - other > GAP_TRADE_MM)
+            as_read = (read < self.ratio * other) & (other - read > GAP_TRADE_MM)
+        return swapped, as_read
+
+    def misses(self, i: int, j: int, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(as read, exchanged), each ``(frames,)`` mm: how far the two markers' distances to
+        their mates are from the usual ones (a mean over its mates, the steadiest weighted most),
+        summed over the two (NaN where not judged)."""
+        mates = self.of(i, j)
+        if mates is None or not len(frames):
+            return np.full(len(frames), np.nan), np.full(len(frames), np.nan)
+        mi_, mj_ = mates
+        q = np.asarray(self.p[frames[:, None], np.r_[i, j, mi_, mj_][None, :]], float)
+        qi, qj, mi, mj = q[:, :1], q[:, 1:2], q[:, 2 : 2 + mi_.size], q[:, 2 + mi_.size :]
+
+        def miss(x, m, k, ks):  # (frames,) how far x's distances to m are from k's usual ones,
+            # weighted by the mates' steadiness (1 / spread**2, the spread at least 1 mm)
+            off = abs(np.linalg.norm(x - m, axis=-1) - self.usual[k, ks]) * self.to_mm
+            w = np.where(np.isfinite(off), 1.0 / np.maximum(self.spread[k, ks], 1.0) ** 2, 0.0)
+            return np.nansum(off * w, axis=1) / w.sum(axis=1)
+
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # mates unseen: no judgement
+            read = miss(qi, mi, i, mi_) + miss(qj, mj, j, mj_)
+            other = miss(qj, mi, i, mi_) + miss(qi, mj, j, mj_)
+        return read, other
+
+
+def _seen(p: np.ndarray) -> np.ndarray:
+    """``(frames, markers)`` bool, a block of frames at a time."""
+    seen = np.zeros(p.shape[:2], bool)
+    step = SWAP_WINDOW * 16
+    for a in range(0, p.shape[0], step):
+        seen[a : a + step] = np.isfinite(np.asarray(p[a : a + step])).all(axis=-1)
+    return seen
+
+
+def gap_labels(positions: np.ndarray, idx_pairs: Sequence[tuple[int, int]], *, unit: str = "mm",
+               ratio: float = 0.5, margin: float | None = None, mates: _Mates | None = None,
+               seen: np.ndarray | None = None) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:  # fmt: skip
+    """For each pair, ``(frames, codes)`` at each frame where both are seen, not both in the two
+    frames before, and each in some frame before (they come back from a gap: a tracker that
+    loses two markers and names them crossed when they return makes the commonest labelling
+    error), where :func:`detect_swaps`' constant-velocity test cannot judge. Judged first, where
+    each marker's last two frames seen are adjacent, by its path carried across the gap at that
+    velocity (``margin``: :func:`detect_swaps`' for one frame, ``g**2 / 2`` times it for a gap of
+    ``g``, so it judges short gaps only): ``TRADED`` or ``KEPT``, against the labelling in force
+    before the gap; else by their mates (``_Mates.judge``: a distance does not change as the
+    segment turns, so a gap of any length is judged): ``SWAPPED`` or ``AS_READ``, whatever came
+    before. Frames neither judges are left out."""
+    p = _check_positions(positions)
+    n = p.shape[0]
+    mates = _Mates(p, unit, ratio) if mates is None else mates
+    seen = _seen(p) if seen is None else seen
+    frames = np.arange(n)
+
+    def last_seen(k):  # the last frame before each frame where marker k is seen (-1: none)
+        last = np.maximum.accumulate(np.where(seen[:, k], frames, -1))
+        return np.concatenate([[-1], last[:-1]])
+
+    wobble = _path_wobble(p) if margin is not None else None
+    out: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+    for i, j in idx_pairs:
         both = seen[:, i] & seen[:, j]
-        history = np.ones(n, bool)  # the first two frames: the tracker's start, not judged
+        history = np.ones(n, bool)  # the first two frames: the tracker's start, not judged here
         history[2:] = both[1:-1] & both[:-2]
         t = np.flatnonzero(both & ~history)
         t = t[t > max(np.argmax(seen[:, i]), np.argmax(seen[:, j]))]  # back: each seen before
         if not t.size:
             continue
-        q = np.asarray(p[t[:, None], np.r_[i, j, mates[0], mates[1]][None, :]], float)
-        qi, qj = q[:, :1], q[:, 1:2]
-        mi, mj = q[:, 2 : 2 + mates[0].size], q[:, 2 + mates[0].size :]
-
-        def miss(x, m, k, ks):  # (events,) how far x's distances to m are from k's usual ones
-            d = np.linalg.norm(x - m, axis=-1)
-            return np.nanmean(abs(d - usual[k, ks]), axis=1) * to_mm
-
-        with np.errstate(invalid="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # mates unseen: no judgement
-            read = miss(qi, mi, i, mates[0]) + miss(qj, mj, j, mates[1])
-            other = miss(qj, mi, i, mates[0]) + miss(qi, mj, j, mates[1])
-            swapped = (other < ratio * read) & (read - other > GAP_TRADE_MM)
-            as_read = (read < ratio * other) & (other - read > GAP_TRADE_MM)
-        judged = swapped | as_read
+        swapped, as_read = mates.judge(i, j, t)
+        code = np.where(swapped, SWAPPED, np.where(as_read, AS_READ, -1))
+        if margin is not None:
+            (pi, gi), (pj, gj) = (_carried(p, k, t, last_seen(k)) for k in (i, j))
+            now = np.asarray(p[t[:, None], np.array([[i, j]])], float)
+            ei, ej = _dist(now[:, 0], pi), _dist(now[:, 1], pj)  # each on its own path
+            fi, fj = _dist(now[:, 1], pi), _dist(now[:, 0], pj)  # each on the other's
+            g = np.maximum(gi, gj)
+            room = np.minimum(0.5 * g**2 * margin,
+                              PATH_SAFETY * (g + 0.5 * g**2) * (wobble[i] + wobble[j]))  # fmt: skip
+            with np.errstate(invalid="ignore"):  # NaN: a marker without a path, not judged
+                traded = (fi < ei) & (fj < ej) & (fi + fj < ratio * (ei + ej)) \
+                    & (ei + ej - fi - fj > room)  # fmt: skip
+                kept = (ei < fi) & (ej < fj) & (ei + ej < ratio * (fi + fj)) \
+                    & (fi + fj - ei - ej > room)  # fmt: skip
+            code = np.where(traded, TRADED, np.where(kept, KEPT, code))
+        judged = code >= 0
         if judged.any():
-            out[(i, j)] = (t[judged], swapped[judged])
+            out[(i, j)] = (t[judged], code[judged])
     return out
+
+
+AS_READ, SWAPPED, KEPT, TRADED = 0, 1, 2, 3  # gap_labels' codes
+
+
+def _dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(a - b, axis=-1)
+
+
+PATH_SAFETY = 3.0  # a path carried over a gap misses by up to this times what its wobble says
+
+
+def _path_wobble(p: np.ndarray) -> np.ndarray:
+    """``(markers,)`` the 95th percentile of each marker's one-frame constant-velocity miss, in
+    ``p``'s unit, over up to ``PARTNER_FRAMES`` frames in windows spread over the trial (inf
+    where never judged): what its noise and acceleration make a path carried ``g`` frames miss
+    by, times about ``g + g**2 / 2`` (the velocity's error grows with ``g``, the acceleration's
+    with its square)."""
+    n = p.shape[0]
+    win = min(n, 50)
+    count = max(1, min(PARTNER_FRAMES, n) // max(win, 1))
+    starts = np.unique(np.linspace(0, n - win, count).astype(int))
+    d2 = np.concatenate([np.diff(np.asarray(p[a : a + win], float), 2, axis=0) for a in starts])
+    miss = np.linalg.norm(d2, axis=-1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a marker never seen three in a row
+        out = np.nanpercentile(miss, 95, axis=0) if miss.size else np.full(p.shape[1], np.inf)
+    return np.where(np.isfinite(out), out, np.inf)
+
+
+def _carried(p: np.ndarray, k: int, t: np.ndarray, last: np.ndarray):
+    """(positions, frames carried): marker ``k``'s path at frames ``t`` carried on from its last
+    two frames seen before them, where they are adjacent, at their velocity (NaN and inf where
+    they are not), and how many frames it was carried."""
+    s = last[t]
+    s2 = np.where(s >= 0, last[np.maximum(s, 0)], -1)
+    ok = (s >= 0) & (s2 == s - 1)  # the velocity of two adjacent frames
+    s, s2 = np.where(ok, s, 0), np.where(ok, s2, 0)
+    a, b = np.asarray(p[s, k], float), np.asarray(p[s2, k], float)
+    step = np.where(ok, s - s2, 1)[:, None]
+    carried = (t - s).astype(float)
+    pos = a + (a - b) / step * carried[:, None]
+    pos[~ok] = np.nan
+    return pos, np.where(ok, carried, np.inf)
+
+
+JUDGED_FRAMES = 20  # frames of each stretch between trades whose labelling the mates judge
+
+
+def _trades(
+    tracked: list[int], judged: tuple[np.ndarray, np.ndarray] | None, first: bool
+) -> list[int]:
+    """The frames where a pair's labels trade (sorted; 0 where they start swapped): the
+    tracker's ``tracked``; ``gap_labels``' ``TRADED`` frames; and its ``SWAPPED`` and ``AS_READ``
+    frames where they differ from the labelling in force, reading from ``first`` (swapped or
+    not)."""
+    state, cuts, k = first, [0] if first else [], 0
+    frames, codes = judged if judged is not None else ((), ())
+    for t, code in zip(list(frames), list(codes), strict=True):
+        while k < len(tracked) and tracked[k] < t:
+            state, k = not state, k + 1
+            cuts.append(tracked[k - 1])
+        if code == TRADED or (code in (AS_READ, SWAPPED) and (code == SWAPPED) != state):
+            state = not state
+            cuts.append(int(t))
+    return sorted(cuts + tracked[k:])
+
+
+def _judged_frames(seen: np.ndarray, i: int, j: int, readings: list[list[int]]) -> np.ndarray:
+    """Frames to judge readings of a pair's labels by, the same for all: up to ``JUDGED_FRAMES``
+    where both are seen in each stretch between trades of any of them."""
+    n = seen.shape[0]
+    both = seen[:, i] & seen[:, j]
+    bounds = sorted({0, n, *(c for cuts in readings for c in cuts)})
+    out = []
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        frames = np.flatnonzero(both[a:b]) + a
+        if frames.size > JUDGED_FRAMES:
+            frames = frames[np.linspace(0, frames.size - 1, JUDGED_FRAMES).astype(int)]
+        out.append(frames)
+    return np.concatenate(out) if out else np.zeros(0, int)
+
+
+MATES_DECIDE = 5  # more frames judged for one reading than the other that decide between them
+
+
+def _swapped_frames(cuts: list[int], n: int) -> int:
+    """How many of ``n`` frames a reading trading at ``cuts`` has swapped."""
+    c = [*cuts, n] if len(cuts) % 2 else cuts
+    return sum(c[k + 1] - c[k] for k in range(0, len(c), 2))
+
+
+def _agreement(cuts: list[int], frames: np.ndarray, swapped: np.ndarray,
+               as_read: np.ndarray) -> int:  # fmt: skip
+    """How many more of ``frames`` the mates judge (``swapped``, ``as_read``) as a reading of a
+    pair's labels, trading at ``cuts`` (sorted; 0: swapped from the first frame), has them than
+    otherwise."""
+    state = (np.searchsorted(np.asarray(cuts, int), frames, side="right") % 2).astype(bool)
+    return int((np.where(state, swapped, as_read)).sum() - np.where(state, as_read, swapped).sum())
+
+
+def _one_swap_a_marker(found: list[Swap], mates: _Mates, seen: np.ndarray,
+                       index: dict[str, int]) -> list[Swap]:  # fmt: skip
+    """``found`` less the swaps that share a marker and frames with a stronger one (a marker
+    carries one other label at a time): strength, how much exchanging the two cuts their mates'
+    distance misses, mm, the median over up to ``JUDGED_FRAMES`` frames of the stretch (0
+    where not judged: the tracker's)."""
+
+    def strength(s: Swap) -> float:
+        i, j = index[s.a], index[s.b]
+        frames = np.flatnonzero(seen[s.start : s.stop, i] & seen[s.start : s.stop, j]) + s.start
+        if frames.size > JUDGED_FRAMES:
+            frames = frames[np.linspace(0, frames.size - 1, JUDGED_FRAMES).astype(int)]
+        read, other = mates.misses(i, j, frames)
+        gain = read - other
+        return float(np.median(gain[np.isfinite(gain)])) if np.isfinite(gain).any() else 0.0
+
+    kept: list[Swap] = []
+    for s in sorted(found, key=strength, reverse=True):
+        if not any({s.a, s.b} & {k.a, k.b} and s.start < k.stop and k.start < s.stop for k in kept):
+            kept.append(s)
+    return kept
 
 
 def detect_swaps(
@@ -593,29 +776,39 @@ def detect_swaps(
         t0 = t + 1
     for k in np.flatnonzero(swapped):
         found.append(Swap(names[ii[k]], names[jj[k]], int(starts[k]), n))
-    # where the tracker cannot judge (the first frames, the frames after a gap), the labelling
-    # each pair carries there, told from its markers' mates: a trade wherever it differs from
-    # the one in force. The tracker's trades stand whichever labelling is in force (its test is
-    # the same with the two markers exchanged); the swaps are the stretches between trades.
-    trades: dict[tuple[str, str], set[int]] = {}
+    # Where the tracker cannot judge (the frames after a gap), the labelling each pair carries
+    # there, told from its markers' mates: a trade wherever it differs from the one in force.
+    # The tracker's trades stand whichever labelling is in force (its test is the same with the
+    # two markers exchanged). Which labelling the first frame carries, the mates judge too (a
+    # swap from the first frame has only its end to be found by). The swaps are the stretches
+    # between trades.
+    tracked: dict[tuple[int, int], set[int]] = {}
+    index = {name: k for k, name in enumerate(names)}
     for s in found:
-        trades.setdefault((s.a, s.b), set()).symmetric_difference_update({s.start, s.stop} - {n})
-    for (i, j), (frames, swapped) in gap_labels(p, idx_pairs, unit=unit, ratio=ratio).items():
-        key = (names[i], names[j])
-        tracked = sorted(trades.get(key, ()))
-        state, cuts, k = False, [], 0
-        for t, label in zip(frames.tolist(), swapped.tolist(), strict=True):
-            while k < len(tracked) and tracked[k] < t:
-                state, k = not state, k + 1
-                cuts.append(tracked[k - 1])
-            if label != state:
-                state = label
-                cuts.append(t)
-        trades[key] = set(cuts + tracked[k:])
+        key = (index[s.a], index[s.b])
+        tracked.setdefault(key, set()).symmetric_difference_update({s.start, s.stop} - {n})
+    mates, seen = _Mates(p, unit, ratio), _seen(p)
+    judged = gap_labels(p, idx_pairs, unit=unit, ratio=ratio, margin=margin, mates=mates,
+                        seen=seen)  # fmt: skip
     found = []
-    for (a, b), frames in trades.items():
-        cuts = sorted(frames) + ([n] if len(frames) % 2 else [])
-        found += [Swap(a, b, cuts[k], cuts[k + 1]) for k in range(0, len(cuts), 2)]
+    for i, j in sorted(set(tracked) | set(judged)):
+        reads = [_trades(sorted(tracked.get((i, j), ())), judged.get((i, j)), first)
+                 for first in (False, True)]  # fmt: skip
+        if reads[0] == reads[1]:
+            cuts = reads[0]
+        else:
+            frames = _judged_frames(seen, i, j, reads)
+            swapped, as_read = mates.judge(i, j, frames)
+            votes = [_agreement(c, frames, swapped, as_read) for c in reads]
+            # the mates undecided (markers whose mates cannot tell them apart: a pelvis with a
+            # sacral marker alone beside its ASIS): the reading with fewer frames swapped, as
+            # labels are right most of the time
+            cuts = reads[int(np.argmax(votes))] if abs(votes[1] - votes[0]) >= MATES_DECIDE \
+                else min(reads, key=lambda c: _swapped_frames(c, n))  # fmt: skip
+        cuts = cuts + ([n] if len(cuts) % 2 else [])
+        found += [Swap(names[i], names[j], cuts[k], cuts[k + 1])
+                  for k in range(0, len(cuts), 2) if cuts[k] < cuts[k + 1]]  # fmt: skip
+    found = _one_swap_a_marker(found, mates, seen, index)
     return sorted(found, key=lambda s: (s.start, s.a, s.b))
 
 
