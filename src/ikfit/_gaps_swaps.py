@@ -416,8 +416,8 @@ GAP_TRADE_MM = 20.0  # a trade across a gap cuts the mates' distance change by m
 def returning_pairs(positions: np.ndarray) -> set[tuple[int, int]]:
     """Index pairs ``(i, j)``, ``i < j``, that come back from a gap in the same frame (both
     unseen in the two frames before, both seen in it; not in frames where more than
-    ``TRADERS_MAX`` markers come back): where a tracker that lost two markers may name them crossed, whichever
-    segments they are on. A window of frames at a time."""
+    ``TRADERS_MAX`` markers come back): where a tracker that lost two markers may name them
+    crossed, whichever segments they are on. A window of frames at a time."""
     p = _check_positions(positions)
     n = p.shape[0]
     out: set[tuple[int, int]] = set()
@@ -435,8 +435,8 @@ def _distance_spread(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(markers, markers)`` twice: the spread of each two markers' distance over up to
     ``MATE_FRAMES`` frames spread over the trial, robustly (the interquartile range / 1.35, a
     standard deviation where the distances are normal: a stretch of swapped labels in a quarter
-    of the frames does not move it; inf where seen together in fewer than 10 of them): small for
-    two markers on one segment, whatever it does), and its median."""
+    of the frames does not move it; inf where seen together in fewer than 10 of them), small for
+    two markers on one segment whatever it does; and its median."""
     n = p.shape[0]
     idx = np.unique(np.linspace(0, n - 1, min(n, MATE_FRAMES)).astype(int))
     q = np.asarray(p[idx], float)
@@ -522,9 +522,10 @@ def gap_labels(positions: np.ndarray, idx_pairs: Sequence[tuple[int, int]], *, u
     loses two markers and names them crossed when they return makes the commonest labelling
     error), where :func:`detect_swaps`' constant-velocity test cannot judge. Judged first, where
     each marker's last two frames seen are adjacent, by its path carried across the gap at that
-    velocity (``margin``: :func:`detect_swaps`' for one frame, ``g**2 / 2`` times it for a gap of
-    ``g``, so it judges short gaps only): ``TRADED`` or ``KEPT``, against the labelling in force
-    before the gap; else by their mates (``_Mates.judge``: a distance does not change as the
+    velocity, with room for what the path may miss by over a gap of ``g`` frames: the lesser of
+    ``g**2 / 2`` times ``margin`` (:func:`detect_swaps`' for one frame, at the jump gate) and
+    ``PATH_SAFETY`` times what the two markers' wobble (``_path_wobble``) says, so it judges
+    short gaps only: ``TRADED`` or ``KEPT``, against the labelling in force before the gap; else by their mates (``_Mates.judge``: a distance does not change as the
     segment turns, so a gap of any length is judged): ``SWAPPED`` or ``AS_READ``, whatever came
     before. Frames neither judges are left out."""
     p = _check_positions(positions)
@@ -703,15 +704,19 @@ def detect_swaps(
 ) -> list[Swap]:
     """Frame ranges where two markers' labels are exchanged.
 
-    Each candidate pair (``pairs`` by name, default :func:`candidate_pairs` and
-    :func:`trading_pairs`) is tracked through
-    the trial: from the two previous frames, already relabelled where a swap was found, each
-    marker's position is predicted at constant velocity; the labelling now in force is exchanged
-    when the other one brings *both* markers closer to their predictions, and cuts the summed
-    miss to less than ``ratio`` of it and by more than ``2 * accel_gate / rate**2`` (the most that
-    real motion can miss by, two markers at the jump gate). The exchange lasts until the labels
-    trade back. Frames where either marker, or its history, is missing keep the labelling in
-    force (a swap that starts inside a gap is not seen). Swaps are returned by start frame.
+    Each candidate pair (``pairs`` by name; default :func:`candidate_pairs`,
+    :func:`trading_pairs` and :func:`returning_pairs`) is tracked through the trial: from the
+    two previous frames, already relabelled where a swap was found, each marker's position is
+    predicted at constant velocity; the labels trade when the other labelling brings *both*
+    markers closer to their predictions, and cuts the summed miss to less than ``ratio`` of it
+    and by more than ``2 * accel_gate / rate**2`` (the most that real motion can miss by, two
+    markers at the jump gate). Where a pair comes back from a gap, which that cannot judge,
+    :func:`gap_labels` judges (the path carried across the gap, the markers' mates). Which side
+    of the trades is swapped, the mates say (``_agreement``: a swap from the first frame has
+    only its end to be found by), else the side with fewer frames swapped. A marker carries one
+    other label at a time (``_one_swap_a_marker``). Leave out jumps first (``prepare`` does):
+    two markers glitching in the same frame can look like a trade. Swaps are returned by start
+    frame.
     """
     names = list(names)
     p = _check_positions(positions)
