@@ -1,0 +1,144 @@
+"""Swapped labels planted in the shared captures, found by the default cleaning or not (issue 14:
+captures not tuned on; labelling errors are what real tracking makes).
+
+    python benchmarks/bench_swaps.py [--verbose]
+
+Each case plants one swap of two markers' labels in a capture (``ikfit.prepare`` with the
+preset the default picks: its cleaning, jumps then swaps, as ``ikfit run`` does) and asks
+whether exactly that stretch is found (a stretch that ends in a gap is found to the gap's end:
+those frames are gaps either way):
+
+- in the middle of the trial (its second sixth), with no gap, a gap of 5 frames just before it
+  (the tracker lost both and named them crossed when they came back), a gap of 3 just after it
+  (crossed back while hidden), or both;
+- from the first frame (to a quarter of the trial), crossed back in view or in a gap of 3;
+- and, with no swap planted, 3 % of the samples thrown 150 mm at random (4 seeds): no swap
+  may be found.
+
+The pairs: left/right twins, neighbours on one foot, and markers on two segments far apart (a
+knee and its ankle, a thigh and its knee), on the demo's 10 markers and on three lab captures.
+``--runs``: also the whole default run (``ikfit.run(data=...)``) of each lab capture with each
+pair swapped in the middle with both gaps: the RMS of every joint rotation channel (the root's
+left out) against the run of the capture as read, deg, and the verdict. Runs against any ikfit
+commit (``PYTHONPATH=<worktree>/src``) for a before/after figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+import ikfit
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _bench import DATA, start  # noqa: E402
+
+CAPTURES = {  # name: (file under shared/data or None for the demo, preset)
+    "demo": (None, "paper"),
+    "pycgm2": ("c3d/vicon-nexus_pycgm2-cgm24_walking01.c3d", "plug-in-gait-lower"),
+    "hh": ("c3d/motion-analysis_helen-hayes_walk1.c3d", "helen-hayes"),
+    "vicon370": ("c3d/vicon370_gait-raw.c3d", "plug-in-gait-lower"),
+}
+PAIRS = [("LKNE", "RKNE"), ("LASI", "RASI"), ("LSHO", "RSHO"), ("LTHI", "RTHI"),
+         ("LTOE", "RTOE"), ("LHEE", "LTOE"), ("LANK", "LTOE"), ("LKNE", "LANK"),
+         ("RTHI", "RKNE")]  # fmt: skip
+
+
+def read(name):
+    path, preset = CAPTURES[name]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        data = ikfit.demo_markers(noise_mm=1.0)[0] if path is None else \
+            ikfit.read_markers(DATA / path)  # fmt: skip
+    return data, ikfit.preset_config(preset)
+
+
+def swaps_found(data, cfg, positions) -> list[tuple[str, str, int, int]]:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prepared = ikfit.prepare(data.replace(positions=positions), cfg)
+    return sorted((min(s.a, s.b), max(s.a, s.b), s.start, s.stop) for s in prepared.swaps)
+
+
+def planted(data, a, b, f0, f1, before: int, after: int):
+    i, k = data.names.index(a), data.names.index(b)
+    p = data.positions.copy()
+    p[f0:f1, [i, k]] = p[f0:f1, [k, i]]
+    p[max(0, f0 - before) : f0, [i, k]] = np.nan
+    p[f1 : f1 + after, [i, k]] = np.nan
+    return p, [(min(a, b), max(a, b), f0, f1 + after)]
+
+
+def cases(data):
+    n = data.n_frames
+    mid = (n // 3, n // 3 + max(10, n // 6))
+    for label, before, after in (("none", 0, 0), ("5 before", 5, 0), ("3 after", 0, 3),
+                                 ("both", 5, 3)):  # fmt: skip
+        yield f"middle, gap {label}", mid, before, after
+    for label, after in (("in view", 0), ("in a gap of 3", 3)):
+        yield f"from frame 0, back {label}", (0, n // 4), 0, after
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--verbose", action="store_true", help="print every case missed")
+    ap.add_argument("--runs", action="store_true", help="also the default run of each plant")
+    args = ap.parse_args(argv)
+    start("bench_swaps.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+    tally: dict[str, list[bool]] = {}
+    for name in CAPTURES:
+        data, cfg = read(name)
+        used = {m.name for m in cfg.markers} & set(data.names)
+        pairs = [(a, b) for a, b in PAIRS if a in used and b in used]
+        for case, (f0, f1), before, after in cases(data):
+            for a, b in pairs:
+                p, want = planted(data, a, b, f0, f1, before, after)
+                got = swaps_found(data, cfg, p)
+                tally.setdefault(case, []).append(got == want)
+                if args.verbose and got != want:
+                    print(f"  missed: {name} {a}/{b} {case}: want {want}, found {got}")
+        if name == "demo":
+            continue
+        for seed in range(4):
+            rng = np.random.default_rng(seed)
+            p = data.positions.copy()
+            m = rng.random(p.shape[:2]) < 0.03
+            p[m] += rng.normal(0.0, 150.0, (int(m.sum()), 3))
+            got = swaps_found(data, cfg, p)
+            tally.setdefault("no swap, 3 % glitches of 150 mm", []).append(got == [])
+            if args.verbose and got:
+                print(f"  false: {name} seed {seed}: {got}")
+    print("\n| case | found exactly |\n|---|---|")
+    for case, hits in tally.items():
+        print(f"| {case} | {sum(hits)} of {len(hits)} |")
+    if args.runs:
+        runs()
+
+
+def runs() -> None:
+    from bench_invariance import joint_angles, quiet_run, verdict
+
+    print("\n| capture, pair (middle, both gaps) | swaps found | deg RMS from the capture as read "
+          "| verdict |\n|---|---|---|---|")  # fmt: skip
+    for name in CAPTURES:
+        if name == "demo":
+            continue
+        data, cfg = read(name)
+        base, _ = joint_angles(quiet_run(data))
+        used = {m.name for m in cfg.markers} & set(data.names)
+        (f0, f1), before, after = next((c[1], c[2], c[3]) for c in cases(data)
+                                       if c[0] == "middle, gap both")  # fmt: skip
+        for a, b in [(a, b) for a, b in PAIRS if a in used and b in used]:
+            p, _ = planted(data, a, b, f0, f1, before, after)
+            r = quiet_run(data.replace(positions=p))
+            d = (joint_angles(r)[0] - base + 180.0) % 360.0 - 180.0
+            found = ", ".join(f"{s.start}-{s.stop}" for s in r.prepared.swaps) or "none"
+            print(f"| {name} {a}/{b} | {found} | {np.sqrt(np.mean(d**2)):.2f} | {verdict(r)} |")
+
+
+if __name__ == "__main__":
+    main()
