@@ -527,7 +527,7 @@ def gap_labels(positions: np.ndarray, idx_pairs: Sequence[tuple[int, int]], *, u
     ``PATH_SAFETY`` times what the two markers' wobble (``_path_wobble``) says, so it judges
     short gaps only: ``TRADED`` or ``KEPT``, against the labelling in force before the gap; else by their mates (``_Mates.judge``: a distance does not change as the
     segment turns, so a gap of any length is judged): ``SWAPPED`` or ``AS_READ``, whatever came
-    before. Frames neither judges are left out."""
+    before; ``NOT_JUDGED`` where neither judges."""
     p = _check_positions(positions)
     n = p.shape[0]
     mates = _Mates(p, unit, ratio) if mates is None else mates
@@ -549,7 +549,7 @@ def gap_labels(positions: np.ndarray, idx_pairs: Sequence[tuple[int, int]], *, u
         if not t.size:
             continue
         swapped, as_read = mates.judge(i, j, t)
-        code = np.where(swapped, SWAPPED, np.where(as_read, AS_READ, -1))
+        code = np.where(swapped, SWAPPED, np.where(as_read, AS_READ, NOT_JUDGED))
         if margin is not None:
             (pi, gi), (pj, gj) = (_carried(p, k, t, last_seen(k)) for k in (i, j))
             now = np.asarray(p[t[:, None], np.array([[i, j]])], float)
@@ -564,15 +564,11 @@ def gap_labels(positions: np.ndarray, idx_pairs: Sequence[tuple[int, int]], *, u
                 kept = (ei < fi) & (ej < fj) & (ei + ej < ratio * (fi + fj)) \
                     & (fi + fj - ei - ej > room)  # fmt: skip
             code = np.where(traded, TRADED, np.where(kept, KEPT, code))
-        judged = code >= 0
-        if judged.any():
-            out[(i, j)] = (t[judged], code[judged])
+        out[(i, j)] = (t, code)
     return out
 
 
-AS_READ, SWAPPED, KEPT, TRADED = 0, 1, 2, 3  # gap_labels' codes
-
-
+NOT_JUDGED, AS_READ, SWAPPED, KEPT, TRADED = -1, 0, 1, 2, 3  # gap_labels' codes
 def _dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.norm(a - b, axis=-1)
 
@@ -615,58 +611,69 @@ def _carried(p: np.ndarray, k: int, t: np.ndarray, last: np.ndarray):
 
 
 JUDGED_FRAMES = 20  # frames of each stretch between trades whose labelling the mates judge
+RETURN_WEIGHT = 5  # the mates' judgement of a frame after a gap, as many frames judged
+SWAPPED_COST = 2.0  # a reading's score lost for the whole trial swapped (less for a share)
+TRADE_COST = 1.0  # a reading's score lost for each trade where no test saw one
+MATES_DECIDE = 5  # more frames judged swapped than as read that make a first stretch a suspect
 
 
-def _trades(
-    tracked: list[int], judged: tuple[np.ndarray, np.ndarray] | None, first: bool
-) -> list[int]:
-    """The frames where a pair's labels trade (sorted; 0 where they start swapped): the
-    tracker's ``tracked``; ``gap_labels``' ``TRADED`` frames; and its ``SWAPPED`` and ``AS_READ``
-    frames where they differ from the labelling in force, reading from ``first`` (swapped or
-    not)."""
-    state, cuts, k = first, [0] if first else [], 0
-    frames, codes = judged if judged is not None else ((), ())
-    for t, code in zip(list(frames), list(codes), strict=True):
-        while k < len(tracked) and tracked[k] < t:
-            state, k = not state, k + 1
-            cuts.append(tracked[k - 1])
-        if code == TRADED or (code in (AS_READ, SWAPPED) and (code == SWAPPED) != state):
-            state = not state
-            cuts.append(int(t))
-    return sorted(cuts + tracked[k:])
+def _sampled(both: np.ndarray, a: int, b: int) -> np.ndarray:
+    """Up to ``JUDGED_FRAMES`` frames of ``a`` to ``b - 1``, spread, where both are seen."""
+    frames = np.flatnonzero(both[a:b]) + a
+    if frames.size > JUDGED_FRAMES:
+        frames = frames[np.linspace(0, frames.size - 1, JUDGED_FRAMES).astype(int)]
+    return frames
 
 
-def _judged_frames(seen: np.ndarray, i: int, j: int, readings: list[list[int]]) -> np.ndarray:
-    """Frames to judge readings of a pair's labels by, the same for all: up to ``JUDGED_FRAMES``
-    where both are seen in each stretch between trades of any of them."""
-    n = seen.shape[0]
+def _starts_swapped(mates: _Mates, seen: np.ndarray, i: int, j: int, stop: int) -> bool:
+    """Whether the mates judge a pair's labels swapped in its first frames (to ``stop``, where it
+    first comes back from a gap), in ``MATES_DECIDE`` more of them than as read."""
+    swapped, as_read = mates.judge(i, j, _sampled(seen[:, i] & seen[:, j], 0, stop))
+    return int(swapped.sum()) - int(as_read.sum()) >= MATES_DECIDE
+
+
+def _best_reading(n: int, flips: set[int], frames: np.ndarray, codes: np.ndarray,
+                  mates: _Mates, seen: np.ndarray, i: int, j: int) -> list[int]:  # fmt: skip
+    """The frames where a pair's labels trade (sorted; 0 where they start swapped) in the reading
+    of the whole trial its markers' mates agree with most. The trial is cut at ``flips`` (the
+    tracker's trades, the paths traded across a gap: the labelling changes there) and where the
+    two come back from a gap (of ``frames``, ``codes``, ``gap_labels``', those not seen both in
+    the frame before; it may change there, as the mates judge it: ``SWAPPED``, ``AS_READ``, or
+    not judged). Each stretch between cuts scores,
+    swapped or as read, the frames (up to ``JUDGED_FRAMES``) the mates judge so less those they
+    judge otherwise, and ``RETURN_WEIGHT`` for the frame after a gap they judged; a reading's
+    score is its stretches' sum (a two-state Viterbi over the stretches), less, to break ties
+    toward labels that are right most of the time, ``SWAPPED_COST`` times the share of the trial
+    it has swapped and ``TRADE_COST`` for each trade it has where no test saw one."""
+    free = set(frames[codes != KEPT].tolist()) - flips
+    edges = [0, *sorted(flips | free), n]
     both = seen[:, i] & seen[:, j]
-    bounds = sorted({0, n, *(c for cuts in readings for c in cuts)})
-    out = []
-    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-        frames = np.flatnonzero(both[a:b]) + a
-        if frames.size > JUDGED_FRAMES:
-            frames = frames[np.linspace(0, frames.size - 1, JUDGED_FRAMES).astype(int)]
-        out.append(frames)
-    return np.concatenate(out) if out else np.zeros(0, int)
-
-
-MATES_DECIDE = 5  # more frames judged for one reading than the other that decide between them
-
-
-def _swapped_frames(cuts: list[int], n: int) -> int:
-    """How many of ``n`` frames a reading trading at ``cuts`` has swapped."""
-    c = [*cuts, n] if len(cuts) % 2 else cuts
-    return sum(c[k + 1] - c[k] for k in range(0, len(c), 2))
-
-
-def _agreement(cuts: list[int], frames: np.ndarray, swapped: np.ndarray,
-               as_read: np.ndarray) -> int:  # fmt: skip
-    """How many more of ``frames`` the mates judge (``swapped``, ``as_read``) as a reading of a
-    pair's labels, trading at ``cuts`` (sorted; 0: swapped from the first frame), has them than
-    otherwise."""
-    state = (np.searchsorted(np.asarray(cuts, int), frames, side="right") % 2).astype(bool)
-    return int((np.where(state, swapped, as_read)).sum() - np.where(state, as_read, swapped).sum())
+    stretches = [_sampled(both, a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    swapped, as_read = mates.judge(i, j, np.concatenate(stretches))
+    label = dict(zip(frames.tolist(), codes.tolist(), strict=True))
+    score = np.zeros((len(stretches), 2))
+    at = 0
+    for k, sample in enumerate(stretches):
+        sw, rd = int(swapped[at : at + sample.size].sum()), int(as_read[at : at + sample.size].sum())
+        at += sample.size
+        score[k] = [rd - sw, sw - rd - SWAPPED_COST * (edges[k + 1] - edges[k]) / n]
+        code = label.get(edges[k])
+        if code in (AS_READ, SWAPPED):
+            score[k, int(code == SWAPPED)] += RETURN_WEIGHT
+            score[k, int(code != SWAPPED)] -= RETURN_WEIGHT
+    best, back = score[0].copy(), np.zeros((len(stretches), 2), int)
+    for k in range(1, len(stretches)):
+        if edges[k] in flips:  # the labelling changes here
+            back[k] = [1, 0]
+        else:  # it may, at a cost: a trade no test saw
+            back[k] = [int(best[1] - TRADE_COST > best[0]), int(best[1] >= best[0] - TRADE_COST)]
+        best = best[back[k]] + score[k] - TRADE_COST * (back[k] != [0, 1])
+    state = [int(np.argmax(best))]
+    for k in range(len(stretches) - 1, 0, -1):
+        state.append(back[k][state[-1]])
+    state.reverse()
+    return ([0] if state[0] else []) + [edges[k] for k in range(1, len(state))
+                                        if state[k] != state[k - 1]]  # fmt: skip
 
 
 def _one_swap_a_marker(found: list[Swap], mates: _Mates, seen: np.ndarray,
@@ -711,9 +718,10 @@ def detect_swaps(
     markers closer to their predictions, and cuts the summed miss to less than ``ratio`` of it
     and by more than ``2 * accel_gate / rate**2`` (the most that real motion can miss by, two
     markers at the jump gate). Where a pair comes back from a gap, which that cannot judge,
-    :func:`gap_labels` judges (the path carried across the gap, the markers' mates). Which side
-    of the trades is swapped, the mates say (``_agreement``: a swap from the first frame has
-    only its end to be found by), else the side with fewer frames swapped. A marker carries one
+    :func:`gap_labels` judges (the path carried across the gap, the markers' mates). Which
+    stretches are swapped is the reading of the whole trial the mates agree with most
+    (``_best_reading``: a swap from the first frame has only its end to be found by, one that
+    began in a gap no trade), else the one with fewer frames swapped. A marker carries one
     other label at a time (``_one_swap_a_marker``). Leave out jumps first (``prepare`` does):
     two markers glitching in the same frame can look like a trade. Swaps are returned by start
     frame.
@@ -781,12 +789,11 @@ def detect_swaps(
         t0 = t + 1
     for k in np.flatnonzero(swapped):
         found.append(Swap(names[ii[k]], names[jj[k]], int(starts[k]), n))
-    # Where the tracker cannot judge (the frames after a gap), the labelling each pair carries
-    # there, told from its markers' mates: a trade wherever it differs from the one in force.
-    # The tracker's trades stand whichever labelling is in force (its test is the same with the
-    # two markers exchanged). Which labelling the first frame carries, the mates judge too (a
-    # swap from the first frame has only its end to be found by). The swaps are the stretches
-    # between trades.
+    # Where the tracker cannot judge (the frames after a gap), gap_labels judges; then the
+    # reading of each pair's labels over the whole trial that its markers' mates agree with
+    # most (``_best_reading``): the tracker's trades and the traded paths are trades, the
+    # frames after a gap may be, and a swap from the first frame has only its end to be found
+    # by. The swaps are the stretches the reading has swapped.
     tracked: dict[tuple[int, int], set[int]] = {}
     index = {name: k for k, name in enumerate(names)}
     for s in found:
@@ -796,20 +803,14 @@ def detect_swaps(
     judged = gap_labels(p, idx_pairs, unit=unit, ratio=ratio, margin=margin, mates=mates,
                         seen=seen)  # fmt: skip
     found = []
+    none = (np.zeros(0, int), np.zeros(0, int))
     for i, j in sorted(set(tracked) | set(judged)):
-        reads = [_trades(sorted(tracked.get((i, j), ())), judged.get((i, j)), first)
-                 for first in (False, True)]  # fmt: skip
-        if reads[0] == reads[1]:
-            cuts = reads[0]
-        else:
-            frames = _judged_frames(seen, i, j, reads)
-            swapped, as_read = mates.judge(i, j, frames)
-            votes = [_agreement(c, frames, swapped, as_read) for c in reads]
-            # the mates undecided (markers whose mates cannot tell them apart: a pelvis with a
-            # sacral marker alone beside its ASIS): the reading with fewer frames swapped, as
-            # labels are right most of the time
-            cuts = reads[int(np.argmax(votes))] if abs(votes[1] - votes[0]) >= MATES_DECIDE \
-                else min(reads, key=lambda c: _swapped_frames(c, n))  # fmt: skip
+        frames, codes = judged.get((i, j), none)
+        flips = set(tracked.get((i, j), ())) | set(frames[codes == TRADED].tolist())
+        if not flips and not (codes == SWAPPED).any() \
+                and not _starts_swapped(mates, seen, i, j, int(frames[0]) if frames.size else n):
+            continue  # fmt: skip
+        cuts = _best_reading(n, flips, frames, codes, mates, seen, i, j)
         cuts = cuts + ([n] if len(cuts) % 2 else [])
         found += [Swap(names[i], names[j], cuts[k], cuts[k + 1])
                   for k in range(0, len(cuts), 2) if cuts[k] < cuts[k + 1]]  # fmt: skip
