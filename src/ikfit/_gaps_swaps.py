@@ -665,9 +665,10 @@ def _best_reading(n: int, flips: set[int], frames: np.ndarray, codes: np.ndarray
     for k in range(1, len(stretches)):
         if edges[k] in flips:  # the labelling changes here
             back[k] = [1, 0]
+            best = best[::-1] + score[k]
         else:  # it may, at a cost: a trade no test saw
             back[k] = [int(best[1] - TRADE_COST > best[0]), int(best[1] >= best[0] - TRADE_COST)]
-        best = best[back[k]] + score[k] - TRADE_COST * (back[k] != [0, 1])
+            best = best[back[k]] + score[k] - TRADE_COST * (back[k] != [0, 1])
     state = [int(np.argmax(best))]
     for k in range(len(stretches) - 1, 0, -1):
         state.append(back[k][state[-1]])
