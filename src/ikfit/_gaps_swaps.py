@@ -217,6 +217,17 @@ JUMP_BLOCK = 1 << 18  # samples (frames x markers) detect_jumps judges at once
 PARTNER_FRAMES = 2000  # frames, spread over the trial, that choose each marker's partner
 
 
+def _window_second_differences(p: np.ndarray) -> np.ndarray:
+    """``(samples, markers, 3)`` the second differences of the markers in windows of 50
+    consecutive frames spread over the trial, up to ``PARTNER_FRAMES`` frames in all (NaN
+    where a marker is unseen): a trial's motion sampled without a trial-sized copy."""
+    n = p.shape[0]
+    win = min(n, 50)
+    count = max(1, min(PARTNER_FRAMES, n) // max(win, 1))
+    starts = np.unique(np.linspace(0, n - win, count).astype(int))
+    return np.concatenate([np.diff(np.asarray(p[a : a + win], float), 2, axis=0) for a in starts])
+
+
 def rigid_partners(positions: np.ndarray) -> np.ndarray:
     """``(markers,)`` each marker's partner for :func:`detect_jumps`: the other marker whose
     offset from it accelerates least -- the 90th percentile of the second differences of
@@ -225,11 +236,7 @@ def rigid_partners(positions: np.ndarray) -> np.ndarray:
     of its cluster's; a metatarsal marker for the Vicon Nexus walk's RTOE), else one across a
     joint. -1 where no other marker is seen with it in at least half of its frames there."""
     p = _check_positions(positions)
-    n = p.shape[0]
-    win = min(n, 50)
-    count = max(1, min(PARTNER_FRAMES, n) // max(win, 1))
-    starts = np.unique(np.linspace(0, n - win, count).astype(int))
-    d2 = np.concatenate([np.diff(np.asarray(p[a : a + win], float), 2, axis=0) for a in starts])
+    d2 = _window_second_differences(p)
     seen = np.isfinite(d2).all(axis=-1)
     out = np.full(p.shape[1], -1)
     for m in range(p.shape[1]):
@@ -582,12 +589,7 @@ def _path_wobble(p: np.ndarray) -> np.ndarray:
     where never judged): what its noise and acceleration make a path carried ``g`` frames miss
     by, times about ``g + g**2 / 2`` (the velocity's error grows with ``g``, the acceleration's
     with its square)."""
-    n = p.shape[0]
-    win = min(n, 50)
-    count = max(1, min(PARTNER_FRAMES, n) // max(win, 1))
-    starts = np.unique(np.linspace(0, n - win, count).astype(int))
-    d2 = np.concatenate([np.diff(np.asarray(p[a : a + win], float), 2, axis=0) for a in starts])
-    miss = np.linalg.norm(d2, axis=-1)
+    miss = np.linalg.norm(_window_second_differences(p), axis=-1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a marker never seen three in a row
         out = np.nanpercentile(miss, 95, axis=0) if miss.size else np.full(p.shape[1], np.inf)
@@ -686,10 +688,7 @@ def _one_swap_a_marker(found: list[Swap], mates: _Mates, seen: np.ndarray,
 
     def strength(s: Swap) -> float:
         i, j = index[s.a], index[s.b]
-        frames = np.flatnonzero(seen[s.start : s.stop, i] & seen[s.start : s.stop, j]) + s.start
-        if frames.size > JUDGED_FRAMES:
-            frames = frames[np.linspace(0, frames.size - 1, JUDGED_FRAMES).astype(int)]
-        read, other = mates.misses(i, j, frames)
+        read, other = mates.misses(i, j, _sampled(seen[:, i] & seen[:, j], s.start, s.stop))
         gain = read - other
         return float(np.median(gain[np.isfinite(gain)])) if np.isfinite(gain).any() else 0.0
 

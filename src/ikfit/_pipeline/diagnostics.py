@@ -455,9 +455,8 @@ def unseen_stretches(result: FitResult, positions: np.ndarray, rate: float) -> l
     labels = result.model.skeleton.channel_labels()
     sk = result.model.skeleton
     out: list[Unseen] = []
-    if not fitted.all() and _longest_run(~fitted) / rate >= UNSEEN_RUN_S:
-        out.append(Unseen(None, int((~fitted).sum()), int(np.argmin(fitted)),
-                          _longest_run(~fitted) / rate))  # fmt: skip
+    if not fitted.all() and (longest := _longest_run(~fitted)) / rate >= UNSEEN_RUN_S:
+        out.append(Unseen(None, int((~fitted).sum()), int(np.argmin(fitted)), longest / rate))
     named: list[tuple[int, np.ndarray]] = []
     for cols, seen in unseen_frames(result.model.channel_mask(), valid, result.free):
         gap = fitted & ~seen
