@@ -155,6 +155,8 @@ def test_embedded_motion_and_markers_match_their_sources(tmp_path):
     doc = embedded(out.read_text("utf-8"))
     sk = bvh.skeleton
     assert doc["unit"] == "in" and doc["frameCount"] == bvh.n_frames
+    assert doc["firstFrame"] == 1  # the markers file's number of frame index 0; without markers 0
+    assert embedded(write_viewer(bvh, tmp_path / "b.html").read_text("utf-8"))["firstFrame"] == 0
     assert doc["skeleton"]["names"] == list(sk.names)
     assert doc["skeleton"]["parents"] == list(sk.parents)
     assert np.array_equal(doc["skeleton"]["offsets"], sk.offsets)
@@ -362,6 +364,9 @@ def test_demo_page_loads_offline_without_errors_and_matches_fk(browser, tmp_path
         assert legend == "flaggedframes:limit(2)swap(1)jump(1)intersection(1)"
         page.js("window.ikfitViewer.setFrame(120)")
         assert "flagged: swap" in page.page.inner_text("#frameinfo")
+        # index 120 is said by the markers file's number (the demo's rows start at frame 1)
+        assert measured.first_frame == 1
+        assert page.page.inner_text("#frameinfo").startswith(f"frame 121 / {bvh.n_frames} ")
         assert page.page.inner_text("#info").endswith("unit in, Y up")
         assert page.errors == []
     finally:

@@ -229,7 +229,8 @@ class LegReport:
     def min_distance_mm(self) -> np.ndarray:
         return self.min_distance * unit_scale(self.unit, "mm")
 
-    def describe(self) -> str:
+    def describe(self, first: int = 0) -> str:
+        """One line; its frame numbered from ``first`` (the file's number of frame 0)."""
         mm = unit_scale(self.unit, "mm")
         if self.n_frames == 0:
             return "legs: no frames"
@@ -238,7 +239,7 @@ class LegReport:
         return (
             f"legs: {self.n_frames_flagged}/{self.n_frames} frames closer than "
             f"{self.threshold * mm:.0f} mm; closest {self.min_distance[k] * mm:.0f} mm at frame "
-            f"{k} ({la}-{lb} vs {ra}-{rb})"
+            f"{first + k} ({la}-{lb} vs {ra}-{rb})"
         )
 
 

@@ -2,7 +2,9 @@
 embedded) and a JSON file with the same numbers for scripts.
 
 ``result_numbers(run)`` is the single source of the numbers; the HTML is drawn from them.
-Frames are 0-based in both.
+The JSON's frame lists are 0-based indices (what the viewer's flags take), its ``first_frame``
+the file's number of index 0; its text (``checks``, ``problems``, ``legs``) and the HTML say
+frames by the file's own numbers, as the summary does and a lab's software shows them.
 """
 
 from __future__ import annotations
@@ -52,7 +54,8 @@ def result_numbers(r: RunResult) -> dict:
     flags["swap"] = sorted({int(i) for s in p.swaps for i in range(s.start, s.stop)})
     if r.legs is not None:
         flags["leg_intersection"] = _frames(r.legs.flagged)
-    legs_text = "no legs found in the skeleton" if r.legs is None else r.legs.describe()
+    first = r.capture.first_frame
+    legs_text = "no legs found in the skeleton" if r.legs is None else r.legs.describe(first)
     rot = r.rotations
     flags["abnormal_rotation"] = _frames(rot.flagged)
     return {
@@ -61,6 +64,7 @@ def result_numbers(r: RunResult) -> dict:
         "config": r.config.name or str(r.config.path),
         "method": f.method,
         "frames": f.n_frames,
+        "first_frame": first,  # the file's number of frame index 0
         "rate_hz": r.rate,
         "marker_rms_mm": f.rms_mm(),
         "marker_max_mm": f.max_mm(),
@@ -107,7 +111,7 @@ def report_html(r: RunResult, numbers: dict) -> str:
     resid_png = _png(lambda p: plot_residuals(f.residual_mm, f.marker_names, p, rate=r.rate))
     gaps_png = _png(lambda p: plot_gaps(np.isfinite(f.residual_mm), f.marker_names, p, rate=r.rate))
     measured = MarkerData(f.marker_names, r.prepared.positions, r.rate, unit=sk.unit, up="y",
-                          source=numbers["input"])  # fmt: skip
+                          source=numbers["input"], first_frame=numbers["first_frame"])  # fmt: skip
     viewer = viewer_html(
         _bvh(r), markers=measured, model_markers=np.asarray(f.model_markers, dtype=float),
         flags={k: v for k, v in numbers["flags"].items()
@@ -122,8 +126,11 @@ def report_html(r: RunResult, numbers: dict) -> str:
                        for row in rows)  # fmt: skip
         return f"<table><tr>{head}</tr>{body}</table>"
 
-    flag_rows = [{"flag": k, "frames": len(v), "first frames": ", ".join(map(str, v[:12]))
+    first = numbers["first_frame"]  # the HTML says frames by the file's numbers
+    flag_rows = [{"flag": k, "frames": len(v),
+                  "first frames": ", ".join(str(first + i) for i in v[:12])
                   + (" ..." if len(v) > 12 else "")} for k, v in numbers["flags"].items()]  # fmt: skip
+    worst_rows = [{**w, "frame": first + w["frame"]} for w in numbers["worst_frames"]]
     summary = [
         ("input", numbers["input"]), ("config", numbers["config"]), ("method", numbers["method"]),
         ("frames", f"{numbers['frames']} at {numbers['rate_hz']:g} Hz"),
@@ -152,14 +159,15 @@ iframe {{ width: 100%; height: 640px; border: 1px solid #ccc; }}
 <h2>Markers</h2>
 {table(numbers["markers"], ["marker", "rms_mm", "max_mm", "valid_percent"])}
 <h2>Worst frames</h2>
-{table(numbers["worst_frames"], ["frame", "rms_mm"])}
+{table(worst_rows, ["frame", "rms_mm"])}
 <h2>Joint angles (limits shaded)</h2>
 <img alt="joint angles" src="data:image/png;base64,{angle_png}">
 <h2>Marker residuals</h2>
 <img alt="residuals" src="data:image/png;base64,{resid_png}">
 <h2>Gaps</h2>
 <img alt="gaps" src="data:image/png;base64,{gaps_png}">
-<p>Frames are numbered from 0. The same numbers are in the JSON file beside this report.</p>
+<p>Frames are numbered as the file numbers them (its first is {first}). The JSON file beside
+this report holds the same numbers, its frame lists as indices from 0.</p>
 </body></html>
 """
 

@@ -161,6 +161,9 @@ def viewer_html(
         "unit": sk.unit,
         "frameTime": bvh.frame_time,
         "frameCount": n_frames,
+        # the number the info line says for frame index 0: the markers file's own numbering
+        # (a C3D from frame 63, a TRC from 1) where markers are given, else 0 (a BVH numbers none)
+        "firstFrame": int(markers.first_frame) if isinstance(markers, MarkerData) else 0,
         "skeleton": {
             "names": list(sk.names),
             "parents": list(sk.parents),

@@ -189,6 +189,7 @@ def fit_problems(prepared: Prepared, result: FitResult, data: MarkerData,
     if message:
         out.append(message)
     where = f"{data.source}: " if data.source else ""
+    first = data.first_frame  # frames are said by the file's numbers (fit frame 0 is its first)
     fitted = result.fitted
     n_fit = int(fitted.sum())
     if n_fit == 0:
@@ -197,19 +198,21 @@ def fit_problems(prepared: Prepared, result: FitResult, data: MarkerData,
     bad = np.flatnonzero(fitted & ~result.converged)
     if bad.size > NOT_CONVERGED_MAX * n_fit:
         out.append(f"{where}{bad.size} of {n_fit} fitted frames did not converge (first: "
-                   f"{few(bad.tolist(), 6)}), after retries from a fresh start")  # fmt: skip
+                   f"{few((first + bad).tolist(), 6)}), after retries from a fresh "
+                   "start")  # fmt: skip
     fr = result.frame_rms_mm()
     high = np.flatnonzero(fitted & (np.nan_to_num(fr) > IMPLAUSIBLE_RMS_MM))
     if high.size > IMPLAUSIBLE_FRAMES_MAX * n_fit:
         k = high[np.argmax(fr[high])]
         out.append(f"{where}{high.size} of {n_fit} fitted frames are over "
-                   f"{IMPLAUSIBLE_RMS_MM:.0f} mm RMS (worst {fr[k]:.0f} mm, frame {k})")  # fmt: skip
+                   f"{IMPLAUSIBLE_RMS_MM:.0f} mm RMS (worst {fr[k]:.0f} mm, "
+                   f"frame {first + k})")  # fmt: skip
     misplaced = [m for m in (markers_off(result) if off is None else off) if m.misplaced]
     if misplaced:
         its = "its" if len(misplaced) == 1 else "their"
-        out.append(f"{where}{_listed(misplaced, far=True)} from {its} place on the model in most "
-                   "frames where seen, far beyond skin motion or a misplaced offset: a wrong "
-                   "label, or a marker on the wrong joint?")  # fmt: skip
+        out.append(f"{where}{_listed(misplaced, first, far=True)} from {its} place on the model "
+                   "in most frames where seen, far beyond skin motion or a misplaced offset: a "
+                   "wrong label, or a marker on the wrong joint?")  # fmt: skip
     return tuple(out)
 
 
@@ -242,12 +245,13 @@ class MarkerOff:
         """Beyond ``WRONG_PLACE_MM`` in more than half its frames: not where the config puts it."""
         return self.far > 0.5 * self.seen
 
-    def describe(self, far: bool = False) -> str:
-        """'R.Thigh.Front (151 of 151 frames from frame 0, worst 262 mm at frame 40)': the frames
-        beyond ``WRONG_PLACE_MM`` (``far``) or ``IMPLAUSIBLE_RMS_MM``."""
+    def describe(self, first: int = 0, far: bool = False) -> str:
+        """'R.Thigh.Front (151 of 151 frames from frame 1, worst 262 mm at frame 41)': the frames
+        beyond ``WRONG_PLACE_MM`` (``far``) or ``IMPLAUSIBLE_RMS_MM``, numbered from ``first``
+        (the file's number of the fit's frame 0)."""
         n = self.far if far else self.off.size
-        return (f"{self.name} ({n} of {self.seen} frames from frame {self.off[0]}, worst "
-                f"{self.worst_mm:.0f} mm at frame {self.worst_frame})")  # fmt: skip
+        return (f"{self.name} ({n} of {self.seen} frames from frame {first + self.off[0]}, "
+                f"worst {self.worst_mm:.0f} mm at frame {first + self.worst_frame})")  # fmt: skip
 
 
 def markers_off(result: FitResult) -> list[MarkerOff]:
@@ -431,8 +435,9 @@ class Unseen:
     first: int  # the first of them
     longest_s: float  # the longest run of them, seconds
 
-    def describe(self) -> str:
-        where = f"{self.frames} frames from frame {self.first}"
+    def describe(self, first: int = 0) -> str:
+        """Its frames numbered from ``first`` (the file's number of the fit's frame 0)."""
+        where = f"{self.frames} frames from frame {first + self.first}"
         if self.joint is None:
             return f"{where} (the longest run {self.longest_s:.2f} s)"
         return f"{self.joint} ({where}, the longest {self.longest_s:.2f} s)"
@@ -484,19 +489,22 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
     ``undetermined``: ``undetermined_segments``' answer, the segments whose turn the markers
     barely determine. ``unmeasured``, ``missing``: ``unmeasured_joints``' answer, joints written
     at rest for want of markers and the config's markers there that the file lacks.
-    ``unseen``: ``unseen_stretches``' answer, joints no marker sees for a while."""
+    ``unseen``: ``unseen_stretches``' answer, joints no marker sees for a while. Frames are said
+    by the file's own numbers (``data.first_frame`` is the fit's frame 0), as a lab's software
+    shows them."""
     out = []
     where = f"{data.source}: " if data.source else ""
+    first = data.first_frame  # frames are said by the file's numbers (fit frame 0 is its first)
     off = [m for m in (markers_off(result) if off is None else off) if not m.misplaced]
     if off:
         them, its = ("it", "its segment") if len(off) == 1 else ("them", "their segments")
-        out.append(f"{where}{_listed(off)} from the model: the fit does not follow {them} there "
-                   f"({its} in a wrong pose, or the marker moving on the skin or mislabelled); "
-                   "look at those frames")  # fmt: skip
+        out.append(f"{where}{_listed(off, first)} from the model: the fit does not follow "
+                   f"{them} there ({its} in a wrong pose, or the marker moving on the skin or "
+                   "mislabelled); look at those frames")  # fmt: skip
     held = held_at_limits(result)
     if held:
-        shown = ", ".join(f"{j}:{c} ({100 * share:.0f} % of frames from frame {first})"
-                          for j, c, share, first in held[:4])  # fmt: skip
+        shown = ", ".join(f"{j}:{c} ({100 * share:.0f} % of frames from frame {first + k})"
+                          for j, c, share, k in held[:4])  # fmt: skip
         more = f" and {len(held) - 4} more" if len(held) > 4 else ""
         out.append(f"{where}held at a joint limit: {shown}{more}: the markers pull past the "
                    "joint's range there (the joint turned the wrong way, a marker misplaced, "
@@ -513,22 +521,24 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
         out.append(f"{where}no marker sits on or below {few(unmeasured, 6)}{gone}: their angles "
                    "are written at rest (0), not measured")  # fmt: skip
     if unseen and unseen[0].joint is None:
-        out.append(f"{where}fewer than {MIN_MARKERS} markers are seen in {unseen[0].describe()}: "
-                   "the whole pose there is interpolated from the frames around them (held "
-                   "before the first fitted frame and after the last), not measured")  # fmt: skip
+        out.append(f"{where}fewer than {MIN_MARKERS} markers are seen in "
+                   f"{unseen[0].describe(first)}: the whole pose there is interpolated from the "
+                   "frames around them (held before the first fitted frame and after the last), "
+                   "not measured")  # fmt: skip
         unseen = unseen[1:]
     if unseen:
-        shown = ", ".join(u.describe() for u in unseen[:4])
+        shown = ", ".join(u.describe(first) for u in unseen[:4])
         more = f" and {len(unseen) - 4} more" if len(unseen) > 4 else ""
         out.append(f"{where}no marker is seen on or below {shown}{more}: the angles there are "
                    "interpolated from the frames around them, not measured")  # fmt: skip
     return tuple(out)
 
 
-def _listed(markers: list[MarkerOff], far: bool = False, shown: int = 4) -> str:
-    """'marker R.Thigh.Front (151 of 151 frames from frame 0, worst 262 mm at frame 40) is over
-    120 mm' (``far``: beyond ``WRONG_PLACE_MM``, else ``IMPLAUSIBLE_RMS_MM``)."""
-    names = ", ".join(m.describe(far) for m in markers[:shown])
+def _listed(markers: list[MarkerOff], first: int, far: bool = False, shown: int = 4) -> str:
+    """'marker R.Thigh.Front (151 of 151 frames from frame 1, worst 262 mm at frame 41) is over
+    120 mm' (``far``: beyond ``WRONG_PLACE_MM``, else ``IMPLAUSIBLE_RMS_MM``; ``first``: the
+    file's number of the fit's frame 0)."""
+    names = ", ".join(m.describe(first, far) for m in markers[:shown])
     more = f" and {len(markers) - shown} more" if len(markers) > shown else ""
     verb = "is" if len(markers) == 1 else "are"
     mm = WRONG_PLACE_MM if far else IMPLAUSIBLE_RMS_MM

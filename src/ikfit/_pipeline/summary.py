@@ -11,6 +11,7 @@ from .runner import RunResult
 def format_summary(r: RunResult) -> str:
     """The end-of-run summary a user reads: frames, rate, method, RMS/max, worst markers..."""
     f = r.fit
+    first = r.capture.first_frame  # frames are said by the file's numbers: fit frame 0 is this
     lines = [
         f"input      {r.input if r.input else r.capture.source}"
         f"  ({r.capture.meta.get('format', 'data')}, {r.capture.n_markers} markers, {r.capture.unit}, "
@@ -20,8 +21,8 @@ def format_summary(r: RunResult) -> str:
         f"config     {r.config.name or r.config.path}  ({len(r.prepared.model.names)} markers used, "
         f"skeleton {len(r.skeleton.joint_names)} joints, {r.skeleton.unit})",
         *([f"subject    {r.calibration}"] if r.calibration else []),
-        f"frames     {f.n_frames} at {r.rate:g} Hz ({f.n_frames / r.rate:.2f} s), numbered from 0 "
-        f"here and in the checks (the file's frame {r.capture.first_frame} is frame 0)",
+        f"frames     {f.n_frames} at {r.rate:g} Hz ({f.n_frames / r.rate:.2f} s), "
+        f"{first}-{first + f.n_frames - 1} as the file numbers them, here and in the checks",
         f"method     {f.method}",
         f"marker RMS {f.rms_mm():.2f} mm   max {f.max_mm():.2f} mm",
         "worst      " + ", ".join(f"{n} {v:.2f} mm" for n, v in f.worst_markers(3)),
@@ -30,7 +31,7 @@ def format_summary(r: RunResult) -> str:
     bad = np.flatnonzero(~f.converged & ~sparse)
     lines.append(
         f"not converged  {bad.size} of {f.n_frames - int(sparse.sum())} fitted frames"
-        + (f" (first: {few(bad.tolist(), 8)})" if bad.size else "")
+        + (f" (first: {few((first + bad).tolist(), 8)})" if bad.size else "")
         + (
             f"; {len(f.retried)} retried from a fresh start"
             if f.retried is not None and len(f.retried)
@@ -39,13 +40,14 @@ def format_summary(r: RunResult) -> str:
     )
     if sparse.any():
         lines.append(f"held       {int(sparse.sum())} frames with fewer than 3 markers (first: "
-                     f"{few(np.flatnonzero(sparse).tolist(), 4)}): not fitted, the pose "
+                     f"{few((first + np.flatnonzero(sparse)).tolist(), 4)}): not fitted, the pose "
                      "interpolated")  # fmt: skip
     p = r.prepared
     if p.jumps is not None:
+        swaps = ", ".join(f"{s.a}/{s.b} frames {first + s.start}-{first + s.stop - 1}"
+                          for s in p.swaps)  # fmt: skip
         lines.append(f"left out  {int(p.jumps.sum())} jump samples"
-                     + (", swaps: " + ", ".join(f"{s.a}/{s.b} frames {s.start}-{s.stop - 1}"
-                                                 for s in p.swaps) if p.swaps else ", no label swaps"))  # fmt: skip
+                     + (f", swaps: {swaps}" if p.swaps else ", no label swaps"))
     if p.lowpass_hz:
         lines.append(f"low-pass   {p.lowpass_hz:g} Hz (zero-lag Butterworth)")
     lines.extend(quality_lines(r))
@@ -90,5 +92,5 @@ def _up_lines(r: RunResult) -> list[str]:
 
 def quality_lines(r: RunResult) -> list[str]:
     """The summary's lines for the two problems (measured once, in ``run``)."""
-    out = [] if r.legs is None else ["legs       " + r.legs.describe()]
+    out = [] if r.legs is None else ["legs       " + r.legs.describe(r.capture.first_frame)]
     return out + ["rotations  " + r.rotations.describe()]
