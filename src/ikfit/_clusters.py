@@ -7,8 +7,13 @@ A Qualisys capture with four markers a segment (``R_THIGH_1`` ... ``R_THIGH_4``,
 looked for before a trailing number too (``Shank_L3``); then the segment from what remains, by
 the table below: a **word** anywhere in it (``thigh`` in ``R.Thigh.Front``, the longest one when
 several are: ``forearm`` before ``arm``), else the whole remainder as a short **code** (``th`` in
-``L_TH1``, ``thi`` in ``RTHI``, ``c7``). Numbers and qualifiers (``1``, ``Front``, ``Upper``,
-``Lat``) say nothing. A limb's segment needs a side; the pelvis, trunk and head take none
+``L_TH1``, ``thi`` in ``RTHI``, ``c7``), else that remainder without a qualifier (``fa`` in
+Rajagopal's ``RFAsuperior``). Numbers and qualifiers (``1``, ``Front``, ``Upper``, ``Lat``) say
+nothing. The codes cover the sets OpenSim's and the gait labs' models use besides Plug-in Gait's:
+CGM 2.x's (``LTHAP``, ``LTIAD``, ``LFMH``), OpenSim's Rajagopal model's (``RTH1``, ``RLFC``,
+``RTB2``, ``RMMAL``, ``RLEL``), the Human Body Model's that AddBiomechanics lists (``RGTRO``,
+``LLEK``, ``RLM``, ``RLEE``, ``LMW``, ``XYPH``) and ISB-style ones (``RFLE``, ``RTAM``,
+``RHLE``, ``RRSP``, ``RFMT5``, ``XPRO``). A limb's segment needs a side; the pelvis, trunk and head take none
 (``L_ASIS`` rides on the pelvis).
 
 The proposal is a config on a preset's skeleton, solver options and limits: ``plug-in-gait-lower``
@@ -60,35 +65,40 @@ class Segment:
 SEGMENTS: dict[str, Segment] = {
     "pelvis": Segment("Pelvis", None, False,
                       ("pelvis", "pelvic", "sacrum", "sacral", "sacr", "asis", "psis", "iliac"),
-                      ("pel", "pelv", "pv", "asi", "psi", "ias", "ips", "sac", "vsac")),
+                      ("pel", "pelv", "pv", "asi", "psi", "ias", "ips", "sac", "vsac", "icr")),
     "thigh": Segment("{side}Hip", "pelvis", False,
                      ("thigh", "femur", "femoral", "upperleg", "upleg", "knee", "trochanter"),
-                     ("th", "thi", "thg", "fem", "kne", "kn", "ftc", "fle", "fme", "gtr")),
+                     ("th", "thi", "thg", "fem", "kne", "kn", "ftc", "fle", "fme", "gtr", "gtro",
+                      "lfc", "mfc", "lke", "mke", "lek", "mek", "thap", "thad")),
     "shank": Segment("{side}Knee", "thigh", False,
                      ("shank", "shin", "tibia", "tibial", "fibula", "calf", "lowerleg", "lowleg",
                       "crus", "ankle", "malleolus"),
-                     ("sk", "shk", "sha", "tib", "ank", "fal", "tam", "ttc")),
+                     ("sk", "shk", "sha", "tib", "tb", "ati", "ank", "fal", "tam", "ttc", "lmal",
+                      "mmal", "mal", "lm", "mm", "tiap", "tiad")),
     "foot": Segment("{side}Ankle", "shank", False,
                     ("foot", "feet", "heel", "toe", "calcaneus", "metatarsal", "hallux"),
-                    ("ft", "fo", "hee", "he", "to", "fcc", "fm", "mt", "mth", "cal")),
+                    ("ft", "fo", "hee", "he", "to", "fcc", "fm", "fmt", "mt", "mth", "cal", "hlx",
+                     "fmh", "smh", "vmh")),
     "trunk": Segment("Spine", "pelvis", True,
                      ("trunk", "thorax", "thoracic", "chest", "torso", "sternum", "clavicle",
                       "xiphoid", "spine"),
                      ("thx", "tho", "trk", "tr", "ch", "strn", "ster", "clav", "c7", "t10", "t8",
-                      "xip", "bak")),
+                      "t4", "xip", "xyph", "xpro", "bak", "bbac")),
     "head": Segment("Head", "trunk", True, ("head", "skull", "temple"),
-                    ("hd", "fhd", "bhd", "hed")),
+                    ("hd", "fhd", "bhd", "hed", "temp", "thead")),
     "shoulder": Segment("{side}Collar", "trunk", True, ("shoulder", "acromion", "acromium"),
-                        ("sho", "acr", "ac")),
+                        ("sho", "acr", "ac", "ash", "psh")),
     "upper arm": Segment("{side}Shoulder", "shoulder", True,
                          ("upperarm", "uparm", "humerus", "humeral", "arm", "bicep", "elbow"),
-                         ("ua", "upa", "uar", "hum", "elb", "el")),
+                         ("ua", "upa", "uar", "hum", "elb", "el", "lel", "mel", "lee", "mee",
+                          "hle", "hme", "delt")),
     "forearm": Segment("{side}Elbow", "upper arm", True,
                        ("forearm", "lowerarm", "lowarm", "radius", "ulna", "wrist"),
-                       ("fa", "fra", "lar", "wr", "wri", "wra", "wrb")),
+                       ("fa", "fra", "frm", "lar", "wr", "wri", "wra", "wrb", "rsp", "usp", "lw",
+                        "mw")),
     "hand": Segment("{side}Wrist", "forearm", True,
                     ("hand", "finger", "palm", "knuckle", "metacarpal", "thumb"),
-                    ("hnd", "ha", "fin", "mcp", "mc")),
+                    ("hnd", "ha", "fin", "mcp", "mc", "hmc", "cap")),
 }
 # fmt: on
 # Plug-in Gait's landmarks under the names other marker sets give them: the preset's stem (its
@@ -103,25 +113,28 @@ LANDMARK_SYNONYMS: dict[str, tuple[str, ...]] = {
     "asi": ("asis", "ias"),
     "psi": ("psis", "ips"),
     "sacr": ("sacrum", "sacral", "vsacral", "vsac", "sac"),
-    "kne": ("kneelat", "latknee", "lateralknee", "fle", "lfe"),
-    "ank": ("anklelat", "latankle", "lateralankle", "fal", "lmal", "latmal", "lateralmalleolus"),
+    "kne": ("kneelat", "latknee", "lateralknee", "fle", "lfe", "lfc", "lke", "lek"),
+    "ank": ("anklelat", "latankle", "lateralankle", "fal", "lmal", "latmal", "lateralmalleolus",
+            "lm"),
     "tib": ("sha",),  # Helen Hayes' shank wand
     "hee": ("heel", "fcc", "cal", "calc", "calcaneus"),
-    "toe": ("fm2", "mt2", "mth2"),
+    "toe": ("fm2", "fmt2", "mt2", "mth2"),
     "sho": ("acr", "acromion", "acromium", "sae"),
-    "elb": ("elbowlat", "latelbow", "hle"),
-    "wra": ("rsp", "wristrad", "radialstyloid"),
-    "wrb": ("usp", "wristuln", "ulnarstyloid"),
+    "elb": ("elbowlat", "latelbow", "hle", "lel", "lee"),
+    "wra": ("rsp", "wristrad", "radialstyloid", "lw"),
+    "wrb": ("usp", "wristuln", "ulnarstyloid", "mw"),
     "c7": ("cv7", "vc7"),
     "t10": ("tv10",),
     "clav": ("ij", "jugular", "jugularnotch", "suprasternal"),
-    "strn": ("px", "xiphoid"),
+    "strn": ("px", "xiphoid", "xyph", "xpro"),
 }
 _SYNONYM = {alias: stem for stem, aliases in LANDMARK_SYNONYMS.items() for alias in aliases}
 _WORDS = sorted(
     ((w, s) for s, seg in SEGMENTS.items() for w in seg.words), key=lambda ws: -len(ws[0])
 )
 _NUMBER = re.compile(r"[\s_.\-]*\d+$")  # a trailing number and its separator
+_QUALIFIER = re.compile(r"(superior|inferior|anterior|posterior|proximal|distal|lateral|medial|"
+                        r"upper|lower|front|back|rear|top|bottom)")  # fmt: skip
 _CODES = {c: s for s, seg in SEGMENTS.items() for c in seg.codes}
 LOWER_BODY = ("pelvis", "thigh", "shank", "foot")
 MIN_SEGMENTS = 3  # lower-body segments, hanging together, for a proposal ikfit run uses
@@ -143,6 +156,8 @@ def place(name: str) -> tuple[str | None, str | None]:
     segment = next((s for w, s in _WORDS if w in stem), None)  # the longest word
     if segment is None:
         segment = _CODES.get(whole[1], _CODES.get(stem))
+    if segment is None:  # RFAsuperior: a code with a qualifier (Rajagopal's forearm marker)
+        segment = _CODES.get(_QUALIFIER.sub("", stem) or stem)
     if segment is not None and not SEGMENTS[segment].sided:
         side = None  # L_ASIS is on the pelvis
     return side, segment
@@ -282,7 +297,7 @@ def _landmark(name: str, by_stem: dict, taken: set[str]) -> Marker | None:
     names in another spelling (``L_THI``, ``Left.ASI``) or by another set's word for its bony
     point (``LANDMARK_SYNONYMS``: ``L_IAS`` is ``LASI``), on the name's side; None where it names
     none or that row is taken (by the preset's own name, or by an earlier name)."""
-    side, stem = side_and_stem(label_key(name))
+    side, stem = side_and_stem(name.rsplit(":", 1)[-1].strip())  # its case says RFAL's side
     row = by_stem.get((side, _SYNONYM.get(stem, stem)))  # L_THI is LTHI too
     if row is None or label_key(row.name) in taken:
         return None
