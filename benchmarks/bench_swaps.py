@@ -20,7 +20,11 @@ knee and its ankle, a thigh and its knee), on the demo's 10 markers and on three
 ``--runs``: also the whole default run (``ikfit.run(data=...)``) of each lab capture with each
 pair swapped in the middle with both gaps: the RMS of every joint rotation channel (the root's
 left out) against the run of the capture as read, deg, and the verdict. Runs against any ikfit
-commit (``PYTHONPATH=<worktree>/src``) for a before/after figure.
+commit (``PYTHONPATH=<worktree>/src``) for a before/after figure. ``--whole``: two labels traded
+for the whole trial (no swap for the cleaning to find: nothing changes along the trial), pairs on
+one segment, across a joint and on two sides, on the three lab captures: the default run's RMS,
+the two markers' RMS against the median of the markers', the verdict, and whether the checks
+or the verdict name each of the two; and, as read, each capture's worst marker against the median.
 """
 
 from __future__ import annotations
@@ -87,7 +91,11 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--verbose", action="store_true", help="print every case missed")
     ap.add_argument("--runs", action="store_true", help="also the default run of each plant")
+    ap.add_argument("--whole", action="store_true", help="only labels traded for the whole trial")
     args = ap.parse_args(argv)
+    if args.whole:
+        start("bench_swaps.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+        return whole()
     start("bench_swaps.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     tally: dict[str, list[bool]] = {}
     for name in CAPTURES:
@@ -138,6 +146,40 @@ def runs() -> None:
             d = (joint_angles(r)[0] - base + 180.0) % 360.0 - 180.0
             found = ", ".join(f"{s.start}-{s.stop}" for s in r.prepared.swaps) or "none"
             print(f"| {name} {a}/{b} | {found} | {np.sqrt(np.mean(d**2)):.2f} | {verdict(r)} |")
+
+
+WHOLE_PAIRS = [("LASI", "LPSI"), ("LASI", "SACR"), ("LTHI", "LKNE"), ("LANK", "LTIB"),
+               ("LKNE", "LTIB"), ("LTHI", "LTIB"), ("LANK", "LHEE"), ("LTOE", "LHEE"),
+               ("LTOE", "LANK"), ("LKNE", "RKNE")]  # fmt: skip
+
+
+def whole() -> None:
+    from bench_invariance import quiet_run, verdict
+
+    print("\n| capture, labels traded throughout | marker RMS mm | the two: RMS mm (x median) | "
+          "verdict | both named |\n|---|---|---|---|---|")  # fmt: skip
+    for name in CAPTURES:
+        if name == "demo":
+            continue
+        data, cfg = read(name)
+        used = {m.name for m in cfg.markers} & set(data.names)
+        for a, b in [(None, None)] + [(a, b) for a, b in WHOLE_PAIRS if a in used and b in used]:
+            names = list(data.names)
+            if a is not None:
+                i, j = names.index(a), names.index(b)
+                names[i], names[j] = names[j], names[i]
+            r = quiet_run(data.replace(names=tuple(names)))
+            rms = {k: v for k, v in r.fit.marker_rms_mm().items() if np.isfinite(v)}
+            med = float(np.median(list(rms.values())))
+            if a is None:
+                worst = max(rms, key=rms.get)
+                print(f"| {name} as read | {r.fit.rms_mm():.1f} | worst {worst} {rms[worst]:.1f} "
+                      f"({rms[worst] / med:.1f}) | {verdict(r)} | - |")  # fmt: skip
+                continue
+            two = ", ".join(f"{k} {rms[k]:.1f} ({rms[k] / med:.1f})" for k in (a, b) if k in rms)
+            said = all(any(f"{k} (" in m for m in r.checks + r.problems) for k in (a, b))
+            print(f"| {name} {a}/{b} | {r.fit.rms_mm():.1f} | {two} | {verdict(r)} | "
+                  f"{'yes' if said else 'no'} |")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -433,6 +433,35 @@ def _without(data, names):
     return data.replace(names=tuple(data.names[i] for i in keep), positions=data.positions[:, keep])
 
 
+def _labels_traded(data, a: str, b: str):
+    names = list(data.names)
+    i, j = names.index(a), names.index(b)
+    names[i], names[j] = names[j], names[i]
+    return data.replace(names=tuple(names))
+
+
+@pytest.mark.parametrize(
+    "rel, a, b",
+    [("c3d/vicon-nexus_pycgm2-cgm24_walking01.c3d", "LASI", "LPSI"),  # one segment
+     ("c3d/vicon-nexus_pycgm2-cgm24_walking01.c3d", "LANK", "LTIB"),
+     ("c3d/vicon370_gait-raw.c3d", "LTHI", "LKNE")],
+)  # fmt: skip
+def test_labels_swapped_for_the_whole_trial_are_said(data_dir, rel, a, b):
+    """Two labels traded in every frame, on one segment: calibrating the offsets on the trial
+    takes part of it up, and the run read "ok" with nothing said (17-31 mm RMS, the two markers
+    24-53 mm against a median of 3-4). Now a check names both; the capture as read has none
+    (its worst marker is 1.6-2.0x the median)."""
+    data = ikfit.read_markers(data_dir / rel)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = ikfit.run(data=_labels_traded(data, a, b))
+        plain = ikfit.run(data=data)
+    said = [c for c in r.checks if "far worse than the trial's other markers" in c]
+    assert len(said) == 1 and f"{a} (" in said[0] and f"{b} (" in said[0], r.checks
+    assert r.ok  # a check, not a verdict: the fit stands, the two markers are named
+    assert not [c for c in plain.checks if "far worse" in c], plain.checks
+
+
 def test_joints_without_a_marker_are_said_written_at_rest(data_dir):
     """The pyCGM2 walk without its foot markers: the ankles are written at rest (every channel
     0: no marker moves them, so the fit does not vary them) and a check says so, naming the

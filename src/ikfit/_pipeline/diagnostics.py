@@ -284,6 +284,34 @@ def markers_off(result: FitResult) -> list[MarkerOff]:
     return sorted(out, key=lambda m: -m.off.size / m.seen)
 
 
+# A marker that fits far worse than the trial's others over the whole trial, not in a stretch
+# of it (those are MarkerOff): its RMS beyond OUTLIER_RATIO x the median of the markers' RMS and
+# beyond OUTLIER_MM. Two labels swapped for the whole trial on one segment or across a joint
+# (LASI/LPSI, LTHI/LKNE, LANK/LTIB) are partly absorbed by calibrating the offsets on the trial:
+# the run read "ok" with 17-31 mm RMS and nothing said. Measured (scratch, benchmarks/README.md
+# "Markers that fit far worse than the others"): on the shared captures as read the worst marker
+# is 1.6-3.1x the median (the gait2354 walk's Top.Head 6.3x, 37 mm, its head on a trunk without
+# a neck, named by markers_off already); swapped for the whole trial 7.8-22.8x, 24-89 mm.
+# Judged where at least OUTLIER_MARKERS_MIN markers give the median.
+OUTLIER_RATIO = 5.0
+OUTLIER_MM = 20.0
+OUTLIER_MARKERS_MIN = 6
+
+
+def markers_outlying(result: FitResult,
+                     skip: Sequence[str] = ()) -> tuple[list[tuple[str, float]], float]:  # fmt: skip
+    """``([(marker, RMS mm)], median RMS mm)``: the markers (not in ``skip``) whose RMS over the
+    trial is beyond ``OUTLIER_RATIO`` x the median of the markers' and beyond ``OUTLIER_MM``,
+    worst first; none where fewer than ``OUTLIER_MARKERS_MIN`` markers have an RMS."""
+    rms = {k: v for k, v in result.marker_rms_mm().items() if np.isfinite(v)}
+    if len(rms) < OUTLIER_MARKERS_MIN:
+        return [], float("nan")
+    median = float(np.median(list(rms.values())))
+    out = [(k, v) for k, v in rms.items()
+           if k not in skip and v > max(OUTLIER_MM, OUTLIER_RATIO * median)]  # fmt: skip
+    return sorted(out, key=lambda kv: -kv[1]), median
+
+
 # A segment whose turn the markers barely determine. Its spread: the standard deviation of its
 # world orientation (the largest, over the axes it may turn about) for MARKER_ERROR_MM of
 # independent error on every marker coordinate, from the normal equations at the answer, the
@@ -484,8 +512,9 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
     """What a user should check although the fit is plausible, one line each (empty: nothing):
     markers the fit leaves beyond ``IMPLAUSIBLE_RMS_MM`` in a stretch of the frames where each
     is seen (more than ``IMPLAUSIBLE_FRAMES_MAX`` of them; a marker misplaced in most frames is
-    one of ``fit_problems`` instead); channels held at a joint limit (``held_at_limits``); segments
-    whose turn the markers barely determine. ``off``: ``markers_off(result)`` where known already.
+    one of ``fit_problems`` instead); markers that fit far worse than the others over the whole
+    trial (``markers_outlying``, those not named already); channels held at a joint limit
+    (``held_at_limits``); segments whose turn the markers barely determine. ``off``: ``markers_off(result)`` where known already.
     ``undetermined``: ``undetermined_segments``' answer, the segments whose turn the markers
     barely determine. ``unmeasured``, ``missing``: ``unmeasured_joints``' answer, joints written
     at rest for want of markers and the config's markers there that the file lacks.
@@ -495,12 +524,23 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
     out = []
     where = f"{data.source}: " if data.source else ""
     first = data.first_frame  # frames are said by the file's numbers (fit frame 0 is its first)
-    off = [m for m in (markers_off(result) if off is None else off) if not m.misplaced]
+    every = markers_off(result) if off is None else off
+    off = [m for m in every if not m.misplaced]
     if off:
         them, its = ("it", "its segment") if len(off) == 1 else ("them", "their segments")
         out.append(f"{where}{_listed(off, first)} from the model: the fit does not follow "
                    f"{them} there ({its} in a wrong pose, or the marker moving on the skin or "
                    "mislabelled); look at those frames")  # fmt: skip
+    outlying, median = markers_outlying(result, skip=[m.name for m in every])  # not twice
+    if outlying:
+        shown = ", ".join(f"{k} ({v:.0f} mm RMS)" for k, v in outlying[:4])
+        more = f" and {len(outlying) - 4} more" if len(outlying) > 4 else ""
+        them = "it" if len(outlying) == 1 else "them"
+        out.append(f"{where}marker{'s' * (len(outlying) > 1)} {shown}{more} "
+                   f"fit{'s' * (len(outlying) == 1)} far worse than the trial's other markers "
+                   f"(median {median:.1f} mm RMS) over the whole trial: a label swapped with "
+                   "another marker's throughout, a marker on another segment than the config "
+                   f"puts it, or a part of the body the skeleton lacks; look at {them}")  # fmt: skip
     held = held_at_limits(result)
     if held:
         shown = ", ".join(f"{j}:{c} ({100 * share:.0f} % of frames from frame {first + k})"
