@@ -63,6 +63,14 @@ class MarkerData:
         return np.arange(self.n_frames) / self.rate
 
     @property
+    def start_time(self) -> float:
+        """The first frame's time on the file's clock, seconds: a TRC's or CSV's first time
+        cell where it has one (``meta["start_time"]``), else frame ``first_frame`` at
+        ``(first_frame - 1) / rate`` (a C3D from frame 63 at 100 Hz starts at 0.62 s)."""
+        t = self.meta.get("start_time")
+        return float(t) if t is not None else (self.first_frame - 1) / self.rate
+
+    @property
     def valid(self) -> np.ndarray:
         """(frames, markers) True where the marker was seen."""
         return np.isfinite(self.positions).all(axis=2)

@@ -45,14 +45,15 @@ def write_extras(r: RunResult, *, angles=None, markers_out=None, osim=None,
     if angles is not None:
         a = Path(angles)
         writer = write_mot if a.suffix.lower() == ".mot" else write_angles_csv
-        writer(a, r.skeleton, r.fit.channels, r.rate, protect=protect)
+        writer(a, r.skeleton, r.fit.channels, r.rate, protect=protect,
+               start=r.capture.start_time)  # the capture's clock, as its events and OpenSim's
         written.append(a)
     if markers_out is not None:
         m = Path(markers_out)
         p = np.asarray(r.fit.model_markers, dtype=float) * unit_scale(r.skeleton.unit, "mm")
         p = p @ up_rotation(r.prepared.up)  # Y up -> the capture's axes (inverse rotation)
         data = MarkerData(r.prepared.model.names, p, r.rate, unit="mm", up=r.prepared.up,
-                          source=str(m))  # fmt: skip
+                          source=str(m), first_frame=r.capture.first_frame)  # its numbers
         (write_trc if m.suffix.lower() == ".trc" else write_csv)(m, data, protect=protect)
         written.append(m)
     if osim is not None:

@@ -40,20 +40,22 @@ def _row(t: float, values: np.ndarray, sep: str, precision: int) -> str:
 
 
 def write_angles_csv(path, skeleton: Skeleton, channels, rate: float, *, precision: int = 4,
-                     protect=()) -> None:  # fmt: skip
-    """``Time,Joint:Channel,...`` one row per frame."""
+                     protect=(), start: float = 0.0) -> None:  # fmt: skip
+    """``Time,Joint:Channel,...`` one row per frame, the first at ``start`` seconds (the
+    capture's clock: ``MarkerData.start_time``)."""
     q = _check(skeleton, channels, rate, path)
     labels = [f"{j}:{c}" for j, c in skeleton.channel_labels()]
     with atomic_write(path, protect=protect) as f:
         f.write(",".join(["Time"] + [f'"{x}"' if "," in x else x for x in labels]) + "\n")
         for k, row in enumerate(q):
-            f.write(_row(k / rate, row, ",", precision) + "\n")
+            f.write(_row(start + k / rate, row, ",", precision) + "\n")
 
 
 def write_mot(path, skeleton: Skeleton, channels, rate: float, *, precision: int = 6,
-              protect=()) -> None:  # fmt: skip
+              protect=(), start: float = 0.0) -> None:  # fmt: skip
     """OpenSim Storage (``.mot``): header, ``endheader``, then ``time`` and every channel
-    (rotations in degrees, positions in metres)."""
+    (rotations in degrees, positions in metres); the first row at ``start`` seconds (the
+    capture's clock, as OpenSim's IK of the same markers writes it)."""
     q = _check(skeleton, channels, rate, path).copy()
     pos = [k for k, (_, c) in enumerate(skeleton.channel_labels()) if not is_rotation(c)]
     q[:, pos] *= unit_scale(skeleton.unit, "m")
@@ -63,7 +65,7 @@ def write_mot(path, skeleton: Skeleton, channels, rate: float, *, precision: int
         f.write("inDegrees=yes\nendheader\n")
         f.write("\t".join(["time"] + labels) + "\n")
         for k, row in enumerate(q):
-            f.write(_row(k / rate, row, "\t", precision) + "\n")
+            f.write(_row(start + k / rate, row, "\t", precision) + "\n")
 
 
 def read_angles(path) -> tuple[list[str], np.ndarray, np.ndarray]:
