@@ -30,6 +30,7 @@ or the verdict name each of the two; and, as read, each capture's worst marker a
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -177,7 +178,8 @@ def whole() -> None:
                       f"({rms[worst] / med:.1f}) | {verdict(r)} | - |")  # fmt: skip
                 continue
             two = ", ".join(f"{k} {rms[k]:.1f} ({rms[k] / med:.1f})" for k in (a, b) if k in rms)
-            said = all(any(f"{k} (" in m for m in r.checks + r.problems) for k in (a, b))
+            said = all(any(re.search(rf"\b{k}\b", m) for m in r.checks + r.problems)
+                       for k in (a, b))  # fmt: skip
             print(f"| {name} {a}/{b} | {r.fit.rms_mm():.1f} | {two} | {verdict(r)} | "
                   f"{'yes' if said else 'no'} |")  # fmt: skip
 

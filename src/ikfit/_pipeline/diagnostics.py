@@ -16,7 +16,7 @@ from .._errors import IkfitError
 from .._fit.channels import channel_limits, locked_channels, marker_moves, unseen_frames
 from .._fit.result import FRAME_BLOCK, MIN_MARKERS, FitResult, frame_blocks
 from .._fk import world_transforms
-from .._kinematics import model_markers_batch
+from .._kinematics import MarkerModel, model_markers_batch
 from .._markers import MarkerData
 from .._metrics import abnormal_rotations, find_legs, leg_intersections
 from .._rotations import DEG, kabsch
@@ -312,6 +312,65 @@ def markers_outlying(result: FitResult,
     return sorted(out, key=lambda kv: -kv[1]), median
 
 
+# Two labels traded for the whole trial, told apart from a marker placed elsewhere: at the fitted
+# poses each marker runs nearer where the config puts the other (its nominal place, before
+# calibration) than its own, by TRADE_RATIO at least, its own place beyond TRADE_MM, and each is
+# the other's nearest. Calibration takes much of a trade up (LANK/LHEE: 2.6 and 6.9 mm RMS after
+# it, so markers_outlying cannot see it; the ankle against Plug-in Gait's angles 5.9 deg RMS
+# instead of 3.6), but it moves the two landmarks onto each other's places, not anywhere else.
+# A marker placed differently by a lab (the gait2354 walk's R.Acromium, 61 mm) is near no other
+# marker's place. Measured: benchmarks/README.md, "Markers that fit far worse than the others".
+TRADE_RATIO = 0.5
+TRADE_MM = 30.0
+_TRADE_SAMPLE = 100  # fitted frames sampled, spread over the trial
+
+
+@dataclasses.dataclass(frozen=True)
+class Traded:
+    """Two labels that look traded throughout (``traded_labels``): median distances, mm."""
+
+    a: str
+    b: str
+    own_mm: tuple[float, float]  # each marker from its own nominal place
+    other_mm: tuple[float, float]  # each from the other's
+
+    def describe(self) -> str:
+        return (f"{self.a} and {self.b} (each {max(self.other_mm):.0f} mm or less from the "
+                f"other's place, {min(self.own_mm):.0f} mm or more from its own)")  # fmt: skip
+
+
+def traded_labels(result: FitResult, nominal, positions: np.ndarray) -> list[Traded]:
+    """The pairs of markers whose labels look traded for the whole trial (``TRADE_RATIO``,
+    ``TRADE_MM``): ``nominal`` the config's marker rows before calibration (only those with a
+    place: a marker only named has none), ``positions`` the fitted markers (the skeleton's unit,
+    NaN: not seen); judged on up to ``_TRADE_SAMPLE`` fitted frames, by median distances."""
+    model = result.model
+    rows = {m.name: m for m in nominal if not m.estimated and m.joint in model.skeleton.names}
+    keep = [k for k, n in enumerate(model.names) if n in rows]
+    frames = np.flatnonzero(result.fitted)
+    if len(keep) < 2 or frames.size == 0:
+        return []
+    frames = frames[np.unique(np.linspace(0, frames.size - 1, _TRADE_SAMPLE).round().astype(int))]
+    places = MarkerModel.build(model.skeleton, [rows[model.names[k]] for k in keep])
+    at = model_markers_batch(places, np.asarray(result.channels[frames], float))  # (F, K, 3)
+    seen = np.asarray(positions[frames][:, keep], float)  # (F, K, 3)
+    dist = np.linalg.norm(seen[:, :, None] - at[:, None], axis=3)  # (F, measured, place)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a marker never seen there: NaN
+        d = np.nanmedian(dist, axis=0) * unit_scale(model.skeleton.unit, "mm")
+    own = np.diag(d).copy()
+    off = np.where(np.eye(len(keep), dtype=bool), np.inf, np.nan_to_num(d, nan=np.inf))
+    near = off.argmin(axis=1)
+    out = []
+    for i, j in enumerate(near):
+        if i < j and near[j] == i and min(own[i], own[j]) > TRADE_MM \
+                and off[i, j] < TRADE_RATIO * own[i] and off[j, i] < TRADE_RATIO * own[j]:  # fmt: skip
+            a, b = model.names[keep[i]], model.names[keep[j]]
+            out.append(Traded(a, b, (float(own[i]), float(own[j])),
+                              (float(off[i, j]), float(off[j, i]))))  # fmt: skip
+    return out
+
+
 # A segment whose turn the markers barely determine. Its spread: the standard deviation of its
 # world orientation (the largest, over the axes it may turn about) for MARKER_ERROR_MM of
 # independent error on every marker coordinate, from the normal equations at the answer, the
@@ -507,8 +566,8 @@ def unseen_stretches(result: FitResult, positions: np.ndarray, rate: float) -> l
 
 def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None = None,
                undetermined: list[Undetermined] | None = None, unmeasured: Sequence[str] = (),
-               missing: Sequence[str] = (),
-               unseen: Sequence[Unseen] = ()) -> tuple[str, ...]:  # fmt: skip
+               missing: Sequence[str] = (), unseen: Sequence[Unseen] = (),
+               traded: Sequence[Traded] = ()) -> tuple[str, ...]:  # fmt: skip
     """What a user should check although the fit is plausible, one line each (empty: nothing):
     markers the fit leaves beyond ``IMPLAUSIBLE_RMS_MM`` in a stretch of the frames where each
     is seen (more than ``IMPLAUSIBLE_FRAMES_MAX`` of them; a marker misplaced in most frames is
@@ -518,7 +577,8 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
     ``undetermined``: ``undetermined_segments``' answer, the segments whose turn the markers
     barely determine. ``unmeasured``, ``missing``: ``unmeasured_joints``' answer, joints written
     at rest for want of markers and the config's markers there that the file lacks.
-    ``unseen``: ``unseen_stretches``' answer, joints no marker sees for a while. Frames are said
+    ``unseen``: ``unseen_stretches``' answer, joints no marker sees for a while. ``traded``:
+    ``traded_labels``' answer, pairs whose labels look traded throughout. Frames are said
     by the file's own numbers (``data.first_frame`` is the fit's frame 0), as a lab's software
     shows them."""
     out = []
@@ -531,7 +591,13 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
         out.append(f"{where}{_listed(off, first)} from the model: the fit does not follow "
                    f"{them} there ({its} in a wrong pose, or the marker moving on the skin or "
                    "mislabelled); look at those frames")  # fmt: skip
-    outlying, median = markers_outlying(result, skip=[m.name for m in every])  # not twice
+    if traded:
+        pairs = "; ".join(t.describe() for t in traded)
+        out.append(f"{where}labels traded for the whole trial? {pairs}, where the fit ran; "
+                   "calibration took part of it up as a placement, but the angles near them "
+                   "are not the subject's: check the labels")  # fmt: skip
+    named = {n for t in traded for n in (t.a, t.b)} | {m.name for m in every}
+    outlying, median = markers_outlying(result, skip=sorted(named))  # each said once
     if outlying:
         shown = ", ".join(f"{k} ({v:.0f} mm RMS)" for k, v in outlying[:4])
         more = f" and {len(outlying) - 4} more" if len(outlying) > 4 else ""

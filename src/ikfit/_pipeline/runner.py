@@ -28,6 +28,7 @@ from .diagnostics import (
     markers_off,
     measure_problems,
     mirror_problem,
+    traded_labels,
     undetermined_segments,
     unit_mismatch,
     unmeasured_joints,
@@ -173,6 +174,7 @@ def run(
     # judged on the nominal config: a calibrated subject's lists only the markers present, and
     # calibration could absorb part of a mirror
     mirrored = mirror_problem(prepared, cfg.markers, data)
+    nominal = cfg.markers  # the places before calibration: a trade moves markers onto another's
     unmeasured, gone = unmeasured_joints(cfg.markers, prepared, cfg.solver)
     if static is not None:
         static_data = static if isinstance(static, MarkerData) else read_input(static, cfg,
@@ -199,7 +201,8 @@ def run(
     problems = fit_problems(prepared, result, data, off, mirrored)
     loose = undetermined_segments(result, prepared.positions, prepared.weights, cfg.limits)
     unseen = unseen_stretches(result, prepared.positions, prepared.rate)
-    checks = fit_checks(result, data, off, loose, unmeasured, gone, unseen)
+    traded = traded_labels(result, nominal, prepared.positions)
+    checks = fit_checks(result, data, off, loose, unmeasured, gone, unseen, traded)
     for message in problems + checks:
         warnings.warn(message, IkfitWarning, stacklevel=2)
     if out is not None:
