@@ -371,6 +371,15 @@ def traded_labels(result: FitResult, nominal, positions: np.ndarray) -> list[Tra
     return out
 
 
+# A bony landmark calibration placed further than this from the config's place: palpation misses
+# a bony point by a centimetre or two, a lab's own convention by up to ~60 mm (the gait2354
+# walk's R.Acromium 61 mm, the Vicon static's RBAK 52, the largest on the shared captures; the
+# synthetic trials with three landmarks 50 mm further off, up to ~60). A toe traded with the heel
+# or the ankle for the whole trial: LTOE 167-233 mm, the other 105 (benchmarks/README.md,
+# "Markers that fit far worse than the others"). Markers only named have no place to leave.
+FAR_PLACED_MM = 100.0
+
+
 # A segment whose turn the markers barely determine. Its spread: the standard deviation of its
 # world orientation (the largest, over the axes it may turn about) for MARKER_ERROR_MM of
 # independent error on every marker coordinate, from the normal equations at the answer, the
@@ -567,7 +576,8 @@ def unseen_stretches(result: FitResult, positions: np.ndarray, rate: float) -> l
 def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None = None,
                undetermined: list[Undetermined] | None = None, unmeasured: Sequence[str] = (),
                missing: Sequence[str] = (), unseen: Sequence[Unseen] = (),
-               traded: Sequence[Traded] = ()) -> tuple[str, ...]:  # fmt: skip
+               traded: Sequence[Traded] = (),
+               moved_mm: dict[str, float] | None = None) -> tuple[str, ...]:  # fmt: skip
     """What a user should check although the fit is plausible, one line each (empty: nothing):
     markers the fit leaves beyond ``IMPLAUSIBLE_RMS_MM`` in a stretch of the frames where each
     is seen (more than ``IMPLAUSIBLE_FRAMES_MAX`` of them; a marker misplaced in most frames is
@@ -578,7 +588,9 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
     barely determine. ``unmeasured``, ``missing``: ``unmeasured_joints``' answer, joints written
     at rest for want of markers and the config's markers there that the file lacks.
     ``unseen``: ``unseen_stretches``' answer, joints no marker sees for a while. ``traded``:
-    ``traded_labels``' answer, pairs whose labels look traded throughout. Frames are said
+    ``traded_labels``' answer, pairs whose labels look traded throughout. ``moved_mm``: how far
+    calibration placed each landmark from the config's place (``Subject.moved_mm``), those
+    beyond ``FAR_PLACED_MM`` said. Frames are said
     by the file's own numbers (``data.first_frame`` is the fit's frame 0), as a lab's software
     shows them."""
     out = []
@@ -597,6 +609,17 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
                    "calibration took part of it up as a placement, but the angles near them "
                    "are not the subject's: check the labels")  # fmt: skip
     named = {n for t in traded for n in (t.a, t.b)} | {m.name for m in every}
+    far = sorted(((mm, k) for k, mm in (moved_mm or {}).items()
+                  if mm > FAR_PLACED_MM and k not in named), reverse=True)  # fmt: skip
+    if far:
+        shown = ", ".join(f"{k} {mm:.0f} mm" for mm, k in far[:4])
+        more = f" and {len(far) - 4} more" if len(far) > 4 else ""
+        out.append(f"{where}calibration placed landmark{'s' * (len(far) > 1)} {shown}{more} "
+                   "from the config's place, further than a bony point is missed: a label on "
+                   "another marker (a toe and a heel traded), or a marker set up elsewhere than "
+                   "the config says? The angles near them rest on where calibration put "
+                   "them")  # fmt: skip
+        named |= {k for _, k in far}
     outlying, median = markers_outlying(result, skip=sorted(named))  # each said once
     if outlying:
         shown = ", ".join(f"{k} ({v:.0f} mm RMS)" for k, v in outlying[:4])

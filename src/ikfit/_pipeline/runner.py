@@ -202,7 +202,8 @@ def run(
     loose = undetermined_segments(result, prepared.positions, prepared.weights, cfg.limits)
     unseen = unseen_stretches(result, prepared.positions, prepared.rate)
     traded = traded_labels(result, nominal, prepared.positions)
-    checks = fit_checks(result, data, off, loose, unmeasured, gone, unseen, traded)
+    checks = fit_checks(result, data, off, loose, unmeasured, gone, unseen, traded,
+                        subject.moved_mm if subject is not None else None)
     for message in problems + checks:
         warnings.warn(message, IkfitWarning, stacklevel=2)
     if out is not None:
