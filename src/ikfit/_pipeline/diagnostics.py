@@ -375,9 +375,9 @@ def traded_labels(result: FitResult, nominal, positions: np.ndarray) -> list[Tra
 # a bony point by a centimetre or two, a lab's own convention by up to ~60 mm (the gait2354
 # walk's R.Acromium 61 mm, the Vicon static's RBAK 52, the largest on the shared captures; 48
 # synthetic trials of bench_motions: 20 mm, 51 with three landmarks 50 mm further off). A toe
-# traded with the heel
-# or the ankle for the whole trial: LTOE 167-233 mm, the other 105 (benchmarks/README.md,
-# "Markers that fit far worse than the others"). Markers only named have no place to leave.
+# traded with the heel or the ankle for the whole trial: LTOE 167-233 mm, the other 105
+# (benchmarks/README.md, "Markers that fit far worse than the others"). Markers only named have
+# no place to leave.
 FAR_PLACED_MM = 100.0
 
 
