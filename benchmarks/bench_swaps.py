@@ -128,20 +128,27 @@ def main(argv=None) -> None:
         runs()
 
 
+def _lab_captures(pairs):
+    """``(name, data, pairs)`` for each lab capture (the demo left out), with the pairs of
+    ``pairs`` whose markers its preset uses and it has."""
+    for name in CAPTURES:
+        if name == "demo":
+            continue
+        data, cfg = read(name)
+        used = {m.name for m in cfg.markers} & set(data.names)
+        yield name, data, [(a, b) for a, b in pairs if a in used and b in used]
+
+
 def runs() -> None:
     from bench_invariance import joint_angles, quiet_run, verdict
 
     print("\n| capture, pair (middle, both gaps) | swaps found | deg RMS from the capture as read "
           "| verdict |\n|---|---|---|---|")  # fmt: skip
-    for name in CAPTURES:
-        if name == "demo":
-            continue
-        data, cfg = read(name)
+    for name, data, pairs in _lab_captures(PAIRS):
         base, _ = joint_angles(quiet_run(data))
-        used = {m.name for m in cfg.markers} & set(data.names)
         (f0, f1), before, after = next((c[1], c[2], c[3]) for c in cases(data)
                                        if c[0] == "middle, gap both")  # fmt: skip
-        for a, b in [(a, b) for a, b in PAIRS if a in used and b in used]:
+        for a, b in pairs:
             p, _ = planted(data, a, b, f0, f1, before, after)
             r = quiet_run(data.replace(positions=p))
             d = (joint_angles(r)[0] - base + 180.0) % 360.0 - 180.0
@@ -159,12 +166,8 @@ def whole() -> None:
 
     print("\n| capture, labels traded throughout | marker RMS mm | the two: RMS mm (x median) | "
           "verdict | both named |\n|---|---|---|---|---|")  # fmt: skip
-    for name in CAPTURES:
-        if name == "demo":
-            continue
-        data, cfg = read(name)
-        used = {m.name for m in cfg.markers} & set(data.names)
-        for a, b in [(None, None)] + [(a, b) for a, b in WHOLE_PAIRS if a in used and b in used]:
+    for name, data, pairs in _lab_captures(WHOLE_PAIRS):
+        for a, b in [(None, None), *pairs]:
             names = list(data.names)
             if a is not None:
                 i, j = names.index(a), names.index(b)
