@@ -288,11 +288,13 @@ def markers_off(result: FitResult) -> list[MarkerOff]:
 # of it (those are MarkerOff): its RMS beyond OUTLIER_RATIO x the median of the markers' RMS and
 # beyond OUTLIER_MM. Two labels swapped for the whole trial on one segment or across a joint
 # (LASI/LPSI, LTHI/LKNE, LANK/LTIB) are partly absorbed by calibrating the offsets on the trial:
-# the run read "ok" with 17-31 mm RMS and nothing said. Measured (scratch, benchmarks/README.md
-# "Markers that fit far worse than the others"): on the shared captures as read the worst marker
-# is 1.6-3.1x the median (the gait2354 walk's Top.Head 6.3x, 37 mm, its head on a trunk without
-# a neck, named by markers_off already); swapped for the whole trial 7.8-22.8x, 24-89 mm.
-# Judged where at least OUTLIER_MARKERS_MIN markers give the median.
+# the run read "ok" at 8.5-31 mm RMS with neither marker named, the two 6.9-22.8x the median,
+# 21-89 mm. traded_labels and FAR_PLACED_MM below name most trades more precisely; this is what
+# they leave (Helen Hayes' LTHI/LKNE, a foot marker named as a shank cluster's). On the shared
+# captures as read the worst marker is 1.9-3.1x the median (the gait2354 walk's Top.Head 6.3x,
+# 37 mm, its head on a trunk without a neck, named by markers_off already). benchmarks/README.md,
+# "Markers that fit far worse than the others". Judged where at least OUTLIER_MARKERS_MIN
+# markers give the median.
 OUTLIER_RATIO = 5.0
 OUTLIER_MM = 20.0
 OUTLIER_MARKERS_MIN = 6
@@ -339,6 +341,14 @@ class Traded:
                 f"other's place, {min(self.own_mm):.0f} mm or more from its own)")  # fmt: skip
 
 
+def _spread_frames(fitted: np.ndarray, n: int) -> np.ndarray:
+    """Up to ``n`` of the ``fitted`` frames, spread over the trial, in order."""
+    frames = np.flatnonzero(fitted)
+    if frames.size == 0:
+        return frames
+    return frames[np.unique(np.linspace(0, frames.size - 1, n).round().astype(int))]
+
+
 def traded_labels(result: FitResult, nominal, positions: np.ndarray) -> list[Traded]:
     """The pairs of markers whose labels look traded for the whole trial (``TRADE_RATIO``,
     ``TRADE_MM``): ``nominal`` the config's marker rows before calibration (only those with a
@@ -347,10 +357,9 @@ def traded_labels(result: FitResult, nominal, positions: np.ndarray) -> list[Tra
     model = result.model
     rows = {m.name: m for m in nominal if not m.estimated and m.joint in model.skeleton.names}
     keep = [k for k, n in enumerate(model.names) if n in rows]
-    frames = np.flatnonzero(result.fitted)
+    frames = _spread_frames(result.fitted, _TRADE_SAMPLE)
     if len(keep) < 2 or frames.size == 0:
         return []
-    frames = frames[np.unique(np.linspace(0, frames.size - 1, _TRADE_SAMPLE).round().astype(int))]
     places = MarkerModel.build(model.skeleton, [rows[model.names[k]] for k in keep])
     at = model_markers_batch(places, np.asarray(result.channels[frames], float))  # (F, K, 3)
     seen = np.asarray(positions[frames][:, keep], float)  # (F, K, 3)
@@ -429,11 +438,9 @@ def undetermined_segments(result: FitResult, positions: np.ndarray, weights=None
     N^-1 A^T)``."""
     model, free = result.model, np.asarray(result.free, dtype=int)
     sk = model.skeleton
-    fitted = result.fitted
-    frames = np.flatnonzero(fitted)
+    frames = _spread_frames(result.fitted, _SPREAD_SAMPLE)
     if free.size == 0 or frames.size == 0 or not model.joints:
         return []
-    frames = frames[np.unique(np.linspace(0, frames.size - 1, _SPREAD_SAMPLE).round().astype(int))]
     q = np.asarray(result.channels[frames], float)
     move = marker_moves(model, q, free) * unit_scale(sk.unit, "mm")  # (F, M, K, 3) mm per unit
     seen = np.isfinite(np.asarray(positions[frames], float)).all(axis=2)
@@ -582,18 +589,19 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
     """What a user should check although the fit is plausible, one line each (empty: nothing):
     markers the fit leaves beyond ``IMPLAUSIBLE_RMS_MM`` in a stretch of the frames where each
     is seen (more than ``IMPLAUSIBLE_FRAMES_MAX`` of them; a marker misplaced in most frames is
-    one of ``fit_problems`` instead); markers that fit far worse than the others over the whole
-    trial (``markers_outlying``, those not named already); channels held at a joint limit
-    (``held_at_limits``); segments whose turn the markers barely determine. ``off``: ``markers_off(result)`` where known already.
+    one of ``fit_problems`` instead); labels traded for the whole trial (``traded``); landmarks
+    calibration placed beyond ``FAR_PLACED_MM`` (``moved_mm``); markers that fit far worse than
+    the others over the whole trial (``markers_outlying``), each marker in one of those three at
+    most; channels held at a joint limit (``held_at_limits``); segments whose turn the markers
+    barely determine. ``off``: ``markers_off(result)`` where known already.
     ``undetermined``: ``undetermined_segments``' answer, the segments whose turn the markers
     barely determine. ``unmeasured``, ``missing``: ``unmeasured_joints``' answer, joints written
     at rest for want of markers and the config's markers there that the file lacks.
     ``unseen``: ``unseen_stretches``' answer, joints no marker sees for a while. ``traded``:
     ``traded_labels``' answer, pairs whose labels look traded throughout. ``moved_mm``: how far
     calibration placed each landmark from the config's place (``Subject.moved_mm``), those
-    beyond ``FAR_PLACED_MM`` said. Frames are said
-    by the file's own numbers (``data.first_frame`` is the fit's frame 0), as a lab's software
-    shows them."""
+    beyond ``FAR_PLACED_MM`` said. Frames are said by the file's own numbers (``data.first_frame``
+    is the fit's frame 0), as a lab's software shows them."""
     out = []
     where = f"{data.source}: " if data.source else ""
     first = data.first_frame  # frames are said by the file's numbers (fit frame 0 is its first)
@@ -613,9 +621,8 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
     far = sorted(((mm, k) for k, mm in (moved_mm or {}).items()
                   if mm > FAR_PLACED_MM and k not in named), reverse=True)  # fmt: skip
     if far:
-        shown = ", ".join(f"{k} {mm:.0f} mm" for mm, k in far[:4])
-        more = f" and {len(far) - 4} more" if len(far) > 4 else ""
-        out.append(f"{where}calibration placed landmark{'s' * (len(far) > 1)} {shown}{more} "
+        shown = _and_more([f"{k} {mm:.0f} mm" for mm, k in far])
+        out.append(f"{where}calibration placed landmark{'s' * (len(far) > 1)} {shown} "
                    "from the config's place, further than a bony point is missed: a label on "
                    "another marker (a toe and a heel traded), or a marker set up elsewhere than "
                    "the config says? The angles near them rest on where calibration put "
@@ -623,26 +630,23 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
         named |= {k for _, k in far}
     outlying, median = markers_outlying(result, skip=sorted(named))  # each said once
     if outlying:
-        shown = ", ".join(f"{k} ({v:.0f} mm RMS)" for k, v in outlying[:4])
-        more = f" and {len(outlying) - 4} more" if len(outlying) > 4 else ""
+        shown = _and_more([f"{k} ({v:.0f} mm RMS)" for k, v in outlying])
         them = "it" if len(outlying) == 1 else "them"
-        out.append(f"{where}marker{'s' * (len(outlying) > 1)} {shown}{more} "
+        out.append(f"{where}marker{'s' * (len(outlying) > 1)} {shown} "
                    f"fit{'s' * (len(outlying) == 1)} far worse than the trial's other markers "
                    f"(median {median:.1f} mm RMS) over the whole trial: a label swapped with "
                    "another marker's throughout, a marker on another segment than the config "
                    f"puts it, or a part of the body the skeleton lacks; look at {them}")  # fmt: skip
     held = held_at_limits(result)
     if held:
-        shown = ", ".join(f"{j}:{c} ({100 * share:.0f} % of frames from frame {first + k})"
-                          for j, c, share, k in held[:4])  # fmt: skip
-        more = f" and {len(held) - 4} more" if len(held) > 4 else ""
-        out.append(f"{where}held at a joint limit: {shown}{more}: the markers pull past the "
+        shown = _and_more([f"{j}:{c} ({100 * share:.0f} % of frames from frame {first + k})"
+                           for j, c, share, k in held])  # fmt: skip
+        out.append(f"{where}held at a joint limit: {shown}: the markers pull past the "
                    "joint's range there (the joint turned the wrong way, a marker misplaced, "
                    "or a range too narrow for this subject); look at those frames")  # fmt: skip
     if undetermined:
-        shown = ", ".join(u.describe() for u in undetermined[:4])
-        more = f" and {len(undetermined) - 4} more" if len(undetermined) > 4 else ""
-        out.append(f"{where}the markers barely determine the turn of {shown}{more} (the "
+        shown = _and_more([u.describe() for u in undetermined])
+        out.append(f"{where}the markers barely determine the turn of {shown} (the "
                    f"spread for {MARKER_ERROR_MM:.0f} mm of marker error): there its angles "
                    "follow the joint limits and the frames before more than the markers; read "
                    "them with care, or add a marker that sees the turn")  # fmt: skip
@@ -657,11 +661,16 @@ def fit_checks(result: FitResult, data: MarkerData, off: list[MarkerOff] | None 
                    "not measured")  # fmt: skip
         unseen = unseen[1:]
     if unseen:
-        shown = ", ".join(u.describe(first) for u in unseen[:4])
-        more = f" and {len(unseen) - 4} more" if len(unseen) > 4 else ""
-        out.append(f"{where}no marker is seen on or below {shown}{more}: the angles there are "
+        shown = _and_more([u.describe(first) for u in unseen])
+        out.append(f"{where}no marker is seen on or below {shown}: the angles there are "
                    "interpolated from the frames around them, not measured")  # fmt: skip
     return tuple(out)
+
+
+def _and_more(items: Sequence[str], shown: int = 4) -> str:
+    """'a, b, c, d and 2 more': the first ``shown`` of ``items``, and how many are left."""
+    more = f" and {len(items) - shown} more" if len(items) > shown else ""
+    return ", ".join(items[:shown]) + more
 
 
 def _listed(markers: list[MarkerOff], first: int, far: bool = False, shown: int = 4) -> str:
