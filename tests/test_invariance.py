@@ -48,6 +48,8 @@ CHANGES = {
     "columns in another order": lambda d: d.replace(
         names=d.names[::-1], positions=d.positions[:, ::-1].copy()),
     "labels Sub01:...": lambda d: d.replace(names=tuple("Sub01:" + n for n in d.names)),
+    "labels pat_...": lambda d: d.replace(names=tuple("pat_" + n for n in d.names)),
+    "labels S01-...": lambda d: d.replace(names=tuple("S01-" + n for n in d.names)),
     "up not stated": lambda d: dataclasses.replace(d, up=None),
 }
 
@@ -56,7 +58,8 @@ CHANGES = {
 def test_a_capture_changed_in_nothing_of_its_motion_gives_the_same_angles(capture, change):
     """To the float32 fit's digits: within 0.05 deg in every frame (measured: 0.01 at most).
     Before, the prefixed labels were an error: the preset was chosen by the names without the
-    prefix, and then none of its markers was found."""
+    prefix, and then none of its markers was found; a prefix set off by another separator than a
+    colon (``pat_LASI``, ``S01-LASI``) matched no preset at all ("no preset matches", exit 2)."""
     data, base = capture
     angles = _joint_angles(_run(CHANGES[change](data)))
     d = (angles - base + 180.0) % 360.0 - 180.0

@@ -24,6 +24,7 @@ from ikfit._markers import MarkerData
 from ikfit._pipeline.diagnostics import undetermined_segments
 from ikfit._up_axis import detect_up, guess_up
 from ikfit.io._detect import read_markers
+from ikfit.io._labels import label_keys, shared_prefix
 from ikfit.io._trc import read_trc
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -259,6 +260,37 @@ def test_matching_ignores_case_and_subject_prefixes():
     m = choose_preset(data)
     assert m.preset == "plug-in-gait-lower"
     assert (len(m.matched), m.missing, m.unmatched) == (16, ("SACR",), ())
+
+
+@pytest.mark.parametrize(
+    ("names", "prefix"),
+    [
+        (["pat_LASI", "pat_RASI", "pat_LKNE", "pat_RKNE"], "pat_"),
+        (["Sub01-LASI", "sub01-RASI", "Sub01-LKNE", "SUB01-RKNE"], "Sub01-"),  # any case
+        (["S1 LTOE", "S1 RTOE", "S1 LHEE", "S1 RHEE"], "S1 "),
+        (["pat_R_ASI", "pat_R_KNE", "pat_R_ANK", "pat_R_TOE"], "pat_"),  # one side: R_ is theirs
+        (["L_ASI", "L_KNE", "L_ANK", "L_TOE"], ""),  # a one-sided set's side is no prefix
+        (["Left.ASI", "Left.KNE", "Left.ANK", "Left.TOE"], ""),
+        (["LT_ASI", "LT_KNE", "LT_ANK", "LT_TOE"], ""),
+        (["R_THIGH_1", "R_THIGH_2", "R_THIGH_3", "R_THIGH_4"], ""),
+        (["pat_", "pat_A", "pat_B", "pat_C"], ""),  # it would leave a name empty
+        (["LASI", "LPSI", "LKNE", "LANK"], ""),  # L without a separator is the names'
+        (["pat_LASI", "pat_RASI", "pat_LKNE"], ""),  # three names: too few to tell
+    ],
+)
+def test_a_prefix_all_names_share_is_no_part_of_them(names, prefix):
+    assert shared_prefix(names) == prefix
+    assert label_keys(names) == [n[len(prefix) :].casefold() for n in names]
+
+
+def test_matching_ignores_a_prefix_without_a_colon():
+    """``pat_LASI`` ... chooses the preset ``LASI`` ... does, the same names matched. Before: no
+    preset matched (exit 2)."""
+    pig = [n for n in preset_marker_names("plug-in-gait-lower") if n != "SACR"]
+    plain = choose_preset(MarkerData(pig, np.zeros((1, len(pig), 3)), 100.0))
+    m = choose_preset(MarkerData(["pat_" + n for n in pig], np.zeros((1, len(pig), 3)), 100.0))
+    assert m.preset == plain.preset == "plug-in-gait-lower"
+    assert m.matched == tuple("pat_" + n for n in plain.matched) and m.missing == ("SACR",)
 
 
 def test_paper_preset_is_chosen_only_for_its_whole_marker_set():

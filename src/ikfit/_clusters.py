@@ -40,7 +40,7 @@ from collections.abc import Iterable
 
 from ._config import Config, config_from_dict, config_toml, configs_dir, preset_config
 from ._markers import Marker
-from .io._labels import label_key, side_and_stem
+from .io._labels import bare_names, label_key, side_and_stem
 
 __all__ = ["LANDMARK_SYNONYMS", "MIN_SEGMENTS", "SEGMENTS", "Proposal", "place", "propose"]
 
@@ -267,16 +267,17 @@ def propose(names: Iterable[str]) -> Proposal:
     of its landmarks (``L_IAS``, ``_landmark``), keeps the preset's row (renamed), its offset a
     known start for calibration and a landmark's prior; every other marker is only named."""
     names = list(dict.fromkeys(names))  # read twice below: a generator once
-    found = [(name, *place(name)) for name in names]
+    bare = dict(zip(names, bare_names(names), strict=True))  # pat_RTH1 is RTH1 where all are pat_
+    found = [(name, *place(bare[name])) for name in names]
     upper = any(seg is not None and SEGMENTS[seg].upper_body for _, _, seg in found)
     preset = PRESETS[upper]
     rows = preset_config(preset).markers
     known = {label_key(m.name): m for m in rows}
     by_stem = {side_and_stem(m.name): m for m in rows}  # (side, stem): LASI is ("left", "asi")
-    taken = {label_key(name) for name in names} & set(known)  # the preset's own names come first
+    taken = {label_key(b) for b in bare.values()} & set(known)  # the preset's own names first
     placed, unplaced, renamed = [], [], []
     for name, side, seg in found:
-        row = known.get(label_key(name)) or _landmark(name, by_stem, taken)
+        row = known.get(label_key(bare[name])) or _landmark(bare[name], by_stem, taken)
         if row is not None and label_key(row.name) != label_key(name):
             renamed.append((name, row.name))
         if seg is None and row is None:

@@ -2,7 +2,8 @@
 
 Presets (``match_presets``, ``choose_preset``): a file's marker names are compared with each
 preset's ``[markers]`` names, case-insensitively and without a subject prefix (``Sub01:LASI`` is
-``LASI``; readers strip these already). For each preset:
+``LASI``; readers strip these already; so is a prefix set off otherwise that all the file's names
+share, ``pat_LASI``: ``label_keys``). For each preset:
 
 - ``coverage`` = matched / the preset's markers (how much of the preset the file holds);
 - ``score`` = 2 matched / (the preset's markers + the file's markers), the Dice coefficient: it is
@@ -29,7 +30,7 @@ from pathlib import Path
 from ._config import configs_dir, preset_names
 from ._errors import IkfitError
 from ._markers import MarkerData
-from .io._labels import label_key
+from .io._labels import label_key, label_keys
 
 MIN_COVERAGE = 0.6
 NOT_AUTO = ("paper",)  # presets whose names collide with real marker sets but not their meaning
@@ -89,7 +90,8 @@ def auto_presets() -> list[str]:
 def match_presets(names: Iterable[str], presets: Sequence[str] | None = None) -> list[PresetMatch]:
     """Every preset (default ``auto_presets()``) against the marker ``names``, best first."""
     names = list(dict.fromkeys(names))  # a duplicate label counts once
-    file_keys = {label_key(n) for n in names}
+    key = dict(zip(names, label_keys(names), strict=True))  # pat_LASI is LASI where all are pat_
+    file_keys = set(key.values())
     out = []
     for preset in auto_presets() if presets is None else presets:
         wanted = preset_marker_names(preset)
@@ -97,9 +99,9 @@ def match_presets(names: Iterable[str], presets: Sequence[str] | None = None) ->
         out.append(
             PresetMatch(
                 preset=preset,
-                matched=tuple(n for n in names if label_key(n) in keys),
+                matched=tuple(n for n in names if key[n] in keys),
                 missing=tuple(n for n in wanted if label_key(n) not in file_keys),
-                unmatched=tuple(n for n in names if label_key(n) not in keys),
+                unmatched=tuple(n for n in names if key[n] not in keys),
                 n_preset=len(wanted),
             )
         )

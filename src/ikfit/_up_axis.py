@@ -31,7 +31,7 @@ import numpy as np
 
 from ._errors import IkfitError
 from ._markers import MarkerData
-from .io._labels import label_key
+from .io._labels import label_keys
 
 __all__ = ["UpGuess", "detect_up", "guess_up", "markers_in_bvh_world", "resolve_up"]
 
@@ -61,8 +61,7 @@ def _quiet():
 
 def _groups(names: Sequence[str]) -> tuple[list[int], list[int]]:
     upper, lower = [], []
-    for k, name in enumerate(names):
-        key = label_key(name)
+    for k, key in enumerate(label_keys(names)):
         if _LOWER.search(key):
             lower.append(k)
         elif _UPPER.search(key):

@@ -21,7 +21,7 @@ from .._markers import MarkerData, turned_y_up
 from .._units import unit_scale
 from .._up_axis import UpGuess, resolve_up
 from ..io._detect import detect_format, read_markers
-from ..io._labels import label_key
+from ..io._labels import label_keys
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -109,16 +109,16 @@ class Selection:
 
 def file_names(names, wanted, *, source: str = "") -> dict[str, str]:
     """Config marker name -> the file's name for it: the same name, else the one name equal to
-    it without a subject prefix and in any case (``Sub01:lasi`` for ``LASI``: ``label_key``,
-    as the preset was chosen). A name that two of the file's labels take (two subjects'
+    it without a subject prefix and in any case (``Sub01:lasi`` or, where all the file's names
+    begin so, ``pat_lasi`` for ``LASI``: ``label_keys``, as the preset was chosen). A name that two of the file's labels take (two subjects'
     ``A:LASI`` and ``B:LASI``) is an error: one subject is fitted, and mixing two is no fit."""
     exact = set(names)
     by_key: dict[str, list[str]] = {}
-    for n in names:
-        by_key.setdefault(label_key(n), []).append(n)
+    for n, key in zip(names, label_keys(names), strict=True):
+        by_key.setdefault(key, []).append(n)
     out = {}
-    for w in wanted:
-        found = [w] if w in exact else by_key.get(label_key(w), [])
+    for w, key in zip(wanted, label_keys(wanted), strict=True):
+        found = [w] if w in exact else by_key.get(key, [])
         if len(found) > 1:
             raise IkfitError(
                 f"marker {w} is in the file {len(found)} times ({', '.join(found)}: several "

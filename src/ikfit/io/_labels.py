@@ -24,6 +24,7 @@ positions a model computed (``POSITIONAL`` says which), which readers keep on re
 
 from __future__ import annotations
 
+import os
 import re
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
@@ -95,6 +96,46 @@ def label_key(name: str) -> str:
     """The comparison key of a marker name: no subject prefix, no surrounding space, casefolded
     (``Sub01:LASI`` and ``lasi`` compare equal)."""
     return name.rsplit(":", 1)[-1].strip().casefold()
+
+
+def bare_names(names: Sequence[str]) -> list[str]:
+    """The names without a subject prefix (``Sub01:LASI``), nor one set off by another separator
+    that every name shares (``pat_LASI``, ``Sub01-RKNE``, ``S1 LTOE``: ``shared_prefix``); case
+    kept."""
+    short = [n.rsplit(":", 1)[-1].strip() for n in names]
+    cut = len(shared_prefix(short))
+    return [s[cut:] for s in short]
+
+
+def label_keys(names: Sequence[str]) -> list[str]:
+    """The comparison keys of a capture's (or a config's) marker names, one a name: ``label_key``
+    without the prefix they all share (``bare_names``): ``pat_LASI`` beside ``pat_RASI`` is
+    ``lasi``."""
+    return [b.casefold() for b in bare_names(names)]
+
+
+_PREFIX_SEPS = "_.- "
+_SIDE_WORDS = {"l", "r", "lt", "rt", "left", "right"}
+
+
+def shared_prefix(names: Sequence[str]) -> str:
+    """What every one of four names or more begins with, up to and with a separator (``_``,
+    ``-``, ``.``, a space; the case of its letters aside), when that is a prefix and not a part of
+    the names: it leaves no name empty and says no side (a one-sided set's ``L_ASI``, ``L_KNE``
+    keeps its ``L_``; ``pat_R_`` is cut back to ``pat_``). "" where the names share none."""
+    if len(set(names)) < 4:
+        return ""
+    common = os.path.commonprefix([n.casefold() for n in names])
+    cut = len(common)
+    while True:
+        cut = max((i for i, c in enumerate(common[:cut]) if c in _PREFIX_SEPS), default=-1) + 1
+        if cut == 0:
+            return ""
+        head = names[0][:cut].rstrip(_PREFIX_SEPS)
+        words = re.split(r"[_.\- ]+", head.casefold())
+        if head and side_and_stem(head)[0] is None and not _SIDE_WORDS & set(words):
+            return names[0][:cut] if all(len(n) > cut for n in names) else ""
+        cut -= 1  # the side is the names', not the prefix's: cut back to the separator before
 
 
 def reason_for_group(group: str) -> str:
