@@ -88,9 +88,7 @@ def changes(data, *, rates: bool, drops: bool, names: tuple[str, ...]):
 def joint_angles(result) -> tuple[np.ndarray, list[str]]:
     """(frames, channels) every rotation channel but the root's, and their labels."""
     sk = result.skeleton
-    labels = sk.channel_labels()
-    root = {sk.names[k] for k, p in enumerate(sk.parents) if p < 0}
-    cols = [c for c, (j, ch) in enumerate(labels) if j not in root and ch.endswith("rotation")]
+    labels, cols = sk.channel_labels(), sk.joint_rotation_columns()
     return np.asarray(result.fit.channels, float)[:, cols], [f"{labels[c][0]}:{labels[c][1][0]}"
                                                              for c in cols]  # fmt: skip
 

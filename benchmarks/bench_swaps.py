@@ -23,8 +23,10 @@ left out) against the run of the capture as read, deg, and the verdict. Runs aga
 commit (``PYTHONPATH=<worktree>/src``) for a before/after figure. ``--whole``: two labels traded
 for the whole trial (no swap for the cleaning to find: nothing changes along the trial), pairs on
 one segment, across a joint and on two sides, on the three lab captures: the default run's RMS,
-the two markers' RMS against the median of the markers', the verdict, and whether the checks
-or the verdict name each of the two; and, as read, each capture's worst marker against the median.
+the two markers' RMS against the median of the markers', the verdict, whether the checks or the
+verdict name each of the two, which labels the default traded back (``RunResult.traded_back``)
+and the RMS of every joint rotation channel (the root's left out) against the run of the capture
+as read, deg; and, as read, each capture's worst marker against the median.
 """
 
 from __future__ import annotations
@@ -162,11 +164,12 @@ WHOLE_PAIRS = [("LASI", "LPSI"), ("LASI", "SACR"), ("LTHI", "LKNE"), ("LANK", "L
 
 
 def whole() -> None:
-    from bench_invariance import quiet_run, verdict
+    from bench_invariance import joint_angles, quiet_run, verdict
 
     print("\n| capture, labels traded throughout | marker RMS mm | the two: RMS mm (x median) | "
-          "verdict | both named |\n|---|---|---|---|---|")  # fmt: skip
+          "verdict | both named | traded back | deg RMS from as read |\n|---|---|---|---|---|---|---|")  # fmt: skip
     for name, data, pairs in _lab_captures(WHOLE_PAIRS):
+        base = None
         for a, b in [(None, None), *pairs]:
             names = list(data.names)
             if a is not None:
@@ -176,15 +179,18 @@ def whole() -> None:
             rms = {k: v for k, v in r.fit.marker_rms_mm().items() if np.isfinite(v)}
             med = float(np.median(list(rms.values())))
             if a is None:
+                base, _ = joint_angles(r)
                 worst = max(rms, key=rms.get)
                 print(f"| {name} as read | {r.fit.rms_mm():.1f} | worst {worst} {rms[worst]:.1f} "
-                      f"({rms[worst] / med:.1f}) | {verdict(r)} | - |")  # fmt: skip
+                      f"({rms[worst] / med:.1f}) | {verdict(r)} | - | - | - |")  # fmt: skip
                 continue
             two = ", ".join(f"{k} {rms[k]:.1f} ({rms[k] / med:.1f})" for k in (a, b) if k in rms)
             said = all(any(re.search(rf"\b{k}\b", m) for m in r.checks + r.problems)
                        for k in (a, b))  # fmt: skip
+            back = " and ".join(f"{x}/{y}" for x, y in r.traded_back) or "no"
+            d = (joint_angles(r)[0] - base + 180.0) % 360.0 - 180.0
             print(f"| {name} {a}/{b} | {r.fit.rms_mm():.1f} | {two} | {verdict(r)} | "
-                  f"{'yes' if said else 'no'} |")  # fmt: skip
+                  f"{'yes' if said else 'no'} | {back} | {np.sqrt(np.mean(d**2)):.2f} |")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ from ikfit._cli import main
 from ikfit._markers import MarkerData
 from ikfit.io._bvh import read_bvh
 from ikfit.io._csv import read_csv
+from ikfit.io._detect import read_markers
 from ikfit.io._trc import write_trc
 
 
@@ -168,6 +169,33 @@ def test_labels_with_a_subject_prefix_fit_as_the_plain_names(demo, tmp_path, cap
     err = _fails(capsys, ["run", str(two)])
     assert "marker " in err and "is in the file 2 times" in err and "several subjects" in err
     assert not two.with_suffix(".bvh").exists()
+
+
+def test_labels_traded_throughout_are_traded_back_unless_kept(data_dir, tmp_path, capsys):
+    """vicon370's walk with LTHI and LKNE traded in every frame, as a TRC: ``ikfit run`` fits
+    them traded back, says so in the summary, and writes the BVH of the file as labelled right;
+    ``--keep-labels`` fits them as they are and its check says the trade."""
+    data = read_markers(data_dir / "c3d" / "vicon370_gait-raw.c3d")
+    plain, traded = tmp_path / "plain.trc", tmp_path / "traded.trc"
+    write_trc(plain, data)
+    names = list(data.names)
+    i, k = names.index("LTHI"), names.index("LKNE")
+    names[i], names[k] = names[k], names[i]
+    write_trc(traded, data.replace(names=tuple(names)))
+    assert main(["run", str(plain)]) == 0
+    capsys.readouterr()
+    assert main(["run", str(traded)]) == 0
+    said = capsys.readouterr()
+    assert "labels LTHI/LKNE looked traded for the whole trial; fitted with them traded back" \
+        in said.out + said.err  # fmt: skip
+    a, b = read_bvh(plain.with_suffix(".bvh")), read_bvh(traded.with_suffix(".bvh"))
+    np.testing.assert_allclose(a.motion, b.motion, atol=1e-3)
+    kept = tmp_path / "kept.bvh"
+    assert main(["run", str(traded), "--keep-labels", "-o", str(kept)]) == 0
+    said = capsys.readouterr()
+    assert "labels traded for the whole trial? LTHI and LKNE" in said.out + said.err
+    assert "traded back" not in said.out + said.err
+    assert np.abs(read_bvh(kept).motion - a.motion).max() > 1.0
 
 
 def test_inspect_prints_the_table(demo, capsys):

@@ -24,11 +24,7 @@ def _run(data):
 
 def _joint_angles(result) -> np.ndarray:
     """(frames, channels) every rotation channel but the root's (a turned capture turns it)."""
-    sk = result.skeleton
-    root = {sk.names[k] for k, p in enumerate(sk.parents) if p < 0}
-    cols = [c for c, (j, ch) in enumerate(sk.channel_labels())
-            if j not in root and ch.endswith("rotation")]  # fmt: skip
-    return np.asarray(result.fit.channels, float)[:, cols]
+    return np.asarray(result.fit.channels, float)[:, result.skeleton.joint_rotation_columns()]
 
 
 @pytest.fixture(scope="module")

@@ -88,6 +88,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                    help="low-pass the markers first (0: off)")  # fmt: skip
     p.add_argument("--prior", type=float, metavar="W",
                    help="velocity prior toward the previous frame ([solver] prior, default 0.03)")
+    p.add_argument("--keep-labels", action="store_true",
+                   help="fit the labels as the file has them even where two look traded for "
+                        "the whole trial (default: traded back when that fits better, and said)")  # fmt: skip
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -275,7 +278,8 @@ def _config_and_options(args):
         raise IkfitError("--subject already holds a config; give one of -c and --subject")
     options = RunOptions(method=args.method, rate=args.rate, up=args.up,
                          calibrate=args.calibrate, static=args.static, robust=args.robust,
-                         prior=args.prior, lowpass_hz=args.lowpass)  # fmt: skip
+                         prior=args.prior, lowpass_hz=args.lowpass,
+                         trade_back=not args.keep_labels)  # fmt: skip
     return args.subject or args.config, options
 
 

@@ -114,6 +114,14 @@ class Skeleton:
         """(joint name, channel name) for every entry of a frame vector, in order."""
         return [(n, c) for n, chans in zip(self.names, self.channels, strict=True) for c in chans]
 
+    def joint_rotation_columns(self) -> list[int]:
+        """The entries of a frame vector that turn one segment against its parent: every
+        rotation channel but the roots' (the roots' place the body in the room; the rest are
+        the joint angles)."""
+        root = {self.names[k] for k, p in enumerate(self.parents) if p < 0}
+        return [c for c, (j, ch) in enumerate(self.channel_labels())
+                if j not in root and ch.endswith("rotation")]  # fmt: skip
+
     def channel_index(self, joint: str, channel: str) -> int:
         i = self.index(joint)
         if channel not in self.channels[i]:

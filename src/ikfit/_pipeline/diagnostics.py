@@ -390,6 +390,37 @@ def traded_labels(result: FitResult, nominal, positions: np.ndarray) -> list[Tra
 FAR_PLACED_MM = 100.0
 
 
+# At most this many trades of labels are fitted back (``trades_to_try``): each is a whole run.
+MAX_TRADE_TRIES = 3
+
+
+def trades_to_try(traded: Sequence[Traded], moved_mm: dict[str, float] | None,
+                  outlying: Sequence[tuple[str, float]]) -> list[tuple[tuple[str, str], ...]]:  # fmt: skip
+    """The trades of labels worth fitting back, most likely first, each a tuple of pairs:
+    the pairs ``traded_labels`` found, all at once; else two landmarks calibration placed beyond
+    ``FAR_PLACED_MM`` (``moved_mm``: a toe traded with the heel turns the fitted foot to meet
+    them halfway, so neither runs near the other's place), or one of them and a marker that fits
+    far worse than the others (``outlying``, ``markers_outlying``' answer: Helen Hayes'
+    LTHI/LKNE), one pair a try, at most ``MAX_TRADE_TRIES``; [] where nothing looks traded."""
+    if traded:
+        return [tuple((t.a, t.b) for t in traded)]
+    far = [k for mm, k in sorted(((mm, k) for k, mm in (moved_mm or {}).items()
+                                  if mm > FAR_PLACED_MM), reverse=True)]  # fmt: skip
+    odd = [k for k, _ in outlying if k not in far]
+    pairs = [(a, b) for i, a in enumerate(far) for b in far[i + 1 :]]
+    pairs += [(a, b) for a in far for b in odd]
+    return [(p,) for p in pairs[:MAX_TRADE_TRIES]]
+
+
+def looks_traded(result: FitResult, nominal, positions: np.ndarray,
+                 moved_mm: dict[str, float] | None) -> set[str]:  # fmt: skip
+    """Every marker that ``trades_to_try`` would try to trade: in a pair ``traded_labels``
+    finds, placed beyond ``FAR_PLACED_MM``, or fitting far worse than the others."""
+    out = {n for t in traded_labels(result, nominal, positions) for n in (t.a, t.b)}
+    out |= {k for k, mm in (moved_mm or {}).items() if mm > FAR_PLACED_MM}
+    return out | {k for k, _ in markers_outlying(result)[0]}
+
+
 # A segment whose turn the markers barely determine. Its spread: the standard deviation of its
 # world orientation (the largest, over the axes it may turn about) for MARKER_ERROR_MM of
 # independent error on every marker coordinate, from the normal equations at the answer, the

@@ -25,16 +25,27 @@ from .calibration import calibrated, calibrates_by_default
 from .diagnostics import (
     fit_checks,
     fit_problems,
+    looks_traded,
     markers_off,
+    markers_outlying,
     measure_problems,
     mirror_problem,
     traded_labels,
+    trades_to_try,
     undetermined_segments,
     unit_mismatch,
     unmeasured_joints,
     unseen_stretches,
 )
-from .inputs import Prepared, choose_config, prepare, read_input, resolve_config, select_markers
+from .inputs import (
+    Prepared,
+    choose_config,
+    file_names,
+    prepare,
+    read_input,
+    resolve_config,
+    select_markers,
+)
 from .methods import fit_prepared
 from .outputs import write_result_bvh
 
@@ -66,6 +77,9 @@ class RunResult:
     # load; calibration's and the fit's): ``ikfit._exported.compile_seconds``
     compile_seconds: float = 0.0
     reread: Callable[[], MarkerData] | None = None  # reads ``input`` again as run read it
+    # pairs of labels that looked traded for the whole trial (``trades_to_try``) and were traded
+    # back for this fit: ``capture`` holds them traded back, as fitted ((): none)
+    traded_back: tuple[tuple[str, str], ...] = ()
 
     @functools.cached_property
     def data(self) -> MarkerData:
@@ -100,6 +114,7 @@ class RunOptions:
     robust: str | None = None
     prior: float | None = None
     lowpass_hz: float | None = None
+    trade_back: bool = True  # False: ``--keep-labels``
 
     def run_kwargs(self) -> dict:
         kw = dataclasses.asdict(self)
@@ -122,6 +137,7 @@ def run(
     prior: float | None = None,
     lowpass_hz: float | None = None,
     static=None,
+    trade_back: bool = True,
 ) -> RunResult:
     """Convert one capture: read ``input_path`` (or use ``data``), fit, write ``output`` (BVH;
     default: the input with ``.bvh``; ``None`` with ``data`` writes nothing).
@@ -138,7 +154,15 @@ def run(
     subject's already (``calibrates_by_default``), and always for markers placed by name (they
     have no offsets to fit with until calibration finds them); ``self_calibrate`` True or False
     forces it on or off. The result's ``ok`` / ``problems`` say whether the fit is plausible; an
-    implausible fit is still written (for inspection) and warned about."""
+    implausible fit is still written (for inspection) and warned about.
+
+    Labels that look traded for the whole trial (``trades_to_try``: no cleaning can see a trade
+    that never changes) are traded back and the capture fitted again, from the same options:
+    that fit is the answer when it fits the markers better and none of them looks traded in it
+    (``traded_back`` names the pairs, and a check says so); else the first stands, its checks
+    saying the trade and that trading back fit no better. ``trade_back`` False keeps the labels as they are; a run with a
+    ``static`` trial does so too (its calibration took the labels as the static trial has
+    them)."""
     t0, wall0 = time.perf_counter(), time.time()
     # a script that runs many captures in one process (each new marker set or length compiles
     # ~1,200 memory maps' worth of programs) would crash inside XLA at the kernel's map limit
@@ -202,8 +226,26 @@ def run(
     loose = undetermined_segments(result, prepared.positions, prepared.weights, cfg.limits)
     unseen = unseen_stretches(result, prepared.positions, prepared.rate)
     traded = traded_labels(result, nominal, prepared.positions)
-    checks = fit_checks(result, data, off, loose, unmeasured, gone, unseen, traded,
-                        subject.moved_mm if subject is not None else None)
+    moved = subject.moved_mm if subject is not None else None
+    checks = fit_checks(result, data, off, loose, unmeasured, gone, unseen, traded, moved)
+    outlying = markers_outlying(result)[0]
+    tries = trades_to_try(traded, moved, outlying) if trade_back and static is None else []
+    if tries:
+        again = _fitted_traded_back(tries, data if reread is None else reread(), result,
+                                    nominal, dict(config=config, method=method, up=up,
+                                         self_calibrate=self_calibrate, progress=progress,
+                                         robust=robust, prior=prior,
+                                         lowpass_hz=lowpass_hz))  # fmt: skip
+        if isinstance(again, RunResult):
+            for message in again.problems + again.checks:
+                warnings.warn(message, IkfitWarning, stacklevel=2)
+            if out is not None:
+                write_result_bvh(out, again.skeleton, again.fit, again.rate, protect=(inp,))
+            return dataclasses.replace(again, input=inp, output=out,
+                                       seconds=time.perf_counter() - t0,
+                                       compile_seconds=_exported.compile_seconds(
+                                           wall0, time.time()))  # fmt: skip
+        checks += (again,)
     for message in problems + checks:
         warnings.warn(message, IkfitWarning, stacklevel=2)
     if out is not None:
@@ -228,3 +270,43 @@ def run(
         subject=subject,
         calibration=calibration,
     )
+
+
+
+def _fitted_traded_back(tries, data: MarkerData, first: FitResult, nominal,
+                        options: dict) -> RunResult | str:  # fmt: skip
+    """``data`` (the capture as read) fitted again with each of ``tries``' trades of labels
+    (``trades_to_try``) traded back, by ``run`` with ``options`` (its warnings held: the
+    answer's are said once, by the caller). The answer is the fit of lowest marker RMS among
+    those below the ``first`` fit's in which none of the markers traded looks traded still
+    (``looks_traded``, against ``nominal``, the config's places before calibration): a
+    RunResult, its first check saying what was traded. Else the line that says it was tried (a
+    str, for the first fit's checks)."""
+    where = f"{data.source}: " if data.source else ""
+    best, tried = None, []
+    for pairs in tries:
+        file_name = file_names(data.names, [n for p in pairs for n in p])
+        if len(file_name) < 2 * len(pairs):
+            continue
+        swap = {}
+        for a, b in pairs:
+            swap[file_name[a]], swap[file_name[b]] = file_name[b], file_name[a]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            again = run(data=data.replace(names=tuple(swap.get(n, n) for n in data.names)),
+                        trade_back=False, **options)  # fmt: skip
+        said = " and ".join(f"{a}/{b}" for a, b in pairs)
+        tried.append(f"{said} {again.fit.rms_mm():.1f} mm")
+        moved = again.subject.moved_mm if again.subject is not None else None
+        still = looks_traded(again.fit, nominal, again.prepared.positions, moved)
+        if again.fit.rms_mm() < (first.rms_mm() if best is None else best[1].fit.rms_mm()) \
+                and not still & {n for p in pairs for n in p}:  # fmt: skip
+            best = (pairs, again, said)
+    if best is None:
+        return (f"{where}labels traded back fit no better ({', '.join(tried)}, against "
+                f"{first.rms_mm():.1f} mm as labelled); the fit keeps the labels as they are")
+    pairs, again, said = best
+    line = (f"{where}labels {said} looked traded for the whole trial; fitted with them traded "
+            f"back (marker RMS {first.rms_mm():.1f} -> {again.fit.rms_mm():.1f} mm): correct "
+            "them in the file, or run with --keep-labels to fit them as they are")  # fmt: skip
+    return dataclasses.replace(again, checks=(line, *again.checks), traded_back=pairs)
