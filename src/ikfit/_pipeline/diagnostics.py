@@ -349,17 +349,19 @@ def _spread_frames(fitted: np.ndarray, n: int) -> np.ndarray:
     return frames[np.unique(np.linspace(0, frames.size - 1, n).round().astype(int))]
 
 
-def traded_labels(result: FitResult, nominal, positions: np.ndarray) -> list[Traded]:
-    """The pairs of markers whose labels look traded for the whole trial (``TRADE_RATIO``,
-    ``TRADE_MM``): ``nominal`` the config's marker rows before calibration (only those with a
-    place: a marker only named has none), ``positions`` the fitted markers (the skeleton's unit,
-    NaN: not seen); judged on up to ``_TRADE_SAMPLE`` fitted frames, by median distances."""
+def place_distances(result: FitResult, nominal,
+                    positions: np.ndarray) -> tuple[list[str], np.ndarray]:  # fmt: skip
+    """``(names, d)``: ``d[i, j]`` the median distance (mm) of marker ``names[i]`` as seen from
+    where ``nominal`` (the config's marker rows before calibration; only those with a place: a
+    marker only named has none) puts marker ``names[j]`` at the fitted poses; ``positions``
+    the fitted markers (the skeleton's unit, NaN: not seen); on up to ``_TRADE_SAMPLE`` fitted
+    frames. NaN: never seen there; ``([], empty)`` with fewer than two such markers."""
     model = result.model
     rows = {m.name: m for m in nominal if not m.estimated and m.joint in model.skeleton.names}
     keep = [k for k, n in enumerate(model.names) if n in rows]
     frames = _spread_frames(result.fitted, _TRADE_SAMPLE)
     if len(keep) < 2 or frames.size == 0:
-        return []
+        return [], np.zeros((0, 0))
     places = MarkerModel.build(model.skeleton, [rows[model.names[k]] for k in keep])
     at = model_markers_batch(places, np.asarray(result.channels[frames], float))  # (F, K, 3)
     seen = np.asarray(positions[frames][:, keep], float)  # (F, K, 3)
@@ -367,15 +369,21 @@ def traded_labels(result: FitResult, nominal, positions: np.ndarray) -> list[Tra
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a marker never seen there: NaN
         d = np.nanmedian(dist, axis=0) * unit_scale(model.skeleton.unit, "mm")
+    return [model.names[k] for k in keep], d
+
+
+def traded_labels(result: FitResult, nominal, positions: np.ndarray) -> list[Traded]:
+    """The pairs of markers whose labels look traded for the whole trial (``TRADE_RATIO``,
+    ``TRADE_MM``), by ``place_distances`` (its arguments)."""
+    names, d = place_distances(result, nominal, positions)
     own = np.diag(d).copy()
-    off = np.where(np.eye(len(keep), dtype=bool), np.inf, np.nan_to_num(d, nan=np.inf))
-    near = off.argmin(axis=1)
+    off = np.where(np.eye(len(names), dtype=bool), np.inf, np.nan_to_num(d, nan=np.inf))
+    near = off.argmin(axis=1) if names else []
     out = []
     for i, j in enumerate(near):
         if i < j and near[j] == i and min(own[i], own[j]) > TRADE_MM \
                 and off[i, j] < TRADE_RATIO * own[i] and off[j, i] < TRADE_RATIO * own[j]:  # fmt: skip
-            a, b = model.names[keep[i]], model.names[keep[j]]
-            out.append(Traded(a, b, (float(own[i]), float(own[j])),
+            out.append(Traded(names[i], names[j], (float(own[i]), float(own[j])),
                               (float(off[i, j]), float(off[j, i]))))  # fmt: skip
     return out
 
@@ -394,31 +402,66 @@ FAR_PLACED_MM = 100.0
 MAX_TRADE_TRIES = 3
 
 
-def trades_to_try(traded: Sequence[Traded], moved_mm: dict[str, float] | None,
-                  outlying: Sequence[tuple[str, float]]) -> list[tuple[tuple[str, str], ...]]:  # fmt: skip
-    """The trades of labels worth fitting back, most likely first, each a tuple of pairs:
-    the pairs ``traded_labels`` found, all at once; else two landmarks calibration placed beyond
-    ``FAR_PLACED_MM`` (``moved_mm``: a toe traded with the heel turns the fitted foot to meet
-    them halfway, so neither runs near the other's place), or one of them and a marker that fits
-    far worse than the others (``outlying``, ``markers_outlying``' answer: Helen Hayes'
-    LTHI/LKNE), one pair a try, at most ``MAX_TRADE_TRIES``; [] where nothing looks traded."""
+def trades_to_try(result: FitResult, nominal, positions: np.ndarray,
+                  moved_mm: dict[str, float] | None) -> list[tuple[tuple[str, str], ...]]:  # fmt: skip
+    """The trades of labels worth fitting back, most likely first, each a tuple of pairs, at
+    most ``MAX_TRADE_TRIES``; [] where nothing looks traded. The pairs ``traded_labels`` finds,
+    all at once; else one pair a try, of a marker placed far or misplaced (``suspects``' first
+    list; one that only fits badly, the gait2354 walk's head, is no sign of a trade) and any
+    other, those first that traded would sit nearest their places at the fitted poses (``place_distances``: the sum of
+    each's distance from the other's place less the sum of each's from its own). The fitted
+    poses have met the trade part of the way (a toe traded with the heel turns the foot to meet
+    them halfway; a hand turns to put a finger marker traded with a wrist marker near the
+    wrist's place), so the right pair need not gain there, only rank high: the Vicon static's
+    RFIN/RWRB ranks second, after RWRB and the wrist bar's other marker.
+    Arguments as ``place_distances``', ``moved_mm`` as ``suspects``'."""
+    traded = traded_labels(result, nominal, positions)
     if traded:
         return [tuple((t.a, t.b) for t in traded)]
+    marked, _ = suspects(result, moved_mm)
+    names, d = place_distances(result, nominal, positions)
+    scored = {}
+    for a in marked:
+        if a not in names:
+            continue
+        i = names.index(a)
+        for j, b in enumerate(names):
+            gain = d[i, j] + d[j, i] - d[i, i] - d[j, j]
+            if j != i and np.isfinite(gain):
+                scored[tuple(sorted((a, b)))] = float(gain)
+    return [(p,) for p in sorted(scored, key=scored.get)[:MAX_TRADE_TRIES]]
+
+
+def suspects(result: FitResult, moved_mm: dict[str, float] | None) -> tuple[list[str], list[str]]:
+    """``(marked, odd)``: the markers a label trade would explain, most likely first -- those
+    calibration placed beyond ``FAR_PLACED_MM`` (``moved_mm``, ``Subject.moved_mm``) and those
+    the fit leaves beyond ``WRONG_PLACE_MM`` in most frames (``MarkerOff.misplaced``) -- and
+    those that fit far worse than the others (``markers_outlying``)."""
     far = [k for mm, k in sorted(((mm, k) for k, mm in (moved_mm or {}).items()
                                   if mm > FAR_PLACED_MM), reverse=True)]  # fmt: skip
-    odd = [k for k, _ in outlying if k not in far]
-    pairs = [(a, b) for i, a in enumerate(far) for b in far[i + 1 :]]
-    pairs += [(a, b) for a in far for b in odd]
-    return [(p,) for p in pairs[:MAX_TRADE_TRIES]]
+    wrong = [m.name for m in sorted(markers_off(result), key=lambda m: -m.worst_mm)
+             if m.misplaced and m.name not in far]  # fmt: skip
+    return far + wrong, [k for k, _ in markers_outlying(result)[0]]
 
 
-def looks_traded(result: FitResult, nominal, positions: np.ndarray,
-                 moved_mm: dict[str, float] | None) -> set[str]:  # fmt: skip
-    """Every marker that ``trades_to_try`` would try to trade: in a pair ``traded_labels``
-    finds, placed beyond ``FAR_PLACED_MM``, or fitting far worse than the others."""
-    out = {n for t in traded_labels(result, nominal, positions) for n in (t.a, t.b)}
-    out |= {k for k, mm in (moved_mm or {}).items() if mm > FAR_PLACED_MM}
-    return out | {k for k, _ in markers_outlying(result)[0]}
+# A trade of labels traded back is the answer only where calibration then places each of its
+# landmarks within this of the config's place: as far as a lab's own convention moves one (the
+# gait2354 walk's R.Acromium 61 mm, the largest on the shared captures). Traded back right, the
+# shared captures' landmarks land 2-42 mm from their places; a wrong trade back that lowered
+# marker RMS (the Vicon static's RFIN/RWRB traded, RWRA/RWRB tried: 1.3 -> 1.2 mm) left RWRA
+# 100 mm off.
+BACK_IN_PLACE_MM = 60.0
+
+
+def explains_trade(result: FitResult, nominal, positions: np.ndarray,
+                   moved_mm: dict[str, float] | None, names: Sequence[str]) -> bool:  # fmt: skip
+    """Whether a fit with ``names``' labels traded back leaves none of them looking traded
+    (``traded_labels``, ``suspects``) and every one placed within ``BACK_IN_PLACE_MM`` of the
+    config's place (``moved_mm``; arguments as ``trades_to_try``'s)."""
+    marked, odd = suspects(result, moved_mm)
+    still = {n for t in traded_labels(result, nominal, positions) for n in (t.a, t.b)}
+    placed = {k for k, mm in (moved_mm or {}).items() if mm > BACK_IN_PLACE_MM}
+    return not (still | set(marked) | set(odd) | placed) & set(names)
 
 
 # A segment whose turn the markers barely determine. Its spread: the standard deviation of its

@@ -23,11 +23,10 @@ from .._metrics import LegReport, RotationReport
 from .._skeleton import Skeleton
 from .calibration import calibrated, calibrates_by_default
 from .diagnostics import (
+    explains_trade,
     fit_checks,
     fit_problems,
-    looks_traded,
     markers_off,
-    markers_outlying,
     measure_problems,
     mirror_problem,
     traded_labels,
@@ -158,11 +157,13 @@ def run(
 
     Labels that look traded for the whole trial (``trades_to_try``: no cleaning can see a trade
     that never changes) are traded back and the capture fitted again, from the same options:
-    that fit is the answer when it fits the markers better and none of them looks traded in it
-    (``traded_back`` names the pairs, and a check says so); else the first stands, its checks
-    saying the trade and that trading back fit no better. ``trade_back`` False keeps the labels as they are; a run with a
-    ``static`` trial does so too (its calibration took the labels as the static trial has
-    them)."""
+    that fit is the answer when it fits the markers better, none of them looks traded in it and
+    calibration places each near the config's place (``explains_trade``; ``traded_back`` names
+    the pairs, and a check says so); else the first stands, its checks saying what looked
+    traded and that trading back explained nothing. ``trade_back`` False keeps the labels
+    as they are; so do a run with a ``static`` trial (its calibration took the labels as the
+    static trial has them), the baselines (``lsq``, ``analytic``) and a capture found mirrored
+    or in another unit (the verdict says so; trading its labels back would hide it)."""
     t0, wall0 = time.perf_counter(), time.time()
     # a script that runs many captures in one process (each new marker set or length compiles
     # ~1,200 memory maps' worth of programs) would crash inside XLA at the kernel's map limit
@@ -228,8 +229,9 @@ def run(
     traded = traded_labels(result, nominal, prepared.positions)
     moved = subject.moved_mm if subject is not None else None
     checks = fit_checks(result, data, off, loose, unmeasured, gone, unseen, traded, moved)
-    outlying = markers_outlying(result)[0]
-    tries = trades_to_try(traded, moved, outlying) if trade_back and static is None else []
+    tries = trades_to_try(result, nominal, prepared.positions, moved) \
+        if trade_back and static is None and cfg.method in ("robust", "opensim") \
+        and not mirrored and not unit_mismatch(prepared) else []  # fmt: skip
     if tries:
         again = _fitted_traded_back(tries, data if reread is None else reread(), result,
                                     nominal, dict(config=config, method=method, up=up,
@@ -279,7 +281,8 @@ def _fitted_traded_back(tries, data: MarkerData, first: FitResult, nominal,
     (``trades_to_try``) traded back, by ``run`` with ``options`` (its warnings held: the
     answer's are said once, by the caller). The answer is the fit of lowest marker RMS among
     those below the ``first`` fit's in which none of the markers traded looks traded still
-    (``looks_traded``, against ``nominal``, the config's places before calibration): a
+    or is placed far (``explains_trade``, against ``nominal``, the config's places before
+    calibration): a
     RunResult, its first check saying what was traded. Else the line that says it was tried (a
     str, for the first fit's checks)."""
     where = f"{data.source}: " if data.source else ""
@@ -298,13 +301,14 @@ def _fitted_traded_back(tries, data: MarkerData, first: FitResult, nominal,
         said = " and ".join(f"{a}/{b}" for a, b in pairs)
         tried.append(f"{said} {again.fit.rms_mm():.1f} mm")
         moved = again.subject.moved_mm if again.subject is not None else None
-        still = looks_traded(again.fit, nominal, again.prepared.positions, moved)
         if again.fit.rms_mm() < (first.rms_mm() if best is None else best[1].fit.rms_mm()) \
-                and not still & {n for p in pairs for n in p}:  # fmt: skip
+                and explains_trade(again.fit, nominal, again.prepared.positions, moved,
+                                   [n for p in pairs for n in p]):  # fmt: skip
             best = (pairs, again, said)
     if best is None:
-        return (f"{where}labels traded back fit no better ({', '.join(tried)}, against "
-                f"{first.rms_mm():.1f} mm as labelled); the fit keeps the labels as they are")
+        return (f"{where}labels traded back explain nothing ({', '.join(tried)}, against "
+                f"{first.rms_mm():.1f} mm as labelled: no better, or a marker misfit or placed "
+                "far still); the fit keeps the labels as they are")  # fmt: skip
     pairs, again, said = best
     line = (f"{where}labels {said} looked traded for the whole trial; fitted with them traded "
             f"back (marker RMS {first.rms_mm():.1f} -> {again.fit.rms_mm():.1f} mm): correct "
