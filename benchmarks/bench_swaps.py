@@ -1,7 +1,7 @@
 """Swapped labels planted in the shared captures, found by the default cleaning or not (issue 14:
 captures not tuned on; labelling errors are what real tracking makes).
 
-    python benchmarks/bench_swaps.py [--verbose]
+    python benchmarks/bench_swaps.py [--verbose] [--runs | --whole | --synthetic]
 
 Each case plants one swap of two markers' labels in a capture (``ikfit.prepare`` with the
 preset the default picks: its cleaning, jumps then swaps, as ``ikfit run`` does) and asks
@@ -22,11 +22,13 @@ pair swapped in the middle with both gaps: the RMS of every joint rotation chann
 left out) against the run of the capture as read, deg, and the verdict. Runs against any ikfit
 commit (``PYTHONPATH=<worktree>/src``) for a before/after figure. ``--whole``: two labels traded
 for the whole trial (no swap for the cleaning to find: nothing changes along the trial), pairs on
-one segment, across a joint and on two sides, on the three lab captures: the default run's RMS,
+one segment, across a joint and on two sides, on the three lab captures, the full-body Vicon
+static trial and the gait2354 walk: the default run's RMS,
 the two markers' RMS against the median of the markers', the verdict, whether the checks or the
 verdict name each of the two, which labels the default traded back (``RunResult.traded_back``)
 and the RMS of every joint rotation channel (the root's left out) against the run of the capture
-as read, deg; and, as read, each capture's worst marker against the median.
+as read, deg; and, as read, each capture's worst marker against the median. ``--synthetic``: the
+same on known truth (``synthetic``), with landmarks placed far and no trade beside.
 """
 
 from __future__ import annotations
@@ -95,10 +97,12 @@ def main(argv=None) -> None:
     ap.add_argument("--verbose", action="store_true", help="print every case missed")
     ap.add_argument("--runs", action="store_true", help="also the default run of each plant")
     ap.add_argument("--whole", action="store_true", help="only labels traded for the whole trial")
+    ap.add_argument("--synthetic", action="store_true",
+                    help="only whole-trial trades and far-placed landmarks on synthetic truth")
     args = ap.parse_args(argv)
-    if args.whole:
+    if args.whole or args.synthetic:
         start("bench_swaps.py " + " ".join(argv if argv is not None else sys.argv[1:]))
-        return whole()
+        return whole() if args.whole else synthetic()
     start("bench_swaps.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     tally: dict[str, list[bool]] = {}
     for name in CAPTURES:
@@ -161,6 +165,15 @@ def runs() -> None:
 WHOLE_PAIRS = [("LASI", "LPSI"), ("LASI", "SACR"), ("LTHI", "LKNE"), ("LANK", "LTIB"),
                ("LKNE", "LTIB"), ("LTHI", "LTIB"), ("LANK", "LHEE"), ("LTOE", "LHEE"),
                ("LTOE", "LANK"), ("LKNE", "RKNE")]  # fmt: skip
+# and on two other marker sets: the full body (a static trial) and OpenSim's gait2354 walk
+WHOLE_OTHERS = {
+    "vicon static": ("csv/vicon_trajectories_static.csv",
+                     [("LELB", "LWRA"), ("RFHD", "RBHD"), ("LSHO", "RSHO"), ("LKNE", "LANK"),
+                      ("CLAV", "STRN"), ("RFIN", "RWRB")]),
+    "gait2354 walk": ("opensim-gait2354/subject01_walk1.trc",
+                      [("L.Thigh.Upper", "L.Thigh.Front"), ("R.Heel", "R.Toe.Tip"),
+                       ("R.Shank.Upper", "R.Shank.Front")]),
+}  # fmt: skip
 
 
 def whole() -> None:
@@ -168,7 +181,9 @@ def whole() -> None:
 
     print("\n| capture, labels traded throughout | marker RMS mm | the two: RMS mm (x median) | "
           "verdict | both named | traded back | deg RMS from as read |\n|---|---|---|---|---|---|---|")  # fmt: skip
-    for name, data, pairs in _lab_captures(WHOLE_PAIRS):
+    others = [(name, ikfit.read_markers(DATA / path), pairs)
+              for name, (path, pairs) in WHOLE_OTHERS.items()]  # fmt: skip
+    for name, data, pairs in [*_lab_captures(WHOLE_PAIRS), *others]:
         base = None
         for a, b in [(None, None), *pairs]:
             names = list(data.names)
@@ -191,6 +206,50 @@ def whole() -> None:
             d = (joint_angles(r)[0] - base + 180.0) % 360.0 - 180.0
             print(f"| {name} {a}/{b} | {r.fit.rms_mm():.1f} | {two} | {verdict(r)} | "
                   f"{'yes' if said else 'no'} | {back} | {np.sqrt(np.mean(d**2)):.2f} |")  # fmt: skip
+
+
+def synthetic(seeds=(0, 1)) -> None:
+    """Known truth (``bench_motions.trial``: three presets, walk, run and squat, 3 s at 100 Hz,
+    15 mm soft tissue): as labelled, with three landmarks 120 mm off their places (placed far,
+    no trade), and with two random labels traded (two pairs a trial): what the default traded
+    back, and its joint centres' error against the truth."""
+    import itertools
+
+    from bench_motions import run as quiet
+    from bench_motions import trial
+    from ikfit._metrics import joint_positions
+
+    print("\n| preset | motion | seed | as labelled: jc mm, traded back | 3 landmarks 120 mm off: "
+          "jc mm, tried, traded back | labels traded: pair, traded back, jc mm |\n"
+          "|---|---|---|---|---|---|")  # fmt: skip
+    for preset, motion, seed in itertools.product(("plug-in-gait-lower", "helen-hayes",
+                                                   "plug-in-gait"), ("walk", "run", "squat"),
+                                                  seeds):  # fmt: skip
+        cells = []
+        for far in (0.0, 120.0):
+            tr, truth, q, cfg = trial(preset, motion, seed, 3.0, 100.0, far)
+            r = quiet(tr.data)
+
+            def jc(r, truth=truth, q=q):
+                return np.linalg.norm(joint_positions(r.skeleton, r.fit.channels)
+                                      - joint_positions(truth, q), axis=2).mean()  # fmt: skip
+
+            tried = sum("traded back" in c for c in r.checks)
+            back = " and ".join(f"{a}/{b}" for a, b in r.traded_back) or "none"
+            cells.append(f"{jc(r):.1f}, {back}" if far == 0 else f"{jc(r):.1f}, {tried}, {back}")
+            if far == 0:
+                rng = np.random.default_rng(seed)
+                names = [m.name for m in cfg.markers if m.name in tr.data.names]
+                plants = []
+                for _ in range(2):
+                    a, b = rng.choice(names, 2, replace=False)
+                    n = list(tr.data.names)
+                    i, j = n.index(a), n.index(b)
+                    n[i], n[j] = n[j], n[i]
+                    rt = quiet(tr.data.replace(names=tuple(n)))
+                    got = " and ".join(f"{x}/{y}" for x, y in rt.traded_back) or "none"
+                    plants.append(f"{a}/{b}: {got}, {jc(rt):.1f}")
+        print(f"| {preset} | {motion} | {seed} | {cells[0]} | {cells[1]} | {'; '.join(plants)} |")
 
 
 if __name__ == "__main__":

@@ -453,15 +453,31 @@ def suspects(result: FitResult, moved_mm: dict[str, float] | None) -> tuple[list
 BACK_IN_PLACE_MM = 60.0
 
 
+def own_place_mm(result: FitResult, nominal, positions: np.ndarray) -> dict[str, float]:
+    """Each marker's median distance (mm) from its own place before calibration, at the fitted
+    poses (``place_distances``' diagonal; its arguments)."""
+    names, d = place_distances(result, nominal, positions)
+    return {n: float(d[k, k]) for k, n in enumerate(names)}
+
+
 def explains_trade(result: FitResult, nominal, positions: np.ndarray,
-                   moved_mm: dict[str, float] | None, names: Sequence[str]) -> bool:  # fmt: skip
+                   moved_mm: dict[str, float] | None, names: Sequence[str],
+                   before_mm: dict[str, float]) -> bool:  # fmt: skip
     """Whether a fit with ``names``' labels traded back leaves none of them looking traded
-    (``traded_labels``, ``suspects``) and every one placed within ``BACK_IN_PLACE_MM`` of the
-    config's place (``moved_mm``; arguments as ``trades_to_try``'s)."""
+    (``traded_labels``, ``suspects``), places each landmark within ``BACK_IN_PLACE_MM`` of the
+    config's place (``moved_mm``), and sees them, together, nearer their places than the fit
+    as labelled did (``own_place_mm``: ``before_mm`` that fit's). A marker calibration leaves
+    free (a cluster's, a wand) has no ``moved_mm``: copied onto a free thigh marker, a shank
+    marker's track fits it near the knee, and nothing but the places says that trade is wrong
+    (the gait2354 walk's R.Thigh.Front carrying R.Shank.Upper's track, traded with R.Thigh.Rear:
+    136 + 177 mm from their places, against 276 + 21 as labelled). Arguments as
+    ``trades_to_try``'s."""
     marked, odd = suspects(result, moved_mm)
     still = {n for t in traded_labels(result, nominal, positions) for n in (t.a, t.b)}
     placed = {k for k, mm in (moved_mm or {}).items() if mm > BACK_IN_PLACE_MM}
-    return not (still | set(marked) | set(odd) | placed) & set(names)
+    after = own_place_mm(result, nominal, positions)
+    nearer = sum(after.get(n, 0.0) for n in names) < sum(before_mm.get(n, 0.0) for n in names)
+    return nearer and not (still | set(marked) | set(odd) | placed) & set(names)
 
 
 # A segment whose turn the markers barely determine. Its spread: the standard deviation of its

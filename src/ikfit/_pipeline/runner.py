@@ -29,6 +29,7 @@ from .diagnostics import (
     markers_off,
     measure_problems,
     mirror_problem,
+    own_place_mm,
     traded_labels,
     trades_to_try,
     undetermined_segments,
@@ -233,8 +234,9 @@ def run(
         if trade_back and static is None and cfg.method in ("robust", "opensim") \
         and not mirrored and not unit_mismatch(prepared) else []  # fmt: skip
     if tries:
+        before = own_place_mm(result, nominal, prepared.positions)
         again = _fitted_traded_back(tries, data if reread is None else reread(), result,
-                                    nominal, dict(config=config, method=method, up=up,
+                                    nominal, before, dict(config=config, method=method, up=up,
                                          self_calibrate=self_calibrate, progress=progress,
                                          robust=robust, prior=prior,
                                          lowpass_hz=lowpass_hz))  # fmt: skip
@@ -275,7 +277,7 @@ def run(
 
 
 
-def _fitted_traded_back(tries, data: MarkerData, first: FitResult, nominal,
+def _fitted_traded_back(tries, data: MarkerData, first: FitResult, nominal, before: dict,
                         options: dict) -> RunResult | str:  # fmt: skip
     """``data`` (the capture as read) fitted again with each of ``tries``' trades of labels
     (``trades_to_try``) traded back, by ``run`` with ``options`` (its warnings held: the
@@ -303,7 +305,7 @@ def _fitted_traded_back(tries, data: MarkerData, first: FitResult, nominal,
         moved = again.subject.moved_mm if again.subject is not None else None
         if again.fit.rms_mm() < (first.rms_mm() if best is None else best[1].fit.rms_mm()) \
                 and explains_trade(again.fit, nominal, again.prepared.positions, moved,
-                                   [n for p in pairs for n in p]):  # fmt: skip
+                                   [n for p in pairs for n in p], before):  # fmt: skip
             best = (pairs, again, said)
     if best is None:
         return (f"{where}labels traded back explain nothing ({', '.join(tried)}, against "
