@@ -276,17 +276,15 @@ def run(
     )
 
 
-
 def _fitted_traded_back(tries, data: MarkerData, first: FitResult, nominal, before: dict,
                         options: dict) -> RunResult | str:  # fmt: skip
     """``data`` (the capture as read) fitted again with each of ``tries``' trades of labels
     (``trades_to_try``) traded back, by ``run`` with ``options`` (its warnings held: the
     answer's are said once, by the caller). The answer is the fit of lowest marker RMS among
-    those below the ``first`` fit's in which none of the markers traded looks traded still
-    or is placed far (``explains_trade``, against ``nominal``, the config's places before
-    calibration): a
-    RunResult, its first check saying what was traded. Else the line that says it was tried (a
-    str, for the first fit's checks)."""
+    those below the ``first`` fit's that explain the trade (``explains_trade``: against
+    ``nominal``, the config's places before calibration, and ``before``, the markers' distances
+    from them in the first fit): a RunResult, its first check saying what was traded. Else the
+    line that says it was tried (a str, for the first fit's checks)."""
     where = f"{data.source}: " if data.source else ""
     best, tried = None, []
     for pairs in tries:
