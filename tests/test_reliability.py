@@ -791,16 +791,28 @@ def test_wrong_unit_warns_with_the_unit_that_fits(demo, tmp_path, capsys):
 
 def test_markers_on_the_wrong_joints_warn(walk, tmp_path, capsys):
     """The config places its markers (on the joints, as the paper's does): calibration may move
-    a landmark only so far from its place, so two markers on each other's joints stay a misfit.
-    (Markers only named, with no offset, are found from the data: there this swap is largely
-    absorbed into the estimated offsets -- 7.5 mm RMS, verdict ok, measured 2026-12-18 -- a
-    known gap.)"""
+    a landmark only so far from its place, so two markers on each other's joints stay a misfit:
+    with the labels kept, implausible, exit 3. By default the two look traded (each runs near
+    the other's place), and the run fits them traded back: exit 0, a check saying so, and the
+    motion of the config that places them right (within 0.05: measured 0.006). (Markers only
+    named, with no offset, are found from the data: there this swap is largely absorbed into
+    the estimated offsets -- 7.5 mm RMS, verdict ok, measured 2026-12-18 -- a known gap.)"""
     swapped = {**PAPER_JOINTS, "LKNE": "Left Foot", "LANK": "Left Shin"}
-    cfg = tmp_path / "swapped.toml"
+    cfg, right = tmp_path / "swapped.toml", tmp_path / "right.toml"
     cfg.write_text(paper_toml(swapped).replace(" }\n", ", offset = [0, 0, 0] }\n"))
-    assert main(["run", str(walk), "-c", str(cfg), "-o", str(tmp_path / "o.bvh")]) == 3
+    right.write_text(paper_toml(PAPER_JOINTS).replace(" }\n", ", offset = [0, 0, 0] }\n"))
+    kept = ["run", str(walk), "-c", str(cfg), "-o", str(tmp_path / "kept.bvh"), "--keep-labels"]
+    assert main(kept) == 3
     warned = [w for w in _warnings(capsys.readouterr().err) if "implausible" in w]
     assert len(warned) == 1 and "wrong joints" in warned[0] and "LANK" in warned[0]
+    assert main(["run", str(walk), "-c", str(cfg), "-o", str(tmp_path / "o.bvh")]) == 0
+    said = _warnings(capsys.readouterr().err)
+    assert [w for w in said if "labels LKNE/LANK looked traded" in w or
+            "labels LANK/LKNE looked traded" in w] and not [w for w in said if "implausible" in w]
+    assert main(["run", str(walk), "-c", str(right), "-o", str(tmp_path / "right.bvh")]) == 0
+    capsys.readouterr()
+    np.testing.assert_allclose(read_bvh(tmp_path / "o.bvh").motion,
+                               read_bvh(tmp_path / "right.bvh").motion, atol=0.05)  # fmt: skip
 
 
 def test_a_good_fit_does_not_warn(walk, tmp_path, capsys):

@@ -312,5 +312,6 @@ def _fitted_traded_back(tries, data: MarkerData, first: FitResult, nominal, befo
     pairs, again, said = best
     line = (f"{where}labels {said} looked traded for the whole trial; fitted with them traded "
             f"back (marker RMS {first.rms_mm():.1f} -> {again.fit.rms_mm():.1f} mm): correct "
-            "them in the file, or run with --keep-labels to fit them as they are")  # fmt: skip
+            "them in the file or the config, or run with --keep-labels to fit them as they "
+            "are")  # fmt: skip
     return dataclasses.replace(again, checks=(line, *again.checks), traded_back=pairs)
