@@ -386,10 +386,13 @@ def test_channel_leverage_is_the_squared_motion_of_each_marker_per_channel(data_
     assert (lever[~model.channel_mask()[:, free]] == 0).all()
 
 
-def test_compile_seconds_are_the_programs_making_not_the_first_chunks_run(paper):
+def test_compile_seconds_are_the_programs_making_not_the_first_chunks_run(paper, monkeypatch):
     """A fit whose program this process has not made yet reports the tracing, lowering and
     compiling it did, less than the first chunk's whole call; a repeat fit reports none,
-    though its first chunk still runs."""
+    though its first chunk still runs. (The release of compiled programs in a crowded process
+    is held off: a long test worker past its share of memory maps drops them at a fit's start,
+    and the repeat then compiles again, 4.4-12.8 s, in `.ci/run` on 2026-12-24.)"""
+    monkeypatch.setattr(lsq, "release_compiled_if_crowded", lambda: False)
     cfg, sk, model, q, p = paper
     opts = SolverOptions(lock=cfg.solver.lock, robust="none", max_steps=7, chunk=32)  # a new program
     t0 = time.perf_counter()
