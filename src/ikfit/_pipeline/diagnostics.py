@@ -375,7 +375,11 @@ def place_distances(result: FitResult, nominal,
 def traded_labels(result: FitResult, nominal, positions: np.ndarray) -> list[Traded]:
     """The pairs of markers whose labels look traded for the whole trial (``TRADE_RATIO``,
     ``TRADE_MM``), by ``place_distances`` (its arguments)."""
-    names, d = place_distances(result, nominal, positions)
+    return _traded(*place_distances(result, nominal, positions))
+
+
+def _traded(names: list[str], d: np.ndarray) -> list[Traded]:
+    """``traded_labels`` from ``place_distances``' answer."""
     own = np.diag(d).copy()
     off = np.where(np.eye(len(names), dtype=bool), np.inf, np.nan_to_num(d, nan=np.inf))
     near = off.argmin(axis=1) if names else []
@@ -403,19 +407,20 @@ MAX_TRADE_TRIES = 3
 
 
 def trades_to_try(result: FitResult, nominal, positions: np.ndarray,
-                  moved_mm: dict[str, float] | None) -> list[tuple[tuple[str, str], ...]]:  # fmt: skip
+                  moved_mm: dict[str, float] | None,
+                  traded: Sequence[Traded]) -> list[tuple[tuple[str, str], ...]]:  # fmt: skip
     """The trades of labels worth fitting back, most likely first, each a tuple of pairs, at
-    most ``MAX_TRADE_TRIES``; [] where nothing looks traded. The pairs ``traded_labels`` finds,
-    all at once; else one pair a try, of a marker placed far or misplaced (``suspects``' first
-    list; one that only fits badly, the gait2354 walk's head, is no sign of a trade) and any
-    other, those first that traded would sit nearest their places at the fitted poses (``place_distances``: the sum of
-    each's distance from the other's place less the sum of each's from its own). The fitted
+    most ``MAX_TRADE_TRIES``; [] where nothing looks traded. The pairs ``traded_labels`` found
+    (``traded``), all at once; else one pair a try, of a marker placed far or misplaced
+    (``suspects``' first list; one that only fits badly, the gait2354 walk's head, is no sign of
+    a trade) and any other, those first that traded would sit nearest their places at the
+    fitted poses (``place_distances``: the sum of each's distance from the other's place less
+    the sum of each's from its own). The fitted
     poses have met the trade part of the way (a toe traded with the heel turns the foot to meet
     them halfway; a hand turns to put a finger marker traded with a wrist marker near the
     wrist's place), so the right pair need not gain there, only rank high: the Vicon static's
     RFIN/RWRB ranks second, after RWRB and the wrist bar's other marker.
     Arguments as ``place_distances``', ``moved_mm`` as ``suspects``'."""
-    traded = traded_labels(result, nominal, positions)
     if traded:
         return [tuple((t.a, t.b) for t in traded)]
     marked, _ = suspects(result, moved_mm)
@@ -473,9 +478,10 @@ def explains_trade(result: FitResult, nominal, positions: np.ndarray,
     136 + 177 mm from their places, against 276 + 21 as labelled). Arguments as
     ``trades_to_try``'s."""
     marked, odd = suspects(result, moved_mm)
-    still = {n for t in traded_labels(result, nominal, positions) for n in (t.a, t.b)}
+    dist = place_distances(result, nominal, positions)
+    still = {n for t in _traded(*dist) for n in (t.a, t.b)}
     placed = {k for k, mm in (moved_mm or {}).items() if mm > BACK_IN_PLACE_MM}
-    after = own_place_mm(result, nominal, positions)
+    after = {n: float(dist[1][k, k]) for k, n in enumerate(dist[0])}  # own_place_mm
     nearer = sum(after.get(n, 0.0) for n in names) < sum(before_mm.get(n, 0.0) for n in names)
     return nearer and not (still | set(marked) | set(odd) | placed) & set(names)
 

@@ -230,7 +230,7 @@ def run(
     traded = traded_labels(result, nominal, prepared.positions)
     moved = subject.moved_mm if subject is not None else None
     checks = fit_checks(result, data, off, loose, unmeasured, gone, unseen, traded, moved)
-    tries = trades_to_try(result, nominal, prepared.positions, moved) \
+    tries = trades_to_try(result, nominal, prepared.positions, moved, traded) \
         if trade_back and static is None and cfg.method in ("robust", "opensim") \
         and not mirrored and not unit_mismatch(prepared) else []  # fmt: skip
     if tries:
