@@ -390,8 +390,9 @@ def test_compile_seconds_are_the_programs_making_not_the_first_chunks_run(paper,
     """A fit whose program this process has not made yet reports the tracing, lowering and
     compiling it did, less than the first chunk's whole call; a repeat fit reports none,
     though its first chunk still runs. (The release of compiled programs in a crowded process
-    is held off: a long test worker past its share of memory maps drops them at a fit's start,
-    and the repeat then compiles again, 4.4-12.8 s, in `.ci/run` on 2026-12-24.)"""
+    is held off: a long test worker past its share of memory maps dropped them at every fit's
+    start, and the repeat compiled again, 4.4-12.8 s, in `.ci/run` on 2026-12-24; a release now
+    waits for the count to grow again, but one could still fall between the two fits.)"""
     monkeypatch.setattr(lsq, "release_compiled_if_crowded", lambda: False)
     cfg, sk, model, q, p = paper
     opts = SolverOptions(lock=cfg.solver.lock, robust="none", max_steps=7, chunk=32)  # a new program

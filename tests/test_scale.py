@@ -199,7 +199,9 @@ def test_a_run_and_a_fit_drop_the_compiled_programs_near_the_map_limit(monkeypat
     each new marker set (measured on vicon370's walk less one or two markers), and at 65,530 XLA
     died ("LLVM ERROR: Unable to allocate section memory", the 75th run of
     bench_invariance.py). Near the limit (here: the kernel's count said to be at it) ``run``
-    and ``fit`` drop the compiled programs first, and the run still gives the same answer."""
+    drops the compiled programs first, and the run still gives the same answer. Where dropping
+    them leaves the count where it was, the fit inside that run and the runs after do not drop
+    them again (each would compile all its programs anew) until the count has grown again."""
     import jax
 
     import ikfit
@@ -208,15 +210,25 @@ def test_a_run_and_a_fit_drop_the_compiled_programs_near_the_map_limit(monkeypat
     data, _ = demo_markers(n_frames=40)
     first = ikfit.run(data=data, config="paper", self_calibrate=False)
     cleared = []
-    monkeypatch.setattr(cache, "_map_counts", lambda: (64_000, 65_530))
+    counts = [(64_000, 65_530)]
+    monkeypatch.setattr(cache, "_released_at", None)
+    monkeypatch.setattr(cache, "_map_counts", lambda: counts[0])
     monkeypatch.setattr(jax, "clear_caches", lambda: cleared.append("cleared"))
     again = ikfit.run(data=data, config="paper", self_calibrate=False)
-    assert cleared == ["cleared", "cleared"]  # run's own, and the fit's
+    assert cleared == ["cleared"]  # run's own; the fit's found nothing mapped since
     np.testing.assert_array_equal(again.fit.channels, first.fit.channels)
-    monkeypatch.setattr(cache, "_map_counts", lambda: (1_000, 65_530))
+    ikfit.run(data=data, config="paper", self_calibrate=False)
+    assert cleared == ["cleared"]
+    counts[0] = (64_800, 65_530)  # past half the way left to the limit
+    ikfit.run(data=data, config="paper", self_calibrate=False)
+    assert cleared == ["cleared"] * 2
+    counts[0] = (1_000, 65_530)
     cleared.clear()
     ikfit.run(data=data, config="paper", self_calibrate=False)
-    assert cleared == []
+    assert cleared == [] and cache._released_at is None
+    counts[0] = (40_000, 65_530)  # crowded again, after a spell below the share: released at once
+    ikfit.run(data=data, config="paper", self_calibrate=False)
+    assert cleared == ["cleared"]
 
 
 def test_a_run_from_a_file_holds_one_float32_copy_of_its_markers(tmp_path):

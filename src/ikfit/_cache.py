@@ -56,6 +56,13 @@ def enable_compilation_cache(path=None) -> Path:
 # tests in one pytest process). Past this share of the limit the in-memory caches are dropped;
 # the next call of a dropped program compiles it again (or loads it from the persistent cache).
 MAPS_SHARE = 0.6
+# Where dropping them leaves the process past the share still (maps that are not programs: a
+# long test session's modules and arrays), the next release waits until this share of the limit
+# has been mapped again since, or half the way left to the limit: a release at every fit
+# compiled every fit's programs again (a crowded pytest worker, 2026-12-24: 4.4-12.8 s of
+# compile on a repeat fit), and a long batch worker would have done the same.
+MAPS_MARGIN_SHARE = 0.1
+_released_at: int | None = None  # the map count left by the last release, while past the share
 
 
 def _map_counts() -> tuple[int, int] | None:
@@ -74,10 +81,20 @@ def release_compiled_if_crowded(share: float = MAPS_SHARE) -> bool:
     """Drop JAX's in-memory compiled programs when this process holds more than ``share`` of the
     kernel's memory-map limit, and say whether it did. Long-lived processes that compile many
     different programs (a batch worker meeting many marker sets, a test session) call it between
-    jobs; a process that compiles a few programs never reaches it."""
+    jobs; a process that compiles a few programs never reaches it. After a release that left the
+    process past ``share``, the next waits for ``MAPS_MARGIN_SHARE`` of the limit mapped anew."""
+    global _released_at
     counts = _map_counts()
-    if counts is None or counts[0] <= share * counts[1]:
+    if counts is None:
         return False
+    held, limit = counts
+    if held <= share * limit:
+        _released_at = None
+        return False
+    if _released_at is not None and held <= min(
+        _released_at + MAPS_MARGIN_SHARE * limit, (_released_at + limit) / 2
+    ):
+        return False  # nothing much compiled since the last release: dropping it again gains nothing
     import gc
 
     import jax
@@ -87,6 +104,8 @@ def release_compiled_if_crowded(share: float = MAPS_SHARE) -> bool:
 
     _exported.forget()
     gc.collect()
+    after = _map_counts()
+    _released_at = None if after is None or after[0] <= share * after[1] else after[0]
     return True
 
 
