@@ -169,7 +169,8 @@ WHOLE_PAIRS = [("LASI", "LPSI"), ("LASI", "SACR"), ("LTHI", "LKNE"), ("LANK", "L
 WHOLE_OTHERS = {
     "vicon static": ("csv/vicon_trajectories_static.csv",
                      [("LELB", "LWRA"), ("RFHD", "RBHD"), ("LSHO", "RSHO"), ("LKNE", "LANK"),
-                      ("CLAV", "STRN"), ("RFIN", "RWRB")]),
+                      ("CLAV", "STRN"), ("RFIN", "RWRB"), ("RWRA", "RFIN"), ("LANK", "LHEE"),
+                      ("LWRA", "LWRB")]),
     "gait2354 walk": ("opensim-gait2354/subject01_walk1.trc",
                       [("L.Thigh.Upper", "L.Thigh.Front"), ("R.Heel", "R.Toe.Tip"),
                        ("R.Shank.Upper", "R.Shank.Front")]),

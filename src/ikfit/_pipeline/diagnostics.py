@@ -404,6 +404,13 @@ FAR_PLACED_MM = 100.0
 
 # At most this many trades of labels are fitted back (``trades_to_try``): each is a whole run.
 MAX_TRADE_TRIES = 3
+# A landmark placed beyond BACK_IN_PLACE_MM but not FAR_PLACED_MM is tried only with a marker
+# that, traded, would sit with it at most this much further from the two places than as
+# labelled (the gain ``trades_to_try`` ranks by). A trade between neighbours leaves the landmark
+# there (Helen Hayes' RANK/RHEE 71-81 mm, gain -96 to -88; full-body RWRA/RFIN 67-92 mm, gain
+# 50-61, on bench_swaps' synthetic truth), where a lab's own placement is near no other
+# marker's place (the gait2354 walk's R.Acromium 61 mm and L.Acromium 53: gain 400 at best).
+NEAR_TRADE_GAIN_MM = 150.0
 
 
 def trades_to_try(result: FitResult, nominal, positions: np.ndarray,
@@ -413,10 +420,10 @@ def trades_to_try(result: FitResult, nominal, positions: np.ndarray,
     most ``MAX_TRADE_TRIES``; [] where nothing looks traded. The pairs ``traded_labels`` found
     (``traded``), all at once; else one pair a try, of a marker placed far or misplaced
     (``suspects``' first list; one that only fits badly, the gait2354 walk's head, is no sign of
-    a trade) and any other, those first that traded would sit nearest their places at the
-    fitted poses (``place_distances``: the sum of each's distance from the other's place less
-    the sum of each's from its own). The fitted
-    poses have met the trade part of the way (a toe traded with the heel turns the foot to meet
+    a trade) and any other, or of a landmark placed beyond ``BACK_IN_PLACE_MM`` and one that
+    would gain less than ``NEAR_TRADE_GAIN_MM``; those first that traded would sit nearest their
+    places at the fitted poses (``place_distances``: the sum of each's distance from the other's
+    place less the sum of each's from its own). The fitted poses have met the trade part of the way (a toe traded with the heel turns the foot to meet
     them halfway; a hand turns to put a finger marker traded with a wrist marker near the
     wrist's place), so the right pair need not gain there, only rank high: the Vicon static's
     RFIN/RWRB ranks second, after RWRB and the wrist bar's other marker.
@@ -424,15 +431,17 @@ def trades_to_try(result: FitResult, nominal, positions: np.ndarray,
     if traded:
         return [tuple((t.a, t.b) for t in traded)]
     marked, _ = suspects(result, moved_mm)
+    off = [k for k, mm in (moved_mm or {}).items()
+           if BACK_IN_PLACE_MM < mm <= FAR_PLACED_MM and k not in marked]  # fmt: skip
     names, d = place_distances(result, nominal, positions)
     scored = {}
-    for a in marked:
+    for a in marked + off:
         if a not in names:
             continue
         i = names.index(a)
         for j, b in enumerate(names):
             gain = d[i, j] + d[j, i] - d[i, i] - d[j, j]
-            if j != i and np.isfinite(gain):
+            if j != i and np.isfinite(gain) and (a in marked or gain < NEAR_TRADE_GAIN_MM):
                 scored[tuple(sorted((a, b)))] = float(gain)
     return [(p,) for p in sorted(scored, key=scored.get)[:MAX_TRADE_TRIES]]
 
