@@ -493,6 +493,7 @@ HH = "c3d/motion-analysis_helen-hayes_walk1.c3d"
      ("csv/vicon_trajectories_static.csv", ("RFIN", "RWRB")),  # full body: a wrist bar
      ("csv/vicon_trajectories_static.csv", ("RWRA", "RFIN")),  # RWRA placed 75 mm off
      ("csv/vicon_trajectories_static.csv", ("LANK", "LHEE")),  # LANK 89 mm
+     ("csv/vicon_trajectories_static.csv", ("LWRA", "LWRB")),  # the forearm half a turn
      ("opensim-gait2354/subject01_walk1.trc", ("R.Heel", "R.Toe.Tip"))],
 )  # fmt: skip
 def test_labels_traded_for_the_whole_trial_are_traded_back(data_dir, rel, pair):
@@ -503,7 +504,10 @@ def test_labels_traded_for_the_whole_trial_are_traded_back(data_dir, rel, pair):
     the places (LTOE/LHEE, Helen Hayes' LTHI/LKNE, a finger marker traded with a wrist bar's),
     or beyond 60 mm and a neighbour it would be near its place with (the full-body static's
     RWRA/RFIN, LANK/LHEE: "ok" before, the right wrist 19.7 deg RMS from the file's, the ankles
-    1.1 with nothing said). Before, the angles near them stayed as fitted: pyCGM2 LANK/LHEE's
+    1.1 with nothing said), or by a joint held at its limit and two landmarks below it on one
+    segment (a wrist bar's LWRA/LWRB: the forearm fitted half a turn round, 1.15 mm RMS, the
+    elbow at its limit throughout, the arm 17 deg RMS from the file's). Before, the angles near
+    them stayed as fitted: pyCGM2 LANK/LHEE's
     left ankle 5.9 deg RMS against the stored Plug-in Gait angles, 3.6 as read. ``--keep-labels``
     (``trade_back=False``) fits them as they are."""
     data = ikfit.read_markers(data_dir / rel)
@@ -517,6 +521,25 @@ def test_labels_traded_for_the_whole_trial_are_traded_back(data_dir, rel, pair):
     cols = plain.skeleton.joint_rotation_columns()
     d = (np.asarray(r.fit.channels)[:, cols] - np.asarray(plain.fit.channels)[:, cols] + 180.0)
     assert np.abs(d % 360.0 - 180.0).max() < 0.05, np.abs(d % 360.0 - 180.0).max()
+
+
+def test_a_trade_back_that_holds_a_joint_at_its_limit_explains_nothing(data_dir):
+    """``explains_trade`` refuses a fit that holds a channel at its limit the fit as labelled
+    did not: the full-body static with its wrist bar's labels traded fits 1.15 mm RMS, each
+    marker near its place, by holding the elbow at its limit; taken as if it were the trade
+    back, it passes every other test, and that one refuses it."""
+    from ikfit._pipeline.diagnostics import explains_trade, held_at_limits, held_pairs
+
+    data = ikfit.read_markers(data_dir / "csv/vicon_trajectories_static.csv")
+    r = ikfit.run(data=_relabelled(data, ("LWRA", "LWRB")), trade_back=False)
+    held = held_at_limits(r.fit)
+    assert [h[0] for h in held] == ["LeftElbow"] and held[0][2] > 0.9, held
+    nominal = ikfit.preset_config("plug-in-gait").markers
+    assert held_pairs(r.fit, nominal) == [("LWRA", "LWRB")]  # the elbow's only landmarks
+    args = (r.fit, nominal, r.prepared.positions, r.subject.moved_mm, ["LWRA", "LWRB"],
+            {"LWRA": 1e3, "LWRB": 1e3})  # fmt: skip
+    assert explains_trade(*args, before_held=held)
+    assert not explains_trade(*args)
 
 
 def test_a_marker_placed_far_but_not_traded_is_not_traded_back(data_dir):

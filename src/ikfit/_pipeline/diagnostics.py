@@ -411,6 +411,13 @@ MAX_TRADE_TRIES = 3
 # 50-61, on bench_swaps' synthetic truth), where a lab's own placement is near no other
 # marker's place (the gait2354 walk's R.Acromium 61 mm and L.Acromium 53: gain 400 at best).
 NEAR_TRADE_GAIN_MM = 150.0
+# Two landmarks on one segment that mirror each other about its axis (a wrist bar's WRA and WRB)
+# traded throughout leave every marker near its place: the segment is fitted turned half a turn,
+# which calibration cannot tell from the truth (the full-body static's LWRA/LWRB: 1.146 mm RMS
+# against 1.140 as read, each 7-12 mm from its place), and the joint above holds at its limit
+# (LeftElbow 100 % of the frames). A channel held so in more than this share of the fitted frames
+# has the pairs of landmarks on one joint at or below it tried (``held_pairs``).
+HELD_TRADE_SHARE = 0.5
 
 
 def trades_to_try(result: FitResult, nominal, positions: np.ndarray,
@@ -443,7 +450,25 @@ def trades_to_try(result: FitResult, nominal, positions: np.ndarray,
             gain = d[i, j] + d[j, i] - d[i, i] - d[j, j]
             if j != i and np.isfinite(gain) and (a in marked or gain < NEAR_TRADE_GAIN_MM):
                 scored[tuple(sorted((a, b)))] = float(gain)
-    return [(p,) for p in sorted(scored, key=scored.get)[:MAX_TRADE_TRIES]]
+    pairs = sorted(scored, key=scored.get) + [p for p in held_pairs(result, nominal) if p not in scored]
+    return [(p,) for p in pairs[:MAX_TRADE_TRIES]]
+
+
+def held_pairs(result: FitResult, nominal) -> list[tuple[str, str]]:
+    """The pairs of fitted landmarks (not ``tracking``, with a place in ``nominal``) on one joint
+    at or below a channel held at its limit in more than ``HELD_TRADE_SHARE`` of the fitted
+    frames, nearest places first (``HELD_TRADE_SHARE``'s note)."""
+    sk = result.model.skeleton
+    held = [sk.index(j) for j, _, share, _ in held_at_limits(result) if share > HELD_TRADE_SHARE]
+    if not held:
+        return []
+    below = np.asarray(sk.descendant_matrix(), dtype=bool)[held].any(axis=0)
+    rows = [m for m in nominal if not m.estimated and not m.tracking and m.joint in sk.names
+            and m.name in result.model.names and below[sk.index(m.joint)]]  # fmt: skip
+    apart = {(a.name, b.name) if a.name < b.name else (b.name, a.name):
+             float(np.linalg.norm(np.subtract(a.offset, b.offset)))
+             for k, a in enumerate(rows) for b in rows[k + 1:] if a.joint == b.joint}  # fmt: skip
+    return sorted(apart, key=apart.get)
 
 
 def suspects(result: FitResult, moved_mm: dict[str, float] | None) -> tuple[list[str], list[str]]:
@@ -476,11 +501,12 @@ def own_place_mm(result: FitResult, nominal, positions: np.ndarray) -> dict[str,
 
 def explains_trade(result: FitResult, nominal, positions: np.ndarray,
                    moved_mm: dict[str, float] | None, names: Sequence[str],
-                   before_mm: dict[str, float]) -> bool:  # fmt: skip
+                   before_mm: dict[str, float], before_held: Sequence = ()) -> bool:  # fmt: skip
     """Whether a fit with ``names``' labels traded back leaves none of them looking traded
     (``traded_labels``, ``suspects``), places each landmark within ``BACK_IN_PLACE_MM`` of the
-    config's place (``moved_mm``), and sees them, together, nearer their places than the fit
-    as labelled did (``own_place_mm``: ``before_mm`` that fit's). A marker calibration leaves
+    config's place (``moved_mm``), sees them, together, nearer their places than the fit
+    as labelled did (``own_place_mm``: ``before_mm`` that fit's), and holds no channel at its
+    limit that fit did not (``held_at_limits``: ``before_held`` that fit's). A marker calibration leaves
     free (a cluster's, a wand) has no ``moved_mm``: copied onto a free thigh marker, a shank
     marker's track fits it near the knee, and nothing but the places says that trade is wrong
     (the gait2354 walk's R.Thigh.Front carrying R.Shank.Upper's track, traded with R.Thigh.Rear:
@@ -492,7 +518,9 @@ def explains_trade(result: FitResult, nominal, positions: np.ndarray,
     placed = {k for k, mm in (moved_mm or {}).items() if mm > BACK_IN_PLACE_MM}
     after = {n: float(dist[1][k, k]) for k, n in enumerate(dist[0])}  # own_place_mm
     nearer = sum(after.get(n, 0.0) for n in names) < sum(before_mm.get(n, 0.0) for n in names)
-    return nearer and not (still | set(marked) | set(odd) | placed) & set(names)
+    was = {h[:2] for h in before_held}
+    held = [h for h in held_at_limits(result) if h[:2] not in was]
+    return nearer and not held and not (still | set(marked) | set(odd) | placed) & set(names)
 
 
 # A segment whose turn the markers barely determine. Its spread: the standard deviation of its

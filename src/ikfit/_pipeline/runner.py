@@ -26,6 +26,7 @@ from .diagnostics import (
     explains_trade,
     fit_checks,
     fit_problems,
+    held_at_limits,
     markers_off,
     measure_problems,
     mirror_problem,
@@ -303,7 +304,8 @@ def _fitted_traded_back(tries, data: MarkerData, first: FitResult, nominal, befo
         moved = again.subject.moved_mm if again.subject is not None else None
         if again.fit.rms_mm() < (first.rms_mm() if best is None else best[1].fit.rms_mm()) \
                 and explains_trade(again.fit, nominal, again.prepared.positions, moved,
-                                   [n for p in pairs for n in p], before):  # fmt: skip
+                                   [n for p in pairs for n in p], before,
+                                   held_at_limits(first)):  # fmt: skip
             best = (pairs, again, said)
     if best is None:
         return (f"{where}labels traded back explain nothing ({', '.join(tried)}, against "
