@@ -164,7 +164,7 @@ def runs() -> None:
 
 WHOLE_PAIRS = [("LASI", "LPSI"), ("LASI", "SACR"), ("LTHI", "LKNE"), ("LANK", "LTIB"),
                ("LKNE", "LTIB"), ("LTHI", "LTIB"), ("LANK", "LHEE"), ("LTOE", "LHEE"),
-               ("LTOE", "LANK"), ("LKNE", "RKNE")]  # fmt: skip
+               ("LTOE", "LANK"), ("LKNE", "RKNE"), ("LASI", "RASI")]  # fmt: skip
 # and on two other marker sets: the full body (a static trial) and OpenSim's gait2354 walk
 WHOLE_OTHERS = {
     "vicon static": ("csv/vicon_trajectories_static.csv",

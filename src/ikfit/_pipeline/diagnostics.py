@@ -110,13 +110,10 @@ def _aligned_rms(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((a0 @ rot.T - b0) ** 2, axis=1))))
 
 
-def mirror_fits(prepared: Prepared, markers) -> tuple[float, float, int] | None:
-    """``(as labelled, mirrored, frames)``: the median RMS (mm) of the pelvis's markers with a
-    known place (at least 3, ``markers``: the config's rows, those only named left out) and the
-    centroid of the legs' markers aligned to the nominal model at rest (``_aligned_rms``), as
-    they are and mirrored, over up to ``_MIRROR_FRAMES`` frames; None without legs or with
-    fewer pelvis markers."""
-    model = prepared.model
+def _pelvis_and_legs(model, markers) -> tuple[list[int], np.ndarray] | None:
+    """``(pelvis, legs)``: the indices (in ``model.names``) of the markers on the pelvis with a
+    known place (``markers``: the config's rows; those only named left out) and of those on the
+    legs; None without legs, or with fewer than 3 such pelvis markers or no leg marker."""
     sk = model.skeleton
     try:
         legs = find_legs(sk)
@@ -133,18 +130,37 @@ def mirror_fits(prepared: Prepared, markers) -> tuple[float, float, int] | None:
     below[hips] = True
     root = [k for k, n in enumerate(model.names) if joints[k] == pelvis and n not in named]
     leg = np.flatnonzero(below[joints])
-    if len(root) < 3 or leg.size == 0:
+    return None if len(root) < 3 or leg.size == 0 else (root, leg)
+
+
+def mirror_fits(prepared: Prepared, markers,
+                swap: tuple[str, str] | None = None) -> tuple[float, float, int] | None:  # fmt: skip
+    """``(as labelled, mirrored, frames)``: the median RMS (mm) of the pelvis's markers with a
+    known place (at least 3, ``markers``: the config's rows, those only named left out) and the
+    centroid of the legs' markers aligned to the nominal model at rest (``_aligned_rms``), as
+    they are and mirrored, over up to ``_MIRROR_FRAMES`` frames, with ``swap``'s two labels
+    traded first where given; None without legs or with fewer pelvis markers."""
+    model = prepared.model
+    parts = _pelvis_and_legs(model, markers)
+    if parts is None:
         return None
+    root, leg = parts
+    sk = model.skeleton
     rest = model_markers_batch(model, sk.zero_frame()[None])[0]
     pos = prepared.positions
+    cols = np.arange(len(model.names))
+    if swap is not None:
+        i, j = (model.names.index(n) for n in swap)
+        cols[i], cols[j] = j, i
     flip = np.array([-1.0, 1.0, 1.0])
     fits = []
     for f in np.unique(np.linspace(0, len(pos) - 1, _MIRROR_FRAMES).astype(int)):
-        seen = np.isfinite(np.asarray(pos[f], float)).all(axis=1)
+        at = np.asarray(pos[f], float)[cols]
+        seen = np.isfinite(at).all(axis=1)
         r, g = [k for k in root if seen[k]], leg[seen[leg]]
         if len(r) < 3 or g.size == 0:
             continue
-        a = np.vstack([np.asarray(pos[f, r], float), np.asarray(pos[f, g], float).mean(axis=0)])
+        a = np.vstack([at[r], at[g].mean(axis=0)])
         b = np.vstack([rest[r], rest[g].mean(axis=0)])
         fits.append((_aligned_rms(a, b), _aligned_rms(a * flip, b)))
     if not fits:
@@ -152,6 +168,75 @@ def mirror_fits(prepared: Prepared, markers) -> tuple[float, float, int] | None:
     mm = unit_scale(sk.unit, "mm")
     labelled, mirror = (float(np.median(x)) * mm for x in zip(*fits, strict=True))
     return labelled, mirror, len(fits)
+
+
+def legs_on_their_sides(prepared: Prepared, markers, swap: tuple[str, str] | None = None) -> float:
+    """The share of up to ``_MIRROR_FRAMES`` frames in which the left leg's markers (their
+    centroid) lie left of the right leg's, and each on the side of the pelvis its leg hangs at
+    rest, in the pelvis's frame, the pelvis's markers (with
+    ``swap``'s two labels traded, where given) aligned to the nominal model at rest as in
+    ``mirror_fits``; NaN where no frame sees both legs and three pelvis markers."""
+    model = prepared.model
+    parts = _pelvis_and_legs(model, markers)
+    if parts is None:
+        return float("nan")
+    root, _ = parts
+    sk = model.skeleton
+    legs = find_legs(sk)
+    hips = {side: sk.index(legs[side][0][0]) for side in ("left", "right")}
+    below = np.asarray(sk.descendant_matrix())
+    joints = np.asarray(model.joints)
+    side = {k: np.flatnonzero(below[h][joints]) for k, h in hips.items()}
+    nodes = sk.rest_positions()
+    lateral = nodes[hips["left"]] - nodes[hips["right"]]  # the model's right-to-left at rest
+    rest = model_markers_batch(model, sk.zero_frame()[None])[0]
+    cols = np.arange(len(model.names))
+    if swap is not None:
+        i, j = (model.names.index(n) for n in swap)
+        cols[i], cols[j] = j, i
+    pos = prepared.positions
+    agree = []
+    for f in np.unique(np.linspace(0, len(pos) - 1, _MIRROR_FRAMES).astype(int)):
+        at = np.asarray(pos[f], float)[cols]
+        seen = np.isfinite(at).all(axis=1)
+        r = [k for k in root if seen[k]]
+        lr = [g[seen[g]] for g in (side["left"], side["right"])]
+        if len(r) < 3 or not all(g.size for g in lr):
+            continue
+        rot, ca, cb = kabsch(np, at[r], rest[r], np.ones(len(r)))
+        left, right = (np.asarray(rot) @ (at[g].mean(axis=0) - ca) for g in lr)
+        down = [rest[g].mean(axis=0) - cb for g in lr]  # where each leg hangs at rest
+        agree.append(float((left - right) @ lateral) > 0.0
+                     and float(left @ down[0]) > 0.0 and float(right @ down[1]) > 0.0)
+    return float(np.mean(agree)) if agree else float("nan")
+
+
+# The share of frames ``mirror_trades`` wants the legs on their sides in: 1.00 on the shared
+# captures as read and with a pelvis pair traded back right; 0.30-0.70 with a wrong pair traded
+# back, or with a mirrored capture's one pelvis pair (Helen Hayes, vicon370: the triangle of
+# three pelvis landmarks fits after either).
+LEGS_SIDES_SHARE = 0.8
+
+
+def mirror_trades(prepared: Prepared, markers) -> list[tuple[str, str]]:
+    """The pairs of pelvis markers whose labels, traded, make a capture found mirrored fit as
+    labelled (``mirror_fits`` under ``MIRROR_MIN_MM`` and better than its mirror image) with
+    its legs on their sides (``legs_on_their_sides`` beyond ``LEGS_SIDES_SHARE``), best first. Two of three
+    pelvis landmarks traded are the triangle's mirror image (vicon370's LASI/SACR, Helen Hayes'
+    RASI/LASI); a capture mirrored throughout has its legs' labels swapped too, and with one
+    pelvis pair traded back its left leg lies right of its right."""
+    parts = _pelvis_and_legs(prepared.model, markers)
+    if parts is None:
+        return []
+    names = [prepared.model.names[k] for k in parts[0]]
+    out = {}
+    for k, a in enumerate(names):
+        for b in names[k + 1:]:
+            fits = mirror_fits(prepared, markers, swap=(a, b))
+            if fits is not None and fits[0] < min(MIRROR_MIN_MM, fits[1]) \
+                    and legs_on_their_sides(prepared, markers, swap=(a, b)) > LEGS_SIDES_SHARE:  # fmt: skip
+                out[(a, b)] = fits[0]
+    return sorted(out, key=out.get)
 
 
 def mirror_problem(prepared: Prepared, markers, data: MarkerData) -> str | None:
@@ -501,12 +586,16 @@ def own_place_mm(result: FitResult, nominal, positions: np.ndarray) -> dict[str,
 
 def explains_trade(result: FitResult, nominal, positions: np.ndarray,
                    moved_mm: dict[str, float] | None, names: Sequence[str],
-                   before_mm: dict[str, float], before_held: Sequence = ()) -> bool:  # fmt: skip
+                   before_mm: dict[str, float], before_held: Sequence = (),
+                   before_far: Sequence[str] = ()) -> bool:  # fmt: skip
     """Whether a fit with ``names``' labels traded back leaves none of them looking traded
     (``traded_labels``, ``suspects``), places each landmark within ``BACK_IN_PLACE_MM`` of the
     config's place (``moved_mm``), sees them, together, nearer their places than the fit
-    as labelled did (``own_place_mm``: ``before_mm`` that fit's), and holds no channel at its
-    limit that fit did not (``held_at_limits``: ``before_held`` that fit's). A marker calibration leaves
+    as labelled did (``own_place_mm``: ``before_mm`` that fit's), holds no channel at its
+    limit that fit did not (``held_at_limits``: ``before_held`` that fit's), and places no
+    landmark beyond ``FAR_PLACED_MM`` that fit did not (``before_far``: a mirrored capture with
+    one pelvis pair traded back has its legs crossed, and calibration moves their landmarks
+    110-163 mm to fit them). A marker calibration leaves
     free (a cluster's, a wand) has no ``moved_mm``: copied onto a free thigh marker, a shank
     marker's track fits it near the knee, and nothing but the places says that trade is wrong
     (the gait2354 walk's R.Thigh.Front carrying R.Shank.Upper's track, traded with R.Thigh.Rear:
@@ -520,7 +609,9 @@ def explains_trade(result: FitResult, nominal, positions: np.ndarray,
     nearer = sum(after.get(n, 0.0) for n in names) < sum(before_mm.get(n, 0.0) for n in names)
     was = {h[:2] for h in before_held}
     held = [h for h in held_at_limits(result) if h[:2] not in was]
-    return nearer and not held and not (still | set(marked) | set(odd) | placed) & set(names)
+    far = {k for k, mm in (moved_mm or {}).items() if mm > FAR_PLACED_MM} - set(before_far)
+    return nearer and not held and not far \
+        and not (still | set(marked) | set(odd) | placed) & set(names)  # fmt: skip
 
 
 # A segment whose turn the markers barely determine. Its spread: the standard deviation of its

@@ -23,6 +23,8 @@ from .._metrics import LegReport, RotationReport
 from .._skeleton import Skeleton
 from .calibration import calibrated, calibrates_by_default
 from .diagnostics import (
+    FAR_PLACED_MM,
+    MAX_TRADE_TRIES,
     explains_trade,
     fit_checks,
     fit_problems,
@@ -30,6 +32,7 @@ from .diagnostics import (
     markers_off,
     measure_problems,
     mirror_problem,
+    mirror_trades,
     own_place_mm,
     traded_labels,
     trades_to_try,
@@ -159,13 +162,16 @@ def run(
 
     Labels that look traded for the whole trial (``trades_to_try``: no cleaning can see a trade
     that never changes) are traded back and the capture fitted again, from the same options:
-    that fit is the answer when it fits the markers better, none of them looks traded in it and
-    calibration places each near the config's place (``explains_trade``; ``traded_back`` names
-    the pairs, and a check says so); else the first stands, its checks saying what looked
-    traded and that trading back explained nothing. ``trade_back`` False keeps the labels
-    as they are; so do a run with a ``static`` trial (its calibration took the labels as the
-    static trial has them), the baselines (``lsq``, ``analytic``) and a capture found mirrored
-    or in another unit (the verdict says so; trading its labels back would hide it)."""
+    that fit is the answer when it is plausible, fits the markers better, none of them looks
+    traded in it and calibration places each near the config's place (``explains_trade``;
+    ``traded_back`` names the pairs, and a check says so); else the first stands, its checks
+    saying what looked traded and that trading back explained nothing. A capture found mirrored
+    has only trades of two pelvis labels tried (``mirror_trades``: two of three pelvis
+    landmarks traded are the triangle's mirror image); one mirrored throughout is left so (the
+    verdict says so). ``trade_back`` False keeps the labels as they are; so do a run with a
+    ``static`` trial (its calibration took the labels as the static trial has them), the
+    baselines (``lsq``, ``analytic``) and a capture in another unit (the verdict says so;
+    trading its labels back would hide it)."""
     t0, wall0 = time.perf_counter(), time.time()
     # a script that runs many captures in one process (each new marker set or length compiles
     # ~1,200 memory maps' worth of programs) would crash inside XLA at the kernel's map limit
@@ -231,13 +237,16 @@ def run(
     traded = traded_labels(result, nominal, prepared.positions)
     moved = subject.moved_mm if subject is not None else None
     checks = fit_checks(result, data, off, loose, unmeasured, gone, unseen, traded, moved)
-    tries = trades_to_try(result, nominal, prepared.positions, moved, traded) \
-        if trade_back and static is None and cfg.method in ("robust", "opensim") \
-        and not mirrored and not unit_mismatch(prepared) else []  # fmt: skip
+    tries = []
+    if trade_back and static is None and cfg.method in ("robust", "opensim") \
+            and not unit_mismatch(prepared):  # fmt: skip
+        # what looks mirrored may be two of the pelvis's labels traded: only those are tried
+        tries = [(p,) for p in mirror_trades(prepared, nominal)[:MAX_TRADE_TRIES]] if mirrored \
+            else trades_to_try(result, nominal, prepared.positions, moved, traded)  # fmt: skip
     if tries:
         before = own_place_mm(result, nominal, prepared.positions)
         again = _fitted_traded_back(tries, data if reread is None else reread(), result,
-                                    nominal, before, dict(config=config, method=method, up=up,
+                                    nominal, before, moved, dict(config=config, method=method, up=up,
                                          self_calibrate=self_calibrate, progress=progress,
                                          robust=robust, prior=prior,
                                          lowpass_hz=lowpass_hz))  # fmt: skip
@@ -278,16 +287,17 @@ def run(
 
 
 def _fitted_traded_back(tries, data: MarkerData, first: FitResult, nominal, before: dict,
-                        options: dict) -> RunResult | str:  # fmt: skip
+                        first_moved: dict | None, options: dict) -> RunResult | str:  # fmt: skip
     """``data`` (the capture as read) fitted again with each of ``tries``' trades of labels
     (``trades_to_try``) traded back, by ``run`` with ``options`` (its warnings held: the
     answer's are said once, by the caller). The answer is the fit of lowest marker RMS among
-    those below the ``first`` fit's that explain the trade (``explains_trade``: against
-    ``nominal``, the config's places before calibration, and ``before``, the markers' distances
-    from them in the first fit): a RunResult, its first check saying what was traded. Else the
+    those below the ``first`` fit's, plausible, that explain the trade (``explains_trade``:
+    against ``nominal``, the config's places before calibration, ``before``, the markers'
+    distances from them in the first fit, and ``first_moved``, its calibration's ``moved_mm``): a RunResult, its first check saying what was traded. Else the
     line that says it was tried (a str, for the first fit's checks)."""
     where = f"{data.source}: " if data.source else ""
     best, tried = None, []
+    far = [k for k, mm in (first_moved or {}).items() if mm > FAR_PLACED_MM]
     for pairs in tries:
         file_name = file_names(data.names, [n for p in pairs for n in p])
         if len(file_name) < 2 * len(pairs):
@@ -302,10 +312,11 @@ def _fitted_traded_back(tries, data: MarkerData, first: FitResult, nominal, befo
         said = " and ".join(f"{a}/{b}" for a, b in pairs)
         tried.append(f"{said} {again.fit.rms_mm():.1f} mm")
         moved = again.subject.moved_mm if again.subject is not None else None
-        if again.fit.rms_mm() < (first.rms_mm() if best is None else best[1].fit.rms_mm()) \
+        if not again.problems \
+                and again.fit.rms_mm() < (first.rms_mm() if best is None else best[1].fit.rms_mm()) \
                 and explains_trade(again.fit, nominal, again.prepared.positions, moved,
                                    [n for p in pairs for n in p], before,
-                                   held_at_limits(first)):  # fmt: skip
+                                   held_at_limits(first), far):  # fmt: skip
             best = (pairs, again, said)
     if best is None:
         return (f"{where}labels traded back explain nothing ({', '.join(tried)}, against "
