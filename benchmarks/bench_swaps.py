@@ -1,7 +1,7 @@
 """Swapped labels planted in the shared captures, found by the default cleaning or not (issue 14:
 captures not tuned on; labelling errors are what real tracking makes).
 
-    python benchmarks/bench_swaps.py [--verbose] [--runs | --whole | --synthetic]
+    python benchmarks/bench_swaps.py [--verbose] [--runs | --whole | --synthetic | --all-pairs]
 
 Each case plants one swap of two markers' labels in a capture (``ikfit.prepare`` with the
 preset the default picks: its cleaning, jumps then swaps, as ``ikfit run`` does) and asks
@@ -29,6 +29,9 @@ verdict name each of the two, which labels the default traded back (``RunResult.
 and the RMS of every joint rotation channel (the root's left out) against the run of the capture
 as read, deg; and, as read, each capture's worst marker against the median. ``--synthetic``: the
 same on known truth (``synthetic``), with landmarks placed far and no trade beside.
+``--all-pairs``: every pair of the preset's markers on each of the three lab captures traded for
+the whole trial (``all_pairs``), tallied: traded back, implausible (said), "ok" with a check,
+"ok" with nothing said; and each that reads "ok" more than 1 deg RMS from the capture as read.
 """
 
 from __future__ import annotations
@@ -99,10 +102,12 @@ def main(argv=None) -> None:
     ap.add_argument("--whole", action="store_true", help="only labels traded for the whole trial")
     ap.add_argument("--synthetic", action="store_true",
                     help="only whole-trial trades and far-placed landmarks on synthetic truth")
+    ap.add_argument("--all-pairs", action="store_true",
+                    help="only every pair traded for the whole trial on the lab captures")
     args = ap.parse_args(argv)
-    if args.whole or args.synthetic:
+    if args.whole or args.synthetic or args.all_pairs:
         start("bench_swaps.py " + " ".join(argv if argv is not None else sys.argv[1:]))
-        return whole() if args.whole else synthetic()
+        return whole() if args.whole else synthetic() if args.synthetic else all_pairs()
     start("bench_swaps.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     tally: dict[str, list[bool]] = {}
     for name in CAPTURES:
@@ -207,6 +212,40 @@ def whole() -> None:
             d = (joint_angles(r)[0] - base + 180.0) % 360.0 - 180.0
             print(f"| {name} {a}/{b} | {r.fit.rms_mm():.1f} | {two} | {verdict(r)} | "
                   f"{'yes' if said else 'no'} | {back} | {np.sqrt(np.mean(d**2)):.2f} |")  # fmt: skip
+
+
+def all_pairs() -> None:
+    """Every pair of the preset's markers each lab capture has, traded for the whole trial:
+    what the default run made of it, against the run of the capture as read."""
+    import itertools
+    import time
+
+    from bench_invariance import joint_angles, quiet_run
+
+    print("\n| capture | pairs | traded back | implausible | ok, with checks | ok, nothing said "
+          "| ok and > 1 deg RMS from as read | s |\n|---|---|---|---|---|---|---|---|")  # fmt: skip
+    for name, data, _ in _lab_captures([]):
+        t0 = time.perf_counter()
+        plain = quiet_run(data)
+        base, _ = joint_angles(plain)
+        used = [m.name for m in plain.config.markers if m.name in data.names]
+        tally, wrong = dict.fromkeys(("back", "implausible", "checks", "silent"), 0), []
+        for a, b in itertools.combinations(used, 2):
+            names = list(data.names)
+            i, j = names.index(a), names.index(b)
+            names[i], names[j] = names[j], names[i]
+            r = quiet_run(data.replace(names=tuple(names)))
+            kind = "back" if r.traded_back else "implausible" if not r.ok else \
+                "checks" if r.checks else "silent"  # fmt: skip
+            tally[kind] += 1
+            d = (joint_angles(r)[0] - base + 180.0) % 360.0 - 180.0
+            deg = float(np.sqrt(np.mean(d**2)))
+            if r.ok and deg > 1.0:
+                wrong.append(f"{a}/{b} {deg:.1f}")
+        n = sum(tally.values())
+        print(f"| {name} | {n} | {tally['back']} | {tally['implausible']} | {tally['checks']} | "
+              f"{tally['silent']} | {', '.join(wrong) or 'none'} | "
+              f"{time.perf_counter() - t0:.0f} |")  # fmt: skip
 
 
 def synthetic(seeds=(0, 1)) -> None:
