@@ -133,6 +133,15 @@ def _pelvis_and_legs(model, markers) -> tuple[list[int], np.ndarray] | None:
     return None if len(root) < 3 or leg.size == 0 else (root, leg)
 
 
+def _columns_swapped(names: Sequence[str], swap: tuple[str, str] | None) -> np.ndarray:
+    """The marker columns in order, ``swap``'s two exchanged where given (labels traded)."""
+    cols = np.arange(len(names))
+    if swap is not None:
+        i, j = (list(names).index(n) for n in swap)
+        cols[i], cols[j] = j, i
+    return cols
+
+
 def mirror_fits(prepared: Prepared, markers,
                 swap: tuple[str, str] | None = None) -> tuple[float, float, int] | None:  # fmt: skip
     """``(as labelled, mirrored, frames)``: the median RMS (mm) of the pelvis's markers with a
@@ -148,10 +157,7 @@ def mirror_fits(prepared: Prepared, markers,
     sk = model.skeleton
     rest = model_markers_batch(model, sk.zero_frame()[None])[0]
     pos = prepared.positions
-    cols = np.arange(len(model.names))
-    if swap is not None:
-        i, j = (model.names.index(n) for n in swap)
-        cols[i], cols[j] = j, i
+    cols = _columns_swapped(model.names, swap)
     flip = np.array([-1.0, 1.0, 1.0])
     fits = []
     for f in np.unique(np.linspace(0, len(pos) - 1, _MIRROR_FRAMES).astype(int)):
@@ -190,10 +196,7 @@ def legs_on_their_sides(prepared: Prepared, markers, swap: tuple[str, str] | Non
     nodes = sk.rest_positions()
     lateral = nodes[hips["left"]] - nodes[hips["right"]]  # the model's right-to-left at rest
     rest = model_markers_batch(model, sk.zero_frame()[None])[0]
-    cols = np.arange(len(model.names))
-    if swap is not None:
-        i, j = (model.names.index(n) for n in swap)
-        cols[i], cols[j] = j, i
+    cols = _columns_swapped(model.names, swap)
     pos = prepared.positions
     agree = []
     for f in np.unique(np.linspace(0, len(pos) - 1, _MIRROR_FRAMES).astype(int)):
@@ -515,8 +518,8 @@ def trades_to_try(result: FitResult, nominal, positions: np.ndarray,
     a trade) and any other, or of a landmark placed beyond ``BACK_IN_PLACE_MM`` and one that
     would gain less than ``NEAR_TRADE_GAIN_MM``; those first that traded would sit nearest their
     places at the fitted poses (``place_distances``: the sum of each's distance from the other's
-    place less the sum of each's from its own). The fitted poses have met the trade part of the way (a toe traded with the heel turns the foot to meet
-    them halfway; a hand turns to put a finger marker traded with a wrist marker near the
+    place less the sum of each's from its own). The fitted poses have met the trade part of
+    the way (a toe traded with the heel turns the foot to meet them halfway; a hand turns to put a finger marker traded with a wrist marker near the
     wrist's place), so the right pair need not gain there, only rank high: the Vicon static's
     RFIN/RWRB ranks second, after RWRB and the wrist bar's other marker.
     Arguments as ``place_distances``', ``moved_mm`` as ``suspects``'."""
