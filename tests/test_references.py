@@ -184,6 +184,29 @@ def test_pycgm2_walk_agrees_with_the_plug_in_gait_angles_it_stores(data_dir):
             assert cor >= 0.99 and rms <= 5.0, (joint, cor, rms, off)
 
 
+def test_pycgm2_walk_turns_its_hips_and_knees_as_the_cgm24_angles_it_stores(data_dir):
+    """The walk's CGM 2.4 thigh and shank markers (``LTHAP``, ``LTIAD`` ...), which the preset
+    lacks, are placed by name and calibrated (``extra_markers``): the hips' and knees' rotation
+    about their long axes then follows the CGM 2.4 angles pyCGM2 stored (computed with those
+    markers), r >= 0.95. With the preset's markers only it did not: r -0.13 / -0.18 (hips) and
+    0.88 / 0.90 (knees). The mean offset (knees 8-11 deg) is each model's zero of rotation (CGM's
+    from its static trial's knee axis; ikfit's calibration holds the knee hinge-like), not
+    compared. Flexion stays within r >= 0.99 of CGM 2.4's too."""
+    pytest.importorskip("ezc3d")
+    path = data_dir / "c3d" / "vicon-nexus_pycgm2-cgm24_walking01.c3d"
+    r = _default_run(path)
+    assert r.ok and "LTHAP" in r.prepared.model.names
+    stored = read_c3d_angles(path)
+    for side, prefix, sign in (("Left", "L", -1.0), ("Right", "R", 1.0)):
+        for joint in ("Hip", "Knee"):
+            ours = sign * r.fit.channels[:, r.skeleton.channel_index(side + joint, "Yrotation")]
+            cor, _, _ = _stats(ours, stored[f"{prefix}{joint}Angles_CGM_2.4"][: len(ours), 2])
+            assert cor >= 0.95, (side, joint, cor)
+    for joint, (ours, ref) in plug_in_gait_flexion(r.skeleton, r.fit.channels, stored,
+                                                   "_CGM_2.4").items():  # fmt: skip
+        assert _stats(ours, ref)[0] >= 0.99, joint
+
+
 def test_the_same_walk_under_another_labs_names_gives_the_same_angles(data_dir):
     """The pyCGM2 walk with its markers renamed as a Qualisys lab names them (``L_IAS``,
     ``R_FLE``, ``L_FAL``, ``R_FCC``, ``L_TH1`` ...): no preset matches, the markers are placed by

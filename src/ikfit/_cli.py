@@ -428,11 +428,19 @@ def _inspect(args) -> int:
     line = matches[0].describe() if matches else None
     proposal = None
     try:
-        choose_preset(data)
+        match = choose_preset(data)
     except IkfitError:  # no preset: where the names say the segments, a config from them
         proposal = propose(data.names)
         need = f"a preset needs {100 * MIN_COVERAGE:.0f} % of its markers"
         line = f"none ({'best ' + line + '; ' if line else ''}{need})"
+    else:  # the markers it lacks that their names place: ikfit run fits them when calibrating
+        from ._clusters import extra_markers
+        from ._config import preset_config
+
+        extra = [m.name for m in extra_markers(preset_config(match.preset), data.names)]
+        if extra:
+            line = (f"{match.describe()}; {len(extra)} of those placed by name, fitted when "
+                    f"calibrating ({', '.join(extra)})")  # fmt: skip
     print(format_inspection(data, fmt, preset_match=line, proposal=proposal))
     return 0
 

@@ -18,7 +18,8 @@ Each returns ``(skeleton, channels)``; channels are BVH values (degrees, skeleto
 And the same markers under another lab's names: :func:`qualisys_names` (Plug-in Gait's
 ``LASI`` ... as a Qualisys / IOR lab names the same points, ``L_IAS`` ...), under a
 mirrored labelling: :func:`swapped_sides` (every left label the right's), and elsewhere in the
-lab: :func:`turned_on_floor`.
+lab: :func:`turned_on_floor`. With the markers CGM 2.x adds to Plug-in Gait's, and its truth:
+:func:`cgm2_walk`.
 """
 
 from __future__ import annotations
@@ -125,3 +126,53 @@ def turned_on_floor(data, deg: float, shift_mm: tuple[float, float]):
     shift = np.zeros(3)
     shift[i], shift[j] = shift_mm
     return data.replace(positions=data.positions @ R.T + shift / unit_scale(data.unit, "mm"))
+
+
+# CGM 2.x's thigh and shank markers beside Plug-in Gait's: ``{side}{name}`` on the preset's
+# ``{Side}Hip`` (thigh) or ``{Side}Knee`` (shank), rest offsets in mm before the figure's scale
+# (anterior, proximal and distal on the segment; each drawn 10 mm about them)
+CGM2_EXTRAS = (("THAP", "Hip", (0.0, -120.0, 70.0)), ("THAD", "Hip", (0.0, -300.0, 60.0)),
+               ("TIAP", "Knee", (0.0, -100.0, 60.0)), ("TIAD", "Knee", (0.0, -280.0, 50.0)))  # fmt: skip
+
+
+def cgm2_walk(motion: str = "walk", seed: int = 0, seconds: float = 4.0, rate: float = 100.0):
+    """A synthetic lower-body capture with CGM 2.x's thigh and shank markers beside Plug-in
+    Gait's (``CGM2_EXTRAS``), and its truth: ``(Trial, truth skeleton, truth channels)``.
+    ``plug-in-gait-lower``'s skeleton at 0.92x (the pelvis 1.1x as wide); a walk, a run
+    (``"run"``) or a squat (``"squat"``) in flexion, with the hips and knees turning about their
+    long axes (+-8 and +-6 deg), which the thigh and shank markers see; every Plug-in Gait marker
+    12 mm off the preset's place, 15 mm soft tissue, 1 mm noise, 3 % gaps (``ikfit.synth``)."""
+    from ._compare import synth
+    from ._config import preset_config
+    from ._markers import Marker
+    from ._synth_artifacts import misplace_offsets
+
+    cfg = preset_config("plug-in-gait-lower")
+    sk, s = cfg.skeleton, 0.92
+    off = sk.offsets * s
+    for hip in ("LeftHip", "RightHip"):
+        off[sk.names.index(hip), 0] *= 1.1 / s
+    truth = sk.with_offsets(off)
+    t = np.arange(int(seconds * rate)) / rate
+    period, hip0, hip1, knee0, knee1 = {"walk": (1.1, -10, 20, 30, 30), "run": (0.7, -15, 30, 50, 45),
+                                        "squat": (3.0, -45, 45, 57, 57)}[motion]  # fmt: skip
+    q = np.zeros((t.size, sk.n_channels))
+    q[:, sk.channel_index("Pelvis", "Yposition")] = 935.0 * s
+    rng = np.random.default_rng(seed + 7)
+    markers = []
+    for side, ph in (("Left", 0.0), ("Right", 0.0 if motion == "squat" else np.pi)):
+        w = 2 * np.pi * t / period + ph
+        q[:, sk.channel_index(f"{side}Hip", "Xrotation")] = hip0 - hip1 * np.sin(w)
+        q[:, sk.channel_index(f"{side}Knee", "Xrotation")] = knee0 + knee1 * np.sin(w + 1.2)
+        q[:, sk.channel_index(f"{side}Ankle", "Xrotation")] = 5 * np.sin(w - 0.5)
+        q[:, sk.channel_index(f"{side}Hip", "Yrotation")] = 8 * np.sin(w)
+        q[:, sk.channel_index(f"{side}Knee", "Yrotation")] = 6 * np.sin(w + 0.7)
+        for name, joint, base in CGM2_EXTRAS:
+            o = (np.asarray(base) + rng.normal(scale=10.0, size=3)) * s
+            markers.append(Marker(side[0] + name, side + joint, tuple(o), tracking=True))
+    placed = misplace_offsets(list(cfg.markers), 12.0, mm_per_unit=1.0, seed=seed + 50)
+    markers = [Marker(m.name, m.joint, tuple(np.asarray(m.offset) * s), tracking=m.tracking)
+               for m in placed] + markers  # fmt: skip
+    trial = synth(truth, q, markers, rate=rate, soft_tissue_mm=15, noise_mm=1, gaps=0.03,
+                  misplace_mm=0, seed=seed, config=cfg)  # fmt: skip
+    return trial, truth, q

@@ -10,10 +10,12 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from .. import _exported
 from .._cache import release_compiled_if_crowded
 from .._calibrate import Subject
-from .._clusters import Proposal
+from .._clusters import Proposal, extra_markers
 from .._config import Config, method_config, with_overrides
 from .._detect_preset import PresetMatch
 from .._errors import IkfitError, IkfitWarning
@@ -196,6 +198,13 @@ def run(
     cfg = with_overrides(cfg, robust=robust, prior=prior, lowpass_hz=lowpass_hz)
     anatomical = cfg.limits  # what the result is scored against, whatever the method enforces
     cfg = method_config(cfg, method)
+    extras = ()
+    if isinstance(chosen, PresetMatch) and static is None and (
+            self_calibrate or (self_calibrate is None and calibrates_by_default(cfg))):
+        # the file's markers the preset lacks, where their names place them (CGM 2.x's thigh and
+        # shank markers beside Plug-in Gait's): only named, calibration finds their offsets
+        extras = extra_markers(cfg, data.names)
+        cfg = cfg.replace(markers=cfg.markers + extras)
     selection = select_markers(data, cfg, up=up)
     if reread is not None:  # read here: the selection is all the rest needs of the frames
         data = data.header()
@@ -225,6 +234,10 @@ def run(
         else:
             cfg, prepared, subject = calibrated(data, prepared, cfg)
             where = "the trial itself"
+        if subject is None and extras:  # not calibrated: the extras only named have no offsets
+            prepared = dataclasses.replace(prepared, weights=np.where(np.isin(
+                prepared.model.names, [m.name for m in extras if m.estimated]), 0.0,
+                prepared.weights))  # fmt: skip
     if subject is not None:
         calibration = f"calibrated on {where}, {subject.describe()}" + (
             f"; {len(named)} of {len(prepared.model.names)} markers only named, their offsets "
