@@ -15,7 +15,7 @@ import numpy as np
 from .. import _exported
 from .._cache import release_compiled_if_crowded
 from .._calibrate import Subject
-from .._clusters import Proposal, extra_markers
+from .._clusters import RIGID_RANGE_MM, Proposal, extra_markers, loose_markers
 from .._config import Config, method_config, with_overrides
 from .._detect_preset import PresetMatch
 from .._errors import IkfitError, IkfitWarning
@@ -198,12 +198,21 @@ def run(
     cfg = with_overrides(cfg, robust=robust, prior=prior, lowpass_hz=lowpass_hz)
     anatomical = cfg.limits  # what the result is scored against, whatever the method enforces
     cfg = method_config(cfg, method)
-    extras = ()
+    extras, said_loose = (), ()
     if isinstance(chosen, PresetMatch) and static is None and (
             self_calibrate or (self_calibrate is None and calibrates_by_default(cfg))):
         # the file's markers the preset lacks, where their names place them (CGM 2.x's thigh and
         # shank markers beside Plug-in Gait's): only named, calibration finds their offsets
         extras = extra_markers(cfg, data.names)
+        adrift = loose_markers(cfg, extras, data)
+        if adrift:  # they do not move with the segment their names say: not fitted, and said
+            drop = {name for name, _, _ in adrift}
+            extras = tuple(m for m in extras if m.name not in drop)
+            said_loose = (f"{data.source + ': ' if data.source else ''}markers "
+                          + ", ".join(f"{n} ({mm:.0f} mm against {ref})" for n, ref, mm in adrift)
+                          + f" left out of the fit: their names place them on a segment, but "
+                          f"their distance to its marker ranges beyond {RIGID_RANGE_MM:.0f} mm over "
+                          "the trial; a label traded, or a marker elsewhere",)  # fmt: skip
         cfg = cfg.replace(markers=cfg.markers + extras)
     selection = select_markers(data, cfg, up=up)
     if reread is not None:  # read here: the selection is all the rest needs of the frames
@@ -250,6 +259,7 @@ def run(
     traded = traded_labels(result, nominal, prepared.positions)
     moved = subject.moved_mm if subject is not None else None
     checks = fit_checks(result, data, off, loose, unmeasured, gone, unseen, traded, moved)
+    checks += said_loose
     tries = []
     if trade_back and static is None and cfg.method in ("robust", "opensim") \
             and not unit_mismatch(prepared):  # fmt: skip
