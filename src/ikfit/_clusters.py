@@ -29,6 +29,10 @@ ankle marker on the shank, an elbow marker on the upper arm).
 ``Proposal.placed_well``: the markers cover at least ``MIN_SEGMENTS`` (3) lower-body segments
 that hang together (thigh, shank and foot of one leg; the pelvis and both thighs; ...), enough
 for ``ikfit run`` to fit the file with the proposal, calibrating, when no preset matches.
+
+Where a preset does match, ``extra_markers`` places the file's markers it lacks the same way
+(CGM 2.4's thigh and shank markers beside Plug-in Gait's), and ``loose_markers`` finds those
+among them that do not move with the segment their names say (a label traded to another limb).
 """
 
 from __future__ import annotations
@@ -45,8 +49,8 @@ from ._markers import Marker, MarkerData
 from ._units import unit_scale
 from .io._labels import bare_names, label_key, side_and_stem
 
-__all__ = ["EXTRA_SKIPPED", "LANDMARK_SYNONYMS", "MIN_SEGMENTS", "SEGMENTS", "Proposal", "RIGID_FACTOR", "RIGID_RANGE_MM",
-           "extra_markers", "loose_markers", "place", "propose"]
+__all__ = ["EXTRA_SKIPPED", "LANDMARK_SYNONYMS", "MIN_SEGMENTS", "RIGID_FACTOR", "RIGID_RANGE_MM",
+           "SEGMENTS", "Proposal", "extra_markers", "loose_markers", "place", "propose"]
 
 
 @dataclasses.dataclass(frozen=True)
