@@ -217,9 +217,9 @@ def test_a_matched_presets_extra_markers_bring_the_knee_and_hip_closer_to_the_tr
     """CGM 2.x's thigh and shank markers beside Plug-in Gait's (``cgm2_walk``: known truth, the
     hips and knees turning about their long axes): the default takes them (only named,
     calibrated) and its knee flexion and hip rotation come closer to the truth than with the
-    preset's markers only (before: the default ignored them). Measured: knee flexion RMSE 0.8
-    against 2.4 deg (walk, seed 0) and 1.0 against 3.3 (squat, seed 1); hip rotation 2.9
-    against 4.0 and 3.5 against 8.8 (``benchmarks/bench_extras.py``)."""
+    preset's markers only (before: the default ignored them). Measured: knee flexion RMSE 0.76
+    against 2.43 deg (walk, seed 0) and 0.95 against 2.76 (squat, seed 1); hip rotation 3.0
+    against 4.0 and 3.6 against 8.0 (``benchmarks/bench_extras.py``)."""
     (default, only), truth, q = _cgm2_fits(motion, seed)
     assert default.ok and only.ok
     assert len(default.prepared.model.names) == len(only.prepared.model.names) + 8
