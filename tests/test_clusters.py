@@ -173,6 +173,11 @@ def test_an_extra_marker_that_does_not_move_with_its_segment_is_loose(data_dir):
     got = loose_markers(cfg, extra_markers(cfg, data.names), _traded(data, "LTHAP", "RTHAP"))
     assert sorted(n for n, _, _ in got) == ["LTHAP", "RTHAP"]
     assert all(ref[0] == n[0] and mm > 100 for n, ref, mm in got)  # against its own side's
+    # in metres, float64: the same answer, and the capture's frames are not scaled in place
+    metres = data.replace(positions=data.positions.astype(float) / 1000.0, unit="m")
+    kept = metres.positions.copy()
+    assert [n for n, _, _ in loose_markers(cfg, extra_markers(cfg, data.names), metres)] == []
+    np.testing.assert_array_equal(metres.positions, kept)
 
 
 def test_extra_markers_traded_between_the_thighs_are_left_out_and_said(data_dir):

@@ -369,8 +369,9 @@ def loose_markers(config: Config, markers, data: MarkerData) -> list[tuple[str, 
     calibration would give it an offset on the wrong segment and the angles would bend to it."""
     names = list(data.names)
     column = {label_key(b): k for k, b in enumerate(bare_names(names))}
-    pos = np.asarray(data.positions[:: max(1, data.n_frames // _RIGID_SAMPLE)], dtype=float)
-    pos *= unit_scale(data.unit, "mm")
+    # a new array: ``data``'s own frames stay as they are (a view scaled in place would not)
+    pos = np.asarray(data.positions[:: max(1, data.n_frames // _RIGID_SAMPLE)], dtype=float) \
+        * unit_scale(data.unit, "mm")  # fmt: skip
     rows: dict[str, list[tuple[str, int]]] = {}
     for row in config.markers:
         k = column.get(label_key(row.name))
