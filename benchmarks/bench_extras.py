@@ -32,10 +32,11 @@ import numpy as np
 import ikfit
 from ikfit._metrics import joint_positions
 from ikfit._synth_layouts import cgm2_walk
-from ikfit.io._angles import plug_in_gait_flexion, read_c3d_angles
+from ikfit.io._angles import plug_in_gait_flexion, plug_in_gait_rotation, read_c3d_angles
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import DATA, start  # noqa: E402
+from bench_subject import _stats  # noqa: E402
 
 LEG_JOINTS = ("LeftHip", "LeftKnee", "LeftAnkle", "RightHip", "RightKnee", "RightAnkle")
 
@@ -44,24 +45,6 @@ def _run(data, config=None):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return ikfit.run(data=data, config=config)
-
-
-def _stats(ours, ref):
-    ok = np.isfinite(ours) & np.isfinite(ref)
-    d = ours[ok] - ref[ok]
-    return float(np.corrcoef(ours[ok], ref[ok])[0, 1]), float(np.sqrt(np.mean(d**2))), float(d.mean())
-
-
-def rotations(r, stored, suffix=""):
-    """``{joint: (ikfit's rotation about the long axis in Plug-in Gait's sign, the stored one)}``
-    for each side's hip and knee (Plug-in Gait's internal rotation: ikfit's -Y on the left, +Y
-    on the right)."""
-    out = {}
-    for side, prefix, sign in (("Left", "L", -1.0), ("Right", "R", 1.0)):
-        for joint in ("Hip", "Knee"):
-            ours = sign * r.fit.channels[:, r.skeleton.channel_index(side + joint, "Yrotation")]
-            out[f"{side}{joint}"] = (ours, stored[f"{prefix}{joint}Angles{suffix}"][: len(ours), 2])
-    return out
 
 
 def stored_angles():
@@ -75,12 +58,10 @@ def stored_angles():
     print("\n| angle | reference | " + " | ".join(runs) + " |")
     print("|---|---|" + "---|" * len(runs))
     for suffix, ref_name in (("", "Plug-in Gait"), ("_CGM_2.4", "CGM 2.4")):
-        for kind, pairs in (("flexion", plug_in_gait_flexion), ("rotation", None)):
+        for kind, pairs in (("flexion", plug_in_gait_flexion), ("rotation", plug_in_gait_rotation)):
             cells = {}
             for r in runs.values():
-                got = (pairs(r.skeleton, r.fit.channels, stored, suffix) if pairs
-                       else rotations(r, stored, suffix))  # fmt: skip
-                for joint, (ours, ref) in got.items():
+                for joint, (ours, ref) in pairs(r.skeleton, r.fit.channels, stored, suffix).items():
                     cells.setdefault(joint, []).append("{:.3f} / {:.1f} / {:+.1f}".format(*_stats(ours, ref)))
             for joint, row in cells.items():
                 print(f"| {joint} {kind} | {ref_name} | " + " | ".join(row) + " |")

@@ -377,13 +377,16 @@ def loose_markers(config: Config, markers, data: MarkerData) -> list[tuple[str, 
         k = column.get(label_key(row.name))
         if not row.estimated and k is not None:
             rows.setdefault(row.joint, []).append((row.name, k))
+    limits = {}  # per joint: its own markers' soft tissue, against each other
+    for joint, own in rows.items():
+        pairs = [_range_mm(pos[:, a], pos[:, b]) for i, (_, a) in enumerate(own) for _, b in own[i + 1:]]
+        limits[joint] = max([RIGID_RANGE_MM] + [RIGID_FACTOR * r for r in pairs if r is not None])
     out = []
     for m in markers:
         own = rows.get(m.joint, [])
         if not m.estimated or m.name not in names or not own:
             continue
-        pairs = [_range_mm(pos[:, a], pos[:, b]) for i, (_, a) in enumerate(own) for _, b in own[i + 1:]]
-        limit = max([RIGID_RANGE_MM] + [RIGID_FACTOR * r for r in pairs if r is not None])
+        limit = limits[m.joint]
         spreads = [(r, name) for name, k in own
                    if (r := _range_mm(pos[:, names.index(m.name)], pos[:, k])) is not None]  # fmt: skip
         if spreads and max(spreads)[0] > limit:

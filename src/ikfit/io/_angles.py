@@ -130,3 +130,18 @@ def plug_in_gait_flexion(skeleton: Skeleton, channels, stored: dict[str, np.ndar
             ref = stored[f"{prefix}{label}{suffix}"][: len(q), 0]
             out[f"{side}{joint}"] = (sign * q[:, skeleton.channel_index(f"{side}{joint}", "Xrotation")], ref)
     return out
+
+
+def plug_in_gait_rotation(skeleton: Skeleton, channels, stored: dict[str, np.ndarray],
+                          suffix: str = "") -> dict[str, tuple[np.ndarray, np.ndarray]]:  # fmt: skip
+    """``{joint: (ikfit's rotation about the long axis in Plug-in Gait's sign, the stored one)}``
+    for each side's hip and knee: the third column of ``{L,R}{Hip,Knee}Angles{suffix}``
+    (internal rotation positive) against ikfit's ``Yrotation``, turned on the left (the
+    plug-in-gait presets' +Y turns the left leg outward and the right inward)."""
+    q = np.asarray(channels, dtype=float)
+    out = {}
+    for side, prefix, sign in (("Left", "L", -1.0), ("Right", "R", 1.0)):
+        for joint in ("Hip", "Knee"):
+            ref = stored[f"{prefix}{joint}Angles{suffix}"][: len(q), 2]
+            out[f"{side}{joint}"] = (sign * q[:, skeleton.channel_index(f"{side}{joint}", "Yrotation")], ref)
+    return out
